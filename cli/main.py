@@ -1,0 +1,39 @@
+"""The ``kgdata`` application: registers one thin module per command."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+
+import kgdata
+from cli.normalize import normalize
+from cli.samples import samples
+
+app = typer.Typer(
+    name="kgdata",
+    help="Training data and prior knowledge for knowledge-guided category-level 6D pose and "
+         "graspability estimation: NOCS models, categorical priors, CAMERA-style scenes, "
+         "GraspNet-style labels, HDF5 shards.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"kgdata {kgdata.__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main(
+    version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
+                                          help="Print the version and exit.")] = False,
+) -> None:
+    """kgdata command line."""
+
+
+app.command("normalize")(normalize)
+app.command("samples")(samples)

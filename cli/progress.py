@@ -1,0 +1,54 @@
+"""Progress bars and summary tables shared by the commands."""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
+    TimeRemainingColumn
+from rich.table import Table
+
+console = Console(stderr=True)
+
+
+@contextlib.contextmanager
+def unit_progress(description: str) -> Iterator[tuple]:
+    """A progress bar over work units: yields ``(on_start, on_result)`` callbacks."""
+    progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                        TextColumn("{task.fields[status]}"), TimeElapsedColumn(),
+                        TimeRemainingColumn(), console=console, transient=False)
+    task = progress.add_task(description, total=None, status="")
+    counts = {"done": 0, "skipped": 0, "failed": 0}
+
+    def on_start(total: int) -> None:
+        progress.update(task, total=total)
+
+    def on_result(result) -> None:
+        counts[result.status] += 1
+        status = f"[green]{counts['done']} done[/] [dim]{counts['skipped']} skipped[/]"
+        if counts["failed"]:
+            status += f" [red]{counts['failed']} failed[/]"
+        progress.update(task, advance=1, status=status)
+
+    with progress:
+        yield on_start, on_result
+
+
+def report_table(report: dict, title: str) -> Table:
+    """A one-screen summary: counts, then each failure with its reason."""
+    table = Table(title=title, show_lines=False)
+    table.add_column("status")
+    table.add_column("count", justify="right")
+    table.add_column("details", overflow="fold")
+    counts = report["counts"]
+    table.add_row("[green]done", str(counts["done"]), "")
+    table.add_row("[dim]skipped", str(counts["skipped"]), "unchanged since the last run")
+    n_warned = len(report.get("warnings", {}))
+    table.add_row("[yellow]warned", str(n_warned), "see report.json 'warnings'" if n_warned else "")
+    table.add_row("[red]failed", str(counts["failed"]), "")
+    for failure in report["failed"]:
+        table.add_row("", "", f"[red]{failure['key']}[/]: {failure['reason']}"
+                      + (f" [dim]({failure['path']})[/]" if failure.get("path") else ""))
+    return table

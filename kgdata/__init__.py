@@ -1,0 +1,16 @@
+"""kgdata: training data and prior knowledge for category-level 6D pose and graspability.
+
+The library computes; the ``kgdata`` command line (package ``cli``) only parses arguments and
+shows progress. See README.md for the pipeline and DESIGN notes for the conventions.
+"""
+
+from importlib.metadata import PackageNotFoundError, version
+
+try:
+    __version__ = version("kgdata")
+except PackageNotFoundError:  # running from a source tree that is not installed
+    __version__ = "0.0.0+unknown"
+
+from kgdata.errors import InputError, KgdataError  # noqa: E402
+
+__all__ = ["InputError", "KgdataError", "__version__"]

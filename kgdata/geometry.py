@@ -1,0 +1,104 @@
+"""Small geometric helpers shared by the stages: rotations, transforms, point-set distances."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+AXIS_NAMES = {"x": 0, "y": 1, "z": 2}
+
+
+def axis_vector(axis: str) -> np.ndarray:
+    """Unit vector of a signed axis name such as ``"+z"``, ``"-y"`` or ``"x"``: (3,) float64."""
+    text = axis.strip().lower()
+    sign = -1.0 if text.startswith("-") else 1.0
+    name = text.lstrip("+-")
+    if name not in AXIS_NAMES:
+        raise ValueError(f"not an axis: {axis!r} (use x, y, z with an optional sign)")
+    vector = np.zeros(3)
+    vector[AXIS_NAMES[name]] = sign
+    return vector
+
+
+def axis_aligned_rotations() -> np.ndarray:
+    """The 24 proper rotations that map coordinate axes to coordinate axes: (24, 3, 3) float64.
+
+    Identity first; the order is fixed so that ties resolve the same way on every run.
+    """
+    rotations = []
+    for perm in itertools.permutations(range(3)):
+        for signs in itertools.product((1.0, -1.0), repeat=3):
+            matrix = np.zeros((3, 3))
+            matrix[np.arange(3), perm] = signs
+            if np.linalg.det(matrix) > 0:
+                rotations.append(matrix)
+    return np.stack(rotations)
+
+
+def rotation_about_y(angle: float) -> np.ndarray:
+    """Rotation by ``angle`` radians about +y: (3, 3) float64."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def rotation_from_up_front(up: str, front: str | None = None) -> np.ndarray:
+    """Rotation taking the source axis ``up`` to canonical +y and ``front`` to canonical +x.
+
+    ``front`` is the side a mug's handle, a camera's lens or a laptop's user is on. Without
+    it, the first source axis perpendicular to ``up`` (in x, y, z order) becomes +x.
+
+    Returns
+    -------
+    (3, 3) float64 rotation R with ``R @ up = (0, 1, 0)``.
+    """
+    up_vector = axis_vector(up)
+    if front is None:
+        front_vector = next(v for v in np.eye(3) if abs(v @ up_vector) < 0.5)
+    else:
+        front_vector = axis_vector(front)
+    if abs(front_vector @ up_vector) > 1e-9:
+        raise ValueError(f"front axis {front!r} is not perpendicular to up axis {up!r}")
+    return np.stack([front_vector, up_vector, np.cross(front_vector, up_vector)])
+
+
+def transform_points(transform: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Apply a 4x4 homogeneous transform to points: (N, 3) -> (N, 3)."""
+    return points @ transform[:3, :3].T + transform[:3, 3]
+
+
+def bbox_center_extents(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centre and extents of the axis-aligned bounding box of (N, 3) points."""
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    return (lo + hi) / 2.0, hi - lo
+
+
+def nocs_normalize_points(points: np.ndarray) -> np.ndarray:
+    """Centre (N, 3) points at their bbox centre and scale the bbox diagonal to 1."""
+    center, extents = bbox_center_extents(points)
+    return (points - center) / np.linalg.norm(extents)
+
+
+def chamfer_distance(a: np.ndarray, b: np.ndarray, tree_a: cKDTree | None = None,
+                     tree_b: cKDTree | None = None) -> tuple[float, float]:
+    """Both directions of the (unsquared) Chamfer distance between point sets.
+
+    Parameters
+    ----------
+    a, b
+        (N, 3) and (M, 3) points.
+    tree_a, tree_b
+        KD-trees of ``a`` and ``b`` when the caller already has them.
+
+    Returns
+    -------
+    a_to_b
+        Mean distance from each point of ``a`` to its nearest point in ``b``.
+    b_to_a
+        Mean distance from each point of ``b`` to its nearest point in ``a``.
+    The symmetric Chamfer distance is their mean.
+    """
+    tree_a = tree_a if tree_a is not None else cKDTree(a)
+    tree_b = tree_b if tree_b is not None else cKDTree(b)
+    return float(tree_b.query(a)[0].mean()), float(tree_a.query(b)[0].mean())

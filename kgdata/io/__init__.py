@@ -1,0 +1,1 @@
+"""Readers and writers of every on-disk format kgdata produces or consumes."""

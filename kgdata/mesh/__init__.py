@@ -1,0 +1,1 @@
+"""Mesh loading, repair, units, canonical orientation, NOCS normalisation and point sampling."""

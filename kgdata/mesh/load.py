@@ -1,0 +1,278 @@
+"""Finding and loading the mesh files of object instances.
+
+Input layout: ``<category>/<instance>/...`` with any nesting below the instance folder (GSO's
+``meshes/model.obj``), or a mesh file directly under a category folder (an instance named by
+its stem), or a single mesh file.
+
+An instance folder may hold several mesh files. Collision proxies (V-HACD hulls, ``*_col.obj``)
+are ignored; the remaining files are either *alternatives* of one object (a visual mesh and a
+simplified one: they overlap almost entirely) or *parts* of one object (a bottle body, its cork
+and its label: they do not). Alternatives resolve to the most detailed; parts are merged.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import hashlib
+import logging
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from kgdata.errors import InputError
+
+MESH_SUFFIXES: frozenset[str] = frozenset({".obj", ".ply", ".stl", ".off", ".glb", ".gltf", ".dae"})
+
+# Stems (or folder names) that mark collision proxies rather than the object's surface.
+_PROXY_PATTERN = re.compile(r"(collision|vhacd|coacd|convex|(^|[_\-.])(col|coll|cvx)([_\-.]|$))")
+
+# Two files are alternatives of one object when their bounding boxes overlap this much (IoU).
+ALTERNATIVE_BBOX_IOU = 0.5
+
+
+@dataclass(frozen=True)
+class InstanceSource:
+    """Where one instance comes from.
+
+    Attributes
+    ----------
+    category
+        Category name (the folder name, or ``--category``).
+    instance
+        Instance name (folder name, or file stem for a bare mesh file).
+    root
+        The instance folder, or the mesh file itself.
+    """
+
+    category: str
+    instance: str
+    root: Path
+
+    @property
+    def key(self) -> str:
+        """``category/instance``: the instance's unique key and output sub-path."""
+        return f"{self.category}/{self.instance}"
+
+
+@dataclass
+class LoadedMesh:
+    """A loaded (possibly merged) instance mesh in its source units and axes.
+
+    Attributes
+    ----------
+    mesh
+        The merged triangle mesh, unprocessed.
+    files
+        The files the mesh was built from, in merge order.
+    ignored
+        Mesh files present but not used, with the reason (``proxy`` or ``alternative``).
+    warnings
+        Non-fatal problems (missing textures, ...).
+    """
+
+    mesh: trimesh.Trimesh
+    files: list[Path]
+    ignored: dict[str, str] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+
+
+def is_mesh_file(path: Path) -> bool:
+    """Whether ``path`` has a mesh suffix kgdata loads."""
+    return path.is_file() and path.suffix.lower() in MESH_SUFFIXES
+
+
+def is_collision_proxy(path: Path, root: Path) -> bool:
+    """Whether ``path`` (inside ``root``) names a collision proxy by its stem or a folder."""
+    parts = [p.lower() for p in path.relative_to(root).parts[:-1]] + [path.stem.lower()]
+    return any(_PROXY_PATTERN.search(p) for p in parts)
+
+
+def discover_instances(src: Path, category: str | None = None) -> list[InstanceSource]:
+    """List the instances under ``src``.
+
+    Parameters
+    ----------
+    src
+        A folder of ``<category>/<instance>/...``; with ``category`` given, a folder of
+        ``<instance>/...`` of that category; or a single mesh file.
+    category
+        Category of all instances, overriding folder names.
+
+    Returns
+    -------
+    Instances sorted by key. Folders that hold no mesh file at all are returned too, so that the
+    batch reports them as failed rather than silently dropping them.
+    """
+    src = Path(src)
+    if not src.exists():
+        raise InputError(src, "does not exist")
+    if src.is_file():
+        return [InstanceSource(category or src.parent.name, src.stem, src)]
+    category_dirs = [(category, src)] if category else [
+        (d.name, d) for d in sorted(src.iterdir()) if d.is_dir() and not d.name.startswith(".")
+    ]
+    instances = []
+    for name, folder in category_dirs:
+        for entry in sorted(folder.iterdir()):
+            if entry.name.startswith("."):
+                continue
+            if entry.is_dir():
+                instances.append(InstanceSource(name, entry.name, entry))
+            elif entry.suffix.lower() in MESH_SUFFIXES:
+                instances.append(InstanceSource(name, entry.stem, entry))
+    if not instances:
+        raise InputError(src, "no instance folders or mesh files found")
+    return sorted(instances, key=lambda s: s.key)
+
+
+def candidate_files(source: InstanceSource, mesh_glob: str | None = None) -> tuple[list[Path], dict[str, str]]:
+    """Mesh files of an instance that may be its surface, and those ignored as proxies.
+
+    With ``mesh_glob`` only files whose path relative to the instance folder matches are used
+    (and all of them are merged).
+    """
+    if source.root.is_file():
+        return [source.root], {}
+    files = sorted(p for p in source.root.rglob("*") if is_mesh_file(p))
+    if mesh_glob is not None:
+        chosen = [p for p in files if fnmatch.fnmatch(str(p.relative_to(source.root)), mesh_glob)]
+        ignored = {str(p.relative_to(source.root)): "mesh-glob" for p in files if p not in chosen}
+        return chosen, ignored
+    chosen = [p for p in files if not is_collision_proxy(p, source.root)]
+    ignored = {str(p.relative_to(source.root)): "collision proxy" for p in files if p not in chosen}
+    return chosen, ignored
+
+
+def sha256_file(path: Path) -> str:
+    """Hex sha256 of a file's bytes."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+class _CollectWarnings(logging.Handler):
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.messages: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.messages.append(record.getMessage())
+
+
+def load_mesh_file(path: Path) -> tuple[trimesh.Trimesh, list[str]]:
+    """Load one mesh file as a single triangle mesh in its own units and axes.
+
+    Scenes (GLB/GLTF/DAE/multi-object OBJ) are flattened with their node transforms and merged.
+    Missing textures only warn.
+
+    Returns
+    -------
+    mesh
+        Unprocessed triangle mesh.
+    warnings
+        What the loader complained about, plus missing texture files.
+
+    Raises
+    ------
+    InputError
+        The file is empty, unreadable, not a mesh, or has no triangles.
+    """
+    path = Path(path)
+    if path.stat().st_size == 0:
+        raise InputError(path, "file is empty")
+    collector = _CollectWarnings()
+    trimesh_logger = logging.getLogger("trimesh")
+    trimesh_logger.addHandler(collector)
+    try:
+        loaded = trimesh.load(path, process=False, skip_materials=True)
+    except InputError:
+        raise
+    except Exception as exc:  # every loader error becomes one clear message
+        raise InputError(path, f"cannot be read as a mesh ({type(exc).__name__}: {exc})") from None
+    finally:
+        trimesh_logger.removeHandler(collector)
+    if isinstance(loaded, trimesh.Scene):
+        geometries = [g for g in loaded.dump(concatenate=False) if isinstance(g, trimesh.Trimesh)]
+        loaded = trimesh.util.concatenate(geometries) if geometries else None
+    if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
+        raise InputError(path, "contains no triangles (not a mesh, or a point cloud)")
+    warnings = [f"{path.name}: {m}" for m in collector.messages]
+    warnings += [f"{path.name}: texture {t} is missing" for t in missing_textures(path)]
+    return loaded, warnings
+
+
+def missing_textures(path: Path) -> list[str]:
+    """Texture files referenced by an OBJ's material libraries that do not exist."""
+    if path.suffix.lower() != ".obj":
+        return []
+    missing = []
+    with open(path, "rb") as handle:
+        head = handle.read(1 << 16).decode("utf-8", "replace")
+    for mtl_name in re.findall(r"^mtllib\s+(.+?)\s*$", head, flags=re.M):
+        mtl_path = path.parent / mtl_name
+        if not mtl_path.is_file():
+            missing.append(mtl_name)
+            continue
+        text = mtl_path.read_text("utf-8", "replace")
+        for texture in re.findall(r"^\s*map_\w+\s+(?:-\S+\s+\S+\s+)*(.+?)\s*$", text, flags=re.M):
+            if not (mtl_path.parent / texture).is_file():
+                missing.append(texture)
+    return sorted(set(missing))
+
+
+def _bbox_iou(a: np.ndarray, b: np.ndarray) -> float:
+    """IoU of two axis-aligned boxes given as (2, 3) [min, max] arrays."""
+    lo, hi = np.maximum(a[0], b[0]), np.minimum(a[1], b[1])
+    inter = float(np.prod(np.clip(hi - lo, 0, None)))
+    union = float(np.prod(a[1] - a[0]) + np.prod(b[1] - b[0])) - inter
+    return inter / union if union > 0 else 0.0
+
+
+def load_instance(source: InstanceSource, mesh_glob: str | None = None) -> LoadedMesh:
+    """Load the surface mesh of one instance, resolving alternatives and merging parts.
+
+    The most detailed file (most faces) is the main mesh; each other file is an alternative of
+    it when their bounding boxes overlap with IoU >= ``ALTERNATIVE_BBOX_IOU`` (ignored), else a
+    part (merged). With ``mesh_glob`` every matching file is merged.
+
+    Raises
+    ------
+    InputError
+        No usable mesh file, or every candidate fails to load (the first error is raised).
+    """
+    files, ignored = candidate_files(source, mesh_glob)
+    if not files:
+        reason = "no mesh files" if not ignored else "only collision proxies or unmatched files"
+        raise InputError(source.root, f"{reason} ({', '.join(sorted(MESH_SUFFIXES))})")
+    loaded, warnings, errors = [], [], []
+    for path in files:
+        try:
+            mesh, mesh_warnings = load_mesh_file(path)
+        except InputError as exc:
+            errors.append(exc)
+            continue
+        loaded.append((path, mesh))
+        warnings += mesh_warnings
+    if not loaded:
+        raise errors[0]
+    warnings += [f"skipped unreadable file: {e}" for e in errors]
+    loaded.sort(key=lambda item: (-len(item[1].faces), str(item[0])))
+    main_path, main_mesh = loaded[0]
+    used = [(main_path, main_mesh)]
+    for path, mesh in loaded[1:]:
+        alternative = _bbox_iou(main_mesh.bounds, mesh.bounds) >= ALTERNATIVE_BBOX_IOU
+        if alternative and mesh_glob is None:
+            ignored[_relative(path, source)] = "alternative (less detailed)"
+        else:
+            used.append((path, mesh))
+    mesh = used[0][1] if len(used) == 1 else trimesh.util.concatenate([m for _, m in used])
+    return LoadedMesh(mesh=mesh, files=[p for p, _ in used], ignored=ignored, warnings=warnings)
+
+
+def _relative(path: Path, source: InstanceSource) -> str:
+    return str(path.relative_to(source.root)) if source.root.is_dir() else path.name

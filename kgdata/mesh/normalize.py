@@ -1,0 +1,251 @@
+"""The normalize stage: raw category meshes to canonical NOCS models.
+
+Per instance: load (resolving alternatives, merging parts), validate, repair, decide units,
+orient (given axes, source axes, or template matching), normalise to the NOCS frame (tight
+bbox centred at 0, diagonal 1), sample surface points, and write through
+:mod:`kgdata.io.models`. The raw-to-NOCS transform is ``T = S(1/d) · Tr(-c) · R · S(u)`` with
+``u`` the unit scale to metres, ``R`` the orientation, ``c`` the bbox centre of the oriented
+metric mesh and ``d`` its bbox diagonal (the metric NOCS scale).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+import kgdata
+from kgdata.categories import category as lookup_category
+from kgdata.categories import is_symmetric
+from kgdata.config import NormalizeConfig
+from kgdata.geometry import bbox_center_extents, rotation_from_up_front, transform_points
+from kgdata.io.atomic import write_json
+from kgdata.io.models import MODEL_FORMAT, read_meta, write_model
+from kgdata.mesh.load import (
+    InstanceSource,
+    candidate_files,
+    discover_instances,
+    load_instance,
+    sha256_file,
+)
+from kgdata.mesh.orient import Orientation, orient_to_templates
+from kgdata.mesh.repair import repair_mesh, validate_mesh
+from kgdata.mesh.sample import sample_points_with_normals, sample_surface
+from kgdata.mesh.units import decide_units
+from kgdata.pipeline.batch import UnitResult, run_batch
+from kgdata.seeding import unit_rng
+from kgdata.synth.templates import canonical_templates
+
+STAGE = "normalize"
+#: Surface samples used for the orientation search.
+ORIENTATION_POINTS = 512
+
+
+@dataclass(frozen=True)
+class NormalizeUnit:
+    """One instance to normalise: where it comes from, where it goes, how."""
+
+    source: InstanceSource
+    out_dir: Path
+    config: NormalizeConfig
+
+
+def input_hash(source: InstanceSource, config: NormalizeConfig) -> str:
+    """Hash of everything the instance's outputs depend on: source bytes, options, format."""
+    files, _ = candidate_files(source, config.mesh_glob)
+    base = source.root if source.root.is_dir() else source.root.parent
+    digest = hashlib.sha256()
+    payload = {
+        "format": MODEL_FORMAT,
+        "category": source.category,
+        "options": config.fingerprint(),
+        "files": [[str(p.relative_to(base)), sha256_file(p)] for p in files],
+        # Material and texture files do not change the geometry, so they are not hashed.
+    }
+    digest.update(json.dumps(payload, sort_keys=True).encode())
+    return digest.hexdigest()
+
+
+def choose_rotation(points: np.ndarray, category: str, config: NormalizeConfig,
+                    ) -> tuple[np.ndarray, dict, list[str]]:
+    """Rotation from source axes to the canonical frame, its record, and warnings.
+
+    Parameters
+    ----------
+    points
+        (N, 3) surface samples of the metric mesh.
+    """
+    if config.up is not None:
+        rotation = rotation_from_up_front(config.up, config.front)
+        return rotation, {"method": "given", "up": config.up, "front": config.front}, []
+    if config.orient == "none":
+        return np.eye(3), {"method": "none"}, []
+    templates = canonical_templates(category, ORIENTATION_POINTS)
+    if not templates:
+        warning = (f"no canonical template for category {category!r}: "
+                   "source orientation kept (--orient auto needs one of the six NOCS categories)")
+        return np.eye(3), {"method": "none", "reason": "no template"}, [warning]
+    found: Orientation = orient_to_templates(points, templates, is_symmetric(category))
+    record = {"method": "auto", "score": round(found.score, 6), "margin": round(found.margin, 4)}
+    warnings = []
+    if found.margin < 1.05 and not is_symmetric(category):
+        warnings.append(f"orientation uncertain (margin {found.margin:.3f} to the next up axis)")
+    return found.rotation, record, warnings
+
+
+def normalize_instance(source: InstanceSource, config: NormalizeConfig,
+                       ) -> tuple[trimesh.Trimesh, np.ndarray, dict, dict[str, float]]:
+    """Normalise one instance in memory.
+
+    Returns
+    -------
+    mesh
+        The repaired mesh in the NOCS frame.
+    points
+        (config.points, 6) float32 NOCS surface points with normals.
+    meta
+        The ``meta.json`` content (without ``input_hash``).
+    timings
+        Seconds spent in load, repair, orient and sample.
+    """
+    rng = unit_rng(config.seed, STAGE, source.key)
+    timings: dict[str, float] = {}
+    clock = time.perf_counter()
+
+    loaded = load_instance(source, config.mesh_glob)
+    first_file = loaded.files[0]
+    validate_mesh(loaded.mesh, first_file)
+    timings["load"] = time.perf_counter() - clock
+    clock = time.perf_counter()
+
+    mesh, repairs = repair_mesh(loaded.mesh)
+    validate_mesh(mesh, first_file)
+    timings["repair"] = time.perf_counter() - clock
+    clock = time.perf_counter()
+
+    raw_center, raw_extents = bbox_center_extents(np.asarray(mesh.vertices))
+    units = decide_units(float(np.linalg.norm(raw_extents)), source.category, config.units)
+    metric = trimesh.Trimesh((mesh.vertices - raw_center) * units.scale, mesh.faces, process=False)
+    samples, _ = sample_surface(metric, ORIENTATION_POINTS, rng)
+    rotation, orientation, orient_warnings = choose_rotation(samples, source.category, config)
+    timings["orient"] = time.perf_counter() - clock
+    clock = time.perf_counter()
+
+    # raw -> metric (centred) -> oriented; then centre the oriented bbox and scale to diagonal 1.
+    to_oriented = np.eye(4)
+    to_oriented[:3, :3] = rotation * units.scale
+    to_oriented[:3, 3] = -rotation @ raw_center * units.scale
+    oriented = transform_points(to_oriented, np.asarray(mesh.vertices))
+    center, extents = bbox_center_extents(oriented)
+    diagonal = float(np.linalg.norm(extents))
+    to_nocs = np.eye(4)
+    to_nocs[:3, :3] /= diagonal
+    to_nocs[:3, 3] = -center / diagonal
+    raw_to_nocs = to_nocs @ to_oriented
+    nocs_mesh = trimesh.Trimesh(transform_points(to_nocs, oriented), mesh.faces, process=False)
+    points = sample_points_with_normals(nocs_mesh, config.points, rng)
+    timings["sample"] = time.perf_counter() - clock
+
+    known = lookup_category(source.category)
+    warnings = loaded.warnings + orient_warnings + ([units.warning] if units.warning else [])
+    base = source.root if source.root.is_dir() else source.root.parent
+    meta = {
+        "format": MODEL_FORMAT,
+        "category": source.category,
+        "class_id": known.id if known else 0,
+        "instance": source.instance,
+        "source": {
+            "root": str(source.root),
+            "files": [{"path": str(p.relative_to(base)), "sha256": sha256_file(p)}
+                      for p in loaded.files],
+            "ignored": loaded.ignored,
+        },
+        "units": {"units": units.units, "scale_to_m": units.scale, "source": units.source},
+        "metric_extents": extents.tolist(),
+        "metric_diagonal": diagonal,
+        "raw_to_nocs": raw_to_nocs.tolist(),
+        "orientation": {**orientation, "rotation": rotation.tolist()},
+        "repairs": repairs,
+        "watertight": bool(mesh.is_watertight),
+        "vertices": len(nocs_mesh.vertices),
+        "faces": len(nocs_mesh.faces),
+        "points": int(len(points)),
+        "warnings": warnings,
+        "kgdata_version": kgdata.__version__,
+    }
+    return nocs_mesh, points, meta, timings
+
+
+def normalize_unit(unit: NormalizeUnit) -> UnitResult:
+    """Normalise and write one instance, or skip it when its outputs are up to date."""
+    key = unit.source.key
+    folder = unit.out_dir / unit.source.category / unit.source.instance
+    digest = input_hash(unit.source, unit.config)
+    existing = read_meta(folder)
+    if existing is not None and existing.get("input_hash") == digest:
+        return UnitResult(key, "skipped", warnings=existing.get("warnings", []))
+    mesh, points, meta, timings = normalize_instance(unit.source, unit.config)
+    meta["input_hash"] = digest
+    write_model(folder, mesh, points, meta)
+    return UnitResult(key, "done", warnings=meta["warnings"],
+                      info={"timings": timings, "faces": meta["faces"],
+                            "units": meta["units"]["units"],
+                            "metric_diagonal": meta["metric_diagonal"]})
+
+
+def normalize_dataset(src: Path, out_dir: Path, config: NormalizeConfig,
+                      workers: int | None = None, strict: bool = False,
+                      on_result=None, on_start=None) -> dict:
+    """Normalise every instance under ``src`` into ``out_dir`` and write ``report.json``.
+
+    Parameters
+    ----------
+    src
+        See :func:`kgdata.mesh.load.discover_instances`.
+    on_start
+        Called with the number of instances before work starts (for progress bars).
+    on_result
+        Called with each :class:`UnitResult` as it completes.
+
+    Returns
+    -------
+    The report: ``done``, ``skipped``, ``failed`` (key, path, reason), ``warnings`` per key,
+    options, timings. ``report["failed"]`` is empty when everything succeeded.
+    """
+    src, out_dir = Path(src), Path(out_dir)
+    sources = discover_instances(src, config.category)
+    units = [(s.key, NormalizeUnit(s, out_dir, config)) for s in sources]
+    if on_start is not None:
+        on_start(len(units))
+    start = time.perf_counter()
+    results = run_batch(normalize_unit, units, workers=workers, strict=strict,
+                        on_result=on_result)
+    report = build_report(results, src, config, time.perf_counter() - start)
+    write_json(out_dir / "report.json", report)
+    return report
+
+
+def build_report(results: list[UnitResult], src: Path, config: NormalizeConfig,
+                 seconds: float) -> dict:
+    """The ``report.json`` content for a batch."""
+    return {
+        "stage": STAGE,
+        "source": str(src),
+        "options": config.model_dump(),
+        "kgdata_version": kgdata.__version__,
+        "counts": {s: sum(r.status == s for r in results) for s in ("done", "skipped", "failed")},
+        "done": [r.key for r in results if r.status == "done"],
+        "skipped": [r.key for r in results if r.status == "skipped"],
+        "failed": [{"key": r.key, "path": r.path, "reason": r.reason} for r in results
+                   if r.status == "failed"],
+        "warnings": {r.key: r.warnings for r in results if r.warnings},
+        "seconds": round(seconds, 3),
+        "timings": {r.key: {k: round(v, 4) for k, v in r.info.get("timings", {}).items()}
+                    for r in results if r.status == "done"},
+    }
+

@@ -1,0 +1,1 @@
+"""Running work units: batches with reports, resume, local processes (and Dask, later)."""

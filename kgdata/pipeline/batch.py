@@ -1,0 +1,143 @@
+"""Fan a batch of independent work units out to local processes.
+
+A unit either succeeds (``done`` or ``skipped`` when its outputs are already up to date) or
+fails with a :class:`~kgdata.errors.KgdataError`; a failure is recorded and the batch goes on
+(``strict=False``, the default) or stops at once (``strict=True``). Results are reported to a
+callback as they complete, for progress bars, and returned sorted by unit key so that reports
+do not depend on scheduling.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import time
+import traceback
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, as_completed, wait
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from kgdata.errors import InputError, KgdataError
+
+Status = Literal["done", "skipped", "failed"]
+
+
+@dataclass
+class UnitResult:
+    """Outcome of one work unit.
+
+    Attributes
+    ----------
+    key
+        The unit's key (e.g. ``"mug/ycb_025_mug"``).
+    status
+        ``done``, ``skipped`` or ``failed``.
+    seconds
+        Wall time the unit took in its worker.
+    path
+        For failures: the file at fault, when known.
+    reason
+        For failures: what went wrong.
+    warnings
+        Non-fatal problems the unit reported.
+    info
+        Stage-specific figures (timings per step, sizes).
+    """
+
+    key: str
+    status: Status
+    seconds: float = 0.0
+    path: str | None = None
+    reason: str | None = None
+    warnings: list[str] = field(default_factory=list)
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+class BatchAborted(KgdataError):
+    """Raised in strict mode when a unit fails; carries that unit's result."""
+
+    def __init__(self, result: UnitResult):
+        self.result = result
+        super().__init__(f"{result.key}: {result.reason}")
+
+
+def default_workers() -> int:
+    """Worker processes used when none are asked for: the usable CPU count."""
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+               else os.cpu_count() or 1)
+
+
+def run_unit(fn: Callable[[Any], UnitResult], key: str, unit: Any) -> UnitResult:
+    """Run ``fn(unit)``, turning any exception into a failed result (never raises)."""
+    start = time.perf_counter()
+    try:
+        result = fn(unit)
+    except InputError as exc:
+        result = UnitResult(key, "failed", path=exc.path, reason=exc.reason)
+    except KgdataError as exc:
+        result = UnitResult(key, "failed", reason=str(exc))
+    except Exception as exc:  # a bug or an unforeseen input: keep the batch alive, keep the trace
+        result = UnitResult(key, "failed", reason=f"unexpected {type(exc).__name__}: {exc}",
+                            info={"traceback": traceback.format_exc(limit=8)})
+    result.seconds = time.perf_counter() - start
+    return result
+
+
+def run_batch(fn: Callable[[Any], UnitResult], units: Sequence[tuple[str, Any]],
+              workers: int | None = None, strict: bool = False,
+              on_result: Callable[[UnitResult], None] | None = None) -> list[UnitResult]:
+    """Run ``fn`` on every unit and collect the results.
+
+    Parameters
+    ----------
+    fn
+        A picklable top-level function from a unit to its :class:`UnitResult`.
+    units
+        ``(key, unit)`` pairs.
+    workers
+        Processes to use; 1 runs in this process. Default: :func:`default_workers`.
+    strict
+        Stop at the first failure and raise :class:`BatchAborted`.
+    on_result
+        Called in this process with each result as it arrives.
+
+    Returns
+    -------
+    Results sorted by key.
+    """
+    workers = default_workers() if workers is None else max(1, int(workers))
+    workers = min(workers, max(1, len(units)))
+    results: list[UnitResult] = []
+
+    def collect(result: UnitResult) -> None:
+        results.append(result)
+        if on_result is not None:
+            on_result(result)
+        if strict and result.status == "failed":
+            raise BatchAborted(result)
+
+    if workers == 1:
+        for key, unit in units:
+            collect(run_unit(fn, key, unit))
+    else:
+        context = multiprocessing.get_context("forkserver")
+        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+            # Keep a bounded window in flight so memory stays flat on long batches.
+            pending = iter(units)
+            in_flight = set()
+            try:
+                for key, unit in pending:
+                    in_flight.add(pool.submit(run_unit, fn, key, unit))
+                    if len(in_flight) >= 2 * workers:
+                        finished, in_flight = wait(in_flight, return_when=FIRST_COMPLETED)
+                        for future in finished:
+                            collect(future.result())
+                for future in as_completed(in_flight):
+                    collect(future.result())
+            except BaseException:
+                for future in in_flight:
+                    future.cancel()
+                raise
+    return sorted(results, key=lambda r: r.key)
+

@@ -1,0 +1,24 @@
+"""Shared fixtures: the third-party test data set and small temporary inputs."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_data_root() -> Path:
+    """``$KGDATA_TEST_DATA``, default ``../shared/data`` beside the checkout."""
+    return Path(os.environ.get("KGDATA_TEST_DATA", REPO.parent / "shared" / "data"))
+
+
+@pytest.fixture(scope="session")
+def test_data() -> Path:
+    """The real third-party data; tests that need it skip cleanly when it is absent."""
+    root = test_data_root()
+    if not (root / "meshes").is_dir():
+        pytest.skip(f"third-party test data not found at {root} (set KGDATA_TEST_DATA)")
+    return root
