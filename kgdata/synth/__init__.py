@@ -1,0 +1,1 @@
+"""Procedural category meshes, orientation templates, tabletop backgrounds and the samples."""
