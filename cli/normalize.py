@@ -13,6 +13,7 @@ from kgdata.config import NormalizeConfig
 from kgdata.errors import KgdataError
 from kgdata.mesh.normalize import normalize_dataset
 from kgdata.pipeline.batch import BatchAborted
+from kgdata.report import models_overview
 
 
 def normalize(
@@ -45,6 +46,8 @@ def normalize(
         help="Worker processes (default: all CPUs).")] = None,
     strict: Annotated[bool, typer.Option(
         "--strict/--keep-going", help="Stop at the first failure instead of going on.")] = False,
+    figure: Annotated[bool, typer.Option(
+        help="Write overview.png: three NOCS-coloured views of every model.")] = True,
 ) -> None:
     """Normalise meshes into the canonical NOCS frame (y up, bbox centred, diagonal 1).
 
@@ -69,6 +72,8 @@ def normalize(
         raise typer.Exit(2) from None
     console.print(report_table(report, f"normalize → {out}"))
     console.print(f"report: {out / 'report.json'}")
+    if figure and (overview := models_overview(out, out / "overview.png")):
+        console.print(f"overview: {overview}")
     if report["failed"]:
         raise typer.Exit(1)
 

@@ -128,7 +128,8 @@ def discover_instances(src: Path, category: str | None = None) -> list[InstanceS
     return sorted(instances, key=lambda s: s.key)
 
 
-def candidate_files(source: InstanceSource, mesh_glob: str | None = None) -> tuple[list[Path], dict[str, str]]:
+def candidate_files(source: InstanceSource,
+                    mesh_glob: str | None = None) -> tuple[list[Path], dict[str, str]]:
     """Mesh files of an instance that may be its surface, and those ignored as proxies.
 
     With ``mesh_glob`` only files whose path relative to the instance folder matches are used

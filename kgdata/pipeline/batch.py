@@ -121,7 +121,10 @@ def run_batch(fn: Callable[[Any], UnitResult], units: Sequence[tuple[str, Any]],
         for key, unit in units:
             collect(run_unit(fn, key, unit))
     else:
+        # forkserver: safe with the threads of open3d and the progress bar; preloading the
+        # stage's module pays its imports once instead of once per worker.
         context = multiprocessing.get_context("forkserver")
+        context.set_forkserver_preload([fn.__module__])
         with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
             # Keep a bounded window in flight so memory stays flat on long batches.
             pending = iter(units)
