@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from kgdata.categories import SPD_ORDER, is_symmetric
+from kgdata.categories import SPD_ORDER, category, is_symmetric
 from kgdata.config import NormalizeConfig
 from kgdata.geometry import axis_aligned_rotations, chamfer_distance, nocs_normalize_points
 from kgdata.io.models import read_model
@@ -51,13 +51,15 @@ def test_bbox_centred_with_unit_diagonal(normalized):
 
 def test_metric_size_matches_stated_units(normalized, test_data):
     out, report, catalog = normalized
-    checked = 0
+    checked, arbitrary = 0, []
     for key in report["done"]:
         units = catalog[key]["units"]
         meta = read_model(out / key).meta
         if units in UNIT_SCALE:
             # Independent: the raw mesh at its true unit, rotated as normalize chose, measured.
-            source = InstanceSource(*key.split("/"), test_data / catalog[key]["mesh"])
+            folder = test_data / "meshes" / key
+            root = folder if folder.is_dir() else test_data / catalog[key]["mesh"]
+            source = InstanceSource(*key.split("/"), root)
             raw = load_instance(source).mesh
             rotation = np.asarray(meta["orientation"]["rotation"])
             oriented = raw.vertices @ rotation.T * UNIT_SCALE[units]
@@ -66,8 +68,20 @@ def test_metric_size_matches_stated_units(normalized, test_data):
             assert meta["units"]["units"] == units, key
             checked += 1
         elif "arbitrary" in units or "ShapeNetSem" in units:
-            assert meta["units"]["source"] == "typical-size", key
-            assert any("units unknown" in w for w in meta["warnings"]), key
+            arbitrary.append(key)
+            if meta["units"]["source"] == "typical-size":
+                assert any("units unknown" in w for w in meta["warnings"]), key
+                assert meta["metric_diagonal"] == pytest.approx(
+                    category(key.split("/")[0]).typical_diagonal, rel=0.05), key
+            else:
+                # A mesh at a plausible size in some unit (Objaverse's GoPro, about 2x its
+                # real size) cannot be told from a real one by its size alone.
+                assert meta["units"]["source"] == "detected", key
+    implausible = {"mug/acronym_shapenetsem_mug_10f6e09036350e92b3f21f1137c3c347",
+                   "camera/objaverse_26_Camera"}
+    assert implausible <= set(arbitrary)
+    for key in implausible:
+        assert read_model(out / key).meta["units"]["source"] == "typical-size", key
     assert checked >= 35
 
 
