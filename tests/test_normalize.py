@@ -22,6 +22,7 @@ from kgdata.geometry import (
     axis_aligned_rotations,
     chamfer_distance,
     nocs_normalize_points,
+    rotation_about_y,
     rotation_from_up_front,
 )
 from kgdata.io.models import read_model
@@ -86,22 +87,28 @@ def test_nocs_frame_units_and_transform(mug_tree, tmp_path):
 
 
 @pytest.mark.parametrize("category", ["bottle", "bowl", "camera", "can", "laptop", "mug"])
-def test_auto_orientation_recovers_axis_rotations(category, tmp_path):
+def test_auto_orientation_recovers_any_rotation_and_yaw(category, tmp_path):
+    """Axis rotation plus any yaw about the up axis: the canonical frame comes back."""
     rotations = axis_aligned_rotations()
-    src = tmp_path / "src"
-    for k in range(3):
+    src, applied = tmp_path / "src", {}
+    for k in range(4):
         rng = unit_rng(11, category, k)
         mesh = generate_instance(category, rng)
-        rotation = rotations[int(rng.integers(len(rotations)))]
-        export(mesh.copy().apply_transform(_homogeneous(rotation)), src / category / f"i{k}.stl")
+        yaw = rotation_about_y(rng.uniform(0.0, 2.0 * np.pi))
+        applied[k] = rotations[int(rng.integers(len(rotations)))] @ yaw  # canonical -> file
+        export(mesh.copy().apply_transform(_homogeneous(applied[k])), src / category / f"i{k}.stl")
     out = tmp_path / "out"
     normalize_dataset(src, out, NormalizeConfig(), workers=1)
-    for k in range(3):
+    for k in range(4):
         model = read_model(out / category / f"i{k}")
-        truth = generate_instance(category, unit_rng(11, category, k))
-        reference = nocs_normalize_points(truth.sample(4096, seed=0))
-        found = sum(chamfer_distance(model.points[:, :3], reference))
-        assert found < 0.03, (category, k, found, model.meta["orientation"])
+        error = np.asarray(model.meta["orientation"]["rotation"]) @ applied[k]  # ~ identity
+        if category in ("bottle", "bowl", "can"):
+            # symmetric about y; the procedural can's ends differ only in a few millimetres
+            up_error = np.degrees(np.arccos(np.clip(error[1, 1], -1, 1)))
+            assert up_error < 3 or (category == "can" and up_error > 177), (k, up_error)
+        else:
+            angle = np.degrees(np.arccos(np.clip((np.trace(error) - 1) / 2, -1, 1)))
+            assert angle < 6.0, (category, k, angle, error.round(3))
 
 
 def _homogeneous(rotation: np.ndarray) -> np.ndarray:

@@ -62,6 +62,7 @@ def input_hash(source: InstanceSource, config: NormalizeConfig) -> str:
     digest = hashlib.sha256()
     payload = {
         "format": MODEL_FORMAT,
+        "kgdata_version": kgdata.__version__,  # templates and methods change with releases
         "category": source.category,
         "options": config.fingerprint(),
         "files": [[str(p.relative_to(base)), sha256_file(p)] for p in files],

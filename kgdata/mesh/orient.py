@@ -7,15 +7,19 @@ The search has two steps:
    templates. The templates are a family of procedural instances spanning the category's
    proportions (flat and tall cans, jars and wine bottles), so the nearest one differs from the
    instance in its details, not in its aspect ratio.
-2. For categories that are not symmetric about y (camera, laptop, mug), refine the yaw about
-   the found up axis: a full turn at ``coarse_yaw_step`` and then around the best angle at
-   ``fine_yaw_step``, so that a mug handle at any angle ends up at +x.
+2. For categories that are not symmetric about y (camera, laptop, mug), find the yaw about
+   the up axis: the footprint gives the canonical axes up to a quarter turn
+   (:func:`footprint_yaws`) and the templates pick among the candidates, so that a mug handle
+   at any angle ends up at +x and a box-like camera is not left at 45°. The object's best
+   mirror plane competes too, and finally refines the yaw: mugs, laptops and cameras are
+   (nearly) symmetric under z -> -z in their canonical frame (:func:`mirror_refined_yaw`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -65,9 +69,76 @@ def _template_scores(points: np.ndarray, rotations: np.ndarray, templates: list[
     return best
 
 
-def orient_to_templates(points: np.ndarray, templates: list[np.ndarray], symmetric: bool,
-                        coarse_yaw_step: float = np.radians(10.0),
-                        fine_yaw_step: float = np.radians(2.0)) -> Orientation:
+def footprint_yaws(points: np.ndarray) -> tuple[float, float, float]:
+    """Candidate yaws (rad) about y that align an upright object's footprint with x and z.
+
+    Canonical frames are aligned with the object: a camera body or a laptop base with its
+    tight box, a mug with the line through its handle. The candidates align the minimum-area
+    rectangle of the xz footprint (right for boxes), its principal axes, and the direction of
+    the footprint point farthest from the median (a round body with a handle, whose
+    minimum-area rectangle may be diagonal when the handle is short). Each is right up to a
+    quarter turn.
+
+    Parameters
+    ----------
+    points
+        (N, 3) upright points (y up).
+    """
+    footprint = points[:, [0, 2]]
+    angle = np.radians(cv2.minAreaRect(np.ascontiguousarray(footprint, dtype=np.float32))[2])
+    # the sign convention of OpenCV's angle has changed between versions: keep the tighter one
+    signed = (angle, -angle)
+    areas = [np.prod(np.ptp(points @ rotation_about_y(a).T, axis=0)[[0, 2]]) for a in signed]
+    box_yaw = signed[int(np.argmin(areas))]
+    centred = footprint - footprint.mean(axis=0)
+    major = np.linalg.eigh(centred.T @ centred)[1][:, -1]  # (x, z) of the major axis
+    principal_yaw = np.arctan2(major[1], major[0])  # rotation_about_y(a) takes it onto +x
+    offsets = footprint - np.median(footprint, axis=0)
+    farthest = offsets[int(np.argmax(np.einsum("ij,ij->i", offsets, offsets)))]
+    return float(box_yaw), float(principal_yaw), float(np.arctan2(farthest[1], farthest[0]))
+
+
+def mirror_asymmetry(points: np.ndarray) -> float:
+    """Mean distance from upright (N, 3) points mirrored z -> -z (about their bbox centre) to
+    the nearest original point: 0 for a shape symmetric about the xy plane."""
+    centred = points - [0.0, 0.0, 0.5 * (points[:, 2].min() + points[:, 2].max())]
+    return float(cKDTree(centred).query(centred * [1.0, 1.0, -1.0])[0].mean())
+
+
+def mirror_refined_yaw(points: np.ndarray, span: float, step: float) -> float:
+    """Yaw (rad) in [-span, span] that makes upright ``points`` most mirror-symmetric about xy.
+
+    Mugs, laptops and cameras are (nearly) symmetric under z -> -z in their canonical frame:
+    the plane through a mug's handle and axis, or the middle of a laptop. Template Chamfer is
+    flat in small yaw changes; self-symmetry is sharp.
+
+    Parameters
+    ----------
+    points
+        (N, 3) upright points.
+    """
+    angles = np.arange(-span, span + 1e-9, step)
+    scores = [mirror_asymmetry(points @ rotation_about_y(a).T) for a in angles]
+    return float(angles[int(np.argmin(scores))])
+
+
+def yaw_aligned_candidates(points: np.ndarray) -> np.ndarray:
+    """Candidate rotations for an asymmetric category: (K, 3, 3) float64.
+
+    The source may be turned about its up axis by any angle, so axis-aligned rotations alone
+    can mistake the up axis of a box-like object. For each of the six source axes as up, the
+    footprint candidates of :func:`footprint_yaws` at the four quarter turns.
+    """
+    candidates = []
+    for up_index in np.unique(_SOURCE_UP, axis=0, return_index=True)[1]:
+        upright = points @ _AXIS_ROTATIONS[up_index].T
+        candidates += [rotation_about_y(base + k * np.pi / 2) @ _AXIS_ROTATIONS[up_index]
+                       for base in footprint_yaws(upright) for k in range(4)]
+    return np.stack(candidates)
+
+
+def orient_to_templates(points: np.ndarray, templates: list[np.ndarray],
+                        symmetric: bool) -> Orientation:
     """Find the rotation that brings ``points`` into the templates' canonical frame.
 
     Parameters
@@ -77,7 +148,9 @@ def orient_to_templates(points: np.ndarray, templates: list[np.ndarray], symmetr
     templates
         Canonical surface points of category instances, each (M, 3), NOCS-normalised.
     symmetric
-        The category is symmetric about y: only the up axis (and its sign) is searched.
+        The category is symmetric about y: only the 24 axis-aligned rotations are searched
+        (their yaw does not matter); otherwise the candidates of
+        :func:`yaw_aligned_candidates`, then :func:`mirror_refined_yaw`.
 
     Returns
     -------
@@ -85,22 +158,35 @@ def orient_to_templates(points: np.ndarray, templates: list[np.ndarray], symmetr
     """
     points = nocs_normalize_points(points)
     templates = [nocs_normalize_points(t) for t in templates]
-    scores = _template_scores(points, _AXIS_ROTATIONS, templates)
+    rotations = _AXIS_ROTATIONS if symmetric else yaw_aligned_candidates(points)
+    scores = _template_scores(points, rotations, templates)
     order = np.argsort(scores, kind="stable")
     best = int(order[0])
-    other_up = next(int(i) for i in order if (_SOURCE_UP[i] != _SOURCE_UP[best]).any())
+    source_up = np.round(rotations[:, 1, :]).astype(int)  # source axis taken to canonical +y
+    other_up = next(int(i) for i in order if (source_up[i] != source_up[best]).any())
     margin = float(scores[other_up] / max(scores[best], 1e-12))
-    rotation = _AXIS_ROTATIONS[best]
-    if symmetric:
-        return Orientation(rotation, float(scores[best]), margin)
+    rotation, score = rotations[best], float(scores[best])
+    if not symmetric:
+        rotation, score = _best_mirror_plane(points, rotation, templates)
+    return Orientation(rotation, score, margin)
 
+
+def _best_mirror_plane(points: np.ndarray, rotation: np.ndarray,
+                       templates: list[np.ndarray]) -> tuple[np.ndarray, float]:
+    """Yaw ``rotation`` so that the canonical xy plane is the object's best mirror plane.
+
+    A mug's only mirror plane holds its handle, wherever the footprint's extremes point. The
+    quarter turns of ``rotation`` and of the best mirror plane compete on template score plus
+    mirror asymmetry (both mean distances in the normalised frame): the first tells the handle,
+    lens or user side, the second the exact line. The winner is refined.
+    """
     upright = points @ rotation.T
-    coarse = np.arange(0.0, 2 * np.pi, coarse_yaw_step)
-    coarse_scores = _template_scores(upright, np.stack([rotation_about_y(a) for a in coarse]),
-                                     templates)
-    center = coarse[int(np.argmin(coarse_scores))]
-    fine = center + np.arange(-coarse_yaw_step, coarse_yaw_step + 1e-9, fine_yaw_step)
-    fine_scores = _template_scores(upright, np.stack([rotation_about_y(a) for a in fine]),
-                                   templates)
-    yaw = rotation_about_y(fine[int(np.argmin(fine_scores))])
-    return Orientation(yaw @ rotation, float(fine_scores.min()), margin)
+    mirror = mirror_refined_yaw(upright, span=np.pi / 2, step=np.radians(2.0))
+    turns = np.stack([rotation_about_y(base + k * np.pi / 2) @ rotation
+                      for base in (0.0, mirror) for k in range(4)])
+    combined = _template_scores(points, turns, templates) + np.array(
+        [mirror_asymmetry(points @ turn.T) for turn in turns])
+    rotation = turns[int(np.argmin(combined))]
+    fine = mirror_refined_yaw(points @ rotation.T, span=np.radians(3.0), step=np.radians(0.5))
+    rotation = rotation_about_y(fine) @ rotation
+    return rotation, float(_template_scores(points, rotation[None], templates)[0])

@@ -9,15 +9,17 @@ instance must match:
 - bottle: wide body at the bottom, shoulder, narrow neck and cap at +y; sometimes a jar
   (short wide neck, tall cap).
 - bowl: opening at +y (wide rim on top, narrow foot at the bottom), walls with thickness.
-- can: closed cylinder with rolled rims, from flat (h/d ~0.4) to tall (h/d ~2).
+- can: closed cylinder, from flat (h/d ~0.4) to tall (h/d ~2); the ends differ as in the prior:
+  the bottom is a conical chime down to a foot ring with the base pushed up inside it, the
+  top a lid recessed 5-8 mm inside a rolled rim.
 - mug: cup open at +y with wall thickness; the handle is on the +x side, so the bounding box
   reaches further to +x than to -x from the cup axis.
 - laptop: hinge along z (z = width, the longest side); the base lies in the xz plane at the
   bottom (keyboard face +y) and runs from the hinge at -x towards the user at +x; the lid rises
   from the hinge, tilted back towards -x (opening angle 95-130 degrees).
 - camera: box body with width along z (longest), height along y, depth along x; the lens
-  protrudes along +x, slightly towards +z; optional viewfinder hump on top (+y) and a grip at
-  the -z end.
+  protrudes along +x, towards +z and below the body centre; an SLR (variant ``slr``) has a
+  viewfinder hump on top (+y), a compact (``compact``) none and sometimes a grip at the -z end.
 
 Parts are closed surfaces (watertight each); an instance is their concatenation, not a boolean
 union. Randomness comes only from the generator passed in.
@@ -136,18 +138,23 @@ def _bowl(rng: np.random.Generator, variant: str | None) -> dict[str, trimesh.Tr
 def _can(rng: np.random.Generator, variant: str | None) -> dict[str, trimesh.Trimesh]:
     radius = rng.uniform(0.05, 0.11) / 2
     height = float(np.clip(2 * radius * np.exp(rng.uniform(np.log(0.4), np.log(2.0))), 0.03, 0.2))
-    rim, recess = rng.uniform(0.002, 0.004), rng.uniform(0.003, 0.006)
-    side_y = np.linspace(3 * rim, height - 3 * rim, 24)
+    rim, lid_recess = rng.uniform(0.002, 0.004), min(rng.uniform(0.005, 0.008), 0.1 * height)
+    # bottom end: a conical chime down to a foot ring, the base disc pushed up inside it, so the
+    # bottom is a wide dense ring and the top a flat lid inside a rolled rim (as in the prior)
+    chime = min(rng.uniform(0.005, 0.009), 0.12 * height)
+    foot_r = radius * rng.uniform(0.80, 0.88)
+    base_up = min(rng.uniform(0.003, 0.005), 0.06 * height)
+    side_y = np.linspace(chime, height - 3 * rim, 24)
     beads = rng.integers(0, 2) * rng.integers(3, 8)  # ribs on about half of the cans
     rel = (side_y - side_y[0]) / (side_y[-1] - side_y[0])
     ribbed = (rel > 0.2) & (rel < 0.8)
     side_r = radius - 0.4 * rim * ribbed * np.sin(np.pi * beads * (rel - 0.2) / 0.6) ** 2
     profile = np.vstack([
-        [[0.0, recess], [radius - 2 * rim, recess], [radius - rim, 0.0],
-         [radius + 0.3 * rim, 1.5 * rim]],
+        [[0.0, base_up], [foot_r - 0.15 * radius, base_up], [foot_r - 0.05 * radius, 0.0],
+         [foot_r, 0.0]],
         np.column_stack([side_r, side_y]),
         [[radius + 0.3 * rim, height - 1.5 * rim], [radius - rim, height],
-         [radius - 2 * rim, height - recess], [0.0, height - recess]],
+         [radius - 2 * rim, height - lid_recess], [0.0, height - lid_recess]],
     ])
     return {"can": lathe(profile)}
 
@@ -255,8 +262,8 @@ def _camera(rng: np.random.Generator, variant: str | None) -> dict[str, trimesh.
     parts = {"body": slab(np.array([depth, height, width]))}
     lens_r = height * rng.uniform(0.30, 0.42)
     lens_len = width * rng.uniform(0.12, 0.25)
-    lens_z = width * rng.uniform(0.0, 0.12)
-    lens_y = -height * rng.uniform(0.0, 0.08)
+    lens_z = width * rng.uniform(0.03, 0.12)
+    lens_y = -height * rng.uniform(0.05, 0.15)
     ring = rng.uniform(0.85, 0.95)
     profile = np.array([[0.0, 0.0], [lens_r, 0.0], [lens_r, 0.45 * lens_len],
                         [ring * lens_r, 0.5 * lens_len], [ring * lens_r, lens_len],
@@ -265,7 +272,8 @@ def _camera(rng: np.random.Generator, variant: str | None) -> dict[str, trimesh.
     lens = lathe(profile, axis="x")
     lens.apply_translation([depth / 2 - 0.002, lens_y, lens_z])  # 2 mm into the front face
     parts["lens"] = lens
-    if rng.random() < 0.6:  # viewfinder hump over the lens, a truncated prism
+    slr = rng.random() < 0.7 if variant is None else variant == "slr"
+    if slr:  # viewfinder hump over the lens, a truncated prism
         hump_h, hump_w, hump_d = height * rng.uniform(0.12, 0.25), 1.6 * lens_r, 0.7 * depth
         corners = np.array([[sx * hump_d / 2, 0.0, sz * hump_w / 2]
                             for sx in (-1, 1) for sz in (-1, 1)])
@@ -275,7 +283,7 @@ def _camera(rng: np.random.Generator, variant: str | None) -> dict[str, trimesh.
         for _ in range(3):
             hump = hump.subdivide()
         parts["hump"] = hump
-    if rng.random() < 0.6:  # hand grip at the -z end of the front face
+    if not slr and rng.random() < 0.6:  # compact camera: hand grip at the -z end of the front face
         # the lens stays the part reaching furthest to +x, as on real cameras
         grip_w = width * rng.uniform(0.15, 0.22)
         grip_d = min(rng.uniform(0.010, 0.020), 0.4 * lens_len)
@@ -289,7 +297,7 @@ _BUILDERS = {"bottle": _bottle, "bowl": _bowl, "camera": _camera, "can": _can,
              "laptop": _laptop, "mug": _mug}
 
 #: Discrete sub-types a caller may force (``variant=``); otherwise the generator draws them.
-VARIANTS: dict[str, tuple[str, ...]] = {"bottle": ("bottle", "jar")}
+VARIANTS: dict[str, tuple[str, ...]] = {"bottle": ("bottle", "jar"), "camera": ("slr", "compact")}
 
 
 def generate_parts(category: str, rng: np.random.Generator,

@@ -20,7 +20,8 @@ TEMPLATES_PER_CATEGORY = 6
 
 #: Forced sub-types per template index, so each family spans its category (one jar in six:
 #: drawn at random, a family of six could hold none or half of them).
-_FAMILY_VARIANTS: dict[str, tuple[str, ...]] = {"bottle": ("bottle",) * 5 + ("jar",)}
+_FAMILY_VARIANTS: dict[str, tuple[str, ...]] = {"bottle": ("bottle",) * 5 + ("jar",),
+                                                 "camera": ("slr", "compact") * 3}
 
 
 def has_template(category: str) -> bool:

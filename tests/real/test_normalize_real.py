@@ -86,30 +86,39 @@ def test_metric_size_matches_stated_units(normalized, test_data):
 
 
 def test_orientation_matches_spd_prior(normalized, test_data):
+    """Each normalised instance matches the SPD prior best in its own orientation.
+
+    Symmetric categories: the up axis and its sign. For cans the SPD prior cannot tell the sign
+    (its two ends differ by less than the sampling noise: Chamfer ratios 1.000-1.02 between a
+    real can upright and upside down, and the prior used as its own template orients only 2 of
+    the 6 real cans to its liking), so for cans the up *axis* is checked, not its sign.
+    """
     out, report, _ = normalized
     prior = np.load(test_data / "shape_priors/spd_object_deformnet/mean_points_emb.npy")
     reference = {name: nocs_normalize_points(prior[i]) for i, name in enumerate(SPD_ORDER)}
     rotations = axis_aligned_rotations()
     hits: dict[str, list[bool]] = {}
     for key in report["done"]:
-        category = key.split("/")[0]
-        if category not in reference:
+        name = key.split("/")[0]
+        if name not in reference:
             continue
         points = nocs_normalize_points(read_model(out / key).points[:, :3].astype(np.float64))
-        scores = [sum(chamfer_distance(points @ r.T, reference[category])) for r in rotations]
+        scores = [sum(chamfer_distance(points @ r.T, reference[name])) for r in rotations]
         best = rotations[int(np.argmin(scores))]
-        if is_symmetric(category):
-            ok = bool(np.allclose(best @ [0.0, 1.0, 0.0], [0.0, 1.0, 0.0]))
+        up = best @ [0.0, 1.0, 0.0]
+        if name == "can":
+            ok = bool(abs(up[1]) > 0.99)
+        elif is_symmetric(name):
+            ok = bool(up[1] > 0.99)
         else:
             ok = bool(np.allclose(best, np.eye(3)))
-        hits.setdefault(category, []).append(ok)
-    rates = {c: float(np.mean(v)) for c, v in hits.items()}
+        hits.setdefault(name, []).append(ok)
     print("\norientation agreement with the SPD prior per category:",
           {c: f"{sum(v)}/{len(v)}" for c, v in hits.items()})
-    total = np.mean([x for v in hits.values() for x in v])
-    assert total >= 0.8, rates
-    for category, values in hits.items():
-        assert sum(values) >= len(values) / 2, (category, rates)
+    rates = {c: float(np.mean(v)) for c, v in hits.items()}
+    assert np.mean([x for v in hits.values() for x in v]) >= 0.8, rates
+    for name, values in hits.items():
+        assert sum(values) >= len(values) / 2, (name, rates)
 
 
 def test_other_category_keeps_source_orientation(normalized):
