@@ -23,6 +23,7 @@ import cv2
 import numpy as np
 import trimesh
 
+from kgdata.geometry import rotation_about_y
 from kgdata.io.atomic import write_bytes, write_json
 from kgdata.seeding import unit_rng
 from kgdata.synth.background import make_table_background
@@ -48,8 +49,7 @@ def raw_transform(points_m: np.ndarray, yaw: float, up: str, unit: str,
     moved to the middle of the object's base plus a horizontal ``shift`` (2,) m, then metres ->
     ``unit``. ``points_m`` (N, 3) are the canonical vertices, needed to find the base.
     """
-    c, s = np.cos(yaw), np.sin(yaw)
-    rotation = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    rotation = rotation_about_y(yaw)
     if up == "z":
         rotation = _Y_TO_Z @ rotation
     rotated = points_m @ rotation.T

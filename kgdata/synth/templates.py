@@ -13,6 +13,7 @@ import functools
 import numpy as np
 import trimesh
 
+from kgdata.geometry import nocs_normalize_points
 from kgdata.seeding import unit_rng
 from kgdata.synth.shapes import CATEGORIES, generate_instance
 
@@ -29,15 +30,6 @@ def has_template(category: str) -> bool:
     return category in CATEGORIES
 
 
-def nocs_points(points: np.ndarray) -> np.ndarray:
-    """Points moved and scaled so their tight bbox is centred at 0 with diagonal 1.
-
-    points: (N, 3) float -> (N, 3) float64.
-    """
-    lo, hi = points.min(axis=0), points.max(axis=0)
-    return (points - (lo + hi) / 2) / np.linalg.norm(hi - lo)
-
-
 @functools.cache
 def _templates(category: str, n_points: int) -> tuple[np.ndarray, ...]:
     out = []
@@ -48,7 +40,7 @@ def _templates(category: str, n_points: int) -> tuple[np.ndarray, ...]:
         points, _ = trimesh.sample.sample_surface(mesh, n_points, seed=k)
         # normalised from the samples' own bbox (not the mesh's) so every template is exactly
         # centred with diagonal 1, the frame of a normalised point set
-        template = nocs_points(np.asarray(points, dtype=np.float64)).astype(np.float32)
+        template = nocs_normalize_points(np.asarray(points, dtype=np.float64)).astype(np.float32)
         template.flags.writeable = False  # shared by every caller through the cache
         out.append(template)
     return tuple(out)
