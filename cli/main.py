@@ -8,7 +8,9 @@ import typer
 
 import kgdata
 from cli.normalize import normalize
+from cli.render import render
 from cli.samples import samples
+from cli.verify import verify
 
 app = typer.Typer(
     name="kgdata",
@@ -37,3 +39,5 @@ def main(
 
 app.command("normalize")(normalize)
 app.command("samples")(samples)
+app.command("render")(render)
+app.command("verify")(verify)

@@ -68,3 +68,275 @@ class NormalizeConfig(StageConfig):
     def fingerprint(self) -> dict:
         """The options that change the output (what the resume check compares)."""
         return self.model_dump(exclude={"category"})
+
+
+# --- render stage -------------------------------------------------------------------------
+from pathlib import Path  # noqa: E402
+
+from kgdata.errors import ConfigError  # noqa: E402
+
+
+class PlaneConfig(StageConfig):
+    """How the table plane of a background is found (``[render.plane]``).
+
+    Attributes
+    ----------
+    distance_m
+        RANSAC inlier distance to the plane (m); also the support-region tolerance.
+    iterations
+        RANSAC iterations (open3d ``segment_plane``).
+    stride
+        Pixel stride of the point cloud given to RANSAC (the support region is full resolution).
+    min_inliers
+        Fewest full-resolution support pixels of a usable plane.
+    max_view_deg
+        Largest angle between the plane normal and the line of sight to the support region's
+        centre: a plane seen nearly edge-on is no table to put objects on.
+    candidates
+        Planes tried, largest first, before the background is declared unusable.
+    clutter_height_m
+        Background points this far above the plane (min, max) occupy the table: real objects.
+    """
+
+    distance_m: float = Field(0.01, gt=0.0, le=0.1)
+    iterations: int = Field(1000, ge=10, le=100_000)
+    stride: int = Field(4, ge=1, le=16)
+    min_inliers: int = Field(3000, ge=100)
+    max_view_deg: float = Field(80.0, gt=0.0, le=90.0)
+    candidates: int = Field(3, ge=1, le=10)
+    clutter_height_m: tuple[float, float] = (0.015, 0.5)
+
+
+class LightConfig(StageConfig):
+    """Randomised lights of the colour image (``[render.lights]``).
+
+    Each level is drawn uniformly from its (min, max) per frame: ``ambient`` (fraction of the
+    albedo), ``sun`` (irradiance of a directional light from above the table), ``point``
+    (irradiance at 1 m of each of ``point_lights`` lights over the table, falling off with
+    distance squared); ``tint`` is the per-frame relative jitter of every albedo channel.
+    """
+
+    ambient: tuple[float, float] = (0.15, 0.4)
+    sun: tuple[float, float] = (0.4, 0.9)
+    point: tuple[float, float] = (0.05, 0.3)
+    point_lights: int = Field(2, ge=0, le=8)
+    tint: float = Field(0.15, ge=0.0, le=1.0)
+
+
+class RenderConfig(StageConfig):
+    """Options of ``kgdata render`` (the ``[render]`` table of a recipe).
+
+    Attributes
+    ----------
+    models
+        Folders of normalised models (``<category>/<instance>/meta.json``) or of raw meshes
+        (``<category>/<instance>/...``), which are normalised first into ``<out>/models``.
+    backgrounds
+        Folders with an ``intrinsics.json`` and colour/depth pairs (``color.png`` +
+        ``depth.png`` or ``<stem>-color.png`` + ``<stem>-depth.png``).
+    categories
+        Categories whose instances are labelled objects (default: every NOCS category found).
+    distractor_categories
+        Categories whose instances are placed as distractors (class 0); models outside the NOCS
+        categories are distractors too.
+    frames, frames_per_scene
+        Frames in total, and per scene folder (CAMERA: 10).
+    objects, distractors
+        Labelled objects and distractors per scene (fewer than 20 instances in all).
+    width, height
+        Output size; backgrounds of other sizes are resized and centre-cropped.
+    min_visible_px
+        Fewest visible pixels of every placed object (occluded ones are moved or dropped).
+    size
+        ``model``: the instance's metric size from ``meta.json``; ``category``: the category's
+        typical bbox diagonal.
+    size_jitter
+        Relative uniform jitter of the metric size (0.1: ±10 %).
+    depth_noise
+        ``kinect``: axial noise growing with depth², disparity quantisation, holes at edges.
+    placement_tries
+        Pose samples per object before a frame is given up.
+    contact_sheet
+        Write ``<scene>/contact_sheet.png`` with projected 3D boxes and axes.
+    seed
+        Recipe seed: every scene and frame derives its own generator from it.
+    """
+
+    models: list[Path]
+    backgrounds: list[Path]
+    categories: list[str] | None = None
+    distractor_categories: list[str] = []
+    frames: int = Field(10, ge=1, le=10_000_000)
+    frames_per_scene: int = Field(10, ge=1, le=10_000)
+    objects: int = Field(5, ge=1, le=19)
+    distractors: int = Field(0, ge=0, le=18)
+    width: int = Field(640, ge=32, le=8192)
+    height: int = Field(480, ge=32, le=8192)
+    min_visible_px: int = Field(200, ge=1)
+    size: Literal["model", "category"] = "model"
+    size_jitter: float = Field(0.0, ge=0.0, lt=0.5)
+    depth_noise: Literal["none", "kinect"] = "none"
+    placement_tries: int = Field(200, ge=1, le=100_000)
+    contact_sheet: bool = True
+    seed: int = Field(0, ge=0)
+    plane: PlaneConfig = PlaneConfig()
+    lights: LightConfig = LightConfig()
+
+    @model_validator(mode="after")
+    def _instances_fit_a_mask(self) -> RenderConfig:
+        if self.objects + self.distractors > 19:
+            raise ValueError(f"objects + distractors = {self.objects + self.distractors}: NOCS "
+                             "masks hold fewer than 20 instances per frame")
+        if not self.models:
+            raise ValueError("models: give at least one folder")
+        if not self.backgrounds:
+            raise ValueError("backgrounds: give at least one folder")
+        return self
+
+    @classmethod
+    def from_recipe(cls, path: Path | None, **overrides) -> RenderConfig:
+        """The ``[render]`` table of a TOML recipe, with ``overrides`` (``None`` = not given).
+
+        Relative paths in the recipe are relative to the recipe's folder; a top-level ``seed``
+        applies when the table has none.
+        """
+        import tomllib
+
+        table: dict = {}
+        if path is not None:
+            path = Path(path)
+            try:
+                recipe = tomllib.loads(path.read_text("utf-8"))
+            except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+                raise ConfigError(f"{path}: cannot read the recipe ({exc})") from None
+            table = dict(recipe.get("render", {}))
+            if "seed" in recipe and "seed" not in table:
+                table["seed"] = recipe["seed"]
+            for key in ("models", "backgrounds"):
+                if key in table:
+                    table[key] = [p if Path(p).is_absolute() else path.parent / p
+                                  for p in table[key]]
+        table.update({k: v for k, v in overrides.items() if v is not None})
+        return cls(**table)
+
+    def fingerprint(self) -> dict:
+        """The options that change the frames (what the resume check compares)."""
+        return self.model_dump(mode="json", exclude={"frames", "contact_sheet"})
+
+
+class PriorConfig(StageConfig):
+    """Options of ``kgdata prior`` (see :class:`kgdata.prior.kgm.KnowledgeGuidedModel`).
+
+    Attributes
+    ----------
+    points
+        Np, points of the categorical model and rows of the DPM.
+    oversample
+        k: each instance contributes ``points * k`` surface points to the model.
+    dimensionless
+        Align per-axis unit-box shapes (KGNet's dimensionless normalisation).
+    gpa_iterations, icp_iterations, kmeans_iterations
+        Rounds of align -> mean of correspondences; ICP refits; Lloyd iterations.
+    trim
+        Share of pooled points farthest from the mean shape left out of the clustering.
+    categories
+        Build only these categories (default: every category folder).
+    reference
+        A ``mean_points_emb.npy`` (SPD order) to compare against in reports and figures.
+    seed
+        Seed of the stage (medoid candidates of large categories, emptied clusters).
+    """
+
+    points: int = Field(1024, ge=16, le=100_000)
+    oversample: int = Field(2, ge=1, le=16)
+    dimensionless: bool = True
+    gpa_iterations: int = Field(3, ge=1, le=20)
+    icp_iterations: int = Field(30, ge=0, le=500)
+    kmeans_iterations: int = Field(30, ge=1, le=1000)
+    trim: float = Field(0.05, ge=0.0, lt=0.5)
+    categories: tuple[str, ...] | None = None
+    reference: str | None = None
+    seed: int = Field(0, ge=0)
+
+    def estimator_params(self) -> dict:
+        """Keyword arguments of :class:`~kgdata.prior.kgm.KnowledgeGuidedModel`."""
+        return self.model_dump(include={"points", "oversample", "dimensionless",
+                                        "gpa_iterations", "icp_iterations",
+                                        "kmeans_iterations", "trim"})
+
+
+# --- grasp stages -------------------------------------------------------------------------
+class GraspObjectsConfig(StageConfig):
+    """Options of ``kgdata grasp objects`` (GraspNet-style object labels).
+
+    Attributes
+    ----------
+    gripper
+        Preset name (``graspnet``) or gripper TOML file (see :mod:`kgdata.grasp.gripper`).
+    views, angles, depths
+        The candidate grid: approach views on a Fibonacci sphere, in-plane angles k*pi/angles,
+        ascending depths (m) the fingertips pass beyond the grasp point (GraspNet: 300, 12,
+        0.01-0.04).
+    voxel_size
+        Grasp points: metric surface samples thinned to one per voxel of this size (m).
+    collision_spacing
+        Spacing (m) of the surface points tested against the gripper's boxes.
+    contact_depth
+        Depth (m) below the grasp point of the closing line on which the contacts are found;
+        less than the smallest depth, so every candidate's fingers reach it.
+    width_margin
+        Clearance (m) added on each side of the contacts to make the opening.
+    min_inner_points
+        Fewest object points between the finger pads of a usable candidate.
+    block_points
+        Grasp points per work unit (bounds memory; units run in parallel).
+    seed
+        Seed of the surface sampling.
+    """
+
+    gripper: str = "graspnet"
+    views: int = Field(300, ge=1, le=100_000)
+    angles: int = Field(12, ge=1, le=720)
+    depths: tuple[float, ...] = (0.01, 0.02, 0.03, 0.04)
+    voxel_size: float = Field(0.005, gt=0.0, le=1.0)
+    collision_spacing: float = Field(0.004, gt=0.0005, le=0.1)
+    contact_depth: float = Field(0.005, ge=0.0, le=0.5)
+    width_margin: float = Field(0.005, gt=0.0, le=0.1)
+    min_inner_points: int = Field(5, ge=0)
+    block_points: int = Field(64, ge=1, le=100_000)
+    seed: int = Field(0, ge=0)
+
+    @model_validator(mode="after")
+    def _grid(self) -> GraspObjectsConfig:
+        depths = list(self.depths)
+        if not depths or any(d <= 0 for d in depths) or depths != sorted(set(depths)):
+            raise ValueError(f"depths {depths}: give distinct positive depths in ascending order")
+        if self.contact_depth >= depths[0]:
+            raise ValueError(f"contact_depth {self.contact_depth} must be less than the smallest "
+                             f"depth {depths[0]}")
+        return self
+
+    def fingerprint(self) -> dict:
+        """The options that change the labels (what the resume check compares)."""
+        return self.model_dump(mode="json", exclude={"block_points", "gripper"})
+
+
+class GraspScenesConfig(StageConfig):
+    """Options of ``kgdata grasp scenes`` (scene collision labels and graspness).
+
+    Attributes
+    ----------
+    mu_max
+        A candidate counts for graspness when 0 < mu <= mu_max and it is collision-free.
+    gripper
+        Preset name or TOML file; default: the gripper the object labels were made with.
+    block_points
+        Label points processed at a time (bounds memory).
+    figure
+        Write ``<frame>_graspness.png`` (heat map over the colour image).
+    """
+
+    mu_max: float = Field(0.8, gt=0.0, le=1.0)
+    gripper: str | None = None
+    block_points: int = Field(256, ge=1, le=1_000_000)
+    figure: bool = True

@@ -1,0 +1,131 @@
+"""Benchmark of ``kgdata render``: frames per second at 640x480 with 5 objects, every file
+written, on 1 and 2 workers, with the split between passes, compositing and encoding, against a
+straightforward baseline in the same run: a new pyrender renderer and scene per frame, meshes
+converted per frame, pyrender's lit PBR colour pass plus a segmentation pass and a vertex-colour
+NOCS pass, composited in numpy and written with the same writer.
+
+    .venv/bin/python bench/render.py [--frames 60] [--baseline-frames 10]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+import numpy as np  # noqa: E402
+import pyrender  # noqa: E402
+import trimesh  # noqa: E402
+
+from kgdata.config import NormalizeConfig, RenderConfig  # noqa: E402
+from kgdata.io.nocs import NocsFrame, NocsInstance, depth_to_mm, write_frame  # noqa: E402
+from kgdata.mesh.normalize import normalize_dataset  # noqa: E402
+from kgdata.render.background import (  # noqa: E402
+    find_backgrounds,
+    find_plane,
+    load_background,
+    support_region,
+)
+from kgdata.render.placement import Placer  # noqa: E402
+from kgdata.render.renderer import opengl_camera_pose  # noqa: E402
+from kgdata.render.scene import model_pool, render_dataset, scene_object  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def baseline(config: RenderConfig, out: Path, frames: int) -> float:
+    """Render ``frames`` frames the straightforward way; returns seconds."""
+    from kgdata.io.models import list_models
+
+    objects, _ = model_pool(list_models(config.models[0]), config)
+    source = find_backgrounds(config.backgrounds[0])[0]
+    background = load_background(source, config.width, config.height)
+    support = support_region(background, find_plane(background, config.plane, 0), config.plane)
+    k = background.intrinsics
+    rng = np.random.default_rng(0)
+    start = time.perf_counter()
+    for frame in range(frames):
+        chosen = [scene_object(objects[i], config, rng, out)
+                  for i in rng.choice(len(objects), config.objects, replace=False)]
+        placer = Placer([o.spec for o in chosen], support, k, config.placement_tries)
+        poses = placer.place_all(rng, [o.entry.model_id for o in chosen])
+        renderer = pyrender.OffscreenRenderer(config.width, config.height)
+        scene = pyrender.Scene(bg_color=[0, 0, 0, 0], ambient_light=[0.3] * 3)
+        nocs_scene = pyrender.Scene(bg_color=[0, 0, 0, 0])
+        camera = pyrender.IntrinsicsCamera(k.fx, k.fy, k.cx + 0.5, k.cy + 0.5, 0.05, 20.0)
+        scene.add(camera, pose=opengl_camera_pose(np.eye(4)))
+        nocs_scene.add(camera, pose=opengl_camera_pose(np.eye(4)))
+        scene.add(pyrender.DirectionalLight(intensity=3.0), pose=opengl_camera_pose(np.eye(4)))
+        seg_map = {}
+        for index, (obj, pose) in enumerate(zip(chosen, poses, strict=True)):
+            material = pyrender.MetallicRoughnessMaterial(baseColorFactor=[*obj.albedo, 1.0])
+            node = scene.add(pyrender.Mesh.from_trimesh(obj.spec.mesh, material=material),
+                             pose=pose)
+            seg_map[node] = [index + 1] * 3
+            nocs = trimesh.Trimesh(obj.spec.mesh.vertices, obj.spec.mesh.faces, process=False)
+            nocs.visual.vertex_colors = np.clip(
+                (nocs.vertices / obj.spec.scale + 0.5) * 255, 0, 255).astype(np.uint8)
+            nocs_scene.add(pyrender.Mesh.from_trimesh(nocs), pose=pose)
+        color, _ = renderer.render(scene, flags=pyrender.RenderFlags.RGBA)
+        ids, depth = renderer.render(scene, flags=pyrender.RenderFlags.SEG,
+                                     seg_node_map=seg_map)
+        coord, _ = renderer.render(nocs_scene, flags=pyrender.RenderFlags.FLAT)
+        renderer.delete()
+        ids = ids[..., 0]
+        wins = (ids > 0) & ((background.depth <= 0) | (depth < background.depth))
+        alpha = color[..., 3:4] / 255.0
+        rgb = np.where(wins[..., None], color[..., :3] + (1 - alpha) * background.color,
+                       background.color).astype(np.uint8)
+        mask = np.where(wins, ids, 255).astype(np.uint8)
+        composed = np.where(wins, depth, background.depth)
+        instances = [NocsInstance(i + 1, o.entry.class_id, o.entry.category, "0", o.entry.model_id,
+                                  pose @ np.diag([o.spec.scale] * 3 + [1.0]), o.size)
+                     for i, (o, pose) in enumerate(zip(chosen, poses, strict=True))]
+        data = NocsFrame(rgb, depth_to_mm(np.where(wins, depth, 0)), depth_to_mm(composed), mask,
+                         coord.astype(np.float32) / 255.0 - 0.5, instances)
+        write_frame(out / "00000", frame, data)
+    return time.perf_counter() - start
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=60)
+    parser.add_argument("--baseline-frames", type=int, default=10)
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        normalize_dataset(REPO / "samples" / "meshes", tmp / "models", NormalizeConfig(),
+                          workers=2)
+        config = RenderConfig(models=[tmp / "models"],
+                              backgrounds=[REPO / "samples" / "backgrounds" / "table_000"],
+                              frames=args.frames, frames_per_scene=10, objects=5)
+        results = {}
+        for workers in (1, 2):
+            start = time.perf_counter()
+            report = render_dataset(config, tmp / f"out{workers}", workers=workers)
+            seconds = time.perf_counter() - start
+            results[workers] = report["frames_written"] / seconds
+            print(f"kgdata   workers={workers}: {report['frames_written']} frames in "
+                  f"{seconds:6.2f} s = {results[workers]:5.1f} frames/s (incl. start-up; "
+                  f"{len(report['frames_skipped'])} frames skipped)")
+            if workers == 1:
+                timings = report["timings"]
+                total = sum(timings.values())
+                split = ", ".join(f"{step} {100 * value / total:.0f}% "
+                                  f"({1000 * value / report['frames_written']:.1f} ms)"
+                                  for step, value in timings.items())
+                print(f"  split per frame (1 worker): {split}")
+        seconds = baseline(config, tmp / "baseline", args.baseline_frames)
+        rate = args.baseline_frames / seconds
+        print(f"baseline workers=1: {args.baseline_frames} frames in {seconds:6.2f} s = "
+              f"{rate:5.1f} frames/s (new renderer + scene per frame, lit PBR + seg + NOCS)")
+        print(f"ratio kgdata/baseline: 1 worker {results[1] / rate:.1f}x, "
+              f"2 workers {results[2] / rate:.1f}x")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,81 @@
+"""``kgdata render``: CAMERA-style composite RGB-D scenes in the NOCS on-disk format."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from pydantic import ValidationError
+
+from cli.progress import console, report_table, unit_progress
+from kgdata.config import RenderConfig
+from kgdata.errors import KgdataError
+from kgdata.pipeline.batch import BatchAborted
+
+
+def render(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output folder of <scene:05d>/"
+                                      "<frame:04d>_{color,depth,composed,mask,coord}.png, "
+                                      "_meta.txt, _label.json.", show_default=False)],
+    recipe: Annotated[Path | None, typer.Option(
+        help="TOML recipe; its [render] table gives the settings (options override it).")] = None,
+    models: Annotated[list[Path] | None, typer.Option(
+        help="Folder of normalised models or raw meshes (<category>/<instance>); repeatable.",
+        show_default=False)] = None,
+    backgrounds: Annotated[list[Path] | None, typer.Option(
+        help="Background folder (intrinsics.json + colour/depth pairs); repeatable.",
+        show_default=False)] = None,
+    frames: Annotated[int | None, typer.Option(help="Frames in total.")] = None,
+    frames_per_scene: Annotated[int | None, typer.Option(help="Frames per scene folder.")] = None,
+    objects: Annotated[int | None, typer.Option(help="Labelled objects per scene.")] = None,
+    distractors: Annotated[int | None, typer.Option(help="Distractors (class 0) per scene.")
+                           ] = None,
+    width: Annotated[int | None, typer.Option(help="Output width (px).")] = None,
+    height: Annotated[int | None, typer.Option(help="Output height (px).")] = None,
+    min_visible_px: Annotated[int | None, typer.Option(
+        help="Fewest visible pixels per object.")] = None,
+    depth_noise: Annotated[str | None, typer.Option(help="none or kinect.")] = None,
+    seed: Annotated[int | None, typer.Option(help="Recipe seed.")] = None,
+    workers: Annotated[int | None, typer.Option(
+        help="Worker processes (default: all CPUs).")] = None,
+    strict: Annotated[bool, typer.Option(
+        "--strict/--keep-going", help="Stop at the first failed scene.")] = False,
+) -> None:
+    """Render composite RGB-D scenes: objects on the table of real backgrounds, NOCS format.
+
+    Scenes already rendered with the same settings are skipped, so a killed run resumes; the
+    exit code is 1 when any scene failed.
+    """
+    overrides = {"models": models or None, "backgrounds": backgrounds or None, "frames": frames,
+                 "frames_per_scene": frames_per_scene, "objects": objects,
+                 "distractors": distractors, "width": width, "height": height,
+                 "min_visible_px": min_visible_px, "depth_noise": depth_noise, "seed": seed}
+    try:
+        config = RenderConfig.from_recipe(recipe, **overrides)
+    except ValidationError as exc:
+        error = exc.errors()[0]
+        where = ".".join(str(p) for p in error["loc"]) or "options"
+        raise typer.BadParameter(f"{where}: {error['msg']}") from None
+    except KgdataError as exc:
+        raise typer.BadParameter(str(exc)) from None
+    from kgdata.render.scene import render_dataset  # pyrender/EGL only when rendering
+
+    try:
+        with unit_progress("render scenes") as (on_start, on_result):
+            report = render_dataset(config, out, workers=workers, strict=strict,
+                                    on_start=on_start, on_result=on_result)
+    except BatchAborted as exc:
+        console.print(f"[red]stopped (--strict):[/] {exc}")
+        raise typer.Exit(1) from None
+    except KgdataError as exc:
+        console.print(f"[red]error:[/] {exc}")
+        raise typer.Exit(2) from None
+    console.print(report_table(report, f"render → {out}"))
+    console.print(f"frames written: {report['frames_written']}, skipped: "
+                  f"{len(report['frames_skipped'])}; {report['seconds']:.1f} s")
+    for key, reason in report["backgrounds_skipped"].items():
+        console.print(f"[yellow]background skipped[/] {key}: {reason}")
+    console.print(f"report: {out / 'report.json'}")
+    if report["failed"]:
+        raise typer.Exit(1)

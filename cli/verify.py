@@ -1,0 +1,54 @@
+"""``kgdata verify``: check a NOCS-format dataset frame by frame."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from cli.progress import console
+from kgdata.errors import KgdataError
+from kgdata.verify import Tolerances, verify_dataset
+
+
+def verify(
+    root: Annotated[Path, typer.Argument(help="Dataset folder of <scene:05d>/ folders.",
+                                         show_default=False)],
+    min_pixels: Annotated[int, typer.Option(
+        help="Check the pose of instances with at least this many pixels.")] = 500,
+    max_rotation: Annotated[float, typer.Option(help="Rotation tolerance (deg).")] = 2.0,
+    max_translation: Annotated[float, typer.Option(help="Translation tolerance (cm).")] = 1.0,
+    max_scale: Annotated[float, typer.Option(help="Relative scale tolerance.")] = 0.02,
+    min_iou: Annotated[float, typer.Option(help="Smallest 3D IoU.")] = 0.9,
+    intrinsics: Annotated[str | None, typer.Option(
+        help="camera or real: NOCS intrinsics for scenes without scene_camera.json.")] = None,
+) -> None:
+    """Check files, encodings, mask/meta/label consistency and the poses recovered from the
+    NOCS map and depth (Umeyama); exit code 1 on any failure."""
+    tolerances = Tolerances(min_pixels, max_rotation, max_translation, max_scale, min_iou)
+    try:
+        with console.status("verifying…"):
+            report = verify_dataset(root, tolerances, intrinsics)
+    except KgdataError as exc:
+        console.print(f"[red]error:[/] {exc}")
+        raise typer.Exit(2) from None
+    table = Table(title=f"verify {root}")
+    table.add_column("check")
+    table.add_column("value", justify="right")
+    table.add_row("frames", str(report["frames"]))
+    table.add_row("[red]failed frames" if report["failed"] else "failed frames",
+                  str(len(report["failed"])))
+    table.add_row("instances pose-checked", str(len(report["instances"])))
+    worst = report["worst"]
+    if worst:
+        table.add_row("worst rotation (deg)", f"{worst['rotation_deg']:.3f}")
+        table.add_row("worst translation (cm)", f"{worst['translation_cm']:.3f}")
+        table.add_row("worst scale error", f"{worst['scale_error']:.2%}")
+        table.add_row("smallest 3D IoU", f"{worst['iou']:.3f}")
+    console.print(table)
+    for failure in report["failed"][:50]:
+        console.print(f"[red]{failure['frame']}[/]: " + "; ".join(failure["problems"]))
+    if not report["ok"]:
+        raise typer.Exit(1)

@@ -1,0 +1,323 @@
+"""NOCS-format frames: the output of ``kgdata render`` (CAMERA layout), read back the way the
+NOCS / SPD / SGPA loaders read it.
+
+Layout::
+
+    <out>/<scene:05d>/
+        <frame:04d>_color.png     8-bit 3-channel colour (cv2 BGR order on disk)
+        <frame:04d>_depth.png     uint16 single channel, millimetres, OBJECT depth only: the
+                                  rendered objects where they are visible, 0 elsewhere (as in
+                                  the released CAMERA data)
+        <frame:04d>_composed.png  uint16 single channel, millimetres: per pixel the nearer of
+                                  object and background depth (CAMERA's later "composed"
+                                  depth; what SPD/SGPA's ``load_composed_depth`` reads); 0 = none
+        <frame:04d>_mask.png      8-bit single channel (``cv2.imread(p)[:, :, 2]`` gives it
+                                  back): 255 = background, otherwise the instance id of
+                                  column 1 of ``_meta.txt``; ids 1..N, N < 20
+        <frame:04d>_coord.png     8-bit 3-channel NOCS map: R, G, B = (x + 0.5, y + 0.5,
+                                  0.5 − z)·255 rounded, of the canonical coordinates (x, y, z)
+                                  of the surface seen at the pixel (written through cv2, so the
+                                  array passed to it is B, G, R); 0 where the mask is 255.
+                                  Loaders: ``c = imread(p)[:, :, (2, 1, 0)] / 255; c[..., 2] =
+                                  1 − c[..., 2]; nocs = c − 0.5``
+        <frame:04d>_meta.txt      one line per instance, distractors included:
+                                  ``inst_id cls_id synset_id model_id`` (CAMERA); distractors
+                                  have cls_id 0; synset 00000000 when unknown
+        <frame:04d>_label.json    per instance (keys below); written last: it marks the frame
+                                  complete
+        scene_camera.json         intrinsics of every frame of the scene (``fx fy cx cy width
+                                  height K``), ``depth_unit_m`` 0.001, the background and its
+                                  table plane
+        contact_sheet.png         every frame with projected 3D boxes and axes (to look at)
+        scene.json                kgdata's record of the scene (input hash for resume, frames
+                                  skipped with reasons, timings); written last
+
+``_label.json``: ``{"format": "kgdata-nocs-label/1", "frame": str, "instances": [...]}`` with,
+per instance, ``inst_id``, ``class_id`` (0 = distractor), ``category``, ``synset``,
+``model_id``, ``model_path`` (the normalised model folder; relative to the dataset root when
+it lies inside it, as the cache of normalised raw models does), ``sRT`` (4x4: NOCS frame ->
+camera, metres), ``R`` (3x3), ``t`` (3, m), ``scale`` (s, the metric bbox diagonal), ``size``
+(3: NOCS-space bbox extents, diagonal 1, as SPD's ``sizes``), ``metric_size`` (3, m), ``bbox``
+([y1, x1, y2, x2] of the mask, y2 and x2 exclusive, as SPD), ``visible_px``,
+``handle_visible`` (mugs: whether handle pixels are visible; ``null`` otherwise).
+
+Depth 0 means no depth; SPD treats 32001 as invalid, which kgdata never writes (depths beyond
+32 m are written as 0).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from kgdata.errors import InputError
+from kgdata.io.atomic import write_bytes, write_json
+
+LABEL_FORMAT = "kgdata-nocs-label/1"
+#: Per-frame files: suffix -> what it holds (the label is written last).
+FRAME_FILES = ("color", "depth", "composed", "mask", "coord", "meta")
+BACKGROUND_ID = 255
+_MAX_DEPTH_MM = 32000  # 32001 is SPD's invalid marker; farther is written as 0
+
+#: ShapeNet synsets of the NOCS categories (CAMERA meta column 3).
+SYNSETS = {"bottle": "02876657", "bowl": "02880940", "camera": "02942699", "can": "02946921",
+           "laptop": "03642806", "mug": "03797390"}
+UNKNOWN_SYNSET = "00000000"
+_SCENE_NAME = re.compile(r"^\d{5}$")
+_FRAME_NAME = re.compile(r"^(\d{4})_meta\.txt$")
+
+
+@dataclass
+class NocsInstance:
+    """One instance of a frame (a ``_label.json`` entry); see the module docstring."""
+
+    inst_id: int
+    class_id: int
+    category: str
+    synset: str
+    model_id: str
+    sRT: np.ndarray
+    size: np.ndarray
+    visible_px: int = 0
+    bbox: list[int] = field(default_factory=lambda: [0, 0, 0, 0])
+    handle_visible: bool | None = None
+    model_path: str = ""
+
+    @property
+    def scale(self) -> float:
+        """The NOCS scale s (metric bbox diagonal, m)."""
+        return float(np.cbrt(np.linalg.det(self.sRT[:3, :3])))
+
+    def to_json(self) -> dict[str, Any]:
+        s = self.scale
+        return {"inst_id": self.inst_id, "class_id": self.class_id, "category": self.category,
+                "synset": self.synset, "model_id": self.model_id, "model_path": self.model_path,
+                "sRT": self.sRT.tolist(), "R": (self.sRT[:3, :3] / s).tolist(),
+                "t": self.sRT[:3, 3].tolist(), "scale": s, "size": self.size.tolist(),
+                "metric_size": (self.size * s).tolist(), "bbox": list(self.bbox),
+                "visible_px": self.visible_px, "handle_visible": self.handle_visible}
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> NocsInstance:
+        return cls(int(data["inst_id"]), int(data["class_id"]), str(data["category"]),
+                   str(data["synset"]), str(data["model_id"]), np.asarray(data["sRT"], float),
+                   np.asarray(data["size"], float), int(data["visible_px"]),
+                   [int(v) for v in data["bbox"]], data.get("handle_visible"),
+                   str(data.get("model_path", "")))
+
+
+@dataclass
+class NocsFrame:
+    """One frame in memory.
+
+    Attributes
+    ----------
+    color
+        (H, W, 3) uint8 RGB.
+    depth
+        (H, W) uint16 mm, object depth only.
+    composed
+        (H, W) uint16 mm, objects over background.
+    mask
+        (H, W) uint8: 255 background, else instance id.
+    coord
+        (H, W, 3) float32 canonical coordinates in [-0.5, 0.5]; ignored where mask is 255.
+    instances
+        In meta.txt order.
+    """
+
+    color: np.ndarray
+    depth: np.ndarray
+    composed: np.ndarray | None
+    mask: np.ndarray
+    coord: np.ndarray
+    instances: list[NocsInstance]
+
+
+def depth_to_mm(depth: np.ndarray) -> np.ndarray:
+    """(H, W) float metres -> uint16 millimetres (rounded; 0 stays 0, beyond 32 m -> 0)."""
+    mm = np.round(np.asarray(depth, np.float64) * 1000.0)
+    return np.where((mm > 0) & (mm <= _MAX_DEPTH_MM), mm, 0).astype(np.uint16)
+
+
+def encode_coord(coord: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """The ``_coord.png`` array as cv2 writes it: (H, W, 3) uint8 B, G, R.
+
+    coord: (H, W, 3) canonical coordinates; mask: (H, W) uint8 (255 = background -> 0).
+    """
+    foreground = mask != BACKGROUND_ID
+    xyz = coord[foreground]
+    bgr = np.zeros(coord.shape, np.uint8)
+    values = np.column_stack([0.5 - xyz[:, 2], xyz[:, 1] + 0.5, xyz[:, 0] + 0.5])  # B, G, R
+    bgr[foreground] = np.clip(np.round(values * 255.0), 0, 255).astype(np.uint8)
+    return bgr
+
+
+def mask_bbox(where: np.ndarray) -> list[int]:
+    """[y1, x1, y2, x2] of a non-empty (H, W) bool mask, y2 and x2 exclusive (SPD's convention)."""
+    rows, cols = np.flatnonzero(where.any(axis=1)), np.flatnonzero(where.any(axis=0))
+    return [int(rows[0]), int(cols[0]), int(rows[-1]) + 1, int(cols[-1]) + 1]
+
+
+def decode_coord(image_bgr: np.ndarray) -> np.ndarray:
+    """Canonical coordinates (H, W, 3) float32 from a ``cv2.imread`` of ``_coord.png``."""
+    c = image_bgr[:, :, (2, 1, 0)].astype(np.float32) / 255.0
+    c[:, :, 2] = 1.0 - c[:, :, 2]
+    return c - 0.5
+
+
+def format_meta(instances: list[NocsInstance]) -> str:
+    """``_meta.txt`` text: ``inst_id cls_id synset_id model_id`` per line."""
+    return "".join(f"{i.inst_id} {i.class_id} {i.synset} {i.model_id}\n" for i in instances)
+
+
+def encode_png(image: np.ndarray, path: str | Path = "image") -> bytes:
+    """PNG bytes of an array as cv2 would write it (cv2's default, fast compression)."""
+    ok, data = cv2.imencode(".png", image)
+    if not ok:
+        raise InputError(path, "PNG encoding failed")
+    return data.tobytes()
+
+
+def encode_frame(frame: NocsFrame) -> dict[str, bytes]:
+    """Every file of a frame except the label: suffix -> bytes."""
+    return {
+        "color": encode_png(cv2.cvtColor(frame.color, cv2.COLOR_RGB2BGR)),
+        "depth": encode_png(frame.depth),
+        "composed": encode_png(frame.composed),
+        "mask": encode_png(frame.mask),
+        "coord": encode_png(encode_coord(frame.coord, frame.mask)),
+        "meta": format_meta(frame.instances).encode("utf-8"),
+    }
+
+
+def frame_path(scene_dir: Path, frame: int, suffix: str) -> Path:
+    """``<scene_dir>/<frame:04d>_<suffix>.png`` (``.txt`` for meta, ``.json`` for label)."""
+    ext = {"meta": "txt", "label": "json"}.get(suffix, "png")
+    return Path(scene_dir) / f"{frame:04d}_{suffix}.{ext}"
+
+
+def write_frame(scene_dir: Path, frame: int, data: NocsFrame,
+                encoded: dict[str, bytes] | None = None) -> None:
+    """Write one frame atomically; the ``_label.json`` goes last as the completion marker."""
+    encoded = encode_frame(data) if encoded is None else encoded
+    frame_path(scene_dir, frame, "label").unlink(missing_ok=True)
+    for suffix, payload in encoded.items():
+        write_bytes(frame_path(scene_dir, frame, suffix), payload)
+    write_json(frame_path(scene_dir, frame, "label"),
+               {"format": LABEL_FORMAT, "frame": f"{Path(scene_dir).name}/{frame:04d}",
+                "instances": [i.to_json() for i in data.instances]})
+
+
+def write_scene_camera(scene_dir: Path, camera: dict[str, Any]) -> None:
+    """``scene_camera.json``: intrinsics (``fx fy cx cy width height K``) and background."""
+    write_json(Path(scene_dir) / "scene_camera.json", {"depth_unit_m": 0.001, **camera})
+
+
+# --- reading, with the loaders' semantics -------------------------------------------------
+
+def scene_dirs(root: Path) -> list[Path]:
+    """Scene folders (five digits) under ``root``, sorted."""
+    return sorted(p for p in Path(root).iterdir() if p.is_dir() and _SCENE_NAME.match(p.name))
+
+
+def frame_indices(scene_dir: Path) -> list[int]:
+    """Frames of a scene folder (those with a ``_meta.txt``), sorted."""
+    return sorted(int(m.group(1)) for p in Path(scene_dir).iterdir()
+                  if (m := _FRAME_NAME.match(p.name)))
+
+
+def _imread(path: Path, flags: int) -> np.ndarray:
+    if not path.is_file():
+        raise InputError(path, "missing")
+    image = cv2.imread(str(path), flags)
+    if image is None:
+        raise InputError(path, "cannot be decoded as an image")
+    return image
+
+
+def read_color(path: Path) -> np.ndarray:
+    """(H, W, 3) uint8 RGB."""
+    image = _imread(path, cv2.IMREAD_COLOR)
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def read_depth(path: Path) -> np.ndarray:
+    """(H, W) uint16 mm; also decodes the 3-channel ``G·256 + R`` encoding (BGR indexing)."""
+    image = _imread(path, cv2.IMREAD_UNCHANGED)
+    if image.ndim == 3:
+        image = image[:, :, 1].astype(np.uint16) * 256 + image[:, :, 2].astype(np.uint16)
+    if image.dtype != np.uint16:
+        raise InputError(path, f"depth must be uint16 millimetres, got {image.dtype}")
+    return image
+
+
+def read_mask(path: Path) -> np.ndarray:
+    """(H, W) uint8 instance ids (255 background): channel 2 of ``cv2.imread``."""
+    return _imread(path, cv2.IMREAD_COLOR)[:, :, 2]
+
+
+def read_coord(path: Path) -> np.ndarray:
+    """(H, W, 3) float32 canonical coordinates (see :func:`decode_coord`)."""
+    image = _imread(path, cv2.IMREAD_COLOR)
+    return decode_coord(image)
+
+
+def read_meta(path: Path) -> list[tuple[int, int, str, str]]:
+    """``(inst_id, cls_id, synset_or_name, model_id)`` per line (REAL: model_id = '')."""
+    if not path.is_file():
+        raise InputError(path, "missing")
+    rows = []
+    for number, line in enumerate(path.read_text("utf-8").splitlines(), 1):
+        parts = line.strip().split(" ")
+        if not line.strip():
+            continue
+        if len(parts) not in (3, 4):
+            raise InputError(path, f"line {number}: expected 3 (REAL) or 4 (CAMERA) fields")
+        try:
+            rows.append((int(parts[0]), int(parts[1]), parts[2],
+                         parts[3] if len(parts) == 4 else ""))
+        except ValueError:
+            raise InputError(path, f"line {number}: inst_id and cls_id must be integers") from None
+    return rows
+
+
+def read_label(path: Path) -> list[NocsInstance]:
+    """The instances of a ``_label.json``."""
+    if not path.is_file():
+        raise InputError(path, "missing")
+    try:
+        data = json.loads(path.read_text("utf-8"))
+        return [NocsInstance.from_json(item) for item in data["instances"]]
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+        raise InputError(path, f"not a kgdata label ({exc!r})") from None
+
+
+def read_frame(scene_dir: Path, frame: int) -> NocsFrame:
+    """Read a whole frame (raises :class:`InputError` naming the first bad file)."""
+    composed_path = frame_path(scene_dir, frame, "composed")
+    return NocsFrame(
+        color=read_color(frame_path(scene_dir, frame, "color")),
+        depth=read_depth(frame_path(scene_dir, frame, "depth")),
+        composed=read_depth(composed_path) if composed_path.is_file() else None,
+        mask=read_mask(frame_path(scene_dir, frame, "mask")),
+        coord=read_coord(frame_path(scene_dir, frame, "coord")),
+        instances=read_label(frame_path(scene_dir, frame, "label")))
+
+
+def read_scene_camera(scene_dir: Path) -> dict[str, Any]:
+    """The parsed ``scene_camera.json``."""
+    path = Path(scene_dir) / "scene_camera.json"
+    try:
+        return json.loads(path.read_text("utf-8"))
+    except FileNotFoundError:
+        raise InputError(path, "missing") from None
+    except (OSError, json.JSONDecodeError) as exc:
+        raise InputError(path, f"cannot be read ({exc})") from None
+

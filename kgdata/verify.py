@@ -1,0 +1,277 @@
+"""Checks of a NOCS-format dataset (``kgdata verify``), frame by frame.
+
+Per frame: every file present and decodable with the documented encodings
+(:mod:`kgdata.io.nocs`), all images of one size, mask ids listed in ``_meta.txt``, the label
+consistent with the meta (ids, classes, models, visible pixels, 2D boxes), object depth equal
+to the composed depth on the objects, and per instance with at least ``min_pixels`` pixels the
+pose recovered by Umeyama alignment of the NOCS map to the back-projected depth agreeing with
+the stored sRT: rotation error (symmetric classes: angle between the y axes), translation
+error, relative scale error and the 3D IoU of the posed boxes (axis-aligned boxes of the posed
+corners in the camera frame, as NOCS's ``compute_3d_iou``, without its ``axis=0`` bug;
+symmetric classes: best over rotations about y).
+
+Frames without ``_label.json`` (e.g. the released NOCS data) get the format checks only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from kgdata.categories import NOCS_CATEGORIES, is_symmetric
+from kgdata.errors import InputError
+from kgdata.geometry import rotation_about_y, transform_points
+from kgdata.io import nocs
+from kgdata.render.camera import Intrinsics, backproject
+from kgdata.render.sheet import box_corners
+
+#: Intrinsics of the NOCS data (DESIGN §5), for folders without ``scene_camera.json``.
+NOCS_INTRINSICS = {
+    "camera": Intrinsics(577.5, 577.5, 319.5, 239.5, 640, 480),
+    "real": Intrinsics(591.0125, 590.16775, 322.525, 244.11084, 640, 480),
+}
+_CATEGORY_OF_CLASS = {c.id: c.name for c in NOCS_CATEGORIES}
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    """Thresholds of the pose check."""
+
+    min_pixels: int = 500
+    rotation_deg: float = 2.0
+    translation_cm: float = 1.0
+    scale: float = 0.02
+    iou: float = 0.9
+
+
+@dataclass
+class FrameCheck:
+    """The outcome of one frame: ``problems`` is empty when it passed."""
+
+    frame: str
+    problems: list[str] = field(default_factory=list)
+    instances: list[dict] = field(default_factory=list)
+
+
+def umeyama(source: np.ndarray, target: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """Similarity (s, R, t) minimising ``|target − (s R source + t)|²`` (Umeyama 1991).
+
+    source, target: (N, 3) corresponding points, N >= 3. Returns s, R (3, 3) proper, t (3,).
+    """
+    mu_s, mu_t = source.mean(axis=0), target.mean(axis=0)
+    xs, xt = source - mu_s, target - mu_t
+    covariance = xt.T @ xs / len(source)
+    u, d, vt = np.linalg.svd(covariance)
+    sign = np.eye(3)
+    if np.linalg.det(u) * np.linalg.det(vt) < 0:
+        sign[2, 2] = -1.0
+    rotation = u @ sign @ vt
+    scale = float(np.trace(np.diag(d) @ sign) / (xs**2).sum(axis=1).mean())
+    return scale, rotation, mu_t - scale * rotation @ mu_s
+
+
+def robust_umeyama(source: np.ndarray, target: np.ndarray) -> tuple[float, np.ndarray,
+                                                                    np.ndarray]:
+    """:func:`umeyama`, refitted once without the points whose residual exceeds
+    max(3 × median, 2 mm) (edge pixels, depth noise)."""
+    scale, rotation, translation = umeyama(source, target)
+    residual = np.linalg.norm(target - (scale * source @ rotation.T + translation), axis=1)
+    keep = residual <= max(3.0 * float(np.median(residual)), 0.002)
+    if 3 <= keep.sum() < len(source):
+        scale, rotation, translation = umeyama(source[keep], target[keep])
+    return scale, rotation, translation
+
+
+def rotation_error_deg(r_true: np.ndarray, r_est: np.ndarray, symmetric: bool) -> float:
+    """Angle between two rotations (symmetric about y: between their y axes), degrees."""
+    if symmetric:
+        cosine = float(r_true[:, 1] @ r_est[:, 1])
+    else:
+        cosine = (float(np.trace(r_true.T @ r_est)) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0))))
+
+
+def box_iou(srt_a: np.ndarray, srt_b: np.ndarray, size: np.ndarray) -> float:
+    """IoU of the camera-frame axis-aligned boxes of the posed corners of a box ``size``."""
+    corners = box_corners(size)
+    a, b = transform_points(srt_a, corners), transform_points(srt_b, corners)
+    lo = np.maximum(a.min(axis=0), b.min(axis=0))
+    hi = np.minimum(a.max(axis=0), b.max(axis=0))
+    inter = float(np.prod(np.clip(hi - lo, 0.0, None)))
+    union = float(np.prod(np.ptp(a, axis=0)) + np.prod(np.ptp(b, axis=0))) - inter
+    return inter / union if union > 0 else 0.0
+
+
+def iou_3d(srt_true: np.ndarray, srt_est: np.ndarray, size: np.ndarray, symmetric: bool,
+           steps: int = 36) -> float:
+    """3D IoU of two sRT poses of a box of NOCS extents ``size`` (3,); symmetric classes take
+    the best over ``steps`` rotations of the estimate about its y axis."""
+    if not symmetric:
+        return box_iou(srt_true, srt_est, size)
+    best = 0.0
+    for angle in np.linspace(0.0, 2 * np.pi, steps, endpoint=False):
+        turn = np.eye(4)
+        turn[:3, :3] = rotation_about_y(angle)
+        best = max(best, box_iou(srt_true, srt_est @ turn, size))
+    return best
+
+
+def check_pose(instance: nocs.NocsInstance, coord: np.ndarray, points: np.ndarray,
+               where: np.ndarray, tolerances: Tolerances) -> dict:
+    """Recover the pose of one instance and compare it with the stored sRT.
+
+    coord, points: (H, W, 3) NOCS map and back-projected depth; where: (H, W) bool pixels of
+    the instance with depth.
+    """
+    scale, rotation, translation = robust_umeyama(coord[where].astype(np.float64),
+                                                  points[where].astype(np.float64))
+    estimate = np.eye(4)
+    estimate[:3, :3], estimate[:3, 3] = scale * rotation, translation
+    true_scale = instance.scale
+    symmetric = (is_symmetric(instance.category)
+                 or (instance.category == "mug" and instance.handle_visible is False))
+    result = {
+        "inst_id": instance.inst_id, "category": instance.category, "pixels": int(where.sum()),
+        "rotation_deg": rotation_error_deg(instance.sRT[:3, :3] / true_scale, rotation,
+                                           symmetric),
+        "translation_cm": float(np.linalg.norm(translation - instance.sRT[:3, 3]) * 100.0),
+        "scale_error": abs(scale / true_scale - 1.0),
+        "iou": iou_3d(instance.sRT, estimate, instance.size, symmetric),
+        "symmetric": symmetric,
+    }
+    result["ok"] = bool(result["rotation_deg"] <= tolerances.rotation_deg
+                        and result["translation_cm"] <= tolerances.translation_cm
+                        and result["scale_error"] <= tolerances.scale
+                        and result["iou"] >= tolerances.iou)
+    return result
+
+
+def verify_frame(scene_dir: Path, frame: int, intrinsics: Intrinsics,
+                 tolerances: Tolerances) -> FrameCheck:
+    """All checks of one frame (never raises for bad files: they become problems)."""
+    check = FrameCheck(f"{Path(scene_dir).name}/{frame:04d}")
+    images = {}
+    readers = {"color": nocs.read_color, "depth": nocs.read_depth, "mask": nocs.read_mask,
+               "coord": nocs.read_coord}
+    for suffix, reader in readers.items():
+        try:
+            images[suffix] = reader(nocs.frame_path(scene_dir, frame, suffix))
+        except InputError as exc:
+            check.problems.append(f"{suffix}: {exc.reason}")
+    composed_path = nocs.frame_path(scene_dir, frame, "composed")
+    if composed_path.is_file():
+        try:
+            images["composed"] = nocs.read_depth(composed_path)
+        except InputError as exc:
+            check.problems.append(f"composed: {exc.reason}")
+    try:
+        meta = nocs.read_meta(nocs.frame_path(scene_dir, frame, "meta"))
+    except InputError as exc:
+        check.problems.append(f"meta: {exc.reason}")
+        meta = None
+    if check.problems:
+        return check
+    sizes = {k: v.shape[:2] for k, v in images.items()}
+    if len(set(sizes.values())) != 1 or (intrinsics.height, intrinsics.width) not in set(
+            sizes.values()):
+        check.problems.append(f"image sizes differ: {sizes} (camera "
+                              f"{intrinsics.width}x{intrinsics.height})")
+        return check
+    mask = images["mask"]
+    meta_ids = [row[0] for row in meta]
+    if len(set(meta_ids)) != len(meta_ids):
+        check.problems.append(f"meta.txt repeats instance ids: {meta_ids}")
+    stray = sorted(set(np.unique(mask).tolist()) - set(meta_ids) - {nocs.BACKGROUND_ID})
+    if stray:
+        check.problems.append(f"mask ids {stray} are not in meta.txt")
+    if "composed" in images:
+        on_objects = (mask != nocs.BACKGROUND_ID) & (images["depth"] > 0)
+        if not np.array_equal(images["depth"][on_objects], images["composed"][on_objects]):
+            check.problems.append("object depth differs from the composed depth on the objects")
+    label_path = nocs.frame_path(scene_dir, frame, "label")
+    if not label_path.is_file():
+        return check
+    try:
+        instances = nocs.read_label(label_path)
+    except InputError as exc:
+        check.problems.append(f"label: {exc.reason}")
+        return check
+    listed = [(r[0], r[1], r[3]) for r in meta]
+    labelled = [(i.inst_id, i.class_id, i.model_id) for i in instances]
+    if listed != labelled:
+        check.problems.append(f"label {labelled} does not match meta.txt {listed}")
+        return check
+    points = backproject(images["depth"].astype(np.float32) / 1000.0, intrinsics)
+    for instance in instances:
+        where = mask == instance.inst_id
+        if int(where.sum()) != instance.visible_px:
+            check.problems.append(f"instance {instance.inst_id}: label says "
+                                  f"{instance.visible_px} visible px, mask has {int(where.sum())}")
+        if where.any() and nocs.mask_bbox(where) != instance.bbox:
+            check.problems.append(f"instance {instance.inst_id}: bbox {instance.bbox} != mask "
+                                  f"bbox {nocs.mask_bbox(where)}")
+        with_depth = where & (images["depth"] > 0)
+        if with_depth.sum() < tolerances.min_pixels:
+            continue
+        result = check_pose(instance, images["coord"], points, with_depth, tolerances)
+        check.instances.append(result)
+        if not result["ok"]:
+            check.problems.append(
+                f"instance {instance.inst_id} ({instance.category}): pose from NOCS + depth is "
+                f"off by {result['rotation_deg']:.2f} deg, {result['translation_cm']:.2f} cm, "
+                f"scale {result['scale_error']:.1%}, IoU {result['iou']:.3f}")
+    return check
+
+
+def scene_intrinsics(scene_dir: Path, fallback: str | None) -> Intrinsics:
+    """Intrinsics from ``scene_camera.json``, else the named NOCS set (``camera``/``real``)."""
+    if (Path(scene_dir) / "scene_camera.json").is_file() or fallback is None:
+        return Intrinsics.from_json(nocs.read_scene_camera(scene_dir),
+                                    Path(scene_dir) / "scene_camera.json")
+    return NOCS_INTRINSICS[fallback]
+
+
+def verify_dataset(root: Path, tolerances: Tolerances = Tolerances(),
+                   intrinsics: str | None = None, on_frame=None) -> dict:
+    """Check every frame of every scene folder under ``root``.
+
+    Parameters
+    ----------
+    intrinsics
+        ``camera`` or ``real``: the NOCS intrinsics for scene folders without
+        ``scene_camera.json``.
+    on_frame
+        Called with each :class:`FrameCheck` (for progress).
+
+    Returns
+    -------
+    ``frames`` (checked), ``failed`` [{frame, problems}], ``instances`` (every pose check),
+    ``worst`` (largest errors, smallest IoU), ``ok``.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise InputError(root, "dataset folder not found")
+    checks = []
+    for scene_dir in nocs.scene_dirs(root):
+        try:
+            camera = scene_intrinsics(scene_dir, intrinsics)
+        except InputError as exc:
+            checks.append(FrameCheck(scene_dir.name, [exc.reason]))
+            continue
+        for frame in nocs.frame_indices(scene_dir):
+            check = verify_frame(scene_dir, frame, camera, tolerances)
+            checks.append(check)
+            if on_frame is not None:
+                on_frame(check)
+    instances = [dict(i, frame=c.frame) for c in checks for i in c.instances]
+    worst = {}
+    if instances:
+        worst = {"rotation_deg": max(i["rotation_deg"] for i in instances),
+                 "translation_cm": max(i["translation_cm"] for i in instances),
+                 "scale_error": max(i["scale_error"] for i in instances),
+                 "iou": min(i["iou"] for i in instances)}
+    failed = [{"frame": c.frame, "problems": c.problems} for c in checks if c.problems]
+    return {"root": str(root), "frames": len(checks), "failed": failed, "instances": instances,
+            "worst": worst, "ok": bool(checks) and not failed}

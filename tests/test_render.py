@@ -1,0 +1,337 @@
+"""The render stage on samples/: NOCS format read back with the loaders' semantics, poses,
+placement, depth geometry, lighting independence, determinism, resume and bad inputs."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import cv2
+import fcl
+import numpy as np
+import pytest
+import trimesh
+
+from kgdata.config import LightConfig, RenderConfig
+from kgdata.errors import ConfigError, InputError
+from kgdata.io.models import read_model
+from kgdata.render.background import find_backgrounds, load_background
+from kgdata.render.camera import Intrinsics
+from kgdata.render.scene import render_dataset
+from kgdata.verify import iou_3d, verify_dataset
+
+REPO = Path(__file__).resolve().parents[1]
+SAMPLES = REPO / "samples"
+TABLE = SAMPLES / "backgrounds" / "table_000"
+#: One instance per category (two mugs, for the handle), the raw sample meshes.
+SUBSET = ("bottle/bottle_001", "bowl/bowl_000", "camera/camera_000", "can/can_001",
+          "laptop/laptop_000", "mug/mug_000", "mug/mug_001")
+
+
+@pytest.fixture(scope="module")
+def raw_models(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("raw") / "meshes"
+    for name in SUBSET:
+        (root / name).parent.mkdir(parents=True, exist_ok=True)
+        (root / name).symlink_to(SAMPLES / "meshes" / name)
+    return root
+
+
+def make_config(models: Path, **options) -> RenderConfig:
+    settings = {"models": [models], "backgrounds": [TABLE], "frames": 4, "frames_per_scene": 4,
+                "objects": 4, "min_visible_px": 300, "seed": 7}
+    return RenderConfig(**{**settings, **options})
+
+
+@pytest.fixture(scope="module")
+def rendered(raw_models, tmp_path_factory) -> tuple[Path, RenderConfig, dict]:
+    out = tmp_path_factory.mktemp("scenes")
+    config = make_config(raw_models)
+    report = render_dataset(config, out, workers=1)
+    return out, config, report
+
+
+# --- a loader written from the documented semantics (NOCS / SPD) ---------------------------
+
+def load_frame(prefix: Path) -> dict:
+    """Read one frame the way the NOCS and SPD loaders do."""
+    color = cv2.imread(f"{prefix}_color.png")[:, :, :3][:, :, ::-1]
+    depth = cv2.imread(f"{prefix}_depth.png", -1)
+    if depth.ndim == 3:
+        depth = np.uint16(depth[:, :, 1] * 256) + np.uint16(depth[:, :, 2])
+    mask = cv2.imread(f"{prefix}_mask.png")[:, :, 2]
+    coord = cv2.imread(f"{prefix}_coord.png")[:, :, (2, 1, 0)].astype(np.float32) / 255.0
+    coord[:, :, 2] = 1.0 - coord[:, :, 2]
+    meta = [line.strip().split(" ") for line in open(f"{prefix}_meta.txt")]
+    label = json.loads(Path(f"{prefix}_label.json").read_text())
+    return {"color": color, "depth": depth, "mask": mask, "coord": coord - 0.5, "meta": meta,
+            "label": label, "composed": cv2.imread(f"{prefix}_composed.png", -1)}
+
+
+def similarity(source: np.ndarray, target: np.ndarray):
+    """Umeyama: target ≈ s R source + t."""
+    ms, mt = source.mean(0), target.mean(0)
+    u, d, vt = np.linalg.svd((target - mt).T @ (source - ms) / len(source))
+    e = np.diag([1.0, 1.0, np.sign(np.linalg.det(u) * np.linalg.det(vt))])
+    r = u @ e @ vt
+    s = np.trace(np.diag(d) @ e) / ((source - ms) ** 2).sum(1).mean()
+    return s, r, mt - s * r @ ms
+
+
+def frames_of(out: Path) -> list[Path]:
+    return sorted(p.with_name(p.name[:-len("_meta.txt")]) for p in out.glob("*/*_meta.txt"))
+
+
+def test_every_frame_decodes_and_poses_match(rendered):
+    out, _, report = rendered
+    assert report["frames_written"] >= 3 and not report["failed"]
+    camera = json.loads((out / "00000" / "scene_camera.json").read_text())
+    k = np.array(camera["K"])
+    checked, errors = 0, []
+    for prefix in frames_of(out):
+        frame = load_frame(prefix)
+        h, w = frame["mask"].shape
+        assert (w, h) == (640, 480) and frame["depth"].dtype == np.uint16
+        ids = [int(m[0]) for m in frame["meta"]]
+        assert set(np.unique(frame["mask"])) <= set(ids) | {255}
+        assert len(ids) < 20 and all(len(m) == 4 for m in frame["meta"])
+        v, u = np.mgrid[0:h, 0:w]
+        for inst in frame["label"]["instances"]:
+            where = (frame["mask"] == inst["inst_id"]) & (frame["depth"] > 0)
+            assert where.sum() == inst["visible_px"]
+            if where.sum() < 500:
+                continue
+            z = frame["depth"][where] / 1000.0
+            points = np.column_stack([(u[where] - k[0, 2]) * z / k[0, 0],
+                                      (v[where] - k[1, 2]) * z / k[1, 1], z])
+            s, r, t = similarity(frame["coord"][where].astype(float), points)
+            srt = np.array(inst["sRT"])
+            r_true = np.array(inst["R"])
+            symmetric = inst["category"] in ("bottle", "bowl", "can")
+            angle = (np.arccos(np.clip(r_true[:, 1] @ r[:, 1], -1, 1)) if symmetric else
+                     np.arccos(np.clip((np.trace(r_true.T @ r) - 1) / 2, -1, 1)))
+            estimate = np.eye(4)
+            estimate[:3, :3], estimate[:3, 3] = s * r, t
+            iou = iou_3d(srt, estimate, np.array(inst["size"]), symmetric)
+            errors.append((np.degrees(angle), np.linalg.norm(t - srt[:3, 3]) * 100,
+                           abs(s / inst["scale"] - 1), iou))
+            checked += 1
+    errors = np.array(errors)
+    print(f"\n{checked} instances: max rotation {errors[:, 0].max():.3f} deg, max translation "
+          f"{errors[:, 1].max():.3f} cm, max scale error {errors[:, 2].max():.4f}, "
+          f"min IoU {errors[:, 3].min():.4f}")
+    assert checked >= 8
+    assert errors[:, 0].max() < 2.0 and errors[:, 1].max() < 1.0
+    assert errors[:, 2].max() < 0.02 and errors[:, 3].min() >= 0.9
+
+
+def test_format_conventions(rendered):
+    out, _, _ = rendered
+    frame = load_frame(frames_of(out)[0])
+    on = frame["mask"] != 255
+    # object depth only in _depth.png; composed = objects over the background
+    assert (frame["depth"][~on] == 0).all()
+    assert np.array_equal(frame["depth"][on], frame["composed"][on])
+    background = load_background(find_backgrounds(TABLE)[0], 640, 480)
+    bg_mm = np.round(background.depth * 1000).astype(np.uint16)
+    assert np.array_equal(frame["composed"][~on], bg_mm[~on])
+    assert np.array_equal(frame["color"][~on], background.color[~on])
+    # objects are in front of the background where they are shown
+    assert (frame["composed"][on] <= np.where(bg_mm[on] > 0, bg_mm[on], 65535)).all()
+    assert (frame["coord"][on] >= -0.5).all() and (frame["coord"][on] <= 0.5).all()
+    for m, inst in zip(frame["meta"], frame["label"]["instances"], strict=True):
+        assert [int(m[0]), int(m[1]), m[3]] == [inst["inst_id"], inst["class_id"],
+                                                inst["model_id"]]
+        assert m[2] == {"bottle": "02876657", "bowl": "02880940", "camera": "02942699",
+                        "can": "02946921", "laptop": "03642806", "mug": "03797390"}[
+                            inst["category"]]
+    assert (out / "00000" / "contact_sheet.png").is_file()
+
+
+def posed_meshes(label: dict, root: Path) -> list[trimesh.Trimesh]:
+    meshes = []
+    for inst in label["instances"]:
+        mesh = read_model(root / inst["model_path"]).mesh()
+        mesh.apply_transform(np.array(inst["sRT"]))
+        meshes.append(mesh)
+    return meshes
+
+
+def fcl_object(mesh: trimesh.Trimesh) -> fcl.CollisionObject:
+    model = fcl.BVHModel()
+    model.beginModel(len(mesh.vertices), len(mesh.faces))
+    model.addSubModel(mesh.vertices, mesh.faces)
+    model.endModel()
+    return fcl.CollisionObject(model, fcl.Transform())
+
+
+def test_objects_rest_on_the_plane_without_intersecting(rendered):
+    out, _, _ = rendered
+    plane = json.loads((out / "00000" / "scene_camera.json").read_text())["plane"]
+    truth = json.loads((TABLE / "plane.json").read_text())
+    assert np.degrees(np.arccos(np.dot(plane["normal"], truth["normal"]))) < 1.0
+    assert abs(plane["offset"] - truth["offset"]) < 0.005
+    for prefix in frames_of(out):
+        meshes = posed_meshes(json.loads(Path(f"{prefix}_label.json").read_text()), out)
+        for mesh in meshes:
+            height = mesh.vertices @ np.array(plane["normal"]) + plane["offset"]
+            assert abs(height.min()) < 0.002  # bottom within 2 mm of the plane
+        objects = [fcl_object(m) for m in meshes]
+        for i in range(len(objects)):
+            for j in range(i + 1, len(objects)):
+                assert not fcl.collide(objects[i], objects[j], fcl.CollisionRequest(),
+                                       fcl.CollisionResult()), f"{prefix}: {i} hits {j}"
+
+
+def test_verify_passes_and_catches_damage(rendered, tmp_path):
+    out, _, _ = rendered
+    report = verify_dataset(out)
+    assert report["ok"], report["failed"]
+    damaged = tmp_path / "damaged"
+    shutil.copytree(out / "00000", damaged / "00000")
+    mask_path = damaged / "00000" / "0000_mask.png"
+    mask = cv2.imread(str(mask_path), cv2.IMREAD_UNCHANGED)
+    mask[mask == 1] = 17
+    cv2.imwrite(str(mask_path), mask)
+    (damaged / "00000" / "0001_coord.png").write_bytes(b"not a png")
+    report = verify_dataset(damaged)
+    problems = {f["frame"]: " ".join(f["problems"]) for f in report["failed"]}
+    assert "mask ids [17]" in problems["00000/0000"]
+    assert "coord: cannot be decoded" in problems["00000/0001"]
+
+
+def test_depth_of_a_plane_at_known_distance():
+    from kgdata.render.scene import worker_renderer
+
+    k = Intrinsics(577.5, 577.5, 319.5, 239.5, 640, 480)
+    renderer = worker_renderer(640, 480)
+    renderer.set_intrinsics(k)
+    # a 2 m square tilted 20 degrees about x, its centre 0.8 m in front of the camera
+    square = trimesh.Trimesh([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], [[0, 1, 2],
+                                                                                [0, 2, 3]])
+    pose = trimesh.transformations.rotation_matrix(np.radians(20), [1, 0, 0])
+    pose[:3, 3] = [0.0, 0.0, 0.8]
+    renderer.set_objects([square])
+    renderer.set_pose(0, pose)
+    ids, depth = renderer.render_instances()
+    normal, point = pose[:3, 2], pose[:3, 3]
+    v, u = np.mgrid[0:480, 0:640]
+    rays = np.stack([(u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones_like(u, float)], -1)
+    expected = (normal @ point) / (rays @ normal)  # depth of the ray-plane hit at pixel centres
+    assert (ids == 1).all(), f"{(ids == 1).mean():.3f} of the image covered"
+    error_mm = np.abs(depth - expected) * 1000
+    print(f"\nplane depth error: max {error_mm.max():.3f} mm")
+    assert error_mm.max() < 1.0
+
+
+def test_nocs_map_unchanged_by_lighting(raw_models, rendered, tmp_path):
+    out, _, _ = rendered
+    dark = LightConfig(ambient=(0.02, 0.05), sun=(0.05, 0.1), point=(0.0, 0.01), tint=0.5)
+    render_dataset(make_config(raw_models, frames=2, lights=dark), tmp_path, workers=1)
+    for name in ("0000", "0001"):
+        for suffix in ("coord.png", "mask.png", "depth.png"):
+            assert (tmp_path / "00000" / f"{name}_{suffix}").read_bytes() == (
+                out / "00000" / f"{name}_{suffix}").read_bytes()
+        assert (tmp_path / "00000" / f"{name}_color.png").read_bytes() != (
+            out / "00000" / f"{name}_color.png").read_bytes()
+
+
+def test_same_seed_same_bytes_any_workers_and_resume(raw_models, rendered, tmp_path):
+    out, config, _ = rendered
+    config = make_config(raw_models, frames=6, frames_per_scene=2)
+    first = tmp_path / "a"
+    render_dataset(config, first, workers=1)
+    second = tmp_path / "b"
+    report = render_dataset(config, second, workers=2)
+    assert report["counts"]["done"] == 3
+    files = sorted(p.relative_to(first) for p in first.glob("0*/*") if p.name != "scene.json")
+    assert len(files) > 20
+    for name in files:
+        assert (first / name).read_bytes() == (second / name).read_bytes(), name
+    # resume: everything is skipped, a scene without its record is redone identically
+    before = (first / "00001" / "0001_color.png").read_bytes()
+    (first / "00001" / "scene.json").unlink()
+    report = render_dataset(config, first, workers=1)
+    assert report["counts"] == {"done": 1, "skipped": 2, "failed": 0}
+    assert (first / "00001" / "0001_color.png").read_bytes() == before
+
+
+def test_depth_noise_is_deterministic_and_small(raw_models, tmp_path):
+    config = make_config(raw_models, frames=1, depth_noise="kinect")
+    render_dataset(config, tmp_path / "a", workers=1)
+    render_dataset(config, tmp_path / "b", workers=1)
+    a = cv2.imread(str(tmp_path / "a" / "00000" / "0000_depth.png"), -1).astype(int)
+    b = cv2.imread(str(tmp_path / "b" / "00000" / "0000_depth.png"), -1)
+    assert np.array_equal(a, b)
+    report = verify_dataset(tmp_path / "a")
+    assert report["instances"] and report["worst"]["translation_cm"] < 2.0
+
+
+# --- bad inputs -----------------------------------------------------------------------------
+
+def background_copy(tmp_path: Path, name: str) -> Path:
+    folder = tmp_path / name
+    folder.mkdir()
+    for file in ("color.png", "depth.png", "intrinsics.json"):
+        shutil.copy(TABLE / file, folder / file)
+    return folder
+
+
+def test_bad_backgrounds_are_reported(raw_models, tmp_path):
+    no_depth = background_copy(tmp_path, "no_depth")
+    (no_depth / "depth.png").unlink()
+    wrong_size = background_copy(tmp_path, "wrong_size")
+    depth = cv2.imread(str(TABLE / "depth.png"), -1)
+    cv2.imwrite(str(wrong_size / "depth.png"), depth[:240, :320])
+    no_plane = background_copy(tmp_path, "no_plane")
+    rng = np.random.default_rng(0)
+    cv2.imwrite(str(no_plane / "depth.png"), rng.integers(300, 5000, (480, 640), np.uint16))
+    with pytest.raises(InputError) as error:
+        render_dataset(make_config(raw_models, backgrounds=[no_depth, wrong_size, no_plane]),
+                       tmp_path / "out", workers=1)
+    text = str(error.value)
+    assert "no depth image" in text
+    assert "depth is 320x240 but the colour image is 640x480" in text
+    assert "no usable table plane" in text
+    # a usable background among them: the others are skipped with their reasons
+    report = render_dataset(make_config(raw_models, frames=1, backgrounds=[no_depth, TABLE]),
+                            tmp_path / "out2", workers=1)
+    assert report["frames_written"] == 1
+    assert "no depth image" in report["backgrounds_skipped"]["no_depth"]
+
+
+def test_missing_models_and_impossible_placement(raw_models, tmp_path):
+    with pytest.raises(InputError, match="model folder not found"):
+        render_dataset(make_config(tmp_path / "nowhere"), tmp_path / "out", workers=1)
+    with pytest.raises(ConfigError, match="no distractor model"):
+        render_dataset(make_config(raw_models, distractors=2), tmp_path / "out", workers=1)
+    crowded = make_config(raw_models, frames=1, objects=19, size="category",
+                          size_jitter=0.0, placement_tries=20)
+    report = render_dataset(crowded, tmp_path / "out", workers=1)
+    assert report["counts"]["failed"] == 1 and report["frames_written"] == 0
+    assert "could not place" in report["failed"][0]["reason"]
+
+
+def test_render_and_verify_commands(raw_models, tmp_path):
+    import typer
+    from typer.testing import CliRunner
+
+    from cli.render import render
+    from cli.verify import verify
+
+    app = typer.Typer()
+    app.command("render")(render)
+    app.command("verify")(verify)
+    runner = CliRunner()
+    out = tmp_path / "out"
+    result = runner.invoke(app, ["render", "--recipe", str(REPO / "recipes" / "demo_render.toml"),
+                                 "--models", str(raw_models), "--out", str(out), "--frames", "2",
+                                 "--workers", "1"])
+    assert result.exit_code == 0, result.output
+    assert len(list(out.glob("00000/*_label.json"))) == 2
+    result = runner.invoke(app, ["verify", str(out)])
+    assert result.exit_code == 0, result.output
+    result = runner.invoke(app, ["render", "--out", str(out), "--models", str(raw_models),
+                                 "--backgrounds", str(TABLE), "--objects", "25"])
+    assert result.exit_code == 2 and "objects" in result.output and "19" in result.output
