@@ -9,6 +9,7 @@ import typer
 import kgdata
 from cli.normalize import normalize
 from cli.render import render
+from cli.run import run
 from cli.samples import samples
 from cli.verify import verify
 
@@ -41,3 +42,4 @@ app.command("normalize")(normalize)
 app.command("samples")(samples)
 app.command("render")(render)
 app.command("verify")(verify)
+app.command("run")(run)

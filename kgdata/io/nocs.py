@@ -34,9 +34,9 @@ Layout::
 
 ``_label.json``: ``{"format": "kgdata-nocs-label/1", "frame": str, "instances": [...]}`` with,
 per instance, ``inst_id``, ``class_id`` (0 = distractor), ``category``, ``synset``,
-``model_id``, ``model_path`` (the normalised model folder; relative to the dataset root when
-it lies inside it, as the cache of normalised raw models does), ``sRT`` (4x4: NOCS frame ->
-camera, metres), ``R`` (3x3), ``t`` (3, m), ``scale`` (s, the metric bbox diagonal), ``size``
+``model_id``, ``model_path`` (the normalised model folder, relative to the dataset root, so
+that a dataset and its models move together; :func:`model_folder` resolves it), ``sRT``
+(4x4: NOCS frame -> camera, metres), ``R`` (3x3), ``t`` (3, m), ``scale`` (s, the metric bbox diagonal), ``size``
 (3: NOCS-space bbox extents, diagonal 1, as SPD's ``sizes``), ``metric_size`` (3, m), ``bbox``
 ([y1, x1, y2, x2] of the mask, y2 and x2 exclusive, as SPD), ``visible_px``,
 ``handle_visible`` (mugs: whether handle pixels are visible; ``null`` otherwise).
@@ -221,6 +221,11 @@ def write_scene_camera(scene_dir: Path, camera: dict[str, Any]) -> None:
 
 
 # --- reading, with the loaders' semantics -------------------------------------------------
+
+def model_folder(root: Path, instance: NocsInstance) -> Path:
+    """The normalised model folder of ``instance`` in the dataset at ``root``."""
+    return Path(root) / instance.model_path
+
 
 def scene_dirs(root: Path) -> list[Path]:
     """Scene folders (five digits) under ``root``, sorted."""

@@ -1,4 +1,4 @@
-"""Fan a batch of independent work units out to local processes.
+"""Run a batch of independent work units and collect their results.
 
 A unit either succeeds (``done`` or ``skipped`` when its outputs are already up to date) or
 fails with a :class:`~kgdata.errors.KgdataError`; a failure is recorded and the batch goes on
@@ -9,12 +9,10 @@ do not depend on scheduling.
 
 from __future__ import annotations
 
-import multiprocessing
 import os
 import time
 import traceback
 from collections.abc import Callable, Sequence
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, as_completed, wait
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -89,6 +87,9 @@ def run_batch(fn: Callable[[Any], UnitResult], units: Sequence[tuple[str, Any]],
               on_result: Callable[[UnitResult], None] | None = None) -> list[UnitResult]:
     """Run ``fn`` on every unit and collect the results.
 
+    The units run on the executor set by :func:`kgdata.pipeline.executors.use_executor` (a Dask
+    cluster under ``kgdata run --dask-local``), else on ``workers`` local processes.
+
     Parameters
     ----------
     fn
@@ -96,7 +97,7 @@ def run_batch(fn: Callable[[Any], UnitResult], units: Sequence[tuple[str, Any]],
     units
         ``(key, unit)`` pairs.
     workers
-        Processes to use; 1 runs in this process. Default: :func:`default_workers`.
+        Local processes to use; 1 runs in this process. Default: :func:`default_workers`.
     strict
         Stop at the first failure and raise :class:`BatchAborted`.
     on_result
@@ -106,41 +107,18 @@ def run_batch(fn: Callable[[Any], UnitResult], units: Sequence[tuple[str, Any]],
     -------
     Results sorted by key.
     """
-    workers = default_workers() if workers is None else max(1, int(workers))
-    workers = min(workers, max(1, len(units)))
+    from kgdata.pipeline.executors import LocalExecutor, current_executor
+
+    executor = current_executor() or LocalExecutor(workers)
     results: list[UnitResult] = []
-
-    def collect(result: UnitResult) -> None:
-        results.append(result)
-        if on_result is not None:
-            on_result(result)
-        if strict and result.status == "failed":
-            raise BatchAborted(result)
-
-    if workers == 1:
-        for key, unit in units:
-            collect(run_unit(fn, key, unit))
-    else:
-        # forkserver: safe with the threads of open3d and the progress bar; preloading the
-        # stage's module pays its imports once instead of once per worker.
-        context = multiprocessing.get_context("forkserver")
-        context.set_forkserver_preload([fn.__module__])
-        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-            # Keep a bounded window in flight so memory stays flat on long batches.
-            pending = iter(units)
-            in_flight = set()
-            try:
-                for key, unit in pending:
-                    in_flight.add(pool.submit(run_unit, fn, key, unit))
-                    if len(in_flight) >= 2 * workers:
-                        finished, in_flight = wait(in_flight, return_when=FIRST_COMPLETED)
-                        for future in finished:
-                            collect(future.result())
-                for future in as_completed(in_flight):
-                    collect(future.result())
-            except BaseException:
-                for future in in_flight:
-                    future.cancel()
-                raise
+    stream = executor.map(fn, units)
+    try:
+        for result in stream:
+            results.append(result)
+            if on_result is not None:
+                on_result(result)
+            if strict and result.status == "failed":
+                raise BatchAborted(result)
+    finally:
+        stream.close()  # cancels what is still queued
     return sorted(results, key=lambda r: r.key)
-

@@ -17,6 +17,7 @@ import functools
 import hashlib
 import json
 import math
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -115,7 +116,7 @@ class SceneObject:
     handle_x: float | None  # mugs: NOCS x beyond which a point belongs to the handle
     albedo: np.ndarray  # (3,) RGB in [0, 1]
     roughness: float
-    model_path: str  # as written in the label (relative to the dataset root when inside it)
+    model_path: str  # as written in the label: relative to the dataset root
 
 
 # --- per-worker caches ----------------------------------------------------------------------
@@ -148,8 +149,7 @@ def scene_object(entry: ModelEntry, config: RenderConfig, rng: np.random.Generat
         handle_x = float(np.abs(np.asarray(mesh.vertices)[:, 2]).max()) + 0.02
     return SceneObject(entry, object_spec(mesh, scale), bbox[0] - bbox[1], handle_x,
                        rng.uniform(0.1, 0.95, 3), float(rng.uniform(0.3, 1.0)),
-                       str(entry.path.relative_to(out_dir) if entry.path.is_relative_to(out_dir)
-                           else entry.path))
+                       os.path.relpath(entry.path, out_dir))
 
 
 def settle_visibility(renderer: SceneRenderer, placer: Placer, poses: list, names: list[str],

@@ -1,0 +1,157 @@
+"""Where work units run: local processes (the default) or a Dask distributed cluster.
+
+Both run the same units through :func:`kgdata.pipeline.batch.run_unit`, so the outputs are the
+same byte for byte: every unit seeds its own generator and writes its own files. An executor
+yields results as units finish and keeps a bounded window of units in flight, so memory stays
+flat on long batches. ``use_executor`` makes one executor serve every stage of a pipeline run.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import contextvars
+import multiprocessing
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from typing import Any, Protocol
+
+from kgdata.pipeline.batch import UnitResult, default_workers, run_unit
+
+_CURRENT: contextvars.ContextVar[Executor | None] = contextvars.ContextVar(
+    "kgdata_executor", default=None)
+
+#: Units in flight per worker.
+WINDOW_PER_WORKER = 2
+
+
+class Executor(Protocol):
+    """Runs ``fn`` over ``(key, unit)`` pairs, yielding each :class:`UnitResult` as it ends."""
+
+    def map(self, fn: Callable[[Any], UnitResult],
+            units: Sequence[tuple[str, Any]]) -> Iterator[UnitResult]: ...
+
+
+def current_executor() -> Executor | None:
+    """The executor set by :func:`use_executor`, if any."""
+    return _CURRENT.get()
+
+
+@contextlib.contextmanager
+def use_executor(executor: Executor) -> Iterator[Executor]:
+    """Run every batch inside the block on ``executor``."""
+    token = _CURRENT.set(executor)
+    try:
+        yield executor
+    finally:
+        _CURRENT.reset(token)
+
+
+class LocalExecutor:
+    """Local worker processes (``forkserver``: safe beside open3d's and rich's threads).
+
+    Parameters
+    ----------
+    workers
+        Processes; 1 runs the units in this process. Default: the usable CPU count.
+    """
+
+    def __init__(self, workers: int | None = None):
+        self.workers = default_workers() if workers is None else max(1, int(workers))
+
+    def map(self, fn, units):
+        workers = min(self.workers, max(1, len(units)))
+        if workers == 1:
+            for key, unit in units:
+                yield run_unit(fn, key, unit)
+            return
+        context = multiprocessing.get_context("forkserver")
+        context.set_forkserver_preload([fn.__module__])  # pay the stage's imports once
+        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+            pending = iter(units)
+            in_flight: set = set()
+            try:
+                while True:
+                    for key, unit in pending:
+                        in_flight.add(pool.submit(run_unit, fn, key, unit))
+                        if len(in_flight) >= WINDOW_PER_WORKER * workers:
+                            break
+                    if not in_flight:
+                        return
+                    finished, in_flight = wait(in_flight, return_when=FIRST_COMPLETED)
+                    for future in finished:
+                        yield future.result()
+            finally:
+                for future in in_flight:
+                    future.cancel()
+
+
+class DaskExecutor:
+    """A Dask distributed cluster: an existing scheduler, or a local cluster of processes.
+
+    A unit whose worker dies is rerun on another worker by the scheduler (up to
+    ``retries`` times more for units that raise inside Dask itself).
+
+    Parameters
+    ----------
+    scheduler
+        Address such as ``tcp://HOST:8786``; ``None`` starts a ``LocalCluster``.
+    n_workers
+        Worker processes of the local cluster (one thread each).
+    """
+
+    def __init__(self, scheduler: str | None = None, n_workers: int | None = None,
+                 retries: int = 2):
+        from distributed import Client, LocalCluster
+
+        self.retries = retries
+        if scheduler is None:
+            self._cluster = LocalCluster(n_workers=n_workers or default_workers(),
+                                         threads_per_worker=1, processes=True,
+                                         dashboard_address=None)
+            self.client = Client(self._cluster)
+        else:
+            self._cluster = None
+            self.client = Client(scheduler)
+
+    @property
+    def workers(self) -> int:
+        return max(1, len(self.client.scheduler_info()["workers"]))
+
+    def map(self, fn, units):
+        from distributed import as_completed
+
+        pending = iter(units)
+        submitted = [self._submit(fn, key, unit)
+                     for key, unit in _take(pending, WINDOW_PER_WORKER * self.workers)]
+        stream = as_completed(submitted)
+        try:
+            for future in stream:
+                yield future.result()
+                for key, unit in _take(pending, 1):
+                    submitted.append(self._submit(fn, key, unit))
+                    stream.add(submitted[-1])
+        finally:
+            self.client.cancel([f for f in submitted if not f.done()])
+
+    def _submit(self, fn, key, unit):
+        return self.client.submit(run_unit, fn, key, unit, pure=False, retries=self.retries)
+
+    def close(self) -> None:
+        self.client.close()
+        if self._cluster is not None:
+            self._cluster.close()
+
+    def __enter__(self) -> DaskExecutor:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _take(iterator: Iterator, count: int) -> list:
+    out = []
+    for item in iterator:
+        out.append(item)
+        if len(out) >= count:
+            break
+    return out

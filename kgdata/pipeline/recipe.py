@@ -1,0 +1,165 @@
+"""Pipeline recipes: one TOML file that names the stages to run and their settings.
+
+::
+
+    seed = 0                      # the seed of every stage without its own
+    out = "../demo-out"           # output folder (``kgdata run --out`` overrides it)
+    stages = ["normalize", "prior", "grasp_objects", "render", "grasp_scenes", "shard", "verify"]
+
+    [normalize]                   # NormalizeConfig fields, plus the raw mesh folder
+    src = "../samples/meshes"
+    [prior]                       # PriorConfig fields
+    [grasp_objects]               # GraspObjectsConfig fields
+    [render]                      # RenderConfig fields; models default to <out>/models
+    [grasp_scenes]                # GraspScenesConfig fields
+    [shard]                       # ShardConfig fields
+    [verify]                      # tolerances of kgdata verify
+
+Paths are relative to the recipe file. Every stage writes under ``<out>``: ``models/``,
+``priors/``, ``grasps/``, ``scenes/``, ``graspness/``, ``shards/``. Validation
+happens before any work: an unknown key, a wrong type or a missing folder raises
+:class:`~kgdata.errors.ConfigError` naming the key.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ValidationError
+
+from kgdata.errors import ConfigError
+
+#: Stages in the order a pipeline runs them.
+STAGE_ORDER: tuple[str, ...] = ("normalize", "prior", "grasp_objects", "render",
+                                "grasp_scenes", "shard", "verify")
+#: Output sub-folder of each stage under the recipe's ``out``.
+STAGE_OUTPUT: dict[str, str] = {"normalize": "models", "prior": "priors",
+                                "grasp_objects": "grasps", "render": "scenes",
+                                "grasp_scenes": "graspness", "shard": "shards", "verify": "scenes"}
+_TOP_LEVEL = {"seed", "out", "stages", *STAGE_ORDER}
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """A validated recipe.
+
+    Attributes
+    ----------
+    path
+        The recipe file.
+    out
+        The output folder.
+    seed
+        The recipe seed.
+    stages
+        The stages to run, in pipeline order.
+    settings
+        Per stage, the validated config (a pydantic model) or, for ``normalize``, a
+        ``(src, NormalizeConfig)`` pair.
+    """
+
+    path: Path
+    out: Path
+    seed: int
+    stages: tuple[str, ...]
+    settings: dict[str, Any]
+
+    def output(self, stage: str) -> Path:
+        """The folder ``stage`` writes to."""
+        return self.out / STAGE_OUTPUT[stage]
+
+
+def _validated(model: type[BaseModel], table: dict, where: str) -> BaseModel:
+    try:
+        return model(**table)
+    except ValidationError as exc:
+        error = exc.errors()[0]
+        key = ".".join(str(p) for p in (where, *error["loc"]))
+        raise ConfigError(f"{key}: {error['msg']}") from None
+
+
+def _resolve(base: Path, value: str | Path) -> Path:
+    path = Path(value)
+    return path if path.is_absolute() else base / path
+
+
+def load_recipe(path: Path, out: Path | None = None) -> Recipe:
+    """Read and validate a recipe; ``out`` overrides its output folder.
+
+    Raises
+    ------
+    ConfigError
+        Unreadable TOML, unknown keys or stages, wrong types, missing input folders. The
+        message starts with the recipe path and names the key.
+    """
+    from kgdata import config as configs
+
+    path = Path(path)
+    try:
+        table = tomllib.loads(path.read_text("utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read the recipe ({exc})") from None
+    base = path.parent
+    try:
+        unknown = sorted(set(table) - _TOP_LEVEL)
+        if unknown:
+            raise ConfigError(f"{unknown[0]}: unknown key "
+                              f"(known: {', '.join(sorted(_TOP_LEVEL))})")
+        stages = table.get("stages", [s for s in STAGE_ORDER if s in table])
+        if not isinstance(stages, list) or not stages:
+            raise ConfigError("stages: give a non-empty list of stage names")
+        for name in stages:
+            if name not in STAGE_ORDER:
+                raise ConfigError(f"stages: unknown stage {name!r} "
+                                  f"(known: {', '.join(STAGE_ORDER)})")
+        stages = tuple(s for s in STAGE_ORDER if s in stages)
+        seed = table.get("seed", 0)
+        if not isinstance(seed, int) or seed < 0:
+            raise ConfigError("seed: a non-negative integer")
+        out_dir = out if out is not None else table.get("out")
+        if out_dir is None:
+            raise ConfigError("out: no output folder (give it in the recipe or with --out)")
+        out_dir = _resolve(base, out_dir) if out is None else Path(out)
+        settings = {name: _stage_settings(name, dict(table.get(name, {})), seed, base, out_dir,
+                                          stages, configs) for name in stages}
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+    return Recipe(path=path, out=out_dir, seed=seed, stages=stages, settings=settings)
+
+
+def _stage_settings(name: str, table: dict, seed: int, base: Path, out: Path,
+                    stages: tuple[str, ...], configs) -> Any:
+    """Validate one stage table, with the pipeline's defaults for its inputs."""
+    models = out / STAGE_OUTPUT["normalize"]
+    if name == "normalize":
+        if "src" not in table:
+            raise ConfigError("normalize.src: the folder of raw meshes is missing")
+        src = _resolve(base, table.pop("src"))
+        if not src.exists():
+            raise ConfigError(f"normalize.src: {src} does not exist")
+        table.setdefault("seed", seed)
+        return src, _validated(configs.NormalizeConfig, table, name)
+    if name == "render":
+        table.setdefault("seed", seed)
+        table["models"] = [_resolve(base, p) for p in table.get("models", [])] or [models]
+        table["backgrounds"] = [_resolve(base, p) for p in table.get("backgrounds", [])]
+        for key in ("models", "backgrounds"):
+            for folder in table[key]:
+                produced = folder == models and "normalize" in stages
+                if not produced and not Path(folder).exists():
+                    raise ConfigError(f"render.{key}: {folder} does not exist")
+        return _validated(configs.RenderConfig, table, name)
+    if name == "verify":
+        return _validated(configs.VerifyConfig, table, name)
+    model = {"prior": configs.PriorConfig, "grasp_objects": configs.GraspObjectsConfig,
+             "grasp_scenes": configs.GraspScenesConfig,
+             "shard": getattr(configs, "ShardConfig", None)}[name]
+    if model is None:
+        raise ConfigError(f"{name}: this stage is not available in this version")
+    if "seed" in model.model_fields:
+        table.setdefault("seed", seed)
+    return _validated(model, table, name)
+

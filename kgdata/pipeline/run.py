@@ -1,0 +1,216 @@
+"""Running a recipe: the stages in order, on one executor, under a lock, resumable.
+
+Every stage skips the work units whose recorded input hash (``meta.json`` of a model,
+``scene.json`` of a scene, the label record of an object, ...) matches its inputs and
+settings, so a rerun after a kill does only what is missing or changed, and gives the same
+bytes as an uninterrupted run. Two runs on one output folder are refused: the first holds an
+exclusive lock on ``<out>/.kgdata.lock`` until it ends (the OS releases it when a process
+dies, even by ``kill -9``).
+
+``<out>/run.json`` records the last run: per stage its counts, failures, seconds and where
+its outputs are; ``<out>/run.log`` its log; ``<out>/index.html`` the pictures it made.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import html
+import logging
+import os
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import kgdata
+from kgdata.errors import KgdataError
+from kgdata.io.atomic import write_json, write_text
+from kgdata.pipeline.recipe import Recipe
+
+LOCK_NAME = ".kgdata.lock"
+log = logging.getLogger("kgdata.run")
+
+
+class RunLocked(KgdataError):
+    """Another kgdata run holds the output folder."""
+
+
+@contextlib.contextmanager
+def run_lock(out: Path) -> Iterator[None]:
+    """Hold the exclusive lock of an output folder for the block."""
+    out.mkdir(parents=True, exist_ok=True)
+    handle = open(out / LOCK_NAME, "a+")
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        handle.seek(0)
+        holder = handle.read().strip() or "another process"
+        handle.close()
+        raise RunLocked(f"{out}: another kgdata run is writing here ({holder}); wait for it "
+                        "to finish or stop it, then run again") from None
+    handle.seek(0)
+    handle.truncate()
+    handle.write(f"pid {os.getpid()} since {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
+    handle.flush()
+    try:
+        yield
+    finally:
+        fcntl.flock(handle, fcntl.LOCK_UN)
+        handle.close()
+
+
+def _normalize(recipe: Recipe, callbacks: dict) -> dict:
+    from kgdata.mesh.normalize import normalize_dataset
+
+    src, config = recipe.settings["normalize"]
+    return normalize_dataset(src, recipe.output("normalize"), config, **callbacks)
+
+
+def _prior(recipe: Recipe, callbacks: dict) -> dict:
+    from kgdata.prior.stage import build_priors
+
+    return build_priors(recipe.output("normalize"), recipe.output("prior"),
+                        recipe.settings["prior"], **callbacks)
+
+
+def _grasp_objects(recipe: Recipe, callbacks: dict) -> dict:
+    from kgdata.grasp.objects import grasp_objects
+
+    return grasp_objects(recipe.output("normalize"), recipe.output("grasp_objects"),
+                         recipe.settings["grasp_objects"], **callbacks)
+
+
+def _render(recipe: Recipe, callbacks: dict) -> dict:
+    from kgdata.render.scene import render_dataset
+
+    return render_dataset(recipe.settings["render"], recipe.output("render"), **callbacks)
+
+
+def _grasp_scenes(recipe: Recipe, callbacks: dict) -> dict:
+    from kgdata.grasp.scenes import grasp_scenes
+
+    return grasp_scenes(recipe.output("render"), recipe.output("grasp_objects"),
+                        recipe.output("grasp_scenes"), recipe.settings["grasp_scenes"],
+                        **callbacks)
+
+
+def _shard(recipe: Recipe, callbacks: dict) -> dict:
+    from kgdata.shard.stage import shard_dataset
+
+    grasps = recipe.output("grasp_scenes") if "grasp_scenes" in recipe.stages else None
+    return shard_dataset(recipe.output("render"), recipe.output("prior"), grasps,
+                         recipe.output("shard"), recipe.settings["shard"], **callbacks)
+
+
+def _verify(recipe: Recipe, callbacks: dict) -> dict:
+    from kgdata.verify import Tolerances, verify_dataset
+
+    settings = recipe.settings["verify"]
+    report = verify_dataset(recipe.output("render"), Tolerances(
+        settings.min_pixels, settings.max_rotation, settings.max_translation,
+        settings.max_scale, settings.min_iou))
+    failed = [{"key": f["frame"], "reason": "; ".join(f["problems"])} for f in report["failed"]]
+    return {**report, "counts": {"done": report["frames"] - len(failed), "skipped": 0,
+                                 "failed": len(failed)}, "failed": failed}
+
+
+STAGES: dict[str, Callable[[Recipe, dict], dict]] = {
+    "normalize": _normalize, "prior": _prior, "grasp_objects": _grasp_objects,
+    "render": _render, "grasp_scenes": _grasp_scenes, "shard": _shard, "verify": _verify,
+}
+
+
+def stage_counts(report: dict) -> dict[str, int]:
+    """``done``/``skipped``/``failed`` of a stage report."""
+    counts = report.get("counts", {})
+    return {k: int(counts.get(k, 0)) for k in ("done", "skipped", "failed")}
+
+
+def run_recipe(recipe: Recipe, strict: bool = False,
+               on_stage: Callable[[str], Any] | None = None,
+               on_stage_done: Callable[[str, dict], Any] | None = None) -> dict:
+    """Run the recipe's stages in order on the current executor; write ``run.json``.
+
+    Parameters
+    ----------
+    on_stage
+        Called with a stage name before it starts; it returns the stage's ``(on_start,
+        on_result)`` progress callbacks, or ``None``.
+    on_stage_done
+        Called with the stage name and its summary when it ends.
+
+    Returns
+    -------
+    The run summary (as in ``run.json``): per stage counts, failures, seconds, output folder;
+    ``failed`` is the total of failed units.
+
+    Raises
+    ------
+    RunLocked
+        Another run holds the output folder.
+    """
+    out = recipe.out
+    with run_lock(out):
+        handler = logging.FileHandler(out / "run.log")
+        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+        log.addHandler(handler)
+        log.setLevel(logging.INFO)
+        try:
+            return _run_stages(recipe, strict, on_stage, on_stage_done)
+        finally:
+            log.removeHandler(handler)
+            handler.close()
+
+
+def _run_stages(recipe: Recipe, strict: bool, on_stage, on_stage_done) -> dict:
+    summary: dict[str, Any] = {"recipe": str(recipe.path), "out": str(recipe.out),
+                               "seed": recipe.seed, "kgdata_version": kgdata.__version__,
+                               "stages": {}, "failed": 0}
+    log.info("run %s -> %s: %s", recipe.path, recipe.out, ", ".join(recipe.stages))
+    for name in recipe.stages:
+        callbacks: dict[str, Any] = {}
+        if name != "verify":  # verify checks frames in this process, without units
+            callbacks["strict"] = strict
+            progress = on_stage(name) if on_stage else None
+            if progress:
+                callbacks["on_start"], callbacks["on_result"] = progress
+        start = time.perf_counter()
+        report = STAGES[name](recipe, callbacks)
+        record = {"counts": stage_counts(report), "failed": report.get("failed", []),
+                  "seconds": round(time.perf_counter() - start, 3),
+                  "output": str(recipe.output(name))}
+        summary["stages"][name] = record
+        summary["failed"] += record["counts"]["failed"]
+        log.info("%s: %s in %.1f s", name, record["counts"], record["seconds"])
+        for failure in record["failed"]:
+            log.warning("%s failed: %s", name, failure)
+        write_json(recipe.out / "run.json", summary)
+        if on_stage_done:
+            on_stage_done(name, record)
+    write_index(recipe.out, summary)
+    return summary
+
+
+def write_index(out: Path, summary: dict, max_images: int = 24) -> Path:
+    """``<out>/index.html``: the stage table and the pictures the stages made."""
+    rows = "".join(
+        f"<tr><td>{html.escape(name)}</td><td>{r['counts']['done']}</td>"
+        f"<td>{r['counts']['skipped']}</td><td>{r['counts']['failed']}</td>"
+        f"<td>{r['seconds']:.1f}</td></tr>" for name, r in summary["stages"].items())
+    pictures = sorted(p.relative_to(out) for p in out.rglob("*.png")
+                      if not p.name[:4].isdigit() and not p.name.startswith("."))
+    figures = "".join(
+        f'<figure><a href="{html.escape(str(p))}"><img src="{html.escape(str(p))}"></a>'
+        f"<figcaption>{html.escape(str(p))}</figcaption></figure>" for p in pictures[:max_images])
+    page = f"""<!doctype html><meta charset="utf-8"><title>kgdata run</title>
+<style>body{{font-family:sans-serif;margin:2em}}table{{border-collapse:collapse}}
+td,th{{border:1px solid #ccc;padding:4px 10px}}img{{max-width:560px;border:1px solid #ddd}}
+figure{{display:inline-block;margin:8px;vertical-align:top}}</style>
+<h1>kgdata run</h1><p>recipe {html.escape(summary['recipe'])}, seed {summary['seed']},
+kgdata {html.escape(summary['kgdata_version'])}</p>
+<table><tr><th>stage</th><th>done</th><th>skipped</th><th>failed</th><th>seconds</th></tr>
+{rows}</table><h2>What was made</h2>{figures}
+"""
+    write_text(out / "index.html", page)
+    return out / "index.html"
