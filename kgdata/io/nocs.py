@@ -36,8 +36,9 @@ Layout::
 per instance, ``inst_id``, ``class_id`` (0 = distractor), ``category``, ``synset``,
 ``model_id``, ``model_path`` (the normalised model folder, relative to the dataset root, so
 that a dataset and its models move together; :func:`model_folder` resolves it), ``sRT``
-(4x4: NOCS frame -> camera, metres), ``R`` (3x3), ``t`` (3, m), ``scale`` (s, the metric bbox diagonal), ``size``
-(3: NOCS-space bbox extents, diagonal 1, as SPD's ``sizes``), ``metric_size`` (3, m), ``bbox``
+(4x4: NOCS frame -> camera, metres), ``R`` (3x3), ``t`` (3, m), ``scale`` (s, the metric
+bbox diagonal), ``size`` (3: NOCS-space bbox extents, diagonal 1, as SPD's ``sizes``),
+``metric_size`` (3, m), ``bbox``
 ([y1, x1, y2, x2] of the mask, y2 and x2 exclusive, as SPD), ``visible_px``,
 ``handle_visible`` (mugs: whether handle pixels are visible; ``null`` otherwise).
 
