@@ -1,0 +1,139 @@
+"""``kgdata run``: recipe validation, the lock, resume after kill -9, local vs Dask executors."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from cli.main import app
+from kgdata.errors import ConfigError
+from kgdata.pipeline.batch import UnitResult, run_batch
+from kgdata.pipeline.executors import DaskExecutor, use_executor
+from kgdata.pipeline.recipe import load_recipe
+from kgdata.pipeline.run import RunLocked, run_lock, run_recipe
+
+REPO = Path(__file__).resolve().parents[1]
+runner = CliRunner()
+#: Files that record a run (timings, paths) rather than its data.
+RECORDS = {"report.json", "run.json", "run.log", "index.html", "scene.json", "summary.json",
+           ".kgdata.lock"}
+
+
+def data_digest(root: Path) -> dict[str, str]:
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file() and p.name not in RECORDS
+            and not p.name.startswith(".")}
+
+
+@pytest.fixture
+def small_recipe(tmp_path) -> Path:
+    """Normalize four sample meshes, render two scenes of two frames, verify."""
+    src = tmp_path / "meshes"
+    for key in ("mug/mug_000", "bowl/bowl_001", "can/can_001", "bottle/bottle_001"):
+        shutil.copytree(REPO / "samples" / "meshes" / key, src / key)
+    recipe = tmp_path / "recipe.toml"
+    recipe.write_text(f"""
+seed = 3
+out = "out"
+stages = ["normalize", "render", "verify"]
+[normalize]
+src = "meshes"
+[render]
+backgrounds = ["{REPO / 'samples/backgrounds/table_000'}"]
+frames = 4
+frames_per_scene = 2
+objects = 2
+""")
+    return recipe
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize(("text", "words"), [
+    ('out = "o"\nstages = ["normalize", "paint"]\n[normalize]\nsrc = "."', "stages: unknown stage"),
+    ('out = "o"\ncolour = 1\n[normalize]\nsrc = "."', "colour: unknown key"),
+    ('out = "o"\n[normalize]\nsrc = "."\npoints = "many"', "normalize.points"),
+    ('out = "o"\n[normalize]\nsrc = "nowhere"', "normalize.src"),
+    ('out = "o"\n[normalize]\nsrc = "."\n[render]\nbackgrounds = ["nowhere"]',
+     "render.backgrounds"),
+    ('out = "o"\n[render]\nmodels = ["."]\nbackgrounds = ["."]\nframes = -1', "render.frames"),
+    ('[normalize]\nsrc = "."', "out: no output folder"),
+])
+def test_bad_recipes_fail_before_any_work_naming_the_key(tmp_path, text, words):
+    path = write(tmp_path, text)
+    with pytest.raises(ConfigError, match=words.replace(".", r"\.")):
+        load_recipe(path)
+    result = runner.invoke(app, ["run", str(path)])
+    assert result.exit_code == 2 and words in " ".join(result.output.split())
+    assert not (tmp_path / "o").exists(), "nothing was written"
+
+
+def test_second_run_on_one_folder_is_refused(tmp_path):
+    with run_lock(tmp_path):
+        with pytest.raises(RunLocked, match="another kgdata run is writing here"):
+            with run_lock(tmp_path):
+                pass
+    with run_lock(tmp_path):  # released when the first run ends
+        pass
+
+
+def test_local_and_dask_executors_give_identical_outputs(small_recipe, tmp_path):
+    local = run_recipe(load_recipe(small_recipe, tmp_path / "local"))
+    assert local["failed"] == 0
+    with DaskExecutor(n_workers=2) as executor, use_executor(executor):
+        distributed = run_recipe(load_recipe(small_recipe, tmp_path / "dask"))
+    assert distributed["failed"] == 0
+    assert data_digest(tmp_path / "local") == data_digest(tmp_path / "dask")
+    assert len([k for k in data_digest(tmp_path / "local") if k.endswith("_coord.png")]) == 4
+
+
+def _die_once(unit: str) -> UnitResult:
+    marker = Path(unit)
+    if not marker.exists():
+        marker.write_text("died")
+        os.kill(os.getpid(), signal.SIGKILL)  # the worker is lost mid-task
+    return UnitResult(marker.name, "done")
+
+
+def test_dask_reruns_the_unit_of_a_lost_worker(tmp_path):
+    units = [(f"u{k}", str(tmp_path / f"u{k}")) for k in range(3)]
+    with DaskExecutor(n_workers=2) as executor, use_executor(executor):
+        results = run_batch(_die_once, units)
+    assert [r.status for r in results] == ["done"] * 3
+
+
+def test_killed_runs_resume_to_the_same_bytes(small_recipe, tmp_path):
+    reference = tmp_path / "reference"
+    assert run_recipe(load_recipe(small_recipe, reference))["failed"] == 0
+    out = tmp_path / "killed"
+    command = [sys.executable, "-m", "cli", "run", str(small_recipe), "--out", str(out),
+               "--workers", "1"]
+    # kill -9 once a unit of normalize has finished, once the first frame exists, and once
+    # the second scene has started: each rerun resumes what the last one left
+    for pattern in ("models/*/*/meta.json", "scenes/00000/0000_label.json",
+                    "scenes/00001/0000_label.json"):
+        process = subprocess.Popen(command, cwd=REPO, stdout=subprocess.DEVNULL,
+                                   stderr=subprocess.DEVNULL, start_new_session=True)
+        deadline = time.monotonic() + 120
+        while not list(out.glob(pattern)) and time.monotonic() < deadline:
+            if process.poll() is not None:
+                break
+            time.sleep(0.02)
+        os.killpg(process.pid, signal.SIGKILL)
+        process.wait()
+    result = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert data_digest(out) == data_digest(reference)
