@@ -8,9 +8,11 @@ import typer
 
 import kgdata
 from cli.normalize import normalize
+from cli.prior import app as prior_app
 from cli.render import render
 from cli.run import run
 from cli.samples import samples
+from cli.shard import shard
 from cli.verify import verify
 
 app = typer.Typer(
@@ -42,4 +44,6 @@ app.command("normalize")(normalize)
 app.command("samples")(samples)
 app.command("render")(render)
 app.command("verify")(verify)
+app.command("shard")(shard)
 app.command("run")(run)
+app.add_typer(prior_app, name="prior")

@@ -96,11 +96,11 @@ def _grasp_scenes(recipe: Recipe, callbacks: dict) -> dict:
 
 
 def _shard(recipe: Recipe, callbacks: dict) -> dict:
-    from kgdata.shard.stage import shard_dataset
+    from kgdata.shard.stage import build_shards
 
     grasps = recipe.output("grasp_scenes") if "grasp_scenes" in recipe.stages else None
-    return shard_dataset(recipe.output("render"), recipe.output("prior"), grasps,
-                         recipe.output("shard"), recipe.settings["shard"], **callbacks)
+    return build_shards(recipe.output("render"), recipe.output("prior"), recipe.output("shard"),
+                        recipe.settings["shard"], grasps_dir=grasps, **callbacks)
 
 
 def _verify(recipe: Recipe, callbacks: dict) -> dict:

@@ -1,0 +1,156 @@
+"""Benchmark of ``kgdata shard``: training samples per second read in random order from the
+shards (:class:`kgdata.io.shards.ShardReader`, every array) against reading the same samples
+from the PNG frames the way SPD's ``PoseDataset.__getitem__`` does (cv2 decode of colour, depth,
+mask and coord, the label, ``get_bbox`` crop window, ``choose`` subset, back-projection, NOCS
+lookup, crop resize), one process each. Goal: shards >= 20x faster.
+
+Without ``--scenes`` it renders ``recipes/demo_render.toml`` (20 frames, 5 objects) and builds
+small priors first, in a temporary folder.
+
+    .venv/bin/python bench/shards.py [--scenes DIR --priors DIR] [--samples 1000] [--repeat 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from kgdata.config import PriorConfig, RenderConfig, ShardConfig
+from kgdata.io.shards import ShardReader
+from kgdata.shard.stage import build_shards
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def spd_window(bbox: list[int], height: int = 480, width: int = 640) -> tuple[int, ...]:
+    """SPD's ``get_bbox`` as written there (640x480, step 40, at most 440)."""
+    y1, x1, y2, x2 = bbox
+    size = min((max(y2 - y1, x2 - x1) // 40 + 1) * 40, 440)
+    center = [(y1 + y2) // 2, (x1 + x2) // 2]
+    rmin, rmax = center[0] - int(size / 2), center[0] + int(size / 2)
+    cmin, cmax = center[1] - int(size / 2), center[1] + int(size / 2)
+    if rmin < 0:
+        rmax, rmin = rmax - rmin, 0
+    if cmin < 0:
+        cmax, cmin = cmax - cmin, 0
+    if rmax > height:
+        rmin, rmax = rmin - (rmax - height), height
+    if cmax > width:
+        cmin, cmax = cmin - (cmax - width), width
+    return rmin, rmax, cmin, cmax
+
+
+_MAPS: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _pixel_maps(shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Row and column index maps, made once (SPD's ``self.ymap``, ``self.xmap``)."""
+    if shape not in _MAPS:
+        _MAPS[shape] = tuple(np.mgrid[0:shape[0], 0:shape[1]])
+    return _MAPS[shape]
+
+
+def spd_sample(prefix: str, inst_id: int, intrinsics, n_pts: int = 1024, img_size: int = 192):
+    """One sample read from the frame files as SPD's loader reads it."""
+    rgb = cv2.imread(prefix + "_color.png")[:, :, :3][:, :, ::-1]
+    depth = cv2.imread(prefix + "_depth.png", -1)
+    mask = cv2.imread(prefix + "_mask.png")[:, :, 2]
+    coord = cv2.imread(prefix + "_coord.png")[:, :, :3][:, :, (2, 1, 0)]
+    coord = np.array(coord, dtype=np.float32) / 255
+    coord[:, :, 2] = 1 - coord[:, :, 2]
+    label = json.loads(Path(prefix + "_label.json").read_text())
+    inst = next(i for i in label["instances"] if i["inst_id"] == inst_id)
+    rmin, rmax, cmin, cmax = spd_window(inst["bbox"], *mask.shape)
+    mask = np.logical_and(mask == inst_id, depth > 0)
+    choose = mask[rmin:rmax, cmin:cmax].flatten().nonzero()[0]
+    if len(choose) > n_pts:
+        c_mask = np.zeros(len(choose), dtype=int)
+        c_mask[:n_pts] = 1
+        np.random.shuffle(c_mask)
+        choose = choose[c_mask.nonzero()]
+    else:
+        choose = np.pad(choose, (0, n_pts - len(choose)), "wrap")
+    fx, fy, cx, cy = intrinsics
+    ymap, xmap = _pixel_maps(mask.shape)
+    pt2 = depth[rmin:rmax, cmin:cmax].flatten()[choose][:, None] / 1000.0
+    pt0 = (xmap[rmin:rmax, cmin:cmax].flatten()[choose][:, None] - cx) * pt2 / fx
+    pt1 = (ymap[rmin:rmax, cmin:cmax].flatten()[choose][:, None] - cy) * pt2 / fy
+    points = np.concatenate((pt0, pt1, pt2), axis=1).astype(np.float32)
+    nocs = coord[rmin:rmax, cmin:cmax, :].reshape((-1, 3))[choose, :] - 0.5
+    rgb = cv2.resize(rgb[rmin:rmax, cmin:cmax, :], (img_size, img_size),
+                     interpolation=cv2.INTER_LINEAR)
+    ratio = img_size / (rmax - rmin)
+    col_idx, row_idx = choose % (rmax - rmin), choose // (rmax - rmin)
+    choose = (np.floor(row_idx * ratio) * img_size + np.floor(col_idx * ratio)).astype(np.int64)
+    return rgb, points, nocs, choose, np.array(inst["sRT"])
+
+
+def make_inputs(work: Path) -> tuple[Path, Path]:
+    """Render the demo recipe and build small priors into ``work``."""
+    from kgdata.prior.stage import build_priors
+    from kgdata.render.scene import render_dataset
+
+    scenes = work / "scenes"
+    render_dataset(RenderConfig.from_recipe(REPO / "recipes" / "demo_render.toml",
+                                            contact_sheet=False), scenes, workers=2)
+    build_priors(scenes / "models" / "meshes", work / "priors",
+                 PriorConfig(points=1024, icp_iterations=5, kmeans_iterations=5), workers=2)
+    return scenes, work / "priors"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenes", type=Path)
+    parser.add_argument("--priors", type=Path)
+    parser.add_argument("--samples", type=int, default=1000)
+    parser.add_argument("--repeat", type=int, default=3)
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        scenes, priors = (args.scenes, args.priors) if args.scenes else make_inputs(work)
+        start = time.perf_counter()
+        report = build_shards(scenes, priors, work / "shards", ShardConfig(), workers=2)
+        print(f"sharded {report['samples']['samples']} samples in "
+              f"{time.perf_counter() - start:.1f} s (2 workers)")
+        reader = ShardReader(work / "shards", split=None)
+        rng = np.random.default_rng(0)
+        order = rng.permutation(len(reader))[:args.samples]  # no repeats: no warm chunk cache
+        cameras = {}
+
+        def png_pass() -> None:
+            for i in order:
+                scene, frame, inst_id = reader[int(i)]["key"].split("/")
+                if scene not in cameras:
+                    camera = json.loads((scenes / scene / "scene_camera.json").read_text())
+                    cameras[scene] = [camera[k] for k in ("fx", "fy", "cx", "cy")]
+                spd_sample(str(scenes / scene / frame), int(inst_id), cameras[scene])
+
+        def shard_pass() -> None:
+            for i in order:
+                reader[int(i)]
+
+        keys = [reader[int(i)]["key"] for i in order]  # outside the timings
+        assert len(set(keys)) == len(order)
+        timings = {}
+        for name, run in (("shards", shard_pass), ("PNG frames (SPD loader)", png_pass)):
+            best = np.inf
+            for _ in range(args.repeat):
+                start = time.perf_counter()
+                run()
+                best = min(best, time.perf_counter() - start)
+            timings[name] = len(order) / best
+            print(f"{name:>24}: {timings[name]:8.1f} samples/s "
+                  f"(best of {args.repeat} x {len(order)} samples in random order)")
+        reader.close()
+        ratio = timings["shards"] / timings["PNG frames (SPD loader)"]
+        print(f"ratio shards / PNG: {ratio:.1f}x (goal >= 20x)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,110 @@
+"""``kgdata prior``: categorical models (KGM), mean-shape baselines and DPMs per category.
+
+``kgdata prior MODELS_DIR --out PRIORS_DIR`` builds; ``kgdata prior update PRIORS_DIR
+MODELS_DIR`` adds new instances to the DPMs of existing priors.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import click
+import typer
+from pydantic import ValidationError
+from typer.core import TyperGroup
+
+from cli.progress import console, report_table, unit_progress
+from kgdata.config import PriorConfig
+from kgdata.errors import KgdataError
+from kgdata.pipeline.batch import BatchAborted
+from kgdata.prior.stage import build_priors, update_priors
+
+
+class _BuildByDefault(TyperGroup):
+    """Runs ``build`` when the first argument is not a sub-command (``kgdata prior MODELS``)."""
+
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        if args and args[0] not in self.commands and args[0] not in ("--help", "-h"):
+            args = ["build", *args]
+        return super().parse_args(ctx, args)
+
+
+app = typer.Typer(cls=_BuildByDefault, no_args_is_help=True,
+                  help="Categorical priors: KGM, mean-shape baseline and DPM per category.")
+
+Workers = Annotated[int | None, typer.Option(help="Worker processes (default: all CPUs).")]
+Strict = Annotated[bool, typer.Option("--strict/--keep-going",
+                                      help="Stop at the first failed category.")]
+
+
+@app.command("build")
+def build(
+    models_dir: Annotated[Path, typer.Argument(help="Output of kgdata normalize.",
+                                               show_default=False)],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Priors folder to write.",
+                                      show_default=False)],
+    categories: Annotated[list[str] | None, typer.Option(
+        "--categories", help="Only these categories (repeat the option).")] = None,
+    points: Annotated[int, typer.Option(help="Np, points of each categorical model.")] = 1024,
+    oversample: Annotated[int, typer.Option(help="k: points * k surface points per instance.")
+                          ] = 2,
+    dimensionless: Annotated[bool, typer.Option(
+        help="Align per-axis unit-box shapes (KGNet's dimensionless normalisation).")] = True,
+    seed: Annotated[int, typer.Option(help="Seed of the stage.")] = 0,
+    reference: Annotated[Path | None, typer.Option(
+        help="mean_points_emb.npy (SPD order) to compare against in reports and figures.")
+        ] = None,
+    workers: Workers = None,
+    strict: Strict = False,
+) -> None:
+    """Build the priors of every category (the default command).
+
+    Per category model.npy, baseline.npy, dpm.npy, deltas.npy, report.json and prior.png; then
+    mean_points_emb.npy and priors.h5. The exit code is 1 when a category failed.
+    """
+    try:
+        config = PriorConfig(points=points, oversample=oversample, dimensionless=dimensionless,
+                             seed=seed, categories=tuple(categories) if categories else None,
+                             reference=str(reference) if reference else None)
+    except ValidationError as exc:
+        error = exc.errors()[0]
+        raise typer.BadParameter(f"{'.'.join(map(str, error['loc']))}: {error['msg']}") from None
+    _run(lambda on_start, on_result: build_priors(
+        models_dir, out, config, workers=workers, strict=strict, on_start=on_start,
+        on_result=on_result), f"prior → {out}", out)
+
+
+@app.command("update")
+def update(
+    priors_dir: Annotated[Path, typer.Argument(help="Priors folder of kgdata prior.",
+                                               show_default=False)],
+    models_dir: Annotated[Path, typer.Argument(help="Normalised models, old and new.",
+                                               show_default=False)],
+    workers: Workers = None,
+    strict: Strict = False,
+) -> None:
+    """Add new instances to the DPMs (models unchanged; equals a rebuild with the same model)."""
+    _run(lambda on_start, on_result: update_priors(
+        priors_dir, models_dir, workers=workers, strict=strict, on_start=on_start,
+        on_result=on_result), f"prior update → {priors_dir}", priors_dir)
+
+
+def _run(job, title: str, out: Path) -> None:
+    try:
+        with unit_progress("prior") as (on_start, on_result):
+            report = job(on_start, on_result)
+    except BatchAborted as exc:
+        console.print(f"[red]stopped (--strict):[/] {exc}")
+        raise typer.Exit(1) from None
+    except KgdataError as exc:
+        console.print(f"[red]error:[/] {exc}")
+        raise typer.Exit(2) from None
+    console.print(report_table(report, title))
+    for category, summary in report["summary"].items():
+        line = " ".join(f"{name} {summary[name]['symmetric']:.4f}"
+                        for name in ("kgm", "baseline", "reference") if name in summary)
+        console.print(f"{category}: mean Chamfer {line}")
+    console.print(f"report: {out / 'report.json'}")
+    if report["failed"]:
+        raise typer.Exit(1)

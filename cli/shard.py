@@ -1,0 +1,79 @@
+"""``kgdata shard``: per-instance training samples of NOCS frames in HDF5 shards."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from pydantic import ValidationError
+
+from cli.progress import console, report_table, unit_progress
+from kgdata.config import ShardConfig
+from kgdata.errors import KgdataError
+from kgdata.pipeline.batch import BatchAborted
+
+
+def shard(
+    scenes_dir: Annotated[Path, typer.Argument(help="Output of kgdata render.",
+                                               show_default=False)],
+    priors: Annotated[Path, typer.Option("--priors", help="Output of kgdata prior.",
+                                         show_default=False)],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Shard folder to write "
+                                      "(<split>-<n:05d>.h5 + index.json).", show_default=False)],
+    grasps: Annotated[Path | None, typer.Option(
+        "--grasps", help="Folder of <scene>/<frame>_graspness.npz (default: SCENES_DIR).")
+        ] = None,
+    per_shard: Annotated[int | None, typer.Option(
+        help="Samples per shard file [default: 1000].")] = None,
+    crop: Annotated[int | None, typer.Option(
+        help="Side (px) of the colour crop [default: 192].")] = None,
+    points: Annotated[int | None, typer.Option(
+        help="Observed points per sample [default: 1024].")] = None,
+    model_points: Annotated[int | None, typer.Option(
+        help="Model points per sample [default: 1024].")] = None,
+    val_fraction: Annotated[float | None, typer.Option(
+        help="Share of scenes in the val split [default: 0.1].")] = None,
+    compression: Annotated[str | None, typer.Option(
+        help="lzf, gzip or none [default: lzf].")] = None,
+    seed: Annotated[int | None, typer.Option(help="Recipe seed [default: 0].")] = None,
+    workers: Annotated[int | None, typer.Option(
+        help="Worker processes (default: all CPUs).")] = None,
+    strict: Annotated[bool, typer.Option(
+        "--strict/--keep-going", help="Stop at the first failed shard.")] = False,
+) -> None:
+    """Write one training sample per visible instance per frame into HDF5 shards.
+
+    Each sample holds the colour crop, choose, observed points, their NOCS coordinates, pose,
+    size, model points and graspness; every shard carries the category priors and DPMs. The
+    exit code is 1 when any frame or shard failed.
+    """
+    try:
+        options = {"per_shard": per_shard, "crop": crop, "points": points,
+                   "model_points": model_points, "val_fraction": val_fraction,
+                   "compression": compression, "seed": seed}
+        config = ShardConfig(**{k: v for k, v in options.items() if v is not None})
+    except ValidationError as exc:
+        error = exc.errors()[0]
+        where = ".".join(str(p) for p in error["loc"]) or "options"
+        raise typer.BadParameter(f"{where}: {error['msg']}") from None
+    from kgdata.shard.stage import build_shards
+
+    try:
+        with unit_progress("write shards") as (on_start, on_result):
+            report = build_shards(scenes_dir, priors, out, config, grasps_dir=grasps,
+                                  workers=workers, strict=strict, on_start=on_start,
+                                  on_result=on_result)
+    except BatchAborted as exc:
+        console.print(f"[red]stopped (--strict):[/] {exc}")
+        raise typer.Exit(1) from None
+    except KgdataError as exc:
+        console.print(f"[red]error:[/] {exc}")
+        raise typer.Exit(2) from None
+    console.print(report_table(report, f"shard → {out}"))
+    counts = report["samples"]
+    console.print(f"samples: {counts['train']} train, {counts['val']} val, "
+                  f"{counts['left_out']} left out; {report['seconds']:.1f} s")
+    console.print(f"index: {out / 'index.json'}")
+    if report["failed"]:
+        raise typer.Exit(1)

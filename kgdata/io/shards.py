@@ -1,0 +1,412 @@
+"""Training shards: the output of ``kgdata shard``, read back with :class:`ShardReader`.
+
+Layout::
+
+    <out>/
+        train-00000.h5 ...   training samples, ``per_shard`` per file (the last one the rest)
+        val-00000.h5 ...     validation samples (whole scenes; see kgdata.shard.stage)
+        index.json           written last: the shards, their counts and sha256, the split
+        report.json          the run report (failures, samples left out and why)
+
+One sample per visible instance per frame (SPD/SGPA/KGNet inputs; how the arrays are computed
+is documented in :mod:`kgdata.shard.samples`). Shard file, schema version 1; N samples, S the
+crop side, P the points per sample, M the model points, K the distinct models of the shard,
+Np the prior points:
+
+Root attributes: ``format`` ("kgdata-shard/1"), ``schema_version`` (1), ``split``, ``count``
+(N), ``kgdata_version``, ``options`` (JSON of the ShardConfig).
+
+Per-sample arrays, chunked one sample per chunk and compressed (lzf, gzip or none)::
+
+    rgb        (N, S, S, 3) uint8    colour crop of the window, resized, RGB
+    choose     (N, P) int32          pixel of each point in the S x S crop (row * S + col)
+    pixels     (N, P, 2) uint16      (row, col) of each point in the frame
+    points     (N, P, 3) float32     observed points, camera frame (OpenCV), metres
+    nocs       (N, P, 3) float32     their NOCS coordinates, in [-0.5, 0.5]
+    graspness  (N, P) float32        per-point graspness s_i in [0, 1]; NaN without grasp labels
+
+Per-sample metadata, whole arrays (read into memory when a shard is opened)::
+
+    key            (N,) str      "<scene:05d>/<frame:04d>/<inst_id>"
+    scene, frame   (N,) int32
+    inst_id        (N,) uint8    id in the frame's mask
+    class_id       (N,) uint8    NOCS class id 1..6
+    model_id       (N,) str      the label's model_id
+    model_index    (N,) int32    row of /models
+    sRT            (N, 4, 4) float64   NOCS frame -> camera (s = scale)
+    scale          (N,) float64  s, the metric bbox diagonal (m)
+    size           (N, 3) float32   NOCS-space bbox extents (diagonal 1; SPD ``sizes``)
+    metric_size    (N, 3) float32   size * scale (m)
+    bbox           (N, 4) int32  mask bbox [y1, x1, y2, x2], y2 and x2 exclusive
+    window         (N, 4) int32  crop window [rmin, rmax, cmin, cmax], exclusive ends
+    intrinsics     (N, 4) float64   fx, fy, cx, cy
+    handle_visible (N,) int8     mugs: 1 handle visible, 0 not; -1 other categories
+
+Stored once per shard::
+
+    models         (K, M, 3) float32   model points of the instances (NOCS frame)
+    model_keys     (K,) str            their model folders as written in the labels
+    priors/model   (6, Np, 3) float32  categorical models in SPD order (bottle, bowl, camera,
+                                       can, laptop, mug): row class_id - 1
+    priors/dpm     (6, 2, Np, 3) float32  DPMs (mean and std of the deltas), same rows
+    priors attrs   ``categories``: JSON list of the rows that hold a prior (others are 0)
+
+No timestamps are stored, so equal inputs give equal bytes. Files are written under a temporary
+name and renamed into place.
+
+``index.json``: ``format`` ("kgdata-shard-index/1"), ``schema_version``, ``kgdata_version``,
+``options``, ``provenance`` (``scenes``, ``priors``, ``grasps`` folders, ``frames``,
+``priors_sha256`` {category: sha256 of model.npy + dpm.npy bytes}), ``shards`` [{``name``,
+``split``, ``count``, ``sha256``, ``bytes``, ``scenes``}], ``splits`` {split: {``count``,
+``shards``, ``scenes``}}, ``counts`` {``samples``, ``train``, ``val``, ``left_out``}.
+"""
+
+from __future__ import annotations
+
+import bisect
+import hashlib
+import json
+import os
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from kgdata.categories import SPD_ORDER
+from kgdata.errors import InputError
+from kgdata.io.atomic import atomic_path, write_json
+
+SHARD_FORMAT = "kgdata-shard/1"
+INDEX_FORMAT = "kgdata-shard-index/1"
+SCHEMA_VERSION = 1
+INDEX_NAME = "index.json"
+SPLITS = ("train", "val")
+
+#: Per-sample arrays stored one chunk per sample: name -> (shape given S, P), dtype.
+ARRAY_FIELDS: dict[str, tuple[Any, str]] = {
+    "rgb": (lambda s, p: (s, s, 3), "uint8"),
+    "choose": (lambda s, p: (p,), "int32"),
+    "pixels": (lambda s, p: (p, 2), "uint16"),
+    "points": (lambda s, p: (p, 3), "float32"),
+    "nocs": (lambda s, p: (p, 3), "float32"),
+    "graspness": (lambda s, p: (p,), "float32"),
+}
+#: Per-sample metadata stored as whole arrays: name -> dtype (``str`` for strings).
+META_FIELDS: dict[str, str] = {
+    "key": "str", "scene": "int32", "frame": "int32", "inst_id": "uint8", "class_id": "uint8",
+    "model_id": "str", "model_index": "int32", "sRT": "float64", "scale": "float64",
+    "size": "float32", "metric_size": "float32", "bbox": "int32", "window": "int32",
+    "intrinsics": "float64", "handle_visible": "int8",
+}
+_STR = h5py.string_dtype("utf-8")
+
+
+@dataclass
+class ShardPriors:
+    """The priors every shard carries.
+
+    Attributes
+    ----------
+    model
+        (6, Np, 3) float32 categorical models in SPD order (zeros where absent).
+    dpm
+        (6, 2, Np, 3) float32 DPMs in SPD order.
+    categories
+        Names of the rows that hold a prior.
+    """
+
+    model: np.ndarray
+    dpm: np.ndarray
+    categories: list[str]
+
+    @classmethod
+    def stack(cls, priors: dict[str, tuple[np.ndarray, np.ndarray]]) -> ShardPriors:
+        """From ``{category: (model (Np, 3), dpm (2, Np, 3))}``; categories outside SPD order
+        are left out. Raises ``ValueError`` when the categories' Np differ."""
+        kept = {c: v for c, v in priors.items() if c in SPD_ORDER}
+        sizes = {len(m) for m, _ in kept.values()}
+        if len(sizes) > 1:
+            raise ValueError(f"priors have different numbers of points: {sorted(sizes)}")
+        points = sizes.pop() if sizes else 0
+        model = np.zeros((len(SPD_ORDER), points, 3), np.float32)
+        dpm = np.zeros((len(SPD_ORDER), 2, points, 3), np.float32)
+        for row, name in enumerate(SPD_ORDER):
+            if name in kept:
+                model[row], dpm[row] = kept[name]
+        return cls(model, dpm, [c for c in SPD_ORDER if c in kept])
+
+
+def _filters(compression: str) -> dict[str, Any]:
+    if compression == "gzip":
+        return {"compression": "gzip", "compression_opts": 4, "shuffle": True}
+    if compression == "lzf":
+        return {"compression": "lzf"}
+    return {}
+
+
+def _meta_array(name: str, values: list) -> np.ndarray:
+    if META_FIELDS[name] == "str":
+        return np.array(values, dtype=object)
+    return np.asarray(values, dtype=META_FIELDS[name])
+
+
+def write_shard(path: Path, samples: Iterable[dict[str, Any]], capacity: int, crop: int,
+                points: int, priors: ShardPriors, attrs: dict[str, Any],
+                compression: str = "lzf") -> int:
+    """Write one shard atomically from a stream of samples (one in memory at a time).
+
+    Parameters
+    ----------
+    samples
+        Dicts with every :data:`ARRAY_FIELDS` and :data:`META_FIELDS` entry except
+        ``model_index``, plus ``model_key`` (str) and ``model`` ((M, 3) float32).
+    capacity
+        Most samples expected (the arrays are cut to the number that came).
+    attrs
+        ``split``, ``kgdata_version``, ``options`` (a dict).
+
+    Returns
+    -------
+    The number of samples written.
+    """
+    meta: dict[str, list] = {name: [] for name in META_FIELDS}
+    models: dict[str, int] = {}
+    model_arrays: list[np.ndarray] = []
+    count = 0
+    with atomic_path(path) as tmp, h5py.File(tmp, "w", track_order=False) as h5:
+        arrays = {}
+        for name, (shape, dtype) in ARRAY_FIELDS.items():
+            sample_shape = shape(crop, points)
+            arrays[name] = h5.create_dataset(
+                name, shape=(max(capacity, 1), *sample_shape), maxshape=(None, *sample_shape),
+                dtype=dtype, chunks=(1, *sample_shape), track_times=False,
+                **_filters(compression))
+        for sample in samples:
+            if sample["model_key"] not in models:
+                models[sample["model_key"]] = len(model_arrays)
+                model_arrays.append(np.asarray(sample["model"], np.float32))
+            sample = {**sample, "model_index": models[sample["model_key"]]}
+            if count >= len(arrays["rgb"]):
+                for dataset in arrays.values():
+                    dataset.resize(count + 1, axis=0)
+            for name, dataset in arrays.items():
+                dataset[count] = sample[name]
+            for name, values in meta.items():
+                values.append(sample[name])
+            count += 1
+        for dataset in arrays.values():
+            dataset.resize(count, axis=0)
+        for name, values in meta.items():
+            data = _meta_array(name, values)
+            h5.create_dataset(name, data=data, dtype=_STR if META_FIELDS[name] == "str" else None,
+                              shape=data.shape if count else (0,), track_times=False)
+        stack = np.stack(model_arrays) if model_arrays else np.zeros((0, 0, 3), np.float32)
+        h5.create_dataset("models", data=stack, track_times=False)
+        h5.create_dataset("model_keys", data=np.array(list(models), dtype=object), dtype=_STR,
+                          shape=(len(models),), track_times=False)
+        group = h5.create_group("priors", track_order=False)
+        group.create_dataset("model", data=priors.model, track_times=False)
+        group.create_dataset("dpm", data=priors.dpm, track_times=False)
+        group.attrs["categories"] = json.dumps(priors.categories)
+        h5.attrs["format"] = SHARD_FORMAT
+        h5.attrs["schema_version"] = SCHEMA_VERSION
+        h5.attrs["split"] = attrs["split"]
+        h5.attrs["count"] = count
+        h5.attrs["kgdata_version"] = attrs["kgdata_version"]
+        h5.attrs["options"] = json.dumps(attrs["options"], sort_keys=True)
+    return count
+
+
+def file_sha256(path: Path) -> str:
+    """sha256 of a file's bytes (read in 1 MiB blocks)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as fp:
+        while block := fp.read(1 << 20):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def write_index(out_dir: Path, index: dict[str, Any]) -> None:
+    """Write ``index.json`` (layout in the module docstring), adding format and schema."""
+    write_json(Path(out_dir) / INDEX_NAME,
+               {"format": INDEX_FORMAT, "schema_version": SCHEMA_VERSION, **index})
+
+
+def read_index(path: Path) -> dict[str, Any]:
+    """The parsed ``index.json`` of a shard folder (``path``: the folder or the file).
+
+    Raises
+    ------
+    InputError
+        Missing, unreadable, or of another format or schema version.
+    """
+    path = Path(path)
+    path = path / INDEX_NAME if path.is_dir() else path
+    try:
+        index = json.loads(path.read_text("utf-8"))
+    except FileNotFoundError:
+        raise InputError(path, "missing (run kgdata shard first)") from None
+    except (OSError, json.JSONDecodeError) as exc:
+        raise InputError(path, f"cannot be read ({exc})") from None
+    if index.get("format") != INDEX_FORMAT:
+        raise InputError(path, f"format is not {INDEX_FORMAT}")
+    if index.get("schema_version") != SCHEMA_VERSION:
+        raise InputError(path, f"schema version {index.get('schema_version')} is not "
+                         f"{SCHEMA_VERSION}: rebuild the shards with this kgdata")
+    return index
+
+
+class _OpenShard:
+    """One shard opened in this process: the HDF5 handle and the in-memory metadata."""
+
+    def __init__(self, path: Path):
+        try:  # no chunk cache: samples are read once each, and many shards stay open
+            self.h5 = h5py.File(path, "r", rdcc_nbytes=0)
+        except OSError as exc:
+            raise InputError(path, f"cannot be opened as HDF5 ({exc})") from None
+        if self.h5.attrs.get("format") != SHARD_FORMAT:
+            self.h5.close()
+            raise InputError(path, f"format is not {SHARD_FORMAT}")
+        self.arrays = {name: self.h5[name] for name in ARRAY_FIELDS}
+        self.meta = {name: (self.h5[name].asstr()[()] if META_FIELDS[name] == "str"
+                            else self.h5[name][()]) for name in META_FIELDS}
+        self.models = self.h5["models"][()]
+        self.prior_model = self.h5["priors/model"][()]
+        self.prior_dpm = self.h5["priors/dpm"][()]
+
+
+class ShardReader:
+    """Random access to the samples of a shard folder.
+
+    Parameters
+    ----------
+    root
+        The shard folder (or its ``index.json``).
+    split
+        ``"train"``, ``"val"`` or ``None`` for every shard.
+    fields
+        Per-sample arrays to read (default all of :data:`ARRAY_FIELDS`); metadata, ``model``
+        and, with ``priors``, ``prior`` (Np, 3) and ``dpm`` (2, Np, 3) come from memory.
+    priors
+        Add the sample's category prior and DPM.
+
+    ``reader[i]`` is a dict of numpy arrays (strings for ``key`` and ``model_id``). HDF5 files
+    are opened lazily in the process that reads and reopened after a fork, and a pickled reader
+    carries no handles, so one reader can be handed to several worker processes (a torch
+    ``DataLoader`` with ``num_workers``, a process pool).
+    """
+
+    def __init__(self, root: Path, split: str | None = "train",
+                 fields: Iterable[str] | None = None, priors: bool = True):
+        if split is not None and split not in SPLITS:
+            raise ValueError(f"split {split!r}: use one of {SPLITS} or None")
+        root = Path(root)
+        self.index = read_index(root)
+        self.root = root if root.is_dir() else root.parent
+        self.split = split
+        self.fields = tuple(ARRAY_FIELDS if fields is None else fields)
+        unknown = set(self.fields) - set(ARRAY_FIELDS)
+        if unknown:
+            raise ValueError(f"unknown fields {sorted(unknown)}: use {list(ARRAY_FIELDS)}")
+        self.priors = priors
+        self.shards = [s for s in self.index["shards"] if split is None or s["split"] == split]
+        self._starts = np.cumsum([0] + [s["count"] for s in self.shards]).tolist()
+        self._pid: int | None = None
+        self._open: dict[int, _OpenShard] = {}
+
+    def __len__(self) -> int:
+        return self._starts[-1]
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_pid"], state["_open"] = None, {}
+        return state
+
+    def _shard(self, number: int) -> _OpenShard:
+        if self._pid != os.getpid():  # a forked child must not use its parent's handles
+            self._pid, self._open = os.getpid(), {}
+        if number not in self._open:
+            self._open[number] = _OpenShard(self.root / self.shards[number]["name"])
+        return self._open[number]
+
+    def _locate(self, i: int) -> tuple[int, int]:
+        if not -len(self) <= i < len(self):
+            raise IndexError(f"sample {i} out of range (0..{len(self) - 1})")
+        i = i % len(self)
+        number = bisect.bisect_right(self._starts, i) - 1
+        return number, i - self._starts[number]
+
+    def locate(self, i: int) -> tuple[str, int]:
+        """``(shard file name, row in it)`` of sample ``i``."""
+        number, row = self._locate(int(i))
+        return self.shards[number]["name"], row
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        number, row = self._locate(int(i))
+        shard = self._shard(number)
+        sample: dict[str, Any] = {field: shard.arrays[field][row] for field in self.fields}
+        sample.update({name: values[row] for name, values in shard.meta.items()})
+        sample["model"] = shard.models[sample["model_index"]]
+        if self.priors:
+            row_prior = int(sample["class_id"]) - 1
+            sample["prior"] = shard.prior_model[row_prior]
+            sample["dpm"] = shard.prior_dpm[row_prior]
+        return sample
+
+    def __iter__(self) -> Iterator[dict[str, Any]]:
+        for i in range(len(self)):
+            yield self[i]
+
+    def verify(self) -> list[str]:
+        """Shards whose sha256 differs from the index (empty when every file is intact)."""
+        return [s["name"] for s in self.shards
+                if not (self.root / s["name"]).is_file()
+                or file_sha256(self.root / s["name"]) != s["sha256"]]
+
+    def close(self) -> None:
+        """Close the files this process opened."""
+        if self._pid == os.getpid():
+            for shard in self._open.values():
+                shard.h5.close()
+        self._open = {}
+
+    def torch(self) -> Any:
+        """This reader as a ``torch.utils.data.Dataset`` (imports torch)."""
+        return _torch_dataset_class()(self)
+
+
+def _torch_dataset_class() -> type:
+    """``ShardDataset``: built on first use so that torch is imported only then."""
+    cached = globals().get("_ShardDataset")
+    if cached is not None:
+        return cached
+    import torch
+    from torch.utils.data import Dataset
+
+    class ShardDataset(Dataset):
+        """A :class:`ShardReader` as a map-style torch dataset: tensors for the arrays,
+        strings left as they are."""
+
+        def __init__(self, reader: ShardReader):
+            self.reader = reader
+
+        def __len__(self) -> int:
+            return len(self.reader)
+
+        def __getitem__(self, i: int) -> dict[str, Any]:
+            return {k: torch.as_tensor(v) if isinstance(v, np.ndarray | np.number) else v
+                    for k, v in self.reader[i].items()}
+
+    # Picklable as kgdata.io.shards.ShardDataset (spawned DataLoader workers look it up).
+    ShardDataset.__module__, ShardDataset.__qualname__ = __name__, "ShardDataset"
+    globals()["_ShardDataset"] = ShardDataset
+    return ShardDataset
+
+
+def __getattr__(name: str) -> Any:
+    if name == "ShardDataset":
+        return _torch_dataset_class()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,0 +1,355 @@
+"""The shard stage: NOCS frames + priors (+ graspness) -> HDF5 training shards + ``index.json``.
+
+1. **Plan** (this process, labels only): every complete frame (``_label.json`` present) of every
+   scene; one sample per labelled instance (class 1..6) with at least ``min_points`` visible
+   pixels (``visible_px``: mask and depth > 0). Distractors and smaller instances are left out
+   and counted in the report. A category without a prior fails the run before any work.
+2. **Split by scene**: scene ``name`` goes to ``val`` when ``unit_rng(seed, "shard-split",
+   name).random() < val_fraction``, else to ``train``; adding scenes never moves old ones.
+3. **Shards**: each split's samples in (scene, frame, inst_id) order, cut into ``per_shard``
+   runs; one work unit per shard (run in parallel), which reads its frames one at a time and
+   streams the samples into ``<split>-<n:05d>.h5`` (:func:`kgdata.io.shards.write_shard`), so
+   memory stays at one frame plus the models of the shard. Each sample's point subset comes
+   from ``unit_rng(seed, "shard", key)``: the bytes do not depend on workers or shard size.
+4. ``index.json`` (last) and ``report.json``. A frame that cannot be read is recorded in the
+   report (the shard goes on without it) and the run counts as failed.
+
+Graspness: ``<grasps>/<scene>/<frame>_graspness.npz`` (:mod:`kgdata.io.grasps`; ``grasps``
+defaults to the scenes folder) gives each point the ``graspness_map`` value of its pixel; frames
+without that file get NaN.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import kgdata
+from kgdata.categories import SPD_ORDER
+from kgdata.config import ShardConfig
+from kgdata.errors import InputError
+from kgdata.io import nocs
+from kgdata.io.atomic import write_json
+from kgdata.io.grasps import read_graspness
+from kgdata.io.models import read_model
+from kgdata.io.priors import list_categories, read_category
+from kgdata.io.shards import INDEX_NAME, ShardPriors, file_sha256, write_index, write_shard
+from kgdata.pipeline.batch import UnitResult, run_batch
+from kgdata.seeding import unit_rng
+from kgdata.shard.samples import model_subset, observed_sample, point_graspness
+
+STAGE = "shard"
+
+
+@dataclass(frozen=True)
+class FrameRef:
+    """The samples one shard takes from one frame."""
+
+    scene: str
+    frame: int
+    inst_ids: tuple[int, ...]
+
+
+@dataclass
+class ShardUnit:
+    """One shard to write (a work unit)."""
+
+    name: str
+    split: str
+    frames: tuple[FrameRef, ...]
+    scenes_dir: Path
+    grasps_dir: Path
+    out_dir: Path
+    priors: ShardPriors
+    config: ShardConfig
+    strict: bool = False
+
+    @property
+    def capacity(self) -> int:
+        return sum(len(f.inst_ids) for f in self.frames)
+
+
+@dataclass
+class Plan:
+    """The samples of a run, before any image is read.
+
+    Attributes
+    ----------
+    samples
+        ``(scene, frame, inst_id, category)`` in order.
+    left_out
+        Reason -> sample keys that are not samples.
+    failed
+        Frames whose label cannot be read: ``{"key", "path", "reason"}``.
+    frames
+        Complete frames seen.
+    """
+
+    samples: list[tuple[str, int, int, str]] = field(default_factory=list)
+    left_out: dict[str, list[str]] = field(default_factory=dict)
+    failed: list[dict[str, str]] = field(default_factory=list)
+    frames: int = 0
+
+
+def sample_key(scene: str, frame: int, inst_id: int) -> str:
+    """``"<scene>/<frame:04d>/<inst_id>"``."""
+    return f"{scene}/{frame:04d}/{inst_id}"
+
+
+def plan_samples(scenes_dir: Path, config: ShardConfig) -> Plan:
+    """Every sample of ``scenes_dir`` from the labels alone (step 1 of the module docstring)."""
+    plan = Plan()
+    for scene_dir in nocs.scene_dirs(scenes_dir):
+        for frame in nocs.frame_indices(scene_dir):
+            label = nocs.frame_path(scene_dir, frame, "label")
+            if not label.is_file():
+                plan.left_out.setdefault("incomplete frame (no _label.json)", []).append(
+                    f"{scene_dir.name}/{frame:04d}")
+                continue
+            try:
+                instances = nocs.read_label(label)
+            except InputError as exc:
+                plan.failed.append({"key": f"{scene_dir.name}/{frame:04d}", "path": exc.path,
+                                    "reason": exc.reason})
+                continue
+            plan.frames += 1
+            for inst in sorted(instances, key=lambda i: i.inst_id):
+                key = sample_key(scene_dir.name, frame, inst.inst_id)
+                if not 1 <= inst.class_id <= len(SPD_ORDER):
+                    plan.left_out.setdefault("distractor (class 0)", []).append(key)
+                elif inst.visible_px < config.min_points:
+                    plan.left_out.setdefault(f"fewer than {config.min_points} visible pixels",
+                                             []).append(key)
+                else:
+                    plan.samples.append((scene_dir.name, frame, inst.inst_id,
+                                         SPD_ORDER[inst.class_id - 1]))
+    return plan
+
+
+def split_of(scene: str, config: ShardConfig) -> str:
+    """``"val"`` or ``"train"`` for a scene folder name (step 2 of the module docstring)."""
+    draw = unit_rng(config.seed, "shard-split", scene).random()
+    return "val" if draw < config.val_fraction else "train"
+
+
+def load_priors(priors_dir: Path) -> tuple[ShardPriors, dict[str, str]]:
+    """The priors of every category under ``priors_dir`` and the sha256 of each one's
+    ``model`` and ``dpm`` arrays."""
+    found, digests = {}, {}
+    for folder in list_categories(priors_dir):
+        prior = read_category(folder)
+        model, dpm = prior.model.astype(np.float32), prior.dpm.astype(np.float32)
+        found[prior.category] = (model, dpm)
+        digests[prior.category] = hashlib.sha256(model.tobytes() + dpm.tobytes()).hexdigest()
+    try:
+        return ShardPriors.stack(found), digests
+    except ValueError as exc:
+        raise InputError(priors_dir, str(exc)) from None
+
+
+def shard_units(plan: Plan, scenes_dir: Path, grasps_dir: Path, out_dir: Path,
+                priors: ShardPriors, config: ShardConfig,
+                strict: bool = False) -> list[tuple[str, ShardUnit]]:
+    """Cut each split's samples into shards of ``per_shard`` (step 3 of the module docstring)."""
+    by_split: dict[str, list[tuple[str, int, int, str]]] = {"train": [], "val": []}
+    for sample in plan.samples:
+        by_split[split_of(sample[0], config)].append(sample)
+    units = []
+    for split, samples in by_split.items():
+        for number, start in enumerate(range(0, len(samples), config.per_shard)):
+            frames: dict[tuple[str, int], list[int]] = {}
+            for scene, frame, inst_id, _ in samples[start:start + config.per_shard]:
+                frames.setdefault((scene, frame), []).append(inst_id)
+            name = f"{split}-{number:05d}.h5"
+            refs = tuple(FrameRef(s, f, tuple(ids)) for (s, f), ids in frames.items())
+            units.append((name, ShardUnit(name, split, refs, scenes_dir, grasps_dir, out_dir,
+                                          priors, config, strict)))
+    return units
+
+
+def read_graspness_map(path: Path, shape: tuple[int, int]) -> np.ndarray | None:
+    """The (H, W) ``graspness_map`` of a frame's ``_graspness.npz``, or ``None`` without one."""
+    if not path.is_file():
+        return None
+    data = read_graspness(path)
+    if "graspness_map" not in data:
+        raise InputError(path, "no graspness_map array")
+    if data["graspness_map"].shape != shape:
+        raise InputError(path, f"graspness_map is {data['graspness_map'].shape}, the frame "
+                         f"is {shape}")
+    return data["graspness_map"]
+
+
+class _Models:
+    """The model points of the instances a unit meets, read once each."""
+
+    def __init__(self, scenes_dir: Path, count: int):
+        self.scenes_dir, self.count, self.cache = scenes_dir, count, {}
+
+    def __call__(self, instance: nocs.NocsInstance) -> np.ndarray:
+        if instance.model_path not in self.cache:
+            folder = nocs.model_folder(self.scenes_dir, instance)
+            points = read_model(folder).points
+            if len(points) < self.count:
+                raise InputError(folder / "points.npy", f"{len(points)} points, fewer than "
+                                 f"model_points = {self.count}")
+            self.cache[instance.model_path] = model_subset(points, self.count)
+        return self.cache[instance.model_path]
+
+
+def frame_samples(unit: ShardUnit, ref: FrameRef, models: _Models,
+                  left_out: list[str]) -> list[dict[str, Any]]:
+    """The samples of one frame (``ref.inst_ids``), as :func:`write_shard` takes them.
+
+    Keys of instances with fewer than ``min_points`` valid pixels in their window go to
+    ``left_out``. Raises :class:`InputError` naming the first file that cannot be used.
+    """
+    config, scene_dir = unit.config, unit.scenes_dir / ref.scene
+
+    def path(suffix: str) -> Path:
+        return nocs.frame_path(scene_dir, ref.frame, suffix)
+
+    camera = nocs.read_scene_camera(scene_dir)
+    intrinsics = tuple(float(camera[k]) for k in ("fx", "fy", "cx", "cy"))
+    color, depth = nocs.read_color(path("color")), nocs.read_depth(path("depth"))
+    mask, coord = nocs.read_mask(path("mask")), nocs.read_coord(path("coord"))
+    if not (color.shape[:2] == depth.shape == mask.shape == coord.shape[:2]):
+        raise InputError(path("color"), "colour, depth, mask and coord differ in size")
+    graspness = read_graspness_map(unit.grasps_dir / ref.scene / f"{ref.frame:04d}_graspness.npz",
+                                   mask.shape)
+    labels = {i.inst_id: i for i in nocs.read_label(path("label"))}
+    samples = []
+    for inst_id in ref.inst_ids:
+        inst, key = labels[inst_id], sample_key(ref.scene, ref.frame, inst_id)
+        observed = observed_sample(color, depth, mask, coord, inst_id, inst.bbox, intrinsics,
+                                   unit_rng(config.seed, STAGE, key), config.crop,
+                                   config.points, config.min_points, config.window_step,
+                                   config.max_window)
+        if observed is None:
+            left_out.append(key)
+            continue
+        scale = inst.scale
+        samples.append({
+            **observed, "graspness": point_graspness(graspness, observed["pixels"]),
+            "key": key, "scene": int(ref.scene), "frame": ref.frame, "inst_id": inst_id,
+            "class_id": inst.class_id, "model_id": inst.model_id, "sRT": inst.sRT,
+            "scale": scale, "size": inst.size, "metric_size": inst.size * scale,
+            "bbox": inst.bbox, "intrinsics": intrinsics,
+            "handle_visible": -1 if inst.handle_visible is None else int(inst.handle_visible),
+            "model_key": inst.model_path, "model": models(inst)})
+    return samples
+
+
+def write_one_shard(unit: ShardUnit) -> UnitResult:
+    """Write one shard (a work unit); unreadable frames are left out and listed in ``info``
+    (with ``unit.strict`` the first one fails the unit instead)."""
+    models = _Models(unit.scenes_dir, unit.config.model_points)
+    failed: list[dict[str, str]] = []
+    left_out: list[str] = []
+
+    def stream() -> Iterator[dict[str, Any]]:
+        for ref in unit.frames:
+            try:
+                samples = frame_samples(unit, ref, models, left_out)
+            except InputError as exc:
+                if unit.strict:
+                    raise
+                failed.append({"key": f"{ref.scene}/{ref.frame:04d}", "path": exc.path,
+                               "reason": exc.reason})
+                continue
+            yield from samples
+
+    path = unit.out_dir / unit.name
+    count = write_shard(path, stream(), unit.capacity, unit.config.crop, unit.config.points,
+                        unit.priors, {"split": unit.split, "kgdata_version": kgdata.__version__,
+                                      "options": unit.config.fingerprint()},
+                        unit.config.compression)
+    info = {"split": unit.split, "count": count, "sha256": file_sha256(path),
+            "bytes": path.stat().st_size, "scenes": sorted({f.scene for f in unit.frames}),
+            "failed_frames": failed, "left_out": left_out}
+    return UnitResult(unit.name, "done", info=info)
+
+
+def build_shards(scenes_dir: Path, priors_dir: Path, out_dir: Path, config: ShardConfig,
+                 grasps_dir: Path | None = None, workers: int | None = None,
+                 strict: bool = False, on_start=None, on_result=None) -> dict[str, Any]:
+    """Shard every frame of ``scenes_dir`` into ``out_dir`` (see the module docstring).
+
+    Parameters
+    ----------
+    scenes_dir
+        Output of ``kgdata render`` (``<scene:05d>/<frame:04d>_*``).
+    priors_dir
+        Output of ``kgdata prior`` (``<category>/{model,dpm}.npy``).
+    grasps_dir
+        Where ``<scene>/<frame>_graspness.npz`` lie (default ``scenes_dir``).
+    on_start, on_result
+        Progress callbacks (number of shards; each :class:`UnitResult`).
+
+    Returns
+    -------
+    The report (also ``out_dir/report.json``); ``report["failed"]`` lists shards and frames
+    that could not be used.
+
+    Raises
+    ------
+    InputError
+        No frames, no priors, or a sampled category without a prior (before any work).
+    """
+    start = time.perf_counter()
+    scenes_dir, priors_dir, out_dir = Path(scenes_dir), Path(priors_dir), Path(out_dir)
+    grasps_dir = scenes_dir if grasps_dir is None else Path(grasps_dir)
+    if not scenes_dir.is_dir() or not nocs.scene_dirs(scenes_dir):
+        raise InputError(scenes_dir, "no scene folders (<scene:05d>/; run kgdata render first)")
+    priors, digests = load_priors(priors_dir)
+    if not priors.categories:
+        raise InputError(priors_dir, "no category priors (run kgdata prior first)")
+    plan = plan_samples(scenes_dir, config)
+    needed = {c for *_, c in plan.samples} - set(priors.categories)
+    if needed:
+        raise InputError(priors_dir, f"no prior for {', '.join(sorted(needed))} (the scenes "
+                         "have instances of it); build it with kgdata prior")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / INDEX_NAME).unlink(missing_ok=True)  # the folder is complete when it is back
+    units = shard_units(plan, scenes_dir, grasps_dir, out_dir, priors, config, strict)
+    if on_start is not None:
+        on_start(len(units))
+    results = run_batch(write_one_shard, units, workers=workers, strict=strict,
+                        on_result=on_result)
+    written = [r for r in results if r.status == "done" and r.info["count"]]
+    shards = [{"name": r.key, **{k: r.info[k] for k in ("split", "count", "sha256", "bytes",
+                                                         "scenes")}} for r in written]
+    splits = {split: {"count": sum(s["count"] for s in shards if s["split"] == split),
+                      "shards": [s["name"] for s in shards if s["split"] == split],
+                      "scenes": sorted({sc for s in shards if s["split"] == split
+                                        for sc in s["scenes"]})} for split in ("train", "val")}
+    left_out = dict(plan.left_out)
+    window_short = [k for r in results for k in r.info.get("left_out", [])]
+    if window_short:
+        left_out[f"fewer than {config.min_points} valid pixels in the crop window"] = window_short
+    counts = {"samples": sum(s["count"] for s in shards), "train": splits["train"]["count"],
+              "val": splits["val"]["count"], "left_out": sum(map(len, left_out.values()))}
+    provenance = {"scenes": str(scenes_dir), "priors": str(priors_dir), "grasps": str(grasps_dir),
+                  "frames": plan.frames, "priors_sha256": digests}
+    write_index(out_dir, {"kgdata_version": kgdata.__version__,
+                          "options": config.fingerprint(), "provenance": provenance,
+                          "shards": shards, "splits": splits, "counts": counts})
+    for stale in {p.name for p in out_dir.glob("*-[0-9][0-9][0-9][0-9][0-9].h5")} - \
+            {s["name"] for s in shards}:
+        (out_dir / stale).unlink()  # a shard of an earlier, larger run
+    failed = plan.failed + [f for r in results for f in r.info.get("failed_frames", [])] + [
+        {"key": r.key, "path": r.path, "reason": r.reason} for r in results
+        if r.status == "failed"]
+    report = {"stage": STAGE, "options": config.fingerprint(),
+              "kgdata_version": kgdata.__version__,
+              "counts": {"done": len(written), "skipped": 0, "failed": len(failed)},
+              "samples": counts, "failed": failed, "left_out": left_out,
+              "provenance": provenance, "seconds": round(time.perf_counter() - start, 3)}
+    write_json(out_dir / "report.json", report)
+    return report
