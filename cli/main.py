@@ -40,10 +40,11 @@ def main(
     """kgdata command line."""
 
 
-app.command("normalize")(normalize)
+# in pipeline order, as `kgdata --help` lists them
 app.command("samples")(samples)
+app.command("normalize")(normalize)
+app.add_typer(prior_app, name="prior")
 app.command("render")(render)
 app.command("verify")(verify)
 app.command("shard")(shard)
 app.command("run")(run)
-app.add_typer(prior_app, name="prior")

@@ -13,7 +13,6 @@ from kgdata.config import NormalizeConfig
 from kgdata.errors import KgdataError
 from kgdata.mesh.normalize import normalize_dataset
 from kgdata.pipeline.batch import BatchAborted
-from kgdata.report import models_overview
 
 
 def normalize(
@@ -63,7 +62,7 @@ def normalize(
     try:
         with unit_progress("normalize") as (on_start, on_result):
             report = normalize_dataset(src, out, config, workers=workers, strict=strict,
-                                       on_start=on_start, on_result=on_result)
+                                       on_start=on_start, on_result=on_result, figure=figure)
     except BatchAborted as exc:
         console.print(f"[red]stopped (--strict):[/] {exc}")
         raise typer.Exit(1) from None
@@ -72,8 +71,8 @@ def normalize(
         raise typer.Exit(2) from None
     console.print(report_table(report, f"normalize → {out}"))
     console.print(f"report: {out / 'report.json'}")
-    if figure and (overview := models_overview(out, out / "overview.png")):
-        console.print(f"overview: {overview}")
+    if figure and (out / "overview.png").is_file():
+        console.print(f"overview: {out / 'overview.png'}")
     if report["failed"]:
         raise typer.Exit(1)
 

@@ -38,6 +38,7 @@ from kgdata.mesh.repair import repair_mesh, validate_mesh
 from kgdata.mesh.sample import sample_points_with_normals, sample_surface
 from kgdata.mesh.units import decide_units
 from kgdata.pipeline.batch import UnitResult, run_batch
+from kgdata.report import models_overview
 from kgdata.seeding import unit_rng
 from kgdata.synth.templates import canonical_templates
 
@@ -201,7 +202,7 @@ def normalize_unit(unit: NormalizeUnit) -> UnitResult:
 
 def normalize_dataset(src: Path, out_dir: Path, config: NormalizeConfig,
                       workers: int | None = None, strict: bool = False,
-                      on_result=None, on_start=None) -> dict:
+                      on_result=None, on_start=None, figure: bool = True) -> dict:
     """Normalise every instance under ``src`` into ``out_dir`` and write ``report.json``.
 
     Parameters
@@ -212,6 +213,8 @@ def normalize_dataset(src: Path, out_dir: Path, config: NormalizeConfig,
         Called with the number of instances before work starts (for progress bars).
     on_result
         Called with each :class:`UnitResult` as it completes.
+    figure
+        Also write ``overview.png`` (:func:`kgdata.report.models_overview`).
 
     Returns
     -------
@@ -228,6 +231,8 @@ def normalize_dataset(src: Path, out_dir: Path, config: NormalizeConfig,
                         on_result=on_result)
     report = build_report(results, src, config, time.perf_counter() - start)
     write_json(out_dir / "report.json", report)
+    if figure:
+        models_overview(out_dir, out_dir / "overview.png")
     return report
 
 
