@@ -7,6 +7,7 @@ from typing import Annotated
 import typer
 
 import kgdata
+from cli.grasp import app as grasp_app
 from cli.normalize import normalize
 from cli.prior import app as prior_app
 from cli.render import render
@@ -44,6 +45,7 @@ def main(
 app.command("samples")(samples)
 app.command("normalize")(normalize)
 app.add_typer(prior_app, name="prior")
+app.add_typer(grasp_app, name="grasp")
 app.command("render")(render)
 app.command("verify")(verify)
 app.command("shard")(shard)

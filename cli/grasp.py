@@ -1,0 +1,143 @@
+"""``kgdata grasp``: GraspNet-style object labels, scene graspness, gripper configs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from pydantic import ValidationError
+
+from cli.progress import console, report_table, unit_progress
+from kgdata.config import GraspObjectsConfig, GraspScenesConfig
+from kgdata.errors import KgdataError
+from kgdata.pipeline.batch import BatchAborted
+
+app = typer.Typer(help="GraspNet-style grasp labels and point-wise graspness.",
+                  no_args_is_help=True)
+gripper_app = typer.Typer(help="Gripper configs (presets or TOML files).", no_args_is_help=True)
+app.add_typer(gripper_app, name="gripper")
+
+_WORKERS = typer.Option(help="Worker processes (default: all CPUs).")
+_STRICT = typer.Option("--strict/--keep-going", help="Stop at the first failure instead of going "
+                       "on.")
+
+
+def _config(cls, **options):
+    try:
+        return cls(**{k: v for k, v in options.items() if v is not None})
+    except ValidationError as exc:
+        error = exc.errors()[0]
+        where = ".".join(str(p) for p in error["loc"]) or "options"
+        raise typer.BadParameter(f"{where}: {error['msg']}") from None
+
+
+def _run(title: str, out: Path, work) -> dict:
+    try:
+        with unit_progress(title) as (on_start, on_result):
+            report = work(on_start, on_result)
+    except BatchAborted as exc:
+        console.print(f"[red]stopped (--strict):[/] {exc}")
+        raise typer.Exit(1) from None
+    except KgdataError as exc:
+        console.print(f"[red]error:[/] {exc}")
+        raise typer.Exit(2) from None
+    console.print(report_table(report, f"{title} → {out}"))
+    return report
+
+
+@app.command("objects")
+def objects(
+    models_dir: Annotated[Path, typer.Argument(help="Normalised models (<category>/<instance>/"
+                                               "meta.json, from kgdata normalize).",
+                                               show_default=False)],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output folder of <category>/"
+                                      "<instance>.npz labels.", show_default=False)],
+    gripper: Annotated[str, typer.Option(help="Preset name or gripper TOML file.")] = "graspnet",
+    views: Annotated[int, typer.Option(help="Approach views (Fibonacci sphere).")] = 300,
+    angles: Annotated[int, typer.Option(help="In-plane angles k*pi/angles.")] = 12,
+    depths: Annotated[str, typer.Option(
+        help="Comma-separated depths (m).")] = "0.01,0.02,0.03,0.04",
+    voxel_size: Annotated[float, typer.Option(help="Grasp point voxel size (m).")] = 0.005,
+    collision_spacing: Annotated[float, typer.Option(
+        help="Spacing of the object points tested against the gripper (m).")] = 0.004,
+    block_points: Annotated[int, typer.Option(help="Grasp points per work unit.")] = 64,
+    seed: Annotated[int, typer.Option(help="Seed of the surface sampling.")] = 0,
+    workers: Annotated[int | None, _WORKERS] = None,
+    strict: Annotated[bool, _STRICT] = False,
+) -> None:
+    """Label every model: candidates, contacts by ray casting, closed-form force closure (mu in
+    0.1..1.0 or -1), self-collision. Writes GraspNet-layout .npz files, summary.json and a
+    picture per instance; unchanged instances are skipped. Exit code 1 when any failed."""
+    from kgdata.grasp.objects import grasp_objects
+
+    try:
+        depth_values = tuple(float(v) for v in depths.split(",") if v.strip())
+    except ValueError:
+        raise typer.BadParameter(f"--depths {depths!r}: give numbers separated by commas") \
+            from None
+    config = _config(GraspObjectsConfig, gripper=gripper, views=views, angles=angles,
+                     depths=depth_values, voxel_size=voxel_size,
+                     collision_spacing=collision_spacing, block_points=block_points, seed=seed)
+    report = _run("grasp objects", out, lambda start, result: grasp_objects(
+        models_dir, out, config, workers=workers, strict=strict, on_start=start,
+        on_result=result))
+    rate = report["candidates_per_s"]["wall"]
+    console.print("per mu (collision-free candidates): " + ", ".join(
+        f"{k}: {v}" for k, v in report["per_mu"].items()))
+    if rate:
+        console.print(f"{report['candidates']} candidates, {rate:,.0f}/s")
+    console.print(f"summary: {out / 'summary.json'}")
+    if report["failed"]:
+        raise typer.Exit(1)
+
+
+@app.command("scenes")
+def scenes(
+    scenes_dir: Annotated[Path, typer.Argument(help="NOCS-format scenes (from kgdata render).",
+                                               show_default=False)],
+    labels: Annotated[Path, typer.Option("--labels", help="Object labels (kgdata grasp "
+                                         "objects).", show_default=False)],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Output folder (<scene>/<frame>_"
+                                      "graspness.npz, _collision.npz).", show_default=False)],
+    mu_max: Annotated[float, typer.Option(help="Largest mu of a good grasp.")] = 0.8,
+    gripper: Annotated[str | None, typer.Option(
+        help="Override the gripper the labels were made with.")] = None,
+    figure: Annotated[bool, typer.Option(help="Write a graspness heat map per frame.")] = True,
+    workers: Annotated[int | None, _WORKERS] = None,
+    strict: Annotated[bool, _STRICT] = False,
+) -> None:
+    """Scene collision labels (python-fcl, other objects and the table) and point-wise
+    graspness, carried onto the observed points of each instance."""
+    from kgdata.grasp.scenes import grasp_scenes
+
+    config = _config(GraspScenesConfig, mu_max=mu_max, gripper=gripper, figure=figure)
+    report = _run("grasp scenes", out, lambda start, result: grasp_scenes(
+        scenes_dir, labels, out, config, workers=workers, strict=strict, on_start=start,
+        on_result=result))
+    console.print(f"report: {out / 'report.json'}")
+    if report["failed"]:
+        raise typer.Exit(1)
+
+
+@gripper_app.command("show")
+def show(
+    name: Annotated[str, typer.Argument(help="Preset name (graspnet) or gripper TOML file.",
+                                        show_default=False)],
+    picture: Annotated[Path | None, typer.Option(
+        help="Where to write the picture (default: <name>.png here).")] = None,
+) -> None:
+    """Print a gripper's config and derived collision boxes; write a picture of it."""
+    from kgdata.grasp.figures import gripper_figure
+    from kgdata.grasp.gripper import describe, gripper_geometry, load_gripper
+
+    try:
+        gripper = load_gripper(name)
+        summary = describe(gripper)
+        path = gripper_figure(picture or Path(f"{gripper.name}.png"), gripper_geometry(gripper))
+    except KgdataError as exc:
+        console.print(f"[red]error:[/] {exc}")
+        raise typer.Exit(2) from None
+    typer.echo(json.dumps(summary, indent=2))
+    console.print(f"picture: {path}")

@@ -1,0 +1,49 @@
+"""Point-wise graspness (seed paper, eq. 6) and its transfer to observed points.
+
+``s_i = (1/J) sum_j 1(q_ij > q_bar) * 1(collision-free_ij)`` over the J = V*A*D candidates of
+point i. With friction labels, a higher quality is a lower mu, so q > q_bar is 0 < mu <= mu_max.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+#: Slack for mu levels stored as float32 (0.8 is 0.800000011920929).
+_MU_SLACK = 1e-6
+
+
+def point_graspness(scores: np.ndarray, collision: np.ndarray, mu_max: float) -> np.ndarray:
+    """Graspness of label points.
+
+    Parameters
+    ----------
+    scores
+        (n, V, A, D) mu labels (-1: no force closure).
+    collision
+        (n, V, A, D) bool, any collision (object or scene).
+    mu_max
+        The quality threshold as a friction coefficient.
+
+    Returns
+    -------
+    (n,) float32 in [0, 1].
+    """
+    good = (scores > 0) & (scores <= mu_max + _MU_SLACK) & ~collision
+    return good.reshape(len(scores), -1).mean(axis=1).astype(np.float32)
+
+
+def back_project(depth_m: np.ndarray, rows: np.ndarray, cols: np.ndarray, fx: float, fy: float,
+                 cx: float, cy: float) -> np.ndarray:
+    """Camera-frame points (OpenCV) of pixels: (M,) depths (m), rows, cols -> (M, 3) float64."""
+    z = np.asarray(depth_m, np.float64)
+    return np.stack([(cols - cx) * z / fx, (rows - cy) * z / fy, z], axis=1)
+
+
+def carry_to_observed(label_points: np.ndarray, label_values: np.ndarray,
+                      observed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Values of the nearest label point: (K, 3), (K,), (M, 3) -> (M,) values, (M,) distances."""
+    if not len(observed):
+        return np.zeros(0, np.float32), np.zeros(0, np.float32)
+    distance, index = cKDTree(label_points).query(observed)
+    return (np.asarray(label_values, np.float32)[index], distance.astype(np.float32))

@@ -1,0 +1,389 @@
+"""The ``grasp objects`` stage: GraspNet-style labels of normalised object models.
+
+Per instance, at metric size (NOCS mesh times ``metric_diagonal``): grasp points (surface
+samples thinned to one per voxel), candidates on GraspNet's grid, contacts on each candidate's
+closing line (one ray per jaw), the closed-form force-closure label, and the self-collision
+flags of the gripper's boxes against the object's surface points. Work units are blocks of
+grasp points (bounded memory, parallel, resumable); the blocks of an instance are then
+streamed into one label file (:mod:`kgdata.io.grasps`).
+
+The closing line of a candidate is the line through ``p + contact_depth * approach`` along its
+closing direction; it does not depend on the depth, so the contacts and mu of the D depths of a
+(point, view, angle) are shared and the depths differ in their collision flags.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from threadpoolctl import threadpool_limits
+
+import kgdata
+from kgdata.config import GraspObjectsConfig
+from kgdata.errors import InputError
+from kgdata.grasp.candidates import fibonacci_views, grasp_rotations, inplane_angles, view_frames
+from kgdata.grasp.collision import object_collisions
+from kgdata.grasp.contacts import SurfaceRays, closing_contacts
+from kgdata.grasp.force_closure import FRICTION_LEVELS, friction_label
+from kgdata.grasp.gripper import (
+    BoxGripper,
+    GripperGeometry,
+    MeshGripper,
+    gripper_from_dict,
+    gripper_geometry,
+    load_gripper,
+)
+from kgdata.io.atomic import write_json
+from kgdata.io.grasps import LABEL_FORMAT, write_grasp_labels, write_label_part
+from kgdata.io.models import list_models, read_model
+from kgdata.mesh.normalize import build_report
+from kgdata.pipeline.batch import UnitResult, run_batch
+from kgdata.seeding import unit_rng
+
+STAGE = "grasp-objects"
+#: Area-weighted samples per collision-spacing cell before voxel thinning; and their cap.
+OVERSAMPLING = 4
+MAX_SAMPLES = 400_000
+
+
+@dataclass
+class ObjectGeometry:
+    """An instance prepared for labelling (metric, NOCS axes).
+
+    Attributes
+    ----------
+    mesh
+        The metric mesh; ``rays`` casts on it.
+    grasp_points
+        (Np, 3) float64 grasp points (m).
+    surface_points
+        (N, 3) float64 points tested against the gripper's boxes (m).
+    warnings
+        E.g. a mesh that is not watertight.
+    """
+
+    key: str
+    mesh: trimesh.Trimesh
+    rays: SurfaceRays
+    grasp_points: np.ndarray
+    surface_points: np.ndarray
+    metric_diagonal: float
+    warnings: list[str]
+
+
+def voxel_thin(points: np.ndarray, voxel: float) -> np.ndarray:
+    """Indices (sorted) of the first point in each occupied voxel of (N, 3) points."""
+    keys = np.floor(points / voxel).astype(np.int64)
+    _, first = np.unique(keys, axis=0, return_index=True)
+    return np.sort(first)
+
+
+def prepare_object(mesh: trimesh.Trimesh, config: GraspObjectsConfig, rng: np.random.Generator,
+                   key: str = "object", metric_diagonal: float | None = None) -> ObjectGeometry:
+    """Sample grasp and collision points of a metric mesh (deterministic for a given rng)."""
+    warnings = []
+    if not mesh.is_watertight:
+        warnings.append("mesh is not watertight: contacts and collisions near holes may be "
+                        "wrong")
+    area = float(mesh.area)
+    if not np.isfinite(area) or area <= 0:
+        raise InputError(key, "the mesh has no surface area: no grasp points")
+    count = int(min(MAX_SAMPLES, max(1000, OVERSAMPLING * area / config.collision_spacing**2)))
+    samples, _ = trimesh.sample.sample_surface(mesh, count, seed=rng)
+    samples = np.asarray(samples, np.float64)
+    surface = samples[voxel_thin(samples, config.collision_spacing)]
+    grasp = samples[voxel_thin(samples, config.voxel_size)]
+    if not len(grasp):
+        raise InputError(key, "no grasp points could be sampled")
+    diagonal = float(np.linalg.norm(np.ptp(mesh.vertices, axis=0))) if metric_diagonal is None \
+        else metric_diagonal
+    return ObjectGeometry(key, mesh, SurfaceRays(mesh), grasp, surface, diagonal, warnings)
+
+
+def label_points(obj: ObjectGeometry, points: np.ndarray, config: GraspObjectsConfig,
+                 geometry: GripperGeometry) -> dict[str, np.ndarray]:
+    """Labels of grasp points.
+
+    Parameters
+    ----------
+    points
+        (n, 3) grasp points (m), on ``obj``'s surface.
+
+    Returns
+    -------
+    ``offsets`` (n, V, A, D, 3) float32, ``collision`` (n, V, A, D) bool, ``scores`` (n, V, A,
+    D) float32, as in :mod:`kgdata.io.grasps`.
+    """
+    views = fibonacci_views(config.views)
+    angles = inplane_angles(config.angles)
+    depths = np.asarray(config.depths, np.float64)
+    frames = view_frames(views)
+    closing = grasp_rotations(views, angles)[..., 1]  # (V, A, 3)
+    n, n_v, n_a, n_d = len(points), config.views, config.angles, len(depths)
+    centres = points[:, None, None, :] + config.contact_depth * frames[None, :, None, :, 0]
+    centres = np.broadcast_to(centres, (n, n_v, n_a, 3)).reshape(-1, 3)
+    directions = np.broadcast_to(closing[None], (n, n_v, n_a, 3)).reshape(-1, 3)
+    contacts = closing_contacts(obj.rays, centres, directions, geometry.max_width)
+    widths = 2.0 * np.maximum(np.abs(contacts.u_pos), np.abs(contacts.u_neg)) \
+        + 2.0 * config.width_margin
+    usable = contacts.valid & (widths <= geometry.max_width)
+    mu = np.where(usable, friction_label(contacts.cos_pos, contacts.cos_neg), -1.0)
+    mu = mu.reshape(n, n_v, n_a)
+    widths = np.where(usable, widths, geometry.max_width).reshape(n, n_v, n_a)
+    usable = usable.reshape(n, n_v, n_a)
+    collision = np.ones((n, n_v, n_a, n_d), bool)
+    # small matrix products: BLAS threads cost far more than they bring (units run in parallel)
+    with threadpool_limits(limits=1, user_api="blas"):
+        for i, point in enumerate(points):
+            graspable = usable[i] & (mu[i] > 0)
+            solid, inner = object_collisions(obj.surface_points - point, frames, n_a, depths,
+                                             widths[i], graspable, geometry)
+            collision[i] = solid | (inner < config.min_inner_points) | ~graspable[..., None]
+    offsets = np.empty((n, n_v, n_a, n_d, 3), np.float32)
+    offsets[..., 0] = angles[None, None, :, None]
+    offsets[..., 1] = depths
+    offsets[..., 2] = widths[..., None]
+    scores = np.repeat(mu[..., None], n_d, axis=3).astype(np.float32)
+    return {"offsets": offsets, "collision": collision, "scores": scores}
+
+
+# --- the stage --------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ObjectJob:
+    """One instance: its model folder, where its labels go, the options."""
+
+    model_dir: Path
+    out_dir: Path
+    config: GraspObjectsConfig
+    gripper: dict
+
+    @property
+    def key(self) -> str:
+        return f"{self.model_dir.parent.name}/{self.model_dir.name}"
+
+    @property
+    def label_path(self) -> Path:
+        return label_path(self.out_dir, self.key)
+
+    @property
+    def parts_dir(self) -> Path:
+        return self.label_path.parent / f".{self.model_dir.name}.parts"
+
+
+@dataclass(frozen=True)
+class BlockUnit:
+    """Grasp points ``start:stop`` of one instance."""
+
+    job: ObjectJob
+    start: int
+    stop: int
+    digest: str
+
+    @property
+    def part_path(self) -> Path:
+        return self.job.parts_dir / f"{self.start:07d}-{self.digest[:12]}.npz"
+
+
+def label_path(out_dir: Path, key: str) -> Path:
+    """``<out>/<category>/<instance>.npz`` of an instance key ``category/instance``."""
+    category, instance = key.split("/", 1)
+    return Path(out_dir) / category / f"{instance}.npz"
+
+
+def resolve_gripper(config: GraspObjectsConfig) -> BoxGripper | MeshGripper:
+    """The gripper a config names (preset or TOML file)."""
+    return load_gripper(config.gripper)
+
+
+def input_hash(model_dir: Path, config: GraspObjectsConfig, gripper: dict) -> str:
+    """Hash of the model files, options, gripper and format (the resume check)."""
+    digest = hashlib.sha256()
+    payload = {"format": LABEL_FORMAT, "kgdata_version": kgdata.__version__,
+               "options": config.fingerprint(), "gripper": gripper}
+    digest.update(json.dumps(payload, sort_keys=True).encode())
+    for name in ("model.obj", "meta.json"):
+        digest.update((model_dir / name).read_bytes())
+    return digest.hexdigest()
+
+
+@functools.lru_cache(maxsize=2)
+def _prepared(model_dir: str, config_json: str) -> ObjectGeometry:
+    config = GraspObjectsConfig.model_validate_json(config_json)
+    record = read_model(Path(model_dir))
+    scale = record.metric_diagonal
+    nocs = record.mesh()
+    mesh = trimesh.Trimesh(np.asarray(nocs.vertices) * scale, nocs.faces, process=False)
+    key = f"{Path(model_dir).parent.name}/{Path(model_dir).name}"
+    return prepare_object(mesh, config, unit_rng(config.seed, STAGE, key), key, scale)
+
+
+def prepared(job: ObjectJob) -> ObjectGeometry:
+    """The instance's :class:`ObjectGeometry` (cached per process)."""
+    return _prepared(str(job.model_dir), job.config.model_dump_json())
+
+
+def label_block(unit: BlockUnit) -> UnitResult:
+    """Label one block of grasp points into its part file (skipped when already there)."""
+    key = f"{unit.job.key}#{unit.start}"
+    if unit.part_path.is_file():
+        return UnitResult(key, "skipped")
+    obj = prepared(unit.job)
+    geometry = gripper_geometry(gripper_from_dict(unit.job.gripper))
+    clock = time.perf_counter()
+    labels = label_points(obj, obj.grasp_points[unit.start:unit.stop], unit.job.config, geometry)
+    seconds = time.perf_counter() - clock
+    write_label_part(unit.part_path, **labels)
+    return UnitResult(key, "done", warnings=obj.warnings,
+                      info={"candidates": int(labels["scores"].size), "label_seconds": seconds})
+
+
+def best_candidates(scores: np.ndarray, collision: np.ndarray, offsets: np.ndarray,
+                    first_point: int) -> np.ndarray:
+    """The best collision-free candidate of each point of a block: (K, 6) rows ``[point, view,
+    angle, depth index, width, mu]`` (points without one are left out)."""
+    ok = ~collision & (scores > 0)
+    flat = np.where(ok, scores, np.inf).reshape(len(scores), -1)
+    best = np.argmin(flat, axis=1)
+    has = np.isfinite(flat[np.arange(len(flat)), best])
+    rows = []
+    for i in np.flatnonzero(has):
+        v, a, d = np.unravel_index(best[i], scores.shape[1:])
+        rows.append([first_point + i, v, a, d, offsets[i, v, a, d, 2], scores[i, v, a, d]])
+    return np.asarray(rows, np.float64).reshape(-1, 6)
+
+
+def finish_object(job: ObjectJob, blocks: list[BlockUnit], digest: str,
+                  seconds: float, figure_grasps: int = 16) -> dict:
+    """Stream an instance's parts into its label file; write its record and picture."""
+    from kgdata.grasp.figures import best_grasps_figure
+
+    obj = prepared(job)
+    config = job.config
+    parts = [b.part_path for b in blocks]
+    per_mu = {f"{level:.1f}": 0 for level in FRICTION_LEVELS}
+    free, best = 0, []
+    for block, part in zip(blocks, parts, strict=True):
+        with np.load(part) as data:
+            scores, collision, offsets = data["scores"], data["collision"], data["offsets"]
+        ok = ~collision & (scores > 0)
+        free += int(ok.sum())
+        levels, counts = np.unique(np.round(scores[ok], 1), return_counts=True)
+        for level, count in zip(levels, counts, strict=True):
+            per_mu[f"{level:.1f}"] += int(count)
+        best.append(best_candidates(scores, collision, offsets, block.start))
+    write_grasp_labels(job.label_path, obj.grasp_points, parts)
+    grid = {"views": config.views, "angles": config.angles, "depths": list(config.depths),
+            "friction_levels": FRICTION_LEVELS.tolist(), "contact_depth": config.contact_depth}
+    candidates = len(obj.grasp_points) * config.views * config.angles * len(config.depths)
+    record = {
+        "format": LABEL_FORMAT, "model": str(job.model_dir), "category": job.model_dir.parent.name,
+        "instance": job.model_dir.name, "metric_diagonal": obj.metric_diagonal,
+        "gripper": job.gripper, "grid": grid,
+        "counts": {"points": len(obj.grasp_points), "candidates": candidates,
+                   "collision_free": free, "per_mu": per_mu},
+        "warnings": obj.warnings, "input_hash": digest, "seconds": round(seconds, 3),
+        "kgdata_version": kgdata.__version__,
+    }
+    best = np.vstack(best)
+    if len(best):  # the lowest mu first; spread over the object by taking every k-th
+        best = best[np.lexsort((best[:, 0], best[:, 5]))]
+        best = best[:: max(1, len(best) // figure_grasps)][:figure_grasps]
+    best_grasps_figure(job.label_path.with_suffix(".png"), obj.surface_points, obj.grasp_points,
+                       best, grid, gripper_geometry(gripper_from_dict(job.gripper)),
+                       f"{job.key}: {len(best)} of the best collision-free grasps "
+                       f"({free} of {candidates} candidates)")
+    write_json(job.label_path.with_suffix(".json"), record)
+    shutil.rmtree(job.parts_dir, ignore_errors=True)
+    return record
+
+
+def read_label_record(label_path: Path) -> dict | None:
+    """The ``<instance>.json`` of a complete label, or ``None``."""
+    try:
+        return json.loads(Path(label_path).with_suffix(".json").read_text("utf-8"))
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def grasp_objects(models_dir: Path, out_dir: Path, config: GraspObjectsConfig,
+                  workers: int | None = None, strict: bool = False, on_start=None,
+                  on_result=None) -> dict:
+    """Label every normalised model under ``models_dir``; write ``summary.json``.
+
+    Instances whose label record has the current input hash are skipped. Returns the report:
+    ``counts`` (done/skipped/failed instances), ``failed``, ``warnings``, ``per_mu`` totals,
+    ``instances`` {key: counts}, ``candidates_per_s``.
+    """
+    models_dir, out_dir = Path(models_dir), Path(out_dir)
+    gripper = resolve_gripper(config).model_dump(mode="json")
+    folders = list_models(models_dir)
+    if not folders:
+        raise InputError(models_dir, "no normalised models (<category>/<instance>/meta.json)")
+    start_clock = time.perf_counter()
+    results: dict[str, UnitResult] = {}
+    jobs, units = {}, []
+    for folder in folders:
+        job = ObjectJob(folder, out_dir, config, gripper)
+        digest = input_hash(folder, config, gripper)
+        record = read_label_record(job.label_path)
+        if record is not None and record.get("input_hash") == digest \
+                and job.label_path.is_file():
+            results[job.key] = UnitResult(job.key, "skipped", warnings=record["warnings"])
+            continue
+        try:
+            count = len(prepared(job).grasp_points)
+        except InputError as exc:
+            results[job.key] = UnitResult(job.key, "failed", path=exc.path, reason=exc.reason)
+            continue
+        blocks = [BlockUnit(job, s, min(s + config.block_points, count), digest)
+                  for s in range(0, count, config.block_points)]
+        jobs[job.key] = (job, blocks, digest)
+        units += [(f"{job.key}#{b.start:07d}", b) for b in blocks]
+    if on_start is not None:
+        on_start(len(units))
+    block_results = run_batch(label_block, units, workers=workers, strict=strict,
+                              on_result=on_result)
+    by_job: dict[str, list[UnitResult]] = {}
+    for result in block_results:
+        by_job.setdefault(result.key.split("#")[0], []).append(result)
+    records = {}
+    for key, (job, blocks, digest) in jobs.items():
+        outcomes = by_job.get(key, [])
+        failed = [r for r in outcomes if r.status == "failed"]
+        if failed:
+            results[key] = UnitResult(key, "failed", path=failed[0].path, reason=failed[0].reason)
+            continue
+        seconds = sum(r.info.get("label_seconds", 0.0) for r in outcomes)
+        records[key] = finish_object(job, blocks, digest, seconds)
+        results[key] = UnitResult(key, "done", warnings=records[key]["warnings"],
+                                  info={"timings": {"label": seconds}})
+    report = build_report(sorted(results.values(), key=lambda r: r.key), models_dir, config,
+                          time.perf_counter() - start_clock)
+    report["stage"] = STAGE
+    report["gripper"] = gripper
+    for key in report["done"] + report["skipped"]:
+        record = records.get(key) or read_label_record(label_path(out_dir, key))
+        if record:
+            report.setdefault("instances", {})[key] = record["counts"]
+    per_mu = {f"{level:.1f}": 0 for level in FRICTION_LEVELS}
+    for counts in report.get("instances", {}).values():
+        for level, value in counts["per_mu"].items():
+            per_mu[level] += value
+    report["per_mu"] = per_mu
+    label_seconds = sum(r.info.get("label_seconds", 0.0) for r in block_results)
+    candidates = sum(r.info.get("candidates", 0) for r in block_results)
+    report["candidates"] = candidates
+    report["candidates_per_s"] = {
+        "per_worker": round(candidates / label_seconds, 1) if label_seconds else None,
+        "wall": round(candidates / report["seconds"], 1) if candidates else None}
+    write_json(out_dir / "summary.json", report)
+    return report

@@ -1,0 +1,296 @@
+"""The ``grasp scenes`` stage: scene collision labels and point-wise graspness per frame.
+
+For each frame of a NOCS-format scene folder (:mod:`kgdata.io.nocs`): every labelled instance's
+candidates with a force-closure label and no self-collision are put in the camera frame with
+the instance's pose and checked against the other instances' meshes and the support plane
+(:class:`~kgdata.grasp.collision.SceneCollider`); graspness follows per label point (eq. 6) and
+is carried to the instance's observed (depth back-projected) points by nearest neighbour.
+Labels are streamed in blocks of points, so memory stays bounded. Outputs:
+:mod:`kgdata.io.grasps`.
+
+Object labels are metric at the model's ``metric_diagonal``; an instance rendered at another
+scale s gets its label points scaled by s / metric_diagonal (with a warning beyond 2 %: the
+widths and collision flags were computed for the labelled size).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+import kgdata
+from kgdata.config import GraspScenesConfig
+from kgdata.errors import InputError
+from kgdata.grasp.candidates import fibonacci_views, grasp_rotations, inplane_angles
+from kgdata.grasp.collision import SceneCollider
+from kgdata.grasp.graspness import back_project, carry_to_observed, point_graspness
+from kgdata.grasp.gripper import gripper_from_dict, gripper_geometry, load_gripper
+from kgdata.grasp.objects import label_path, read_label_record
+from kgdata.io import nocs
+from kgdata.io.atomic import write_json
+from kgdata.io.grasps import iter_label_blocks, label_grid, read_graspness, write_graspness
+from kgdata.io.grasps import write_npz_streamed as write_npz
+from kgdata.io.models import read_model
+from kgdata.mesh.normalize import build_report
+from kgdata.pipeline.batch import UnitResult, run_batch
+
+STAGE = "grasp-scenes"
+SCALE_TOLERANCE = 0.02
+
+
+@dataclass
+class SceneInstance:
+    """An instance of a frame, ready for the stage.
+
+    Attributes
+    ----------
+    inst_id
+        Its id in the mask.
+    pose
+        (4, 4) metric object frame -> camera (R, t of the frame's sRT).
+    mesh
+        The metric mesh (NOCS mesh times the frame's scale), object frame.
+    labels
+        Its label file, or ``None`` (an obstacle only).
+    record
+        The label's ``<instance>.json``.
+    """
+
+    inst_id: int
+    pose: np.ndarray
+    mesh: trimesh.Trimesh
+    labels: Path | None
+    record: dict | None
+    label_scale: float = 1.0
+    key: str = ""
+    warnings: list[str] = field(default_factory=list)
+
+
+def _model_key(instance: nocs.NocsInstance) -> str:
+    path = Path(instance.model_path)
+    return f"{path.parent.name}/{path.name}"
+
+
+def load_instances(label_file: Path, labels_dir: Path) -> list[SceneInstance]:
+    """The instances of a frame's ``_label.json`` with meshes, poses and label files."""
+    instances = []
+    for entry in nocs.read_label(label_file):
+        if not entry.model_path:
+            raise InputError(label_file, f"instance {entry.inst_id} has no model_path")
+        # labels name models relative to the dataset root: <root>/<scene>/<frame>_label.json
+        model = read_model(nocs.model_folder(label_file.parent.parent, entry))
+        scale = entry.scale
+        nocs_mesh = model.mesh()
+        mesh = trimesh.Trimesh(np.asarray(nocs_mesh.vertices) * scale, nocs_mesh.faces,
+                               process=False)
+        pose = np.eye(4)
+        pose[:3, :3] = entry.sRT[:3, :3] / scale
+        pose[:3, 3] = entry.sRT[:3, 3]
+        key = _model_key(entry)
+        path = label_path(labels_dir, key)
+        record = read_label_record(path) if path.is_file() else None
+        item = SceneInstance(entry.inst_id, pose, mesh, path if record else None, record, key=key)
+        if record is not None:
+            item.label_scale = scale / float(record["metric_diagonal"])
+            if abs(item.label_scale - 1.0) > SCALE_TOLERANCE:
+                item.warnings.append(f"{key}: rendered at {scale:.4f} m, labelled at "
+                                     f"{record['metric_diagonal']:.4f} m: labels scaled")
+        instances.append(item)
+    return instances
+
+
+def instance_blocks(item: SceneInstance, collider: SceneCollider, config: GraspScenesConfig,
+                    graspness: list[np.ndarray], points: list[np.ndarray],
+                    stats: dict) -> Iterator[np.ndarray]:
+    """Scene collision labels of one instance, block by block of label points.
+
+    Appends each block's graspness (n,) and camera-frame label points (n, 3) to the lists, and
+    counts candidates checked in ``stats``.
+    """
+    grid = item.record["grid"]
+    rotations = grasp_rotations(fibonacci_views(grid["views"]), inplane_angles(grid["angles"]))
+    depths = np.asarray(grid["depths"], np.float64)
+    rotation, translation = item.pose[:3, :3], item.pose[:3, 3]
+    for block in iter_label_blocks(item.labels, config.block_points):
+        camera_points = (block.points * item.label_scale) @ rotation.T + translation
+        collision = block.collision.copy()
+        i, v, a, d = np.nonzero((block.scores > 0) & ~block.collision)
+        grasp_r = rotation @ rotations[v, a]
+        origins = camera_points[i] + depths[d, None] * grasp_r[:, :, 0]
+        widths = block.offsets[i, v, a, d, 2].astype(np.float64)
+        collision[i, v, a, d] = collider.collide(grasp_r, origins, widths)
+        stats["candidates"] += len(i)
+        graspness.append(point_graspness(block.scores, collision, config.mu_max))
+        points.append(camera_points.astype(np.float32))
+        yield collision
+
+
+def frame_hash(label_file: Path, instances: list[SceneInstance], config: GraspScenesConfig,
+               gripper: dict | None) -> str:
+    """Hash of the frame's labels, the label records used, the options and the format."""
+    payload = {"kgdata_version": kgdata.__version__, "options": config.model_dump(mode="json"),
+               "gripper": gripper, "labels": [i.record.get("input_hash") if i.record else None
+                                              for i in instances]}
+    digest = hashlib.sha256(json.dumps(payload, sort_keys=True).encode())
+    digest.update(label_file.read_bytes())
+    return digest.hexdigest()
+
+
+@dataclass(frozen=True)
+class FrameUnit:
+    """One frame to label."""
+
+    scene_dir: Path
+    frame: int
+    labels_dir: Path
+    out_dir: Path
+    config: GraspScenesConfig
+    gripper: dict | None  # an override of the labels' gripper
+
+
+def frame_outputs(unit: FrameUnit) -> tuple[Path, Path]:
+    """``(<frame>_collision.npz, <frame>_graspness.npz)`` of a unit."""
+    folder = unit.out_dir / unit.scene_dir.name
+    return (folder / f"{unit.frame:04d}_collision.npz",
+            folder / f"{unit.frame:04d}_graspness.npz")
+
+
+def label_frame(unit: FrameUnit) -> UnitResult:
+    """Collision labels and graspness of one frame (skipped when up to date)."""
+    from kgdata.grasp.figures import graspness_figure
+
+    key = f"{unit.scene_dir.name}/{unit.frame:04d}"
+    label_file = nocs.frame_path(unit.scene_dir, unit.frame, "label")
+    if not label_file.is_file():
+        raise InputError(label_file, "the frame has no _label.json (not a complete rendered "
+                         "frame): nothing to label")
+    clock = time.perf_counter()
+    instances = load_instances(label_file, unit.labels_dir)
+    collision_path, graspness_path = frame_outputs(unit)
+    digest = frame_hash(label_file, instances, unit.config, unit.gripper)
+    if graspness_path.is_file() and collision_path.is_file():
+        try:
+            if str(read_graspness(graspness_path).get("input_hash")) == digest:
+                return UnitResult(key, "skipped")
+        except InputError:
+            pass
+    warnings = [w for item in instances for w in item.warnings]
+    labelled = [item for item in instances if item.labels is not None]
+    warnings += [f"{item.key}: no grasp labels (instance {item.inst_id} is an obstacle only)"
+                 for item in instances if item.labels is None]
+    camera = nocs.read_scene_camera(unit.scene_dir)
+    plane = camera.get("plane")
+    plane = None if plane is None else (np.asarray(plane["normal"], float), float(plane["offset"]))
+    graspness: dict[int, list[np.ndarray]] = {}
+    label_points: dict[int, list[np.ndarray]] = {}
+    stats = {"candidates": 0, "checks": 0}
+    arrays = [("inst_ids", np.int32, (len(labelled),),
+               iter([np.asarray([i.inst_id for i in labelled], np.int32)]))]
+    colliders = []
+    for k, item in enumerate(labelled):
+        spec = unit.gripper or item.record["gripper"]
+        geometry = gripper_geometry(gripper_from_dict(spec))
+        obstacles = [(o.mesh, o.pose) for o in instances if o is not item]
+        collider = SceneCollider(geometry, obstacles, plane)
+        colliders.append(collider)
+        graspness[item.inst_id], label_points[item.inst_id] = [], []
+        arrays.append((f"arr_{k}", np.bool_, label_grid(item.labels),
+                       instance_blocks(item, collider, unit.config, graspness[item.inst_id],
+                                       label_points[item.inst_id], stats)))
+    write_npz(collision_path, arrays)
+    stats["checks"] = sum(c.checks for c in colliders)
+    seconds_collision = time.perf_counter() - clock
+
+    color = nocs.read_color(nocs.frame_path(unit.scene_dir, unit.frame, "color"))
+    depth_file = nocs.frame_path(unit.scene_dir, unit.frame, "composed")
+    if not depth_file.is_file():
+        depth_file = nocs.frame_path(unit.scene_dir, unit.frame, "depth")
+    depth = nocs.read_depth(depth_file).astype(np.float64) * camera.get("depth_unit_m", 0.001)
+    mask = nocs.read_mask(nocs.frame_path(unit.scene_dir, unit.frame, "mask"))
+    out = observed_graspness(depth, mask, camera, graspness, label_points)
+    out["mu_max"] = np.float32(unit.config.mu_max)
+    out["input_hash"] = np.asarray(digest)
+    write_graspness(graspness_path, out)
+    if unit.config.figure:
+        graspness_figure(graspness_path.with_suffix(".png"), color, out["graspness_map"],
+                         f"{key}: graspness (mu <= {unit.config.mu_max:g}, collision-free)")
+    return UnitResult(key, "done", warnings=warnings,
+                      info={"candidates": stats["candidates"], "checks": stats["checks"],
+                            "timings": {"collision": seconds_collision,
+                                        "total": time.perf_counter() - clock}})
+
+
+def observed_graspness(depth: np.ndarray, mask: np.ndarray, camera: dict,
+                       graspness: dict[int, list[np.ndarray]],
+                       label_points: dict[int, list[np.ndarray]]) -> dict[str, np.ndarray]:
+    """The ``_graspness.npz`` arrays (:mod:`kgdata.io.grasps`) from per-instance label values.
+
+    depth: (H, W) metres (0 = none); mask: (H, W) instance ids, 255 background.
+    """
+    graspness_map = np.full(mask.shape, np.nan, np.float32)
+    rows_all, points_all, values_all, ids_all, dist_all = [], [], [], [], []
+    l_points, l_values, l_ids = [], [], []
+    for inst_id in sorted(graspness):
+        values = np.concatenate(graspness[inst_id]) if graspness[inst_id] else np.zeros(0)
+        points = np.concatenate(label_points[inst_id]) if label_points[inst_id] \
+            else np.zeros((0, 3))
+        l_points.append(points)
+        l_values.append(values)
+        l_ids.append(np.full(len(values), inst_id, np.int32))
+        rows, cols = np.nonzero((mask == inst_id) & (depth > 0))
+        if not len(points) or not len(rows):
+            continue
+        observed = back_project(depth[rows, cols], rows, cols, camera["fx"], camera["fy"],
+                                camera["cx"], camera["cy"])
+        value, distance = carry_to_observed(points, values, observed)
+        graspness_map[rows, cols] = value
+        rows_all.append(np.stack([rows, cols], axis=1))
+        points_all.append(observed)
+        values_all.append(value)
+        ids_all.append(np.full(len(rows), inst_id, np.int32))
+        dist_all.append(distance)
+
+    def cat(parts: list[np.ndarray], dtype, width: int | None = None) -> np.ndarray:
+        if parts:
+            return np.concatenate(parts).astype(dtype)
+        return np.zeros((0,) if width is None else (0, width), dtype)
+
+    return {"label_points": cat(l_points, np.float32, 3),
+            "label_graspness": cat(l_values, np.float32),
+            "label_instance": cat(l_ids, np.int32), "pixels": cat(rows_all, np.int32, 2),
+            "points": cat(points_all, np.float32, 3), "graspness": cat(values_all, np.float32),
+            "instance": cat(ids_all, np.int32), "distance": cat(dist_all, np.float32),
+            "graspness_map": graspness_map}
+
+
+def grasp_scenes(scenes_dir: Path, labels_dir: Path, out_dir: Path, config: GraspScenesConfig,
+                 workers: int | None = None, strict: bool = False, on_start=None,
+                 on_result=None) -> dict:
+    """Label every frame under ``scenes_dir``; write ``report.json`` into ``out_dir``."""
+    scenes_dir, labels_dir, out_dir = Path(scenes_dir), Path(labels_dir), Path(out_dir)
+    if not scenes_dir.is_dir():
+        raise InputError(scenes_dir, "not a folder of scenes")
+    gripper = None if config.gripper is None else \
+        load_gripper(config.gripper).model_dump(mode="json")
+    units = [(f"{scene.name}/{frame:04d}",
+              FrameUnit(scene, frame, labels_dir, out_dir, config, gripper))
+             for scene in nocs.scene_dirs(scenes_dir) for frame in nocs.frame_indices(scene)]
+    if not units:
+        raise InputError(scenes_dir, "no frames (<scene:05d>/<frame:04d>_meta.txt)")
+    if on_start is not None:
+        on_start(len(units))
+    clock = time.perf_counter()
+    results = run_batch(label_frame, units, workers=workers, strict=strict, on_result=on_result)
+    report = build_report(results, scenes_dir, config, time.perf_counter() - clock)
+    report.update(stage=STAGE, labels=str(labels_dir), frames={
+        r.key: {"candidates": r.info.get("candidates"), "checks": r.info.get("checks"),
+                "seconds": round(r.seconds, 3)} for r in results if r.status == "done"})
+    write_json(out_dir / "report.json", report)
+    return report
