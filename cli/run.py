@@ -55,7 +55,7 @@ def run(
         console.print(f"[red]error:[/] {exc}")
         raise typer.Exit(2) from None
     if as_json:
-        typer.echo(json.dumps(summary, indent=2, sort_keys=True))
+        typer.echo(json.dumps(summary, indent=2))
     else:
         console.print(summary_table(summary))
         console.print(f"outputs: {loaded.out}  (run.json, run.log, index.html)")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import shutil
 import signal
@@ -11,11 +12,13 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
 from cli.main import app
 from kgdata.errors import ConfigError
+from kgdata.io.shards import ShardReader
 from kgdata.pipeline.batch import UnitResult, run_batch
 from kgdata.pipeline.executors import DaskExecutor, use_executor
 from kgdata.pipeline.recipe import load_recipe
@@ -137,3 +140,21 @@ def test_killed_runs_resume_to_the_same_bytes(small_recipe, tmp_path):
     result = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
     assert data_digest(out) == data_digest(reference)
+
+
+def test_demo_recipe_end_to_end_then_verify(tmp_path):
+    out = tmp_path / "demo"
+    result = runner.invoke(app, ["run", str(REPO / "recipes" / "demo.toml"), "--out", str(out),
+                                 "--json"])
+    assert result.exit_code == 0, result.output[-3000:]
+    summary = json.loads(result.stdout[result.stdout.index("{"):])
+    assert list(summary["stages"]) == ["normalize", "prior", "grasp_objects", "render",
+                                       "grasp_scenes", "shard", "verify"]
+    for name, record in summary["stages"].items():
+        assert record["counts"]["failed"] == 0, (name, record["failed"])
+        assert record["counts"]["done"] > 0, name
+    assert (out / "index.html").is_file() and (out / "run.log").is_file()
+    reader = ShardReader(out / "shards")
+    assert len(reader) > 0 and np.isfinite(reader[0]["graspness"]).any()
+    verified = runner.invoke(app, ["verify", str(out / "scenes")])
+    assert verified.exit_code == 0, verified.output[-2000:]
