@@ -7,12 +7,10 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from pydantic import ValidationError
 
-from cli.progress import console, report_table, unit_progress
+from cli.progress import console, make_config, report_table, run_with_progress
 from kgdata.config import GraspObjectsConfig, GraspScenesConfig
 from kgdata.errors import KgdataError
-from kgdata.pipeline.batch import BatchAborted
 
 app = typer.Typer(help="GraspNet-style grasp labels and point-wise graspness.",
                   no_args_is_help=True)
@@ -24,25 +22,8 @@ _STRICT = typer.Option("--strict/--keep-going", help="Stop at the first failure 
                        "on.")
 
 
-def _config(cls, **options):
-    try:
-        return cls(**{k: v for k, v in options.items() if v is not None})
-    except ValidationError as exc:
-        error = exc.errors()[0]
-        where = ".".join(str(p) for p in error["loc"]) or "options"
-        raise typer.BadParameter(f"{where}: {error['msg']}") from None
-
-
 def _run(title: str, out: Path, work) -> dict:
-    try:
-        with unit_progress(title) as (on_start, on_result):
-            report = work(on_start, on_result)
-    except BatchAborted as exc:
-        console.print(f"[red]stopped (--strict):[/] {exc}")
-        raise typer.Exit(1) from None
-    except KgdataError as exc:
-        console.print(f"[red]error:[/] {exc}")
-        raise typer.Exit(2) from None
+    report = run_with_progress(title, work)
     console.print(report_table(report, f"{title} → {out}"))
     return report
 
@@ -77,7 +58,7 @@ def objects(
     except ValueError:
         raise typer.BadParameter(f"--depths {depths!r}: give numbers separated by commas") \
             from None
-    config = _config(GraspObjectsConfig, gripper=gripper, views=views, angles=angles,
+    config = make_config(GraspObjectsConfig, gripper=gripper, views=views, angles=angles,
                      depths=depth_values, voxel_size=voxel_size,
                      collision_spacing=collision_spacing, block_points=block_points, seed=seed)
     report = _run("grasp objects", out, lambda start, result: grasp_objects(
@@ -112,7 +93,7 @@ def scenes(
     graspness, carried onto the observed points of each instance."""
     from kgdata.grasp.scenes import grasp_scenes
 
-    config = _config(GraspScenesConfig, mu_max=mu_max, gripper=gripper, figure=figure)
+    config = make_config(GraspScenesConfig, mu_max=mu_max, gripper=gripper, figure=figure)
     report = _run("grasp scenes", out, lambda start, result: grasp_scenes(
         scenes_dir, labels, out, config, workers=workers, strict=strict, on_start=start,
         on_result=result))

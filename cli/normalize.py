@@ -6,13 +6,10 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from pydantic import ValidationError
 
-from cli.progress import console, report_table, unit_progress
+from cli.progress import console, make_config, report_table, run_with_progress
 from kgdata.config import NormalizeConfig
-from kgdata.errors import KgdataError
 from kgdata.mesh.normalize import normalize_dataset
-from kgdata.pipeline.batch import BatchAborted
 
 
 def normalize(
@@ -54,31 +51,15 @@ def normalize(
     report. Instances unchanged since the last run are skipped; the exit code is 1 when any
     instance failed.
     """
-    try:
-        config = NormalizeConfig(category=category, units=units, orient=orient, up=up,
-                                 front=front, points=points, mesh_glob=mesh_glob, seed=seed)
-    except ValidationError as exc:
-        raise typer.BadParameter(_first_error(exc)) from None
-    try:
-        with unit_progress("normalize") as (on_start, on_result):
-            report = normalize_dataset(src, out, config, workers=workers, strict=strict,
-                                       on_start=on_start, on_result=on_result, figure=figure)
-    except BatchAborted as exc:
-        console.print(f"[red]stopped (--strict):[/] {exc}")
-        raise typer.Exit(1) from None
-    except KgdataError as exc:
-        console.print(f"[red]error:[/] {exc}")
-        raise typer.Exit(2) from None
+    config = make_config(NormalizeConfig, category=category, units=units, orient=orient, up=up,
+                         front=front, points=points, mesh_glob=mesh_glob, seed=seed)
+    report = run_with_progress("normalize", lambda on_start, on_result: normalize_dataset(
+        src, out, config, workers=workers, strict=strict, on_start=on_start,
+        on_result=on_result, figure=figure))
     console.print(report_table(report, f"normalize → {out}"))
     console.print(f"report: {out / 'report.json'}")
     if figure and (out / "overview.png").is_file():
         console.print(f"overview: {out / 'overview.png'}")
     if report["failed"]:
         raise typer.Exit(1)
-
-
-def _first_error(exc: ValidationError) -> str:
-    error = exc.errors()[0]
-    where = ".".join(str(p) for p in error["loc"]) or "options"
-    return f"{where}: {error['msg']}"
 

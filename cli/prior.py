@@ -11,13 +11,10 @@ from typing import Annotated
 
 import click
 import typer
-from pydantic import ValidationError
 from typer.core import TyperGroup
 
-from cli.progress import console, report_table, unit_progress
+from cli.progress import console, make_config, report_table, run_with_progress
 from kgdata.config import PriorConfig
-from kgdata.errors import KgdataError
-from kgdata.pipeline.batch import BatchAborted
 from kgdata.prior.stage import build_priors, update_priors
 
 
@@ -63,13 +60,10 @@ def build(
     Per category model.npy, baseline.npy, dpm.npy, deltas.npy, report.json and prior.png; then
     mean_points_emb.npy and priors.h5. The exit code is 1 when a category failed.
     """
-    try:
-        config = PriorConfig(points=points, oversample=oversample, dimensionless=dimensionless,
-                             seed=seed, categories=tuple(categories) if categories else None,
-                             reference=str(reference) if reference else None)
-    except ValidationError as exc:
-        error = exc.errors()[0]
-        raise typer.BadParameter(f"{'.'.join(map(str, error['loc']))}: {error['msg']}") from None
+    config = make_config(PriorConfig, points=points, oversample=oversample,
+                         dimensionless=dimensionless, seed=seed,
+                         categories=tuple(categories) if categories else None,
+                         reference=str(reference) if reference else None)
     _run(lambda on_start, on_result: build_priors(
         models_dir, out, config, workers=workers, strict=strict, on_start=on_start,
         on_result=on_result), f"prior → {out}", out)
@@ -91,15 +85,7 @@ def update(
 
 
 def _run(job, title: str, out: Path) -> None:
-    try:
-        with unit_progress("prior") as (on_start, on_result):
-            report = job(on_start, on_result)
-    except BatchAborted as exc:
-        console.print(f"[red]stopped (--strict):[/] {exc}")
-        raise typer.Exit(1) from None
-    except KgdataError as exc:
-        console.print(f"[red]error:[/] {exc}")
-        raise typer.Exit(2) from None
+    report = run_with_progress("prior", job)
     console.print(report_table(report, title))
     for category, summary in report["summary"].items():
         line = " ".join(f"{name} {summary[name]['symmetric']:.4f}"

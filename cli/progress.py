@@ -1,10 +1,11 @@
-"""Progress bars and summary tables shared by the commands."""
+"""What the commands share: progress bars, summary tables, options to configs, exit codes."""
 
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
+import typer
 from rich.console import Console
 from rich.progress import (
     BarColumn,
@@ -15,6 +16,10 @@ from rich.progress import (
     TimeRemainingColumn,
 )
 from rich.table import Table
+
+from kgdata.config import Config, build_config
+from kgdata.errors import ConfigError, KgdataError
+from kgdata.pipeline.batch import BatchAborted
 
 console = Console(stderr=True)
 
@@ -58,3 +63,31 @@ def report_table(report: dict, title: str) -> Table:
         table.add_row("", "", f"[red]{failure['key']}[/]: {failure['reason']}"
                       + (f" [dim]({failure['path']})[/]" if failure.get("path") else ""))
     return table
+
+
+@contextlib.contextmanager
+def exit_codes() -> Iterator[None]:
+    """Library errors as exit codes: 1 when ``--strict`` stopped a batch, 2 for bad input."""
+    try:
+        yield
+    except BatchAborted as exc:
+        console.print(f"[red]stopped (--strict):[/] {exc}")
+        raise typer.Exit(1) from None
+    except KgdataError as exc:
+        console.print(f"[red]error:[/] {exc}")
+        raise typer.Exit(2) from None
+
+
+def run_with_progress(description: str, work: Callable[[Callable, Callable], dict]) -> dict:
+    """``work(on_start, on_result)`` under a progress bar, with :func:`exit_codes`."""
+    with exit_codes(), unit_progress(description) as (on_start, on_result):
+        return work(on_start, on_result)
+
+
+def make_config(model: type[Config], **options) -> Config:
+    """A stage config from command-line options (``None`` = not given); a bad value is a
+    usage error that names the option."""
+    try:
+        return build_config(model, options)
+    except ConfigError as exc:
+        raise typer.BadParameter(str(exc)) from None

@@ -8,10 +8,9 @@ from typing import Annotated
 import typer
 from pydantic import ValidationError
 
-from cli.progress import console, report_table, unit_progress
-from kgdata.config import RenderConfig
+from cli.progress import console, report_table, run_with_progress
+from kgdata.config import RenderConfig, validation_message
 from kgdata.errors import KgdataError
-from kgdata.pipeline.batch import BatchAborted
 
 
 def render(
@@ -54,23 +53,13 @@ def render(
     try:
         config = RenderConfig.from_recipe(recipe, **overrides)
     except ValidationError as exc:
-        error = exc.errors()[0]
-        where = ".".join(str(p) for p in error["loc"]) or "options"
-        raise typer.BadParameter(f"{where}: {error['msg']}") from None
+        raise typer.BadParameter(validation_message(exc)) from None
     except KgdataError as exc:
         raise typer.BadParameter(str(exc)) from None
     from kgdata.render.scene import render_dataset  # pyrender/EGL only when rendering
 
-    try:
-        with unit_progress("render scenes") as (on_start, on_result):
-            report = render_dataset(config, out, workers=workers, strict=strict,
-                                    on_start=on_start, on_result=on_result)
-    except BatchAborted as exc:
-        console.print(f"[red]stopped (--strict):[/] {exc}")
-        raise typer.Exit(1) from None
-    except KgdataError as exc:
-        console.print(f"[red]error:[/] {exc}")
-        raise typer.Exit(2) from None
+    report = run_with_progress("render scenes", lambda on_start, on_result: render_dataset(
+        config, out, workers=workers, strict=strict, on_start=on_start, on_result=on_result))
     console.print(report_table(report, f"render → {out}"))
     console.print(f"frames written: {report['frames_written']}, skipped: "
                   f"{len(report['frames_skipped'])}; {report['seconds']:.1f} s")

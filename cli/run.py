@@ -10,9 +10,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from cli.progress import console, unit_progress
-from kgdata.errors import KgdataError
-from kgdata.pipeline.batch import BatchAborted
+from cli.progress import console, exit_codes, unit_progress
 from kgdata.pipeline.executors import DaskExecutor, LocalExecutor, use_executor
 from kgdata.pipeline.recipe import load_recipe
 from kgdata.pipeline.run import run_recipe
@@ -39,7 +37,7 @@ def run(
     when any unit failed, 2 on a bad recipe or a locked output folder."""
     if dask_local is not None and scheduler is not None:
         raise typer.BadParameter("give --dask-local or --scheduler, not both")
-    try:
+    with exit_codes():
         loaded = load_recipe(recipe, out)
         if scheduler or dask_local:
             executor = DaskExecutor(scheduler, dask_local)
@@ -48,12 +46,6 @@ def run(
             executor, context = LocalExecutor(workers), contextlib.nullcontext()
         with context, use_executor(executor):
             summary = _run_with_progress(loaded, strict, quiet=as_json)
-    except BatchAborted as exc:
-        console.print(f"[red]stopped (--strict):[/] {exc}")
-        raise typer.Exit(1) from None
-    except KgdataError as exc:
-        console.print(f"[red]error:[/] {exc}")
-        raise typer.Exit(2) from None
     if as_json:
         typer.echo(json.dumps(summary, indent=2))
     else:

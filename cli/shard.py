@@ -6,12 +6,9 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from pydantic import ValidationError
 
-from cli.progress import console, report_table, unit_progress
+from cli.progress import console, make_config, report_table, run_with_progress
 from kgdata.config import ShardConfig
-from kgdata.errors import KgdataError
-from kgdata.pipeline.batch import BatchAborted
 
 
 def shard(
@@ -48,28 +45,14 @@ def shard(
     size, model points and graspness; every shard carries the category priors and DPMs. The
     exit code is 1 when any frame or shard failed.
     """
-    try:
-        options = {"per_shard": per_shard, "crop": crop, "points": points,
-                   "model_points": model_points, "val_fraction": val_fraction,
-                   "compression": compression, "seed": seed}
-        config = ShardConfig(**{k: v for k, v in options.items() if v is not None})
-    except ValidationError as exc:
-        error = exc.errors()[0]
-        where = ".".join(str(p) for p in error["loc"]) or "options"
-        raise typer.BadParameter(f"{where}: {error['msg']}") from None
+    config = make_config(ShardConfig, per_shard=per_shard, crop=crop, points=points,
+                         model_points=model_points, val_fraction=val_fraction,
+                         compression=compression, seed=seed)
     from kgdata.shard.stage import build_shards
 
-    try:
-        with unit_progress("write shards") as (on_start, on_result):
-            report = build_shards(scenes_dir, priors, out, config, grasps_dir=grasps,
-                                  workers=workers, strict=strict, on_start=on_start,
-                                  on_result=on_result)
-    except BatchAborted as exc:
-        console.print(f"[red]stopped (--strict):[/] {exc}")
-        raise typer.Exit(1) from None
-    except KgdataError as exc:
-        console.print(f"[red]error:[/] {exc}")
-        raise typer.Exit(2) from None
+    report = run_with_progress("write shards", lambda on_start, on_result: build_shards(
+        scenes_dir, priors, out, config, grasps_dir=grasps, workers=workers, strict=strict,
+        on_start=on_start, on_result=on_result))
     console.print(report_table(report, f"shard → {out}"))
     counts = report["samples"]
     console.print(f"samples: {counts['train']} train, {counts['val']} val, "

@@ -7,9 +7,12 @@ that names the key, before any work starts.
 from __future__ import annotations
 
 import re
-from typing import Literal
+from pathlib import Path
+from typing import Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from kgdata.errors import ConfigError
 
 _AXIS = re.compile(r"^[+-]?[xyz]$")
 
@@ -18,6 +21,27 @@ class StageConfig(BaseModel):
     """Base of all stage configs: strict about unknown keys, immutable once built."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+Config = TypeVar("Config", bound=BaseModel)
+
+
+def validation_message(exc: ValidationError, where: str = "") -> str:
+    """``key.path: reason`` of the first error, prefixed by ``where`` (a recipe table)."""
+    error = exc.errors()[0]
+    key = ".".join(str(p) for p in (where, *error["loc"]) if p != "") or "options"
+    return f"{key}: {error['msg']}"
+
+
+def build_config(model: type[Config], values: dict, where: str = "") -> Config:
+    """``model(**values)``; a validation error becomes a :class:`ConfigError` naming the key.
+
+    ``None`` values are left out, so that options not given keep the model's defaults.
+    """
+    try:
+        return model(**{k: v for k, v in values.items() if v is not None})
+    except ValidationError as exc:
+        raise ConfigError(validation_message(exc, where)) from None
 
 
 class NormalizeConfig(StageConfig):
@@ -71,9 +95,7 @@ class NormalizeConfig(StageConfig):
 
 
 # --- render stage -------------------------------------------------------------------------
-from pathlib import Path  # noqa: E402
 
-from kgdata.errors import ConfigError  # noqa: E402
 
 
 class PlaneConfig(StageConfig):

@@ -16,7 +16,7 @@ from kgdata.io.atomic import write_bytes  # noqa: E402
 from kgdata.io.models import list_models, read_model  # noqa: E402
 
 #: Orthographic views of a NOCS point set: (title, horizontal axis, vertical axis, sign).
-_VIEWS = (("front (+x right)", 0, 1, 1.0), ("side (+z left)", 2, 1, -1.0),
+ORTHOGRAPHIC_VIEWS = (("front (+x right)", 0, 1, 1.0), ("side (+z left)", 2, 1, -1.0),
           ("top (+x right, +z down)", 0, 2, 1.0))
 
 
@@ -35,7 +35,7 @@ def models_overview(models_dir: Path, out_png: Path, max_models: int = 48) -> Pa
     folders = list_models(models_dir)[:max_models]
     if not folders:
         return None
-    columns = 2 * len(_VIEWS)
+    columns = 2 * len(ORTHOGRAPHIC_VIEWS)
     rows = math.ceil(len(folders) / 2)
     figure, axes = plt.subplots(rows, columns, figsize=(2.0 * columns, 2.1 * rows),
                                 squeeze=False)
@@ -45,8 +45,8 @@ def models_overview(models_dir: Path, out_png: Path, max_models: int = 48) -> Pa
         points = read_model(folder).points[:, :3]
         colors = nocs_colors(points)
         row, offset = divmod(index, 2)
-        for view, (title, horizontal, vertical, sign) in enumerate(_VIEWS):
-            ax = axes[row, offset * len(_VIEWS) + view]
+        for view, (title, horizontal, vertical, sign) in enumerate(ORTHOGRAPHIC_VIEWS):
+            ax = axes[row, offset * len(ORTHOGRAPHIC_VIEWS) + view]
             ax.scatter(sign * points[:, horizontal], points[:, vertical], c=colors, s=1.5,
                        linewidths=0)
             ax.set_xlim(-0.55, 0.55)

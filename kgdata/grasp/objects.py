@@ -44,8 +44,7 @@ from kgdata.grasp.gripper import (
 from kgdata.io.atomic import write_json
 from kgdata.io.grasps import LABEL_FORMAT, write_grasp_labels, write_label_part
 from kgdata.io.models import list_models, read_model
-from kgdata.mesh.normalize import build_report
-from kgdata.pipeline.batch import UnitResult, run_batch
+from kgdata.pipeline.batch import UnitResult, batch_report, run_batch
 from kgdata.seeding import unit_rng
 
 STAGE = "grasp-objects"
@@ -366,9 +365,8 @@ def grasp_objects(models_dir: Path, out_dir: Path, config: GraspObjectsConfig,
         records[key] = finish_object(job, blocks, digest, seconds)
         results[key] = UnitResult(key, "done", warnings=records[key]["warnings"],
                                   info={"timings": {"label": seconds}})
-    report = build_report(sorted(results.values(), key=lambda r: r.key), models_dir, config,
-                          time.perf_counter() - start_clock)
-    report["stage"] = STAGE
+    report = batch_report(STAGE, sorted(results.values(), key=lambda r: r.key), models_dir,
+                          config, time.perf_counter() - start_clock)
     report["gripper"] = gripper
     for key in report["done"] + report["skipped"]:
         record = records.get(key) or read_label_record(label_path(out_dir, key))

@@ -38,8 +38,7 @@ from kgdata.io.atomic import write_json
 from kgdata.io.grasps import iter_label_blocks, label_grid, read_graspness, write_graspness
 from kgdata.io.grasps import write_npz_streamed as write_npz
 from kgdata.io.models import read_model
-from kgdata.mesh.normalize import build_report
-from kgdata.pipeline.batch import UnitResult, run_batch
+from kgdata.pipeline.batch import UnitResult, batch_report, run_batch
 
 STAGE = "grasp-scenes"
 SCALE_TOLERANCE = 0.02
@@ -288,8 +287,8 @@ def grasp_scenes(scenes_dir: Path, labels_dir: Path, out_dir: Path, config: Gras
         on_start(len(units))
     clock = time.perf_counter()
     results = run_batch(label_frame, units, workers=workers, strict=strict, on_result=on_result)
-    report = build_report(results, scenes_dir, config, time.perf_counter() - clock)
-    report.update(stage=STAGE, labels=str(labels_dir), frames={
+    report = batch_report(STAGE, results, scenes_dir, config, time.perf_counter() - clock)
+    report.update(labels=str(labels_dir), frames={
         r.key: {"candidates": r.info.get("candidates"), "checks": r.info.get("checks"),
                 "seconds": round(r.seconds, 3)} for r in results if r.status == "done"})
     write_json(out_dir / "report.json", report)

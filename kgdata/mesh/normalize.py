@@ -37,7 +37,7 @@ from kgdata.mesh.orient import Orientation, orient_to_templates
 from kgdata.mesh.repair import repair_mesh, validate_mesh
 from kgdata.mesh.sample import sample_points_with_normals, sample_surface
 from kgdata.mesh.units import decide_units
-from kgdata.pipeline.batch import UnitResult, run_batch
+from kgdata.pipeline.batch import UnitResult, batch_report, run_batch
 from kgdata.report import models_overview
 from kgdata.seeding import unit_rng
 from kgdata.synth.templates import canonical_templates
@@ -229,29 +229,9 @@ def normalize_dataset(src: Path, out_dir: Path, config: NormalizeConfig,
     start = time.perf_counter()
     results = run_batch(normalize_unit, units, workers=workers, strict=strict,
                         on_result=on_result)
-    report = build_report(results, src, config, time.perf_counter() - start)
+    report = batch_report(STAGE, results, src, config, time.perf_counter() - start)
     write_json(out_dir / "report.json", report)
     if figure:
         models_overview(out_dir, out_dir / "overview.png")
     return report
-
-
-def build_report(results: list[UnitResult], src: Path, config: NormalizeConfig,
-                 seconds: float) -> dict:
-    """The ``report.json`` content for a batch."""
-    return {
-        "stage": STAGE,
-        "source": str(src),
-        "options": config.model_dump(),
-        "kgdata_version": kgdata.__version__,
-        "counts": {s: sum(r.status == s for r in results) for s in ("done", "skipped", "failed")},
-        "done": [r.key for r in results if r.status == "done"],
-        "skipped": [r.key for r in results if r.status == "skipped"],
-        "failed": [{"key": r.key, "path": r.path, "reason": r.reason} for r in results
-                   if r.status == "failed"],
-        "warnings": {r.key: r.warnings for r in results if r.warnings},
-        "seconds": round(seconds, 3),
-        "timings": {r.key: {k: round(v, 4) for k, v in r.info.get("timings", {}).items()}
-                    for r in results if r.status == "done"},
-    }
 

@@ -122,3 +122,31 @@ def run_batch(fn: Callable[[Any], UnitResult], units: Sequence[tuple[str, Any]],
     finally:
         stream.close()  # cancels what is still queued
     return sorted(results, key=lambda r: r.key)
+
+
+def batch_report(stage: str, results: list[UnitResult], source: Any, options: Any,
+                 seconds: float) -> dict[str, Any]:
+    """The common part of every stage's ``report.json``.
+
+    Keys: ``stage``, ``source``, ``options`` (the config), ``kgdata_version``, ``counts``
+    (done/skipped/failed), ``done`` and ``skipped`` (unit keys), ``failed`` ([{key, path,
+    reason}]), ``warnings`` ({key: [...]}), ``seconds``, ``timings`` ({key: {step: s}}) of the
+    units that report them. Stages add their own keys.
+    """
+    from kgdata import __version__
+
+    return {
+        "stage": stage,
+        "source": str(source),
+        "options": options.model_dump(mode="json") if hasattr(options, "model_dump") else options,
+        "kgdata_version": __version__,
+        "counts": {s: sum(r.status == s for r in results) for s in ("done", "skipped", "failed")},
+        "done": [r.key for r in results if r.status == "done"],
+        "skipped": [r.key for r in results if r.status == "skipped"],
+        "failed": [{"key": r.key, "path": r.path, "reason": r.reason} for r in results
+                   if r.status == "failed"],
+        "warnings": {r.key: r.warnings for r in results if r.warnings},
+        "seconds": round(seconds, 3),
+        "timings": {r.key: {k: round(v, 4) for k, v in r.info["timings"].items()}
+                    for r in results if r.status == "done" and "timings" in r.info},
+    }

@@ -28,8 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ValidationError
-
+from kgdata.config import build_config
 from kgdata.errors import ConfigError
 
 #: Stages in the order a pipeline runs them.
@@ -70,15 +69,6 @@ class Recipe:
     def output(self, stage: str) -> Path:
         """The folder ``stage`` writes to."""
         return self.out / STAGE_OUTPUT[stage]
-
-
-def _validated(model: type[BaseModel], table: dict, where: str) -> BaseModel:
-    try:
-        return model(**table)
-    except ValidationError as exc:
-        error = exc.errors()[0]
-        key = ".".join(str(p) for p in (where, *error["loc"]))
-        raise ConfigError(f"{key}: {error['msg']}") from None
 
 
 def _resolve(base: Path, value: str | Path) -> Path:
@@ -141,7 +131,7 @@ def _stage_settings(name: str, table: dict, seed: int, base: Path, out: Path,
         if not src.exists():
             raise ConfigError(f"normalize.src: {src} does not exist")
         table.setdefault("seed", seed)
-        return src, _validated(configs.NormalizeConfig, table, name)
+        return src, build_config(configs.NormalizeConfig, table, name)
     if name == "render":
         table.setdefault("seed", seed)
         table["models"] = [_resolve(base, p) for p in table.get("models", [])] or [models]
@@ -151,9 +141,9 @@ def _stage_settings(name: str, table: dict, seed: int, base: Path, out: Path,
                 produced = folder == models and "normalize" in stages
                 if not produced and not Path(folder).exists():
                     raise ConfigError(f"render.{key}: {folder} does not exist")
-        return _validated(configs.RenderConfig, table, name)
+        return build_config(configs.RenderConfig, table, name)
     if name == "verify":
-        return _validated(configs.VerifyConfig, table, name)
+        return build_config(configs.VerifyConfig, table, name)
     model = {"prior": configs.PriorConfig, "grasp_objects": configs.GraspObjectsConfig,
              "grasp_scenes": configs.GraspScenesConfig,
              "shard": getattr(configs, "ShardConfig", None)}[name]
@@ -161,5 +151,5 @@ def _stage_settings(name: str, table: dict, seed: int, base: Path, out: Path,
         raise ConfigError(f"{name}: this stage is not available in this version")
     if "seed" in model.model_fields:
         table.setdefault("seed", seed)
-    return _validated(model, table, name)
+    return build_config(model, table, name)
 

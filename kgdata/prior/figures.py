@@ -9,7 +9,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from kgdata.io.atomic import write_bytes
-from kgdata.report import _VIEWS, nocs_colors
+from kgdata.report import ORTHOGRAPHIC_VIEWS, nocs_colors
 
 
 def prior_figure(category: str, model: np.ndarray, std: np.ndarray, baseline: np.ndarray,
@@ -29,12 +29,13 @@ def prior_figure(category: str, model: np.ndarray, std: np.ndarray, baseline: np
     if reference is not None:
         rows.append(("reference prior", reference))
     magnitude = np.linalg.norm(std, axis=1)
-    figure, axes = plt.subplots(len(rows), len(_VIEWS), figsize=(2.4 * len(_VIEWS) + 0.6,
-                                                                 2.4 * len(rows)), squeeze=False)
+    views = len(ORTHOGRAPHIC_VIEWS)
+    figure, axes = plt.subplots(len(rows), views, figsize=(2.4 * views + 0.6, 2.4 * len(rows)),
+                                squeeze=False)
     scatter = None
     for r, (title, points) in enumerate(rows):
         colors = None if r == 0 else nocs_colors(points)
-        for v, (view, horizontal, vertical, sign) in enumerate(_VIEWS):
+        for v, (view, horizontal, vertical, sign) in enumerate(ORTHOGRAPHIC_VIEWS):
             ax = axes[r, v]
             ax.set_axis_off()
             kwargs = {"c": magnitude, "cmap": "viridis"} if r == 0 else {"c": colors}

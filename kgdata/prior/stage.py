@@ -37,7 +37,7 @@ from kgdata.io.priors import (
     write_category,
     write_priors_h5,
 )
-from kgdata.pipeline.batch import UnitResult, run_batch
+from kgdata.pipeline.batch import UnitResult, batch_report, run_batch
 from kgdata.prior.dpm import DeltaStatistics, instance_deltas
 from kgdata.prior.figures import prior_figure
 from kgdata.prior.kgm import KnowledgeGuidedModel
@@ -274,18 +274,9 @@ def write_aggregates(out_dir: Path, config: PriorConfig) -> dict[str, Any]:
 def run_report(results: list[UnitResult], config: PriorConfig, source: Path, seconds: float,
                aggregates: dict[str, Any]) -> dict[str, Any]:
     """The run's ``report.json``."""
-    return {
-        "stage": STAGE, "source": str(source), "options": config.model_dump(mode="json"),
-        "kgdata_version": kgdata.__version__,
-        "counts": {s: sum(r.status == s for r in results) for s in ("done", "skipped", "failed")},
-        "done": [r.key for r in results if r.status == "done"],
-        "skipped": [r.key for r in results if r.status == "skipped"],
-        "failed": [{"key": r.key, "path": r.path, "reason": r.reason} for r in results
-                   if r.status == "failed"],
-        "warnings": {r.key: r.warnings for r in results if r.warnings},
-        "summary": {r.key: r.info.get("summary") for r in results if r.status == "done"},
-        "mean_points_emb": aggregates, "seconds": round(seconds, 3),
-    }
+    return {**batch_report(STAGE, results, source, config, seconds),
+            "summary": {r.key: r.info.get("summary") for r in results if r.status == "done"},
+            "mean_points_emb": aggregates}
 
 
 def _run(fn, units: list[tuple[str, PriorUnit]], out_dir: Path, config: PriorConfig,
