@@ -32,29 +32,41 @@ RECORDS = {"report.json", "run.json", "run.log", "index.html", "scene.json", "su
 
 
 def data_digest(root: Path) -> dict[str, str]:
-    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+    """sha256 of every data file; provenance records name the output folder, which is
+    replaced, so that runs into different folders compare equal when their data does."""
+    return {str(p.relative_to(root)): hashlib.sha256(
+                p.read_bytes().replace(str(root).encode(), b"<out>")).hexdigest()
             for p in sorted(root.rglob("*")) if p.is_file() and p.name not in RECORDS
             and not p.name.startswith(".")}
 
 
 @pytest.fixture
 def small_recipe(tmp_path) -> Path:
-    """Normalize four sample meshes, render two scenes of two frames, verify."""
+    """Every stage on four sample meshes: two scenes of two frames, a coarse grasp grid."""
     src = tmp_path / "meshes"
-    for key in ("mug/mug_000", "bowl/bowl_001", "can/can_001", "bottle/bottle_001"):
+    for key in ("mug/mug_000", "mug/mug_001", "bowl/bowl_001", "bowl/bowl_002"):
         shutil.copytree(REPO / "samples" / "meshes" / key, src / key)
     recipe = tmp_path / "recipe.toml"
     recipe.write_text(f"""
 seed = 3
 out = "out"
-stages = ["normalize", "render", "verify"]
 [normalize]
 src = "meshes"
+points = 1024
+[prior]
+points = 256
+[grasp_objects]
+views = 12
+angles = 4
+voxel_size = 0.02
 [render]
 backgrounds = ["{REPO / 'samples/backgrounds/table_000'}"]
 frames = 4
 frames_per_scene = 2
 objects = 2
+[grasp_scenes]
+[shard]
+[verify]
 """)
     return recipe
 
@@ -124,10 +136,10 @@ def test_killed_runs_resume_to_the_same_bytes(small_recipe, tmp_path):
     out = tmp_path / "killed"
     command = [sys.executable, "-m", "cli", "run", str(small_recipe), "--out", str(out),
                "--workers", "1"]
-    # kill -9 once a unit of normalize has finished, once the first frame exists, and once
-    # the second scene has started: each rerun resumes what the last one left
-    for pattern in ("models/*/*/meta.json", "scenes/00000/0000_label.json",
-                    "scenes/00001/0000_label.json"):
+    # kill -9 as soon as each stage has written its first output: each rerun resumes what the
+    # last one left
+    for pattern in ("models/*/*/meta.json", "priors/*/model.npy", "grasps/*/*.npz",
+                    "scenes/00000/0000_label.json", "graspness/00000/*", "shards/*.h5"):
         process = subprocess.Popen(command, cwd=REPO, stdout=subprocess.DEVNULL,
                                    stderr=subprocess.DEVNULL, start_new_session=True)
         deadline = time.monotonic() + 120

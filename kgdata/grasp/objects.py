@@ -261,7 +261,7 @@ def best_candidates(scores: np.ndarray, collision: np.ndarray, offsets: np.ndarr
 
 
 def finish_object(job: ObjectJob, blocks: list[BlockUnit], digest: str,
-                  seconds: float, figure_grasps: int = 16) -> dict:
+                  figure_grasps: int = 16) -> dict:
     """Stream an instance's parts into its label file; write its record and picture."""
     from kgdata.grasp.figures import best_grasps_figure
 
@@ -289,8 +289,7 @@ def finish_object(job: ObjectJob, blocks: list[BlockUnit], digest: str,
         "gripper": job.gripper, "grid": grid,
         "counts": {"points": len(obj.grasp_points), "candidates": candidates,
                    "collision_free": free, "per_mu": per_mu},
-        "warnings": obj.warnings, "input_hash": digest, "seconds": round(seconds, 3),
-        "kgdata_version": kgdata.__version__,
+        "warnings": obj.warnings, "input_hash": digest, "kgdata_version": kgdata.__version__,
     }
     best = np.vstack(best)
     if len(best):  # the lowest mu first; spread over the object by taking every k-th
@@ -362,7 +361,7 @@ def grasp_objects(models_dir: Path, out_dir: Path, config: GraspObjectsConfig,
             results[key] = UnitResult(key, "failed", path=failed[0].path, reason=failed[0].reason)
             continue
         seconds = sum(r.info.get("label_seconds", 0.0) for r in outcomes)
-        records[key] = finish_object(job, blocks, digest, seconds)
+        records[key] = finish_object(job, blocks, digest)
         results[key] = UnitResult(key, "done", warnings=records[key]["warnings"],
                                   info={"timings": {"label": seconds}})
     report = batch_report(STAGE, sorted(results.values(), key=lambda r: r.key), models_dir,
