@@ -170,3 +170,21 @@ def test_demo_recipe_end_to_end_then_verify(tmp_path):
     assert len(reader) > 0 and np.isfinite(reader[0]["graspness"]).any()
     verified = runner.invoke(app, ["verify", str(out / "scenes")])
     assert verified.exit_code == 0, verified.output[-2000:]
+
+
+@pytest.mark.parametrize("name", ["demo.toml", "grasp.toml", "camera25.toml",
+                                  "demo_render.toml"])
+def test_shipped_recipes_validate(name, tmp_path):
+    """Every recipe in recipes/ validates (camera25 once its input folders exist)."""
+    recipes = tmp_path / "recipes"
+    recipes.mkdir()
+    shutil.copy(REPO / "recipes" / name, recipes / name)
+    shutil.copytree(REPO / "samples", tmp_path / "samples")
+    (tmp_path / "data" / "meshes").mkdir(parents=True)
+    (tmp_path / "data" / "backgrounds").mkdir()
+    if name == "demo_render.toml":
+        from kgdata.config import RenderConfig
+        assert RenderConfig.from_recipe(recipes / name).frames > 0
+        return
+    recipe = load_recipe(recipes / name, tmp_path / "out")
+    assert recipe.stages and all(stage in recipe.settings for stage in recipe.stages)
