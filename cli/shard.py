@@ -32,7 +32,8 @@ def shard(
     val_fraction: Annotated[float | None, typer.Option(
         help="Share of scenes in the val split [default: 0.1].")] = None,
     compression: Annotated[str | None, typer.Option(
-        help="lzf, gzip or none [default: lzf].")] = None,
+        help="Filter of the numeric arrays: gzip (deterministic bytes), lzf (bytes vary between "
+             "processes) or none [default: gzip].")] = None,
     seed: Annotated[int | None, typer.Option(help="Recipe seed [default: 0].")] = None,
     workers: Annotated[int | None, typer.Option(
         help="Worker processes (default: all CPUs).")] = None,

@@ -399,8 +399,10 @@ class ShardConfig(StageConfig):
         Share of scenes in the validation split, decided per scene from (seed, scene name),
         so adding scenes never moves existing ones between splits.
     compression
-        HDF5 filter of the per-sample arrays: ``lzf`` (fast), ``gzip`` (level 4, smaller) or
-        ``none``.
+        HDF5 filter of the per-sample arrays: ``gzip`` (deflate level 1 with shuffle; the
+        default), ``lzf`` (faster to read, but h5py's LZF leaves its hash table uninitialised,
+        so the compressed bytes vary between processes: shards are then not byte-identical
+        across runs), or ``none``.
     seed
         Recipe seed: each sample's point subset comes from (seed, "shard", sample key).
     """
@@ -413,7 +415,7 @@ class ShardConfig(StageConfig):
     window_step: int = Field(40, ge=1, le=1024)
     max_window: int = Field(440, ge=8, le=16384)
     val_fraction: float = Field(0.1, ge=0.0, le=1.0)
-    compression: Literal["lzf", "gzip", "none"] = "lzf"
+    compression: Literal["gzip", "lzf", "none"] = "gzip"
     seed: int = Field(0, ge=0)
 
     def fingerprint(self) -> dict:

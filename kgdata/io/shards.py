@@ -16,7 +16,8 @@ Np the prior points:
 Root attributes: ``format`` ("kgdata-shard/1"), ``schema_version`` (1), ``split``, ``count``
 (N), ``kgdata_version``, ``options`` (JSON of the ShardConfig).
 
-Per-sample arrays, chunked one sample per chunk and compressed (lzf, gzip or none)::
+Per-sample arrays, chunked one sample per chunk; ``rgb`` is stored raw, the others compressed
+(``compression``: gzip level 1 by default, deterministic bytes; lzf or none)::
 
     rgb        (N, S, S, 3) uint8    colour crop of the window, resized, RGB
     choose     (N, P) int32          pixel of each point in the S x S crop (row * S + col)
@@ -139,9 +140,14 @@ class ShardPriors:
         return cls(model, dpm, [c for c in SPD_ORDER if c in kept])
 
 
+#: Stored without a filter whatever ``compression`` says: deflate gains little on photographs,
+#: and decompressing the colour crop would dominate the read time.
+RAW_FIELDS = frozenset({"rgb"})
+
+
 def _filters(compression: str) -> dict[str, Any]:
     if compression == "gzip":
-        return {"compression": "gzip", "compression_opts": 4, "shuffle": True}
+        return {"compression": "gzip", "compression_opts": 1}
     if compression == "lzf":
         return {"compression": "lzf"}
     return {}
@@ -155,7 +161,7 @@ def _meta_array(name: str, values: list) -> np.ndarray:
 
 def write_shard(path: Path, samples: Iterable[dict[str, Any]], capacity: int, crop: int,
                 points: int, priors: ShardPriors, attrs: dict[str, Any],
-                compression: str = "lzf") -> int:
+                compression: str = "gzip") -> int:
     """Write one shard atomically from a stream of samples (one in memory at a time).
 
     Parameters
@@ -183,7 +189,7 @@ def write_shard(path: Path, samples: Iterable[dict[str, Any]], capacity: int, cr
             arrays[name] = h5.create_dataset(
                 name, shape=(max(capacity, 1), *sample_shape), maxshape=(None, *sample_shape),
                 dtype=dtype, chunks=(1, *sample_shape), track_times=False,
-                **_filters(compression))
+                **_filters("none" if name in RAW_FIELDS else compression))
         for sample in samples:
             if sample["model_key"] not in models:
                 models[sample["model_key"]] = len(model_arrays)
