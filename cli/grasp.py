@@ -8,9 +8,8 @@ from typing import Annotated
 
 import typer
 
-from cli.progress import console, make_config, report_table, run_with_progress
+from cli.progress import console, exit_codes, make_config, report_table, run_with_progress
 from kgdata.config import GraspObjectsConfig, GraspScenesConfig
-from kgdata.errors import KgdataError
 
 app = typer.Typer(help="GraspNet-style grasp labels and point-wise graspness.",
                   no_args_is_help=True)
@@ -113,12 +112,9 @@ def show(
     from kgdata.grasp.figures import gripper_figure
     from kgdata.grasp.gripper import describe, gripper_geometry, load_gripper
 
-    try:
+    with exit_codes():
         gripper = load_gripper(name)
         summary = describe(gripper)
         path = gripper_figure(picture or Path(f"{gripper.name}.png"), gripper_geometry(gripper))
-    except KgdataError as exc:
-        console.print(f"[red]error:[/] {exc}")
-        raise typer.Exit(2) from None
     typer.echo(json.dumps(summary, indent=2))
     console.print(f"picture: {path}")

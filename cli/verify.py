@@ -8,8 +8,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from cli.progress import console
-from kgdata.errors import KgdataError
+from cli.progress import console, exit_codes
 from kgdata.verify import Tolerances, verify_dataset
 
 
@@ -28,12 +27,8 @@ def verify(
     """Check files, encodings, mask/meta/label consistency and the poses recovered from the
     NOCS map and depth (Umeyama); exit code 1 on any failure."""
     tolerances = Tolerances(min_pixels, max_rotation, max_translation, max_scale, min_iou)
-    try:
-        with console.status("verifying…"):
-            report = verify_dataset(root, tolerances, intrinsics)
-    except KgdataError as exc:
-        console.print(f"[red]error:[/] {exc}")
-        raise typer.Exit(2) from None
+    with exit_codes(), console.status("verifying…"):
+        report = verify_dataset(root, tolerances, intrinsics)
     table = Table(title=f"verify {root}")
     table.add_column("check")
     table.add_column("value", justify="right")

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from kgdata.categories import NOCS_CATEGORIES, is_symmetric
+from kgdata.categories import is_symmetric
 from kgdata.errors import InputError
 from kgdata.geometry import rotation_about_y, transform_points
 from kgdata.io import nocs
@@ -32,7 +32,6 @@ NOCS_INTRINSICS = {
     "camera": Intrinsics(577.5, 577.5, 319.5, 239.5, 640, 480),
     "real": Intrinsics(591.0125, 590.16775, 322.525, 244.11084, 640, 480),
 }
-_CATEGORY_OF_CLASS = {c.id: c.name for c in NOCS_CATEGORIES}
 
 
 @dataclass(frozen=True)

@@ -11,9 +11,6 @@ from __future__ import annotations
 import numpy as np
 
 #: GraspNet's grid: 300 views, 12 angles k*pi/12, 4 depths (m).
-GRASPNET_VIEWS = 300
-GRASPNET_ANGLES = 12
-GRASPNET_DEPTHS = (0.01, 0.02, 0.03, 0.04)
 
 
 def fibonacci_views(count: int) -> np.ndarray:

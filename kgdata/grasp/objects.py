@@ -44,6 +44,7 @@ from kgdata.grasp.gripper import (
 from kgdata.io.atomic import write_json
 from kgdata.io.grasps import LABEL_FORMAT, write_grasp_labels, write_label_part
 from kgdata.io.models import list_models, read_model
+from kgdata.mesh.sample import sample_surface
 from kgdata.pipeline.batch import UnitResult, batch_report, run_batch
 from kgdata.seeding import unit_rng
 
@@ -96,8 +97,7 @@ def prepare_object(mesh: trimesh.Trimesh, config: GraspObjectsConfig, rng: np.ra
     if not np.isfinite(area) or area <= 0:
         raise InputError(key, "the mesh has no surface area: no grasp points")
     count = int(min(MAX_SAMPLES, max(1000, OVERSAMPLING * area / config.collision_spacing**2)))
-    samples, _ = trimesh.sample.sample_surface(mesh, count, seed=rng)
-    samples = np.asarray(samples, np.float64)
+    samples, _ = sample_surface(mesh, count, rng)
     surface = samples[voxel_thin(samples, config.collision_spacing)]
     grasp = samples[voxel_thin(samples, config.voxel_size)]
     if not len(grasp):

@@ -61,8 +61,6 @@ from kgdata.errors import InputError
 from kgdata.io.atomic import write_bytes, write_json
 
 LABEL_FORMAT = "kgdata-nocs-label/1"
-#: Per-frame files: suffix -> what it holds (the label is written last).
-FRAME_FILES = ("color", "depth", "composed", "mask", "coord", "meta")
 BACKGROUND_ID = 255
 _MAX_DEPTH_MM = 32000  # 32001 is SPD's invalid marker; farther is written as 0
 

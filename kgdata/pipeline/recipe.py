@@ -151,5 +151,10 @@ def _stage_settings(name: str, table: dict, seed: int, base: Path, out: Path,
         raise ConfigError(f"{name}: this stage is not available in this version")
     if "seed" in model.model_fields:
         table.setdefault("seed", seed)
+    # file-valued options, like the folders above, are relative to the recipe
+    if isinstance(table.get("reference"), str):
+        table["reference"] = str(_resolve(base, table["reference"]))
+    if isinstance(table.get("gripper"), str) and table["gripper"].endswith(".toml"):
+        table["gripper"] = str(_resolve(base, table["gripper"]))
     return build_config(model, table, name)
 
