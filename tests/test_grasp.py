@@ -244,3 +244,19 @@ def test_grasp_objects_cli_parallel_blocks_are_identical(tmp_path):
     bad = runner.invoke(grasp_app, ["objects", str(models), "--out", str(two), "--depths",
                                     "0.03,0.01"])
     assert bad.exit_code == 2 and "ascending" in bad.output
+
+
+def test_corrupt_label_file_is_a_clear_error(tmp_path):
+    import zipfile
+
+    from kgdata.errors import InputError
+    from kgdata.io.grasps import iter_label_blocks, label_grid
+
+    path = tmp_path / "bad.npz"
+    with zipfile.ZipFile(path, "w") as archive:
+        archive.writestr("points.npy", b"not an array")
+        archive.writestr("scores.npy", b"garbage")
+    with pytest.raises(InputError, match="scores: not a .npy array"):
+        label_grid(path)
+    with pytest.raises(InputError, match="points: not a .npy array"):
+        list(iter_label_blocks(path, 4))

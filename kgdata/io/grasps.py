@@ -189,11 +189,16 @@ def _open_member(zf: zipfile.ZipFile, name: str, path: Path):
         fp = zf.open(f"{name}.npy")
     except KeyError:
         raise InputError(path, f"no array {name!r}") from None
-    version = np.lib.format.read_magic(fp)
-    read_header = (np.lib.format.read_array_header_1_0 if version == (1, 0)
-                   else np.lib.format.read_array_header_2_0)
-    shape, fortran, dtype = read_header(fp)
+    try:
+        version = np.lib.format.read_magic(fp)
+        read_header = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                       else np.lib.format.read_array_header_2_0)
+        shape, fortran, dtype = read_header(fp)
+    except (ValueError, OSError, zipfile.BadZipFile) as exc:
+        fp.close()
+        raise InputError(path, f"{name}: not a .npy array ({exc})") from None
     if fortran:
+        fp.close()
         raise InputError(path, f"{name}: Fortran-ordered arrays are not supported")
     return fp, shape, dtype
 
@@ -220,8 +225,10 @@ def iter_label_blocks(path: Path, block_points: int) -> Iterator[GraspLabels]:
     except (OSError, zipfile.BadZipFile) as exc:
         raise InputError(path, f"not a grasp label file ({exc})") from None
     with zf:
-        members = {name: _open_member(zf, name, path) for name in ("points", *LABEL_ARRAYS)}
+        members = {}
         try:
+            for name in ("points", *LABEL_ARRAYS):  # inside the try: close what was opened
+                members[name] = _open_member(zf, name, path)
             _check(path, {name: _Shape(shape) for name, (_, shape, _) in members.items()})
             total = members["points"][1][0]
             for start in range(0, total, block_points):
