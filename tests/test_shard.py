@@ -17,8 +17,9 @@ from typer.testing import CliRunner
 from kgdata.config import RenderConfig, ShardConfig
 from kgdata.errors import InputError
 from kgdata.io.grasps import write_graspness
+from kgdata.io.hashing import sha256_file
 from kgdata.io.priors import CategoryPrior, write_category
-from kgdata.io.shards import ShardReader, file_sha256, read_index
+from kgdata.io.shards import ShardReader, read_index
 from kgdata.render.scene import render_dataset
 from kgdata.shard.samples import crop_window, resize_choose, select_points
 from kgdata.shard.stage import build_shards
@@ -216,7 +217,7 @@ def test_split_by_scene_index_and_checksums(sharded, scenes):
     names = sorted(p.name for p in out.glob("*.h5"))
     assert names == sorted(s["name"] for s in index["shards"])
     for shard in index["shards"]:
-        assert shard["sha256"] == file_sha256(out / shard["name"])
+        assert shard["sha256"] == sha256_file(out / shard["name"])
         assert 0 < shard["count"] <= CONFIG.per_shard
     train, val = ShardReader(out, "train"), ShardReader(out, "val")
     assert len(train) + len(val) == index["counts"]["samples"] == report["samples"]["samples"]

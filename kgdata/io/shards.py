@@ -65,7 +65,6 @@ name and renamed into place.
 from __future__ import annotations
 
 import bisect
-import hashlib
 import json
 import os
 from collections.abc import Iterable, Iterator
@@ -79,6 +78,7 @@ import numpy as np
 from kgdata.categories import SPD_ORDER
 from kgdata.errors import InputError
 from kgdata.io.atomic import atomic_path, write_json
+from kgdata.io.hashing import sha256_file
 
 SHARD_FORMAT = "kgdata-shard/1"
 INDEX_FORMAT = "kgdata-shard-index/1"
@@ -226,15 +226,6 @@ def write_shard(path: Path, samples: Iterable[dict[str, Any]], capacity: int, cr
     return count
 
 
-def file_sha256(path: Path) -> str:
-    """sha256 of a file's bytes (read in 1 MiB blocks)."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as fp:
-        while block := fp.read(1 << 20):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def write_index(out_dir: Path, index: dict[str, Any]) -> None:
     """Write ``index.json`` (layout in the module docstring), adding format and schema."""
     write_json(Path(out_dir) / INDEX_NAME,
@@ -370,7 +361,7 @@ class ShardReader:
         """Shards whose sha256 differs from the index (empty when every file is intact)."""
         return [s["name"] for s in self.shards
                 if not (self.root / s["name"]).is_file()
-                or file_sha256(self.root / s["name"]) != s["sha256"]]
+                or sha256_file(self.root / s["name"]) != s["sha256"]]
 
     def close(self) -> None:
         """Close the files this process opened."""

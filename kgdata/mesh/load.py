@@ -13,7 +13,6 @@ and its label: they do not). Alternatives resolve to the most detailed; parts ar
 from __future__ import annotations
 
 import fnmatch
-import hashlib
 import logging
 import re
 from dataclasses import dataclass, field
@@ -145,15 +144,6 @@ def candidate_files(source: InstanceSource,
     chosen = [p for p in files if not is_collision_proxy(p, source.root)]
     ignored = {str(p.relative_to(source.root)): "collision proxy" for p in files if p not in chosen}
     return chosen, ignored
-
-
-def sha256_file(path: Path) -> str:
-    """Hex sha256 of a file's bytes."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 class _CollectWarnings(logging.Handler):

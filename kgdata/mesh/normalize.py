@@ -25,13 +25,13 @@ from kgdata.categories import is_symmetric
 from kgdata.config import NormalizeConfig
 from kgdata.geometry import bbox_center_extents, rotation_from_up_front, transform_points
 from kgdata.io.atomic import write_json
+from kgdata.io.hashing import sha256_file
 from kgdata.io.models import MODEL_FORMAT, read_meta, write_model
 from kgdata.mesh.load import (
     InstanceSource,
     candidate_files,
     discover_instances,
     load_instance,
-    sha256_file,
 )
 from kgdata.mesh.orient import Orientation, orient_to_templates
 from kgdata.mesh.repair import repair_mesh, validate_mesh

@@ -32,6 +32,7 @@ from kgdata.categories import category as lookup_category
 from kgdata.config import NormalizeConfig, RenderConfig
 from kgdata.errors import ConfigError, InputError
 from kgdata.io.atomic import write_bytes, write_json
+from kgdata.io.hashing import sha256_file
 from kgdata.io.models import list_models, read_model
 from kgdata.io.nocs import (
     BACKGROUND_ID,
@@ -420,7 +421,7 @@ def prepare_backgrounds(config: RenderConfig) -> tuple[list[BackgroundEntry], di
 
 
 def _file_digest(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else "missing"
+    return sha256_file(path) if path.is_file() else "missing"
 
 
 def base_hash(config: RenderConfig, objects, distractors, backgrounds) -> hashlib._Hash:

@@ -37,9 +37,10 @@ from kgdata.errors import InputError
 from kgdata.io import nocs
 from kgdata.io.atomic import write_json
 from kgdata.io.grasps import read_graspness
+from kgdata.io.hashing import sha256_file
 from kgdata.io.models import read_model
 from kgdata.io.priors import list_categories, read_category
-from kgdata.io.shards import INDEX_NAME, ShardPriors, file_sha256, write_index, write_shard
+from kgdata.io.shards import INDEX_NAME, ShardPriors, write_index, write_shard
 from kgdata.pipeline.batch import UnitResult, run_batch
 from kgdata.seeding import unit_rng
 from kgdata.shard.samples import model_subset, observed_sample, point_graspness
@@ -270,7 +271,7 @@ def write_one_shard(unit: ShardUnit) -> UnitResult:
                         unit.priors, {"split": unit.split, "kgdata_version": kgdata.__version__,
                                       "options": unit.config.fingerprint()},
                         unit.config.compression)
-    info = {"split": unit.split, "count": count, "sha256": file_sha256(path),
+    info = {"split": unit.split, "count": count, "sha256": sha256_file(path),
             "bytes": path.stat().st_size, "scenes": sorted({f.scene for f in unit.frames}),
             "failed_frames": failed, "left_out": left_out}
     return UnitResult(unit.name, "done", info=info)
