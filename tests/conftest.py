@@ -22,3 +22,11 @@ def test_data() -> Path:
     if not (root / "meshes").is_dir():
         pytest.skip(f"third-party test data not found at {root} (set KGDATA_TEST_DATA)")
     return root
+
+
+def link_sample_meshes(root: Path, names) -> Path:
+    """``root/<category>/<instance>`` links to those of ``samples/meshes``: a small raw tree."""
+    for name in names:
+        (root / name).parent.mkdir(parents=True, exist_ok=True)
+        (root / name).symlink_to(REPO / "samples" / "meshes" / name)
+    return root

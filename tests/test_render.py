@@ -20,6 +20,7 @@ from kgdata.render.background import find_backgrounds, load_background
 from kgdata.render.camera import Intrinsics
 from kgdata.render.scene import render_dataset
 from kgdata.verify import iou_3d, verify_dataset
+from tests.conftest import link_sample_meshes
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLES = REPO / "samples"
@@ -31,11 +32,7 @@ SUBSET = ("bottle/bottle_001", "bowl/bowl_000", "camera/camera_000", "can/can_00
 
 @pytest.fixture(scope="module")
 def raw_models(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("raw") / "meshes"
-    for name in SUBSET:
-        (root / name).parent.mkdir(parents=True, exist_ok=True)
-        (root / name).symlink_to(SAMPLES / "meshes" / name)
-    return root
+    return link_sample_meshes(tmp_path_factory.mktemp("raw") / "meshes", SUBSET)
 
 
 def make_config(models: Path, **options) -> RenderConfig:

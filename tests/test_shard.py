@@ -23,6 +23,7 @@ from kgdata.io.shards import ShardReader, read_index
 from kgdata.render.scene import render_dataset
 from kgdata.shard.samples import crop_window, resize_choose, select_points
 from kgdata.shard.stage import build_shards
+from tests.conftest import link_sample_meshes
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLES = REPO / "samples"
@@ -35,10 +36,7 @@ GRASP_FRAME = ("00000", 1)
 
 @pytest.fixture(scope="module")
 def scenes(tmp_path_factory) -> Path:
-    raw = tmp_path_factory.mktemp("raw") / "meshes"
-    for name in SUBSET:
-        (raw / name).parent.mkdir(parents=True, exist_ok=True)
-        (raw / name).symlink_to(SAMPLES / "meshes" / name)
+    raw = link_sample_meshes(tmp_path_factory.mktemp("raw") / "meshes", SUBSET)
     out = tmp_path_factory.mktemp("scenes")
     config = RenderConfig(models=[raw], backgrounds=[SAMPLES / "backgrounds" / "table_000"],
                           frames=6, frames_per_scene=2, objects=4, min_visible_px=150, seed=11,
