@@ -27,6 +27,15 @@ from kgdata.geometry import bbox_center_extents, rotation_from_up_front, transfo
 from kgdata.io.atomic import write_json
 from kgdata.io.hashing import sha256_file
 from kgdata.io.models import MODEL_FORMAT, read_meta, write_model
+from kgdata.mesh.appearance import (
+    TEXTURE_SUFFIXES,
+    Appearance,
+    load_appearance,
+    merge_sources,
+    no_appearance,
+    obj_texture_files,
+    transfer,
+)
 from kgdata.mesh.load import (
     InstanceSource,
     candidate_files,
@@ -67,10 +76,34 @@ def input_hash(source: InstanceSource, config: NormalizeConfig) -> str:
         "category": source.category,
         "options": config.fingerprint(),
         "files": [[str(p.relative_to(base)), sha256_file(p)] for p in files],
-        # Material and texture files do not change the geometry, so they are not hashed.
+        # Material and texture files change the appearance written with the model.
+        "appearance_files": [[str(p.relative_to(base)), sha256_file(p)]
+                             for p in appearance_inputs(source, files)],
     }
     digest.update(json.dumps(payload, sort_keys=True).encode())
     return digest.hexdigest()
+
+
+def appearance_inputs(source: InstanceSource, files: list[Path]) -> list[Path]:
+    """Material libraries and texture images an instance's appearance may come from."""
+    suffixes = TEXTURE_SUFFIXES | {".mtl"}
+    if source.root.is_dir():
+        return sorted(p for p in source.root.rglob("*")
+                      if p.is_file() and p.suffix.lower() in suffixes)
+    found = set()
+    for path in files:
+        found |= {p for p in obj_texture_files(path).values() if p.is_file()}
+    return sorted(found)
+
+
+def carry_appearance(files: list[Path], vertices: np.ndarray, faces: np.ndarray,
+                     ) -> tuple[Appearance, list[str]]:
+    """The appearance of the source files carried onto the repaired mesh, and warnings."""
+    sources = [load_appearance(path) for path in files]
+    if any(source is None for source in sources):
+        return no_appearance(len(faces)), ["appearance could not be read; none is kept"]
+    appearance = transfer(merge_sources(sources), vertices, faces)
+    return appearance, list(appearance.warnings)
 
 
 def choose_rotation(points: np.ndarray, category: str, config: NormalizeConfig,
@@ -101,7 +134,8 @@ def choose_rotation(points: np.ndarray, category: str, config: NormalizeConfig,
 
 
 def normalize_instance(source: InstanceSource, config: NormalizeConfig,
-                       ) -> tuple[trimesh.Trimesh, np.ndarray, dict, dict[str, float]]:
+                       ) -> tuple[trimesh.Trimesh, np.ndarray, dict, dict[str, float],
+                                  Appearance]:
     """Normalise one instance in memory.
 
     Returns
@@ -113,7 +147,10 @@ def normalize_instance(source: InstanceSource, config: NormalizeConfig,
     meta
         The ``meta.json`` content (without ``input_hash``).
     timings
-        Seconds spent in load, repair, orient and sample.
+        Seconds spent in load, repair, appearance, orient and sample.
+    appearance
+        The source's appearance aligned with ``mesh.faces`` (UVs and colours untouched by the
+        NOCS transform).
     """
     rng = unit_rng(config.seed, STAGE, source.key)
     timings: dict[str, float] = {}
@@ -128,6 +165,11 @@ def normalize_instance(source: InstanceSource, config: NormalizeConfig,
     mesh, repairs = repair_mesh(loaded.mesh)
     validate_mesh(mesh, first_file)
     timings["repair"] = time.perf_counter() - clock
+    clock = time.perf_counter()
+
+    appearance, appearance_warnings = carry_appearance(
+        loaded.files, np.asarray(mesh.vertices), np.asarray(mesh.faces))
+    timings["appearance"] = time.perf_counter() - clock
     clock = time.perf_counter()
 
     raw_center, raw_extents = bbox_center_extents(np.asarray(mesh.vertices))
@@ -154,7 +196,8 @@ def normalize_instance(source: InstanceSource, config: NormalizeConfig,
     timings["sample"] = time.perf_counter() - clock
 
     known = lookup_category(source.category)
-    warnings = loaded.warnings + orient_warnings + ([units.warning] if units.warning else [])
+    warnings = (loaded.warnings + appearance_warnings + orient_warnings
+                + ([units.warning] if units.warning else []))
     base = source.root if source.root.is_dir() else source.root.parent
     meta = {
         "format": MODEL_FORMAT,
@@ -174,13 +217,14 @@ def normalize_instance(source: InstanceSource, config: NormalizeConfig,
         "orientation": {**orientation, "rotation": rotation.tolist()},
         "repairs": repairs,
         "watertight": bool(mesh.is_watertight),
+        "appearance": appearance.summary(),
         "vertices": len(nocs_mesh.vertices),
         "faces": len(nocs_mesh.faces),
         "points": int(len(points)),
         "warnings": warnings,
         "kgdata_version": kgdata.__version__,
     }
-    return nocs_mesh, points, meta, timings
+    return nocs_mesh, points, meta, timings, appearance
 
 
 def normalize_unit(unit: NormalizeUnit) -> UnitResult:
@@ -191,9 +235,9 @@ def normalize_unit(unit: NormalizeUnit) -> UnitResult:
     existing = read_meta(folder)
     if existing is not None and existing.get("input_hash") == digest:
         return UnitResult(key, "skipped", warnings=existing.get("warnings", []))
-    mesh, points, meta, timings = normalize_instance(unit.source, unit.config)
+    mesh, points, meta, timings, appearance = normalize_instance(unit.source, unit.config)
     meta["input_hash"] = digest
-    write_model(folder, mesh, points, meta)
+    write_model(folder, mesh, points, meta, appearance)
     return UnitResult(key, "done", warnings=meta["warnings"],
                       info={"timings": timings, "faces": meta["faces"],
                             "units": meta["units"]["units"],

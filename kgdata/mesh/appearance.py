@@ -1,0 +1,407 @@
+"""The appearance of a source mesh: UVs, texture images, material colours and vertex colours.
+
+Geometry is loaded by :mod:`kgdata.mesh.load` and repaired by :mod:`kgdata.mesh.repair`, which
+merges vertices and drops faces; appearance is loaded from the same files separately (trimesh
+with materials) and carried over onto the repaired faces by matching each repaired face to the
+source face with the nearest centroid and each of its corners to the nearest source corner, so
+per-corner UVs and colours survive any merge, reordering or winding fix.
+
+Conventions: UVs are OBJ-style (``v = 0`` at the bottom row of the image; trimesh converts
+glTF's top-left origin on load); texture images are (H, W, 3|4) uint8 RGB(A) with row 0 the
+top row; colours are in [0, 1] display (sRGB-encoded) values, used as they are by the shading.
+
+Problems with textures never fail an instance: a missing, corrupt or unsupported texture file
+falls back to the material colour, a texture over ``TEXTURE_MAX_PX`` on a side is downscaled to
+``TEXTURE_FALLBACK_PX``, UVs outside [0, 1] repeat; each case is a warning naming the file.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import trimesh
+from PIL import Image, UnidentifiedImageError
+from scipy.spatial import cKDTree
+
+#: Textures larger than this on a side are downscaled (GPU limits, memory).
+TEXTURE_MAX_PX = 8192
+#: The long side a too-large texture is downscaled to.
+TEXTURE_FALLBACK_PX = 4096
+#: Image suffixes a texture file may have.
+TEXTURE_SUFFIXES = frozenset({".png", ".jpg", ".jpeg", ".bmp", ".tga", ".tif", ".tiff"})
+_MAP_KD = re.compile(r"^\s*map_Kd\s+(?:-\S+\s+\S+\s+)*(.+?)\s*$", re.M)
+
+
+@dataclass
+class Material:
+    """One material of a mesh.
+
+    Attributes
+    ----------
+    name
+        Material name (as written to ``model.mtl``).
+    color
+        (4,) float64 RGBA in [0, 1]: the base colour, multiplied with the texture when there
+        is one (MTL ``Kd``, glTF ``baseColorFactor``).
+    texture
+        (H, W, 3|4) uint8 RGB(A) image, row 0 on top, or ``None``.
+    roughness, metallic
+        PBR parameters in [0, 1].
+    source_texture
+        Name of the texture in the source (file name or ``embedded``), for ``meta.json``.
+    """
+
+    name: str
+    color: np.ndarray
+    texture: np.ndarray | None = None
+    roughness: float = 0.6
+    metallic: float = 0.0
+    source_texture: str | None = None
+
+
+@dataclass
+class Appearance:
+    """Appearance aligned with a mesh's faces.
+
+    Attributes
+    ----------
+    materials
+        The materials (at least one).
+    face_material
+        (F,) int32 material index per face.
+    uv
+        (F, 3, 2) float32 per-corner UVs, or ``None``; NaN rows for faces without UVs.
+    colors
+        (F, 3, 4) uint8 per-corner RGBA vertex colours, or ``None``.
+    warnings
+        What went wrong while reading it (files named).
+    """
+
+    materials: list[Material]
+    face_material: np.ndarray
+    uv: np.ndarray | None = None
+    colors: np.ndarray | None = None
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def kind(self) -> str:
+        """``texture``, ``vertex_colors``, ``material`` (colours only) or ``none``."""
+        textured = self.uv is not None and any(m.texture is not None for m in self.materials)
+        if textured:
+            return "texture"
+        if self.colors is not None:
+            return "vertex_colors"
+        if any(m.source_texture != "default" for m in self.materials):
+            return "material"
+        return "none"
+
+    def summary(self) -> dict:
+        """The ``appearance`` record of ``meta.json``."""
+        record = {"kind": self.kind, "materials": [
+            {"name": m.name, "color": [round(float(c), 4) for c in m.color],
+             "roughness": round(float(m.roughness), 4), "metallic": round(float(m.metallic), 4),
+             "texture": (None if m.texture is None else
+                         {"source": m.source_texture,
+                          "size": [int(m.texture.shape[1]), int(m.texture.shape[0])]})}
+            for m in self.materials]}
+        if self.uv is not None:
+            finite = self.uv[np.isfinite(self.uv[:, 0, 0])]
+            if len(finite):
+                record["uv_range"] = [float(finite.min()), float(finite.max())]
+        return record
+
+
+def default_material() -> Material:
+    """The material of a mesh without any appearance (mid grey, marked ``default``)."""
+    return Material("default", np.array([0.6, 0.6, 0.6, 1.0]), source_texture="default")
+
+
+def no_appearance(faces: int) -> Appearance:
+    """An :class:`Appearance` saying that the mesh has none."""
+    return Appearance([default_material()], np.zeros(faces, np.int32))
+
+
+# --- texture files ---------------------------------------------------------------------------
+
+def check_texture_file(path: Path) -> tuple[bool, str | None]:
+    """Whether a texture file can be used, and if not (or only downscaled) why.
+
+    Returns ``(usable, warning)``: missing, unsupported format and undecodable files are not
+    usable; a file over ``TEXTURE_MAX_PX`` is usable with a warning (it is downscaled).
+    """
+    path = Path(path)
+    if not path.is_file():
+        return False, f"texture {path.name} is missing; the material colour is used instead"
+    if path.suffix.lower() not in TEXTURE_SUFFIXES:
+        return False, (f"texture {path.name} has an unsupported format ({path.suffix}); the "
+                       "material colour is used instead")
+    try:
+        with Image.open(path) as image:
+            width, height = image.size
+            if max(width, height) <= TEXTURE_MAX_PX:
+                image.load()
+    except (UnidentifiedImageError, OSError, ValueError, Image.DecompressionBombError) as exc:
+        return False, (f"texture {path.name} cannot be decoded ({type(exc).__name__}); the "
+                       "material colour is used instead")
+    if max(width, height) > TEXTURE_MAX_PX:
+        return True, (f"texture {path.name} is {width}x{height} (over {TEXTURE_MAX_PX} px); "
+                      f"downscaled to {TEXTURE_FALLBACK_PX} px on its long side")
+    return True, None
+
+
+def obj_texture_files(path: Path) -> dict[str, Path]:
+    """``map_Kd`` names of an OBJ's material libraries and the files they point to."""
+    found: dict[str, Path] = {}
+    try:
+        with open(path, "rb") as handle:
+            head = handle.read(1 << 16).decode("utf-8", "replace")
+    except OSError:
+        return found
+    for mtl_name in re.findall(r"^mtllib\s+(.+?)\s*$", head, flags=re.M):
+        mtl_path = path.parent / mtl_name
+        if mtl_path.is_file():
+            for name in _MAP_KD.findall(mtl_path.read_text("utf-8", "replace")):
+                found[name] = mtl_path.parent / name
+    return found
+
+
+def _image_array(image, name: str, warnings: list[str]) -> np.ndarray | None:
+    """A PIL image as (H, W, 3|4) uint8, downscaled when too large."""
+    if image is None:
+        return None
+    try:
+        mode = "RGBA" if image.mode in ("RGBA", "LA", "P") and "A" in image.getbands() else "RGB"
+        array = np.asarray(image.convert(mode))
+    except Exception as exc:  # a lazily decoded image that fails now
+        warnings.append(f"texture {name} cannot be decoded ({type(exc).__name__}); the "
+                        "material colour is used instead")
+        return None
+    long_side = max(array.shape[:2])
+    if long_side > TEXTURE_MAX_PX:
+        scale = TEXTURE_FALLBACK_PX / long_side
+        size = (max(1, round(array.shape[1] * scale)), max(1, round(array.shape[0] * scale)))
+        array = cv2.resize(array, size, interpolation=cv2.INTER_AREA)
+    if mode == "RGBA" and (array[..., 3] == 255).all():
+        array = array[..., :3]
+    return np.ascontiguousarray(array)
+
+
+def _color(value, default=(1.0, 1.0, 1.0, 1.0)) -> np.ndarray:
+    if value is None:
+        return np.array(default, float)
+    value = np.asarray(value, float).ravel()
+    if value.max() > 1.0 or np.asarray(value).dtype.kind in "ui":
+        value = value / 255.0
+    if len(value) == 3:
+        value = np.append(value, 1.0)
+    return np.clip(value[:4], 0.0, 1.0)
+
+
+def _material(visual, name: str, texture_name: str | None, usable: bool,
+              warnings: list[str]) -> Material:
+    """A :class:`Material` from a trimesh material (simple or PBR)."""
+    material = getattr(visual, "material", None)
+    if isinstance(material, trimesh.visual.material.PBRMaterial):
+        image = material.baseColorTexture
+        color = _color(material.baseColorFactor)
+        roughness = material.roughnessFactor
+        metallic = material.metallicFactor
+        roughness = 1.0 if roughness is None else float(roughness)
+        metallic = 0.0 if metallic is None else float(metallic)  # scans rarely mean metal
+    elif isinstance(material, trimesh.visual.material.SimpleMaterial):
+        image = material.image
+        color = _color(material.diffuse)
+        glossiness = float(material.glossiness) if material.glossiness is not None else 10.0
+        roughness = float((2.0 / (max(glossiness, 0.0) + 2.0)) ** 0.25)
+        metallic = 0.0
+    else:
+        return default_material()
+    texture = _image_array(image, texture_name or "embedded", warnings) if usable else None
+    return Material(name, color, texture, float(np.clip(roughness, 0.0, 1.0)),
+                    float(np.clip(metallic, 0.0, 1.0)),
+                    (texture_name or "embedded") if texture is not None else None)
+
+
+@dataclass
+class SourceAppearance:
+    """Appearance of one source file before it is carried onto the repaired mesh.
+
+    corners: (F, 3, 3) float64 source-coordinate corner positions, aligned with ``appearance``.
+    """
+
+    corners: np.ndarray
+    appearance: Appearance
+
+
+def load_appearance(path: Path) -> SourceAppearance | None:
+    """Appearance of one mesh file, in the file's coordinates; ``None`` when unreadable.
+
+    Scenes are flattened with their node transforms, as for the geometry; each geometry keeps
+    its own material (multi-material meshes keep their materials).
+    """
+    path = Path(path)
+    warnings: list[str] = []
+    is_obj = path.suffix.lower() == ".obj"
+    texture_files = obj_texture_files(path) if is_obj else {}
+    has_mtl = is_obj and _names_mtllib(path)
+    usable_files = {}
+    for name, file in texture_files.items():
+        usable, warning = check_texture_file(file)
+        usable_files[name] = usable
+        if warning and "missing" not in warning:  # missing ones are reported by the loader
+            warnings.append(f"{path.name}: {warning}")
+    trimesh_logger = logging.getLogger("trimesh")
+    level = trimesh_logger.level
+    trimesh_logger.setLevel(logging.ERROR)
+    try:
+        loaded = trimesh.load(path, process=False)
+    except Exception:
+        return None
+    finally:
+        trimesh_logger.setLevel(level)
+    if isinstance(loaded, trimesh.Scene):
+        geometries = [g for g in loaded.dump(concatenate=False) if isinstance(g, trimesh.Trimesh)]
+    else:
+        geometries = [loaded] if isinstance(loaded, trimesh.Trimesh) else []
+    geometries = [g for g in geometries if len(g.faces)]
+    if not geometries:
+        return None
+    materials, corners, face_material, uvs, colors = [], [], [], [], []
+    any_uv = any_color = False
+    for index, geometry in enumerate(geometries):
+        faces = np.asarray(geometry.faces)
+        corners.append(np.asarray(geometry.vertices, float)[faces])
+        visual = geometry.visual
+        uv = None
+        color = None
+        if isinstance(visual, trimesh.visual.texture.TextureVisuals):
+            texture_name = None
+            mat = visual.material
+            if isinstance(mat, trimesh.visual.material.SimpleMaterial) and texture_files:
+                texture_name = _texture_name_of(mat, texture_files)
+            usable = usable_files.get(texture_name, True) if texture_name else True
+            name = getattr(visual.material, "name", None) or f"material_{index}"
+            if is_obj and not has_mtl:
+                material = default_material()  # trimesh's stand-in material, not the file's
+            else:
+                material = _material(visual, name, texture_name, usable, warnings)
+            if visual.uv is not None and len(visual.uv) == len(geometry.vertices):
+                uv = np.asarray(visual.uv, np.float32)[faces]
+        elif isinstance(visual, trimesh.visual.color.ColorVisuals) and visual.kind is not None:
+            material = Material(f"material_{index}", np.ones(4), source_texture=None)
+            if visual.kind == "vertex":
+                color = np.asarray(visual.vertex_colors, np.uint8)[faces]
+            else:
+                color = np.repeat(np.asarray(visual.face_colors, np.uint8)[:, None], 3, axis=1)
+        else:
+            material = default_material()
+        materials.append(material)
+        face_material.append(np.full(len(faces), index, np.int32))
+        any_uv |= uv is not None and material.texture is not None
+        any_color |= color is not None
+        uvs.append(uv if uv is not None else np.full((len(faces), 3, 2), np.nan, np.float32))
+        colors.append(color if color is not None else np.full((len(faces), 3, 4), 255, np.uint8))
+    appearance = Appearance(materials, np.concatenate(face_material),
+                            np.concatenate(uvs) if any_uv else None,
+                            np.concatenate(colors) if any_color else None, warnings)
+    if appearance.uv is not None:
+        finite = appearance.uv[np.isfinite(appearance.uv[:, 0, 0])]
+        if len(finite) and (finite.min() < -1e-3 or finite.max() > 1.001):
+            warnings.append(f"{path.name}: UVs outside [0, 1] ({finite.min():.3f} .. "
+                            f"{finite.max():.3f}); the textures repeat")
+    return SourceAppearance(np.concatenate(corners), appearance)
+
+
+def _names_mtllib(path: Path) -> bool:
+    with open(path, "rb") as handle:
+        return re.search(rb"^mtllib\s", handle.read(1 << 16), flags=re.M) is not None
+
+
+def _texture_name_of(material, texture_files: dict[str, Path]) -> str | None:
+    """Which ``map_Kd`` name a trimesh OBJ material came from (by its image's file name)."""
+    image = material.image
+    filename = getattr(image, "filename", None) if image is not None else None
+    if filename:
+        for name in texture_files:
+            if Path(filename).name == Path(name).name:
+                return name
+    return next(iter(texture_files)) if len(texture_files) == 1 else None
+
+
+def merge_sources(sources: list[SourceAppearance]) -> SourceAppearance:
+    """Several files' appearances as one (materials concatenated, indices offset)."""
+    if len(sources) == 1:
+        return sources[0]
+    materials, face_material, uvs, colors, warnings = [], [], [], [], []
+    any_uv = any(s.appearance.uv is not None for s in sources)
+    any_color = any(s.appearance.colors is not None for s in sources)
+    for source in sources:
+        a, n = source.appearance, len(source.corners)
+        face_material.append(a.face_material + len(materials))
+        materials += a.materials
+        uvs.append(a.uv if a.uv is not None else np.full((n, 3, 2), np.nan, np.float32))
+        colors.append(a.colors if a.colors is not None else np.full((n, 3, 4), 255, np.uint8))
+        warnings += a.warnings
+    return SourceAppearance(np.concatenate([s.corners for s in sources]), Appearance(
+        materials, np.concatenate(face_material), np.concatenate(uvs) if any_uv else None,
+        np.concatenate(colors) if any_color else None, warnings))
+
+
+def transfer(source: SourceAppearance, vertices: np.ndarray, faces: np.ndarray) -> Appearance:
+    """Carry a source appearance onto a repaired mesh of the same surface (same coordinates).
+
+    Parameters
+    ----------
+    vertices, faces
+        (V, 3) float64 and (F, 3) int of the repaired mesh (source coordinates).
+
+    Returns
+    -------
+    The appearance aligned with ``faces``: each face takes the material and the per-corner
+    UVs/colours of the source face whose centroid is nearest, corner by nearest corner.
+    """
+    a = source.appearance
+    target = np.asarray(vertices, float)[np.asarray(faces)]
+    _, nearest = cKDTree(source.corners.mean(axis=1)).query(target.mean(axis=1))
+    matched = source.corners[nearest]  # (F, 3, 3)
+    distance = np.linalg.norm(target[:, :, None, :] - matched[:, None, :, :], axis=-1)
+    corner = distance.argmin(axis=2)  # (F, 3): source corner of each target corner
+    rows = nearest[:, None]
+    uv = None if a.uv is None else a.uv[rows, corner]
+    colors = None if a.colors is None else a.colors[rows, corner]
+    return Appearance(a.materials, a.face_material[nearest], uv, colors, list(a.warnings))
+
+
+def area_weighted_albedo(vertices: np.ndarray, faces: np.ndarray,
+                         appearance: Appearance, samples: int = 200_000,
+                         seed: int = 0) -> np.ndarray:
+    """(3,) mean surface albedo in [0, 1], weighted by area (Monte Carlo over the surface).
+
+    Texture lookups are nearest-texel with repeat wrap; vertex colours interpolate
+    barycentrically. A reference for tests and reports.
+    """
+    rng = np.random.default_rng(seed)
+    tri = np.asarray(vertices, float)[np.asarray(faces)]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    face = rng.choice(len(faces), samples, p=area / area.sum())
+    r1, r2 = np.sqrt(rng.random(samples)), rng.random(samples)
+    bary = np.column_stack([1 - r1, r1 * (1 - r2), r1 * r2])
+    colour = np.ones((samples, 3))
+    for index, material in enumerate(appearance.materials):
+        pick = appearance.face_material[face] == index
+        colour[pick] *= material.color[:3]
+        if material.texture is not None and appearance.uv is not None:
+            uv = (appearance.uv[face[pick]] * bary[pick][:, :, None]).sum(axis=1)
+            h, w = material.texture.shape[:2]
+            col = np.floor(np.mod(uv[:, 0], 1.0) * w).astype(int).clip(0, w - 1)
+            row = np.floor((1.0 - np.mod(uv[:, 1], 1.0)) * h).astype(int).clip(0, h - 1)
+            colour[pick] *= material.texture[row, col, :3] / 255.0
+    if appearance.colors is not None:
+        corner = appearance.colors[face][:, :, :3] / 255.0
+        colour *= (corner * bary[:, :, None]).sum(axis=1)
+    return colour.mean(axis=0)
