@@ -13,8 +13,8 @@ class KgdataError(Exception):
     """Base class of all errors kgdata raises on purpose."""
 
 
-class InputError(KgdataError):
-    """An input file or folder that cannot be used.
+class PathError(KgdataError):
+    """An error about one file or folder.
 
     Parameters
     ----------
@@ -31,6 +31,18 @@ class InputError(KgdataError):
 
     def __reduce__(self):  # keep the two fields when crossing process boundaries
         return (type(self), (self.path, self.reason))
+
+
+class InputError(PathError):
+    """An input file or folder that cannot be used."""
+
+
+class OutputError(PathError):
+    """An output that cannot be written: disk full, an I/O error, a read-only folder.
+
+    Raised by :mod:`kgdata.io.atomic` in place of the ``OSError``; the temporary file is
+    removed, so nothing half-written stays behind.
+    """
 
 
 class ConfigError(KgdataError):

@@ -10,11 +10,18 @@ error, relative scale error and the 3D IoU of the posed boxes (axis-aligned boxe
 corners in the camera frame, as NOCS's ``compute_3d_iou``, without its ``axis=0`` bug;
 symmetric classes: best over rotations about y).
 
-Frames without ``_label.json`` (e.g. the released NOCS data) get the format checks only.
+A frame is any ``<frame:04d>_<kind>`` file stem, whatever files it has: a frame missing its
+colour, depth, mask, coord or meta is reported, and so is one missing its ``_label.json`` in a
+scene whose other frames have one (kgdata's output). Frames of scenes without any label (the
+released NOCS data) get the format checks only. The cheap checks of one frame's arrays
+(:func:`frame_array_problems`: mask ids in the meta, depth under every visible instance, NOCS
+values inside the instance's box and smooth) are shared with ``kgdata shard``, which refuses
+frames that fail them.
 """
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -32,6 +39,104 @@ NOCS_INTRINSICS = {
     "camera": Intrinsics(577.5, 577.5, 319.5, 239.5, 640, 480),
     "real": Intrinsics(591.0125, 590.16775, 322.525, 244.11084, 640, 480),
 }
+
+
+#: Files every frame has (``_composed.png`` and ``_label.json`` are optional in the format).
+FRAME_FILES: tuple[str, ...] = ("color", "depth", "mask", "coord", "meta")
+_FRAME_FILE = re.compile(r"^(\d{4})_(color|depth|composed|mask|coord|meta|label)\.(png|txt|json)$")
+_PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+#: NOCS sanity: share of an instance's pixels allowed outside its box (+ ``NOCS_BOX_MARGIN``),
+#: and the largest median step between neighbouring pixels of one instance (rendered NOCS maps
+#: change by about 1 / the object's size in pixels; noise by about 1/3).
+NOCS_OUTSIDE_SHARE = 0.02
+NOCS_BOX_MARGIN = 0.02
+NOCS_MAX_MEDIAN_STEP = 0.08
+
+
+def frame_stems(scene_dir: Path) -> list[int]:
+    """Every frame of a scene folder: any ``<frame:04d>_<kind>.<ext>`` file makes one."""
+    return sorted({int(m.group(1)) for p in Path(scene_dir).iterdir()
+                   if (m := _FRAME_FILE.match(p.name))})
+
+
+def scene_has_labels(scene_dir: Path) -> bool:
+    """Whether any frame of the folder has a ``_label.json`` (a kgdata scene)."""
+    return any(Path(scene_dir).glob("[0-9][0-9][0-9][0-9]_label.json"))
+
+
+def missing_files(scene_dir: Path, frame: int, labelled: bool) -> list[str]:
+    """File names of ``frame`` that are missing (its label too when ``labelled``)."""
+    kinds = FRAME_FILES + (("label",) if labelled else ())
+    return [nocs.frame_path(scene_dir, frame, k).name for k in kinds
+            if not nocs.frame_path(scene_dir, frame, k).is_file()]
+
+
+def not_png(path: Path) -> bool:
+    """Whether an existing ``.png`` file lacks the PNG signature (a JPEG or junk so named)."""
+    try:
+        with open(path, "rb") as handle:
+            return handle.read(8) != _PNG_MAGIC
+    except OSError:
+        return True
+
+
+def nocs_problems(coord: np.ndarray, where: np.ndarray, size: np.ndarray | None) -> list[str]:
+    """Problems of one instance's NOCS values.
+
+    coord: (H, W, 3) float32 canonical coordinates; where: (H, W) bool its pixels; size: (3,)
+    its NOCS box extents (diagonal 1), or ``None`` for the unit cube.
+    """
+    problems = []
+    values = coord[where]
+    if not len(values):
+        return problems
+    half = 0.5 * (np.ones(3) if size is None else np.asarray(size, float)) + NOCS_BOX_MARGIN
+    outside = float(np.mean(np.any(np.abs(values) > half, axis=1)))
+    if outside > NOCS_OUTSIDE_SHARE:
+        problems.append(f"{outside:.0%} of its NOCS values lie outside its box")
+    steps = []
+    for axis in (0, 1):
+        both = where & np.roll(where, -1, axis=axis)
+        if axis == 0:
+            both[-1, :] = False
+        else:
+            both[:, -1] = False
+        if both.any():
+            diff = np.abs(np.roll(coord, -1, axis=axis)[both] - coord[both]).max(axis=1)
+            steps.append(diff)
+    if steps:
+        median = float(np.median(np.concatenate(steps)))
+        if median > NOCS_MAX_MEDIAN_STEP:
+            problems.append(f"noisy NOCS map (median step {median:.3f} between neighbouring "
+                            "pixels)")
+    return problems
+
+
+def frame_array_problems(depth: np.ndarray, mask: np.ndarray, coord: np.ndarray,
+                         meta_ids: list[int],
+                         instances: list[nocs.NocsInstance] | None = None) -> list[str]:
+    """The cheap checks of one frame's arrays (shared by ``verify`` and ``shard``).
+
+    depth: (H, W) uint16 mm; mask: (H, W) uint8 ids (255 background); coord: (H, W, 3)
+    float32 NOCS; meta_ids: ids of ``_meta.txt``; instances: the label's, for NOCS box sizes.
+    """
+    problems = []
+    present = set(np.unique(mask).tolist()) - {nocs.BACKGROUND_ID}
+    stray = sorted(present - set(meta_ids))
+    if stray:
+        problems.append(f"mask ids {stray} are not in meta.txt")
+    sizes = {i.inst_id: i.size for i in instances or []}
+    classes = {i.inst_id: i.class_id for i in instances or []}
+    for inst_id in sorted(present & set(meta_ids)):
+        where = mask == inst_id
+        if not (depth[where] > 0).any():
+            problems.append(f"instance {inst_id}: depth is 0 under all its {int(where.sum())} "
+                            "visible pixels")
+        if instances is not None and classes.get(inst_id, 0) == 0:
+            continue  # distractors carry no NOCS map
+        problems += [f"instance {inst_id}: {p}"
+                     for p in nocs_problems(coord, where, sizes.get(inst_id))]
+    return problems
 
 
 @dataclass(frozen=True)
@@ -148,9 +253,20 @@ def check_pose(instance: nocs.NocsInstance, coord: np.ndarray, points: np.ndarra
 
 
 def verify_frame(scene_dir: Path, frame: int, intrinsics: Intrinsics,
-                 tolerances: Tolerances) -> FrameCheck:
+                 tolerances: Tolerances, labelled: bool | None = None) -> FrameCheck:
     """All checks of one frame (never raises for bad files: they become problems)."""
     check = FrameCheck(f"{Path(scene_dir).name}/{frame:04d}")
+    if labelled is None:
+        labelled = scene_has_labels(scene_dir)
+    missing = missing_files(scene_dir, frame, labelled)
+    if missing:
+        check.problems.append(f"incomplete frame: missing {', '.join(missing)}")
+    for kind in ("color", "depth", "composed", "mask", "coord"):
+        path = nocs.frame_path(scene_dir, frame, kind)
+        if path.is_file() and not_png(path):
+            check.problems.append(f"{path.name} is not a PNG file")
+    if check.problems:
+        return check
     images = {}
     readers = {"color": nocs.read_color, "depth": nocs.read_depth, "mask": nocs.read_mask,
                "coord": nocs.read_coord}
@@ -182,20 +298,21 @@ def verify_frame(scene_dir: Path, frame: int, intrinsics: Intrinsics,
     meta_ids = [row[0] for row in meta]
     if len(set(meta_ids)) != len(meta_ids):
         check.problems.append(f"meta.txt repeats instance ids: {meta_ids}")
-    stray = sorted(set(np.unique(mask).tolist()) - set(meta_ids) - {nocs.BACKGROUND_ID})
-    if stray:
-        check.problems.append(f"mask ids {stray} are not in meta.txt")
+    label_path = nocs.frame_path(scene_dir, frame, "label")
+    instances = None
+    if label_path.is_file():
+        try:
+            instances = nocs.read_label(label_path)
+        except InputError as exc:
+            check.problems.append(f"label: {exc.reason}")
+            return check
+    check.problems += frame_array_problems(images["depth"], mask, images["coord"], meta_ids,
+                                           instances)
     if "composed" in images:
         on_objects = (mask != nocs.BACKGROUND_ID) & (images["depth"] > 0)
         if not np.array_equal(images["depth"][on_objects], images["composed"][on_objects]):
             check.problems.append("object depth differs from the composed depth on the objects")
-    label_path = nocs.frame_path(scene_dir, frame, "label")
-    if not label_path.is_file():
-        return check
-    try:
-        instances = nocs.read_label(label_path)
-    except InputError as exc:
-        check.problems.append(f"label: {exc.reason}")
+    if instances is None:
         return check
     listed = [(r[0], r[1], r[3]) for r in meta]
     labelled = [(i.inst_id, i.class_id, i.model_id) for i in instances]
@@ -259,8 +376,9 @@ def verify_dataset(root: Path, tolerances: Tolerances = Tolerances(),
         except InputError as exc:
             checks.append(FrameCheck(scene_dir.name, [exc.reason]))
             continue
-        for frame in nocs.frame_indices(scene_dir):
-            check = verify_frame(scene_dir, frame, camera, tolerances)
+        labelled = scene_has_labels(scene_dir)
+        for frame in frame_stems(scene_dir):
+            check = verify_frame(scene_dir, frame, camera, tolerances, labelled)
             checks.append(check)
             if on_frame is not None:
                 on_frame(check)

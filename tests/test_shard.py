@@ -209,7 +209,8 @@ def test_split_by_scene_index_and_checksums(sharded, scenes):
     out, report = sharded
     index = read_index(out)
     assert index["schema_version"] == 1 and index["options"] == CONFIG.fingerprint()
-    assert index["provenance"]["scenes"] == str(scenes) and index["provenance"]["frames"] == 6
+    assert (out / index["provenance"]["scenes"]).resolve() == scenes.resolve()
+    assert index["provenance"]["frames"] == 6
     assert set(index["provenance"]["priors_sha256"]) == {"bottle", "bowl", "camera", "can",
                                                          "laptop", "mug"}
     names = sorted(p.name for p in out.glob("*.h5"))

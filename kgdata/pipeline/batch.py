@@ -16,7 +16,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from kgdata.errors import InputError, KgdataError
+from kgdata.errors import KgdataError, PathError
 
 Status = Literal["done", "skipped", "failed"]
 
@@ -71,13 +71,13 @@ def run_unit(fn: Callable[[Any], UnitResult], key: str, unit: Any) -> UnitResult
     start = time.perf_counter()
     try:
         result = fn(unit)
-    except InputError as exc:
+    except PathError as exc:  # bad input, or an output that cannot be written
         result = UnitResult(key, "failed", path=exc.path, reason=exc.reason)
     except KgdataError as exc:
         result = UnitResult(key, "failed", reason=str(exc))
     except Exception as exc:  # a bug or an unforeseen input: keep the batch alive, keep the trace
         result = UnitResult(key, "failed", reason=f"unexpected {type(exc).__name__}: {exc}",
-                            info={"traceback": traceback.format_exc(limit=8)})
+                            info={"traceback": traceback.format_exc()})
     result.seconds = time.perf_counter() - start
     return result
 
@@ -124,6 +124,15 @@ def run_batch(fn: Callable[[Any], UnitResult], units: Sequence[tuple[str, Any]],
     return sorted(results, key=lambda r: r.key)
 
 
+def failure_record(result: UnitResult) -> dict[str, Any]:
+    """``{key, path, reason}`` of a failed unit, and its ``traceback`` when the error was
+    unexpected (a bug report then has the whole story)."""
+    record = {"key": result.key, "path": result.path, "reason": result.reason}
+    if "traceback" in result.info:
+        record["traceback"] = result.info["traceback"]
+    return record
+
+
 def batch_report(stage: str, results: list[UnitResult], source: Any, options: Any,
                  seconds: float) -> dict[str, Any]:
     """The common part of every stage's ``report.json``.
@@ -143,8 +152,7 @@ def batch_report(stage: str, results: list[UnitResult], source: Any, options: An
         "counts": {s: sum(r.status == s for r in results) for s in ("done", "skipped", "failed")},
         "done": [r.key for r in results if r.status == "done"],
         "skipped": [r.key for r in results if r.status == "skipped"],
-        "failed": [{"key": r.key, "path": r.path, "reason": r.reason} for r in results
-                   if r.status == "failed"],
+        "failed": [failure_record(r) for r in results if r.status == "failed"],
         "warnings": {r.key: r.warnings for r in results if r.warnings},
         "seconds": round(seconds, 3),
         "timings": {r.key: {k: round(v, 4) for k, v in r.info["timings"].items()}

@@ -10,10 +10,15 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
+import dataclasses
 import multiprocessing
+import os
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from pathlib import PurePath
 from typing import Any, Protocol
+
+from pydantic import BaseModel
 
 from kgdata.pipeline.batch import UnitResult, default_workers, run_unit
 
@@ -134,7 +139,8 @@ class DaskExecutor:
             self.client.cancel([f for f in submitted if not f.done()])
 
     def _submit(self, fn, key, unit):
-        return self.client.submit(run_unit, fn, key, unit, pure=False, retries=self.retries)
+        return self.client.submit(run_unit, fn, key, absolute_paths(unit), pure=False,
+                                  retries=self.retries)
 
     def close(self) -> None:
         self.client.close()
@@ -146,6 +152,46 @@ class DaskExecutor:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def absolute_paths(value: Any) -> Any:
+    """``value`` with every relative :class:`~pathlib.Path` in it made absolute against this
+    process's folder: a unit leaves the client with paths that mean the same on any worker,
+    whatever that worker's working folder (a cluster needs a shared file system, mounted at
+    the same place everywhere).
+
+    Walks dataclasses, pydantic models, tuples, lists and dicts; other values are returned as
+    they are. Objects without relative paths come back unchanged (the same object).
+    """
+    if isinstance(value, PurePath):
+        return value if value.is_absolute() else type(value)(os.path.abspath(value))
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        changes = {}
+        for f in dataclasses.fields(value):
+            if not f.init:
+                continue
+            old = getattr(value, f.name)
+            new = absolute_paths(old)
+            if new is not old:
+                changes[f.name] = new
+        return dataclasses.replace(value, **changes) if changes else value
+    if isinstance(value, BaseModel):
+        changes = {}
+        for name in type(value).model_fields:
+            old = getattr(value, name)
+            new = absolute_paths(old)
+            if new is not old:
+                changes[name] = new
+        return value.model_copy(update=changes) if changes else value
+    if isinstance(value, tuple | list):
+        items = [absolute_paths(v) for v in value]
+        if all(a is b for a, b in zip(items, value, strict=True)):
+            return value
+        return type(value)(items) if not hasattr(value, "_fields") else type(value)(*items)
+    if isinstance(value, dict):
+        items = {k: absolute_paths(v) for k, v in value.items()}
+        return value if all(items[k] is value[k] for k in value) else items
+    return value
 
 
 def _take(iterator: Iterator, count: int) -> list:

@@ -23,6 +23,7 @@ happens before any work: an unknown key, a wrong type or a missing folder raises
 
 from __future__ import annotations
 
+import os
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -71,9 +72,15 @@ class Recipe:
         return self.out / STAGE_OUTPUT[stage]
 
 
+def _absolute(path: str | Path) -> Path:
+    """``path`` made absolute against the current folder, with ``..`` collapsed (no symlinks
+    resolved): units carry such paths, so a worker in another folder finds the same files."""
+    return Path(os.path.abspath(path))
+
+
 def _resolve(base: Path, value: str | Path) -> Path:
     path = Path(value)
-    return path if path.is_absolute() else base / path
+    return _absolute(path if path.is_absolute() else base / path)
 
 
 def load_recipe(path: Path, out: Path | None = None) -> Recipe:
@@ -87,7 +94,7 @@ def load_recipe(path: Path, out: Path | None = None) -> Recipe:
     """
     from kgdata import config as configs
 
-    path = Path(path)
+    path = _absolute(path)
     try:
         table = tomllib.loads(path.read_text("utf-8"))
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
@@ -112,7 +119,7 @@ def load_recipe(path: Path, out: Path | None = None) -> Recipe:
         out_dir = out if out is not None else table.get("out")
         if out_dir is None:
             raise ConfigError("out: no output folder (give it in the recipe or with --out)")
-        out_dir = _resolve(base, out_dir) if out is None else Path(out)
+        out_dir = _resolve(base, out_dir) if out is None else _absolute(out)
         settings = {name: _stage_settings(name, dict(table.get(name, {})), seed, base, out_dir,
                                           stages, configs) for name in stages}
     except ConfigError as exc:

@@ -19,13 +19,15 @@ import html
 import logging
 import os
 import time
+import traceback
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import kgdata
 from kgdata.errors import KgdataError
-from kgdata.io.atomic import write_json, write_text
+from kgdata.io.atomic import clean_temp_files, write_json, write_text
+from kgdata.pipeline.batch import BatchAborted
 from kgdata.pipeline.recipe import Recipe
 
 LOCK_NAME = ".kgdata.lock"
@@ -36,9 +38,50 @@ class RunLocked(KgdataError):
     """Another kgdata run holds the output folder."""
 
 
+class StageError(KgdataError):
+    """A stage of a run stopped as a whole (its message names the stage, the file and why)."""
+
+
+#: Lock files this process holds (its own stages may write under them).
+_HELD: set[Path] = set()
+
+
+def refuse_if_running(folder: Path) -> None:
+    """Refuse to write into ``folder`` while a ``kgdata run`` of another process holds it or
+    any folder above it (the run's lock covers its whole output tree).
+
+    Raises
+    ------
+    RunLocked
+        Naming the folder, the run's output folder and the holder.
+    """
+    folder = Path(os.path.abspath(folder))
+    for parent in (folder, *folder.parents):
+        lock = parent / LOCK_NAME
+        if lock in _HELD or not lock.is_file():
+            continue
+        try:
+            handle = open(lock)
+        except OSError:
+            continue
+        with handle:
+            try:
+                fcntl.flock(handle, fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = handle.read().strip() or "another process"
+                where = "here" if parent == folder else f"into {parent}"
+                raise RunLocked(f"{folder}: a kgdata run is writing {where} ({holder}); wait "
+                                "for it to finish or stop it, then run again") from None
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
 @contextlib.contextmanager
 def run_lock(out: Path) -> Iterator[None]:
-    """Hold the exclusive lock of an output folder for the block."""
+    """Hold the exclusive lock of an output folder for the block (refused while another run
+    holds it or a folder above it)."""
+    out = Path(os.path.abspath(out))
+    if out.parent != out:
+        refuse_if_running(out.parent)
     out.mkdir(parents=True, exist_ok=True)
     handle = open(out / LOCK_NAME, "a+")
     try:
@@ -53,9 +96,11 @@ def run_lock(out: Path) -> Iterator[None]:
     handle.truncate()
     handle.write(f"pid {os.getpid()} since {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
     handle.flush()
+    _HELD.add(out / LOCK_NAME)
     try:
         yield
     finally:
+        _HELD.discard(out / LOCK_NAME)
         fcntl.flock(handle, fcntl.LOCK_UN)
         handle.close()
 
@@ -176,7 +221,24 @@ def _run_stages(recipe: Recipe, strict: bool, on_stage, on_stage_done) -> dict:
             if progress:
                 callbacks["on_start"], callbacks["on_result"] = progress
         start = time.perf_counter()
-        report = STAGES[name](recipe, callbacks)
+        if name != "verify":  # what a killed or failed write left behind is no output
+            for path in clean_temp_files(recipe.output(name)):
+                log.info("%s: removed the temporary file %s of an interrupted write", name, path)
+        try:
+            report = STAGES[name](recipe, callbacks)
+        except BatchAborted:
+            raise
+        except KgdataError as exc:
+            log.error("%s: %s", name, exc)
+            _record_stage_error(recipe, summary, name, str(exc), None, start)
+            raise StageError(f"stage {name}: {exc}") from None
+        except Exception as exc:  # a bug: one line for the user, the whole story in the records
+            trace = traceback.format_exc()
+            log.error("%s: unexpected %s: %s\n%s", name, type(exc).__name__, exc, trace)
+            _record_stage_error(recipe, summary, name, f"unexpected {type(exc).__name__}: {exc}",
+                                trace, start)
+            raise StageError(f"stage {name}: unexpected {type(exc).__name__}: {exc} (traceback "
+                             f"in {recipe.out / 'run.log'} and run.json)") from None
         record = {"counts": stage_counts(report), "failed": report.get("failed", []),
                   "seconds": round(time.perf_counter() - start, 3),
                   "output": str(recipe.output(name))}
@@ -184,12 +246,32 @@ def _run_stages(recipe: Recipe, strict: bool, on_stage, on_stage_done) -> dict:
         summary["failed"] += record["counts"]["failed"]
         log.info("%s: %s in %.1f s", name, record["counts"], record["seconds"])
         for failure in record["failed"]:
-            log.warning("%s failed: %s", name, failure)
+            trace = failure.get("traceback") if isinstance(failure, dict) else None
+            brief = {k: v for k, v in failure.items() if k != "traceback"} \
+                if isinstance(failure, dict) else failure
+            log.warning("%s failed: %s%s", name, brief, f"\n{trace}" if trace else "")
         write_json(recipe.out / "run.json", summary)
         if on_stage_done:
             on_stage_done(name, record)
     write_index(recipe.out, summary)
     return summary
+
+
+def _record_stage_error(recipe: Recipe, summary: dict, name: str, reason: str,
+                        trace: str | None, start: float) -> None:
+    """Write the stage that raised into ``run.json`` (when the disk still lets us)."""
+    failure = {"key": name, "path": None, "reason": reason}
+    if trace:
+        failure["traceback"] = trace
+    summary["stages"][name] = {"counts": {"done": 0, "skipped": 0, "failed": 1},
+                               "failed": [failure],
+                               "seconds": round(time.perf_counter() - start, 3),
+                               "output": str(recipe.output(name)), "error": reason}
+    summary["failed"] += 1
+    try:
+        write_json(recipe.out / "run.json", summary)
+    except KgdataError as exc:
+        log.error("cannot record the failure: %s", exc)
 
 
 def write_index(out: Path, summary: dict, max_images: int = 24) -> Path:

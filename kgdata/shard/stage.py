@@ -11,8 +11,19 @@
    streams the samples into ``<split>-<n:05d>.h5`` (:func:`kgdata.io.shards.write_shard`), so
    memory stays at one frame plus the models of the shard. Each sample's point subset comes
    from ``unit_rng(seed, "shard", key)``: the bytes do not depend on workers or shard size.
-4. ``index.json`` (last) and ``report.json``. A frame that cannot be read is recorded in the
-   report (the shard goes on without it) and the run counts as failed.
+4. ``index.json`` (last) and ``report.json``. A frame that cannot be read, or that fails the
+   cheap checks of ``kgdata verify`` (:func:`kgdata.verify.frame_array_problems`: mask ids in
+   the meta, depth under every visible instance, NOCS inside the box and smooth; files that
+   are PNGs), is recorded in the report (the shard goes on without it) and the run counts as
+   failed. A frame is any file stem (:func:`kgdata.verify.frame_stems`): one missing any of
+   its files is recorded, never dropped silently.
+
+Files: the stage removes only shards it wrote itself, i.e. those listed by the previous
+``index.json`` or by ``.kgdata-shards.json`` (the names of a run in progress, written before
+the old index is withdrawn, so a killed run still knows them); other ``*.h5`` files in the
+folder are left alone. Temporary files of interrupted writes (``.*.tmp.h5``) are removed when
+the stage starts. Provenance paths in ``index.json`` are relative to the shard folder, so the
+bytes do not depend on where the output tree lies.
 
 Graspness: ``<grasps>/<scene>/<frame>_graspness.npz`` (:mod:`kgdata.io.grasps`; ``grasps``
 defaults to the scenes folder) gives each point the ``graspness_map`` value of its pixel; frames
@@ -22,6 +33,9 @@ without that file get NaN.
 from __future__ import annotations
 
 import hashlib
+import json
+import os
+import re
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -35,17 +49,19 @@ from kgdata.categories import SPD_ORDER
 from kgdata.config import ShardConfig
 from kgdata.errors import InputError
 from kgdata.io import nocs
-from kgdata.io.atomic import write_json
+from kgdata.io.atomic import clean_temp_files, write_json
 from kgdata.io.grasps import read_graspness
 from kgdata.io.hashing import sha256_file
 from kgdata.io.models import read_model
 from kgdata.io.priors import list_categories, read_category
 from kgdata.io.shards import INDEX_NAME, ShardPriors, write_index, write_shard
-from kgdata.pipeline.batch import UnitResult, run_batch
+from kgdata.pipeline.batch import UnitResult, failure_record, run_batch
+from kgdata.pipeline.run import refuse_if_running
 from kgdata.seeding import unit_rng
 from kgdata.shard.samples import model_subset, observed_sample, point_graspness
 
 STAGE = "shard"
+_SHARD_NAME = re.compile(r"^(train|val)-\d{5}\.h5$")
 
 
 @dataclass(frozen=True)
@@ -104,14 +120,19 @@ def sample_key(scene: str, frame: int, inst_id: int) -> str:
 
 
 def plan_samples(scenes_dir: Path, config: ShardConfig) -> Plan:
-    """Every sample of ``scenes_dir`` from the labels alone (step 1 of the module docstring)."""
+    """Every sample of ``scenes_dir`` from the labels alone (step 1 of the module docstring);
+    frames missing any of their files go to ``failed``."""
+    from kgdata.verify import frame_stems, missing_files
+
     plan = Plan()
     for scene_dir in nocs.scene_dirs(scenes_dir):
-        for frame in nocs.frame_indices(scene_dir):
+        for frame in frame_stems(scene_dir):
             label = nocs.frame_path(scene_dir, frame, "label")
-            if not label.is_file():
-                plan.left_out.setdefault("incomplete frame (no _label.json)", []).append(
-                    f"{scene_dir.name}/{frame:04d}")
+            missing = missing_files(scene_dir, frame, labelled=True)
+            if missing:
+                plan.failed.append({"key": f"{scene_dir.name}/{frame:04d}",
+                                    "path": str(scene_dir / missing[0]),
+                                    "reason": f"incomplete frame: missing {', '.join(missing)}"})
                 continue
             try:
                 instances = nocs.read_label(label)
@@ -216,15 +237,28 @@ def frame_samples(unit: ShardUnit, ref: FrameRef, models: _Models,
     def path(suffix: str) -> Path:
         return nocs.frame_path(scene_dir, ref.frame, suffix)
 
+    from kgdata.verify import frame_array_problems, not_png
+
     camera = nocs.read_scene_camera(scene_dir)
     intrinsics = tuple(float(camera[k]) for k in ("fx", "fy", "cx", "cy"))
+    for kind in ("color", "depth", "mask", "coord"):
+        if path(kind).is_file() and not_png(path(kind)):
+            raise InputError(path(kind), "not a PNG file")
     color, depth = nocs.read_color(path("color")), nocs.read_depth(path("depth"))
     mask, coord = nocs.read_mask(path("mask")), nocs.read_coord(path("coord"))
     if not (color.shape[:2] == depth.shape == mask.shape == coord.shape[:2]):
         raise InputError(path("color"), "colour, depth, mask and coord differ in size")
+    instances = nocs.read_label(path("label"))
+    meta_ids = [row[0] for row in nocs.read_meta(path("meta"))]
+    labels = {i.inst_id: i for i in instances}
+    unlisted = sorted(set(ref.inst_ids) - set(labels))
+    if unlisted:
+        raise InputError(path("label"), f"instances {unlisted} are no longer in the label")
+    problems = frame_array_problems(depth, mask, coord, meta_ids, instances)
+    if problems:
+        raise InputError(scene_dir / f"{ref.frame:04d}_*", "; ".join(problems))
     graspness = read_graspness_map(unit.grasps_dir / ref.scene / f"{ref.frame:04d}_graspness.npz",
                                    mask.shape)
-    labels = {i.inst_id: i for i in nocs.read_label(path("label"))}
     samples = []
     for inst_id in ref.inst_ids:
         inst, key = labels[inst_id], sample_key(ref.scene, ref.frame, inst_id)
@@ -277,6 +311,31 @@ def write_one_shard(unit: ShardUnit) -> UnitResult:
     return UnitResult(unit.name, "done", info=info)
 
 
+#: Names of the shards of a run in progress (see the module docstring).
+OWNED_NAME = ".kgdata-shards.json"
+
+
+def owned_shards(out_dir: Path) -> set[str]:
+    """Shard files this stage wrote into ``out_dir``: those of the previous ``index.json``
+    and of an interrupted run's ``.kgdata-shards.json`` (plain names inside the folder only)."""
+    names: set[str] = set()
+    for record, key in ((out_dir / INDEX_NAME, "shards"), (out_dir / OWNED_NAME, "shards")):
+        try:
+            listed = json.loads(record.read_text("utf-8")).get(key, [])
+        except (OSError, ValueError, AttributeError):
+            continue
+        for item in listed if isinstance(listed, list) else []:
+            name = item.get("name") if isinstance(item, dict) else item
+            if isinstance(name, str) and _SHARD_NAME.match(name):
+                names.add(name)
+    return names
+
+
+def _relative(path: Path, start: Path) -> str:
+    """``path`` relative to ``start`` (POSIX separators)."""
+    return Path(os.path.relpath(os.path.abspath(path), os.path.abspath(start))).as_posix()
+
+
 def build_shards(scenes_dir: Path, priors_dir: Path, out_dir: Path, config: ShardConfig,
                  grasps_dir: Path | None = None, workers: int | None = None,
                  strict: bool = False, on_start=None, on_result=None) -> dict[str, Any]:
@@ -306,6 +365,7 @@ def build_shards(scenes_dir: Path, priors_dir: Path, out_dir: Path, config: Shar
     start = time.perf_counter()
     scenes_dir, priors_dir, out_dir = Path(scenes_dir), Path(priors_dir), Path(out_dir)
     grasps_dir = scenes_dir if grasps_dir is None else Path(grasps_dir)
+    refuse_if_running(out_dir)
     if not scenes_dir.is_dir() or not nocs.scene_dirs(scenes_dir):
         raise InputError(scenes_dir, "no scene folders (<scene:05d>/; run kgdata render first)")
     priors, digests = load_priors(priors_dir)
@@ -317,8 +377,11 @@ def build_shards(scenes_dir: Path, priors_dir: Path, out_dir: Path, config: Shar
         raise InputError(priors_dir, f"no prior for {', '.join(sorted(needed))} (the scenes "
                          "have instances of it); build it with kgdata prior")
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / INDEX_NAME).unlink(missing_ok=True)  # the folder is complete when it is back
+    clean_temp_files(out_dir)
     units = shard_units(plan, scenes_dir, grasps_dir, out_dir, priors, config, strict)
+    owned = owned_shards(out_dir) | {name for name, _ in units}
+    write_json(out_dir / OWNED_NAME, {"shards": sorted(owned)})
+    (out_dir / INDEX_NAME).unlink(missing_ok=True)  # the folder is complete when it is back
     if on_start is not None:
         on_start(len(units))
     results = run_batch(write_one_shard, units, workers=workers, strict=strict,
@@ -336,17 +399,17 @@ def build_shards(scenes_dir: Path, priors_dir: Path, out_dir: Path, config: Shar
         left_out[f"fewer than {config.min_points} valid pixels in the crop window"] = window_short
     counts = {"samples": sum(s["count"] for s in shards), "train": splits["train"]["count"],
               "val": splits["val"]["count"], "left_out": sum(map(len, left_out.values()))}
-    provenance = {"scenes": str(scenes_dir), "priors": str(priors_dir), "grasps": str(grasps_dir),
-                  "frames": plan.frames, "priors_sha256": digests}
+    provenance = {"scenes": _relative(scenes_dir, out_dir), "priors": _relative(priors_dir, out_dir),
+                  "grasps": _relative(grasps_dir, out_dir), "frames": plan.frames,
+                  "priors_sha256": digests}
     write_index(out_dir, {"kgdata_version": kgdata.__version__,
                           "options": config.fingerprint(), "provenance": provenance,
                           "shards": shards, "splits": splits, "counts": counts})
-    for stale in {p.name for p in out_dir.glob("*-[0-9][0-9][0-9][0-9][0-9].h5")} - \
-            {s["name"] for s in shards}:
-        (out_dir / stale).unlink()  # a shard of an earlier, larger run
+    for stale in sorted(owned - {s["name"] for s in shards}):
+        (out_dir / stale).unlink(missing_ok=True)  # a shard of an earlier, larger run
+    (out_dir / OWNED_NAME).unlink(missing_ok=True)  # index.json lists what is ours now
     failed = plan.failed + [f for r in results for f in r.info.get("failed_frames", [])] + [
-        {"key": r.key, "path": r.path, "reason": r.reason} for r in results
-        if r.status == "failed"]
+        failure_record(r) for r in results if r.status == "failed"]
     report = {"stage": STAGE, "options": config.fingerprint(),
               "kgdata_version": kgdata.__version__,
               "counts": {"done": len(written), "skipped": 0, "failed": len(failed)},
