@@ -17,6 +17,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
+import os
 import shutil
 import time
 from dataclasses import dataclass
@@ -284,7 +285,9 @@ def finish_object(job: ObjectJob, blocks: list[BlockUnit], digest: str,
             "friction_levels": FRICTION_LEVELS.tolist(), "contact_depth": config.contact_depth}
     candidates = len(obj.grasp_points) * config.views * config.angles * len(config.depths)
     record = {
-        "format": LABEL_FORMAT, "model": str(job.model_dir), "category": job.model_dir.parent.name,
+        # the model relative to this record: the same bytes wherever the output tree lies
+        "format": LABEL_FORMAT, "model": os.path.relpath(job.model_dir, job.label_path.parent),
+        "category": job.model_dir.parent.name,
         "instance": job.model_dir.name, "metric_diagonal": obj.metric_diagonal,
         "gripper": job.gripper, "grid": grid,
         "counts": {"points": len(obj.grasp_points), "candidates": candidates,

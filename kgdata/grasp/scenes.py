@@ -216,10 +216,10 @@ def label_frame(unit: FrameUnit) -> UnitResult:
     out = observed_graspness(depth, mask, camera, graspness, label_points)
     out["mu_max"] = np.float32(unit.config.mu_max)
     out["input_hash"] = np.asarray(digest)
-    write_graspness(graspness_path, out)
-    if unit.config.figure:
+    if unit.config.figure:  # before the .npz, whose input hash marks the frame done
         graspness_figure(graspness_path.with_suffix(".png"), color, out["graspness_map"],
                          f"{key}: graspness (mu <= {unit.config.mu_max:g}, collision-free)")
+    write_graspness(graspness_path, out)
     return UnitResult(key, "done", warnings=warnings,
                       info={"candidates": stats["candidates"], "checks": stats["checks"],
                             "timings": {"collision": seconds_collision,
