@@ -7,6 +7,7 @@ from typing import Annotated
 import typer
 
 import kgdata
+from cli.export import app as export_app
 from cli.grasp import app as grasp_app
 from cli.normalize import normalize
 from cli.prior import app as prior_app
@@ -49,4 +50,5 @@ app.add_typer(grasp_app, name="grasp")
 app.command("render")(render)
 app.command("verify")(verify)
 app.command("shard")(shard)
+app.add_typer(export_app, name="export")
 app.command("run")(run)

@@ -56,6 +56,8 @@ def render(
         raise typer.BadParameter(validation_message(exc)) from None
     except KgdataError as exc:
         raise typer.BadParameter(str(exc)) from None
+    for warning in config.layout_warnings():
+        console.print(f"[yellow]warning:[/] {warning}")
     from kgdata.render.scene import render_dataset  # pyrender/EGL only when rendering
 
     report = run_with_progress("render scenes", lambda on_start, on_result: render_dataset(

@@ -145,6 +145,10 @@ class LightConfig(StageConfig):
     tint: float = Field(0.15, ge=0.0, le=1.0)
 
 
+#: Frames per scene folder of CAMERA, which the released loaders assume.
+CAMERA_FRAMES_PER_SCENE = 10
+
+
 class RenderConfig(StageConfig):
     """Options of ``kgdata render`` (the ``[render]`` table of a recipe).
 
@@ -244,6 +248,15 @@ class RenderConfig(StageConfig):
     def fingerprint(self) -> dict:
         """The options that change the frames (what the resume check compares)."""
         return self.model_dump(mode="json", exclude={"frames", "contact_sheet"})
+
+    def layout_warnings(self) -> list[str]:
+        """What in these options the released NOCS/SPD/SGPA loaders would read wrongly."""
+        if self.frames_per_scene != CAMERA_FRAMES_PER_SCENE:
+            return [f"frames_per_scene = {self.frames_per_scene}: the released CAMERA loaders "
+                    f"read exactly {CAMERA_FRAMES_PER_SCENE} frames per scene folder; `kgdata "
+                    "export nocs` re-packs the frames, but the render folder itself is not "
+                    "CAMERA's layout"]
+        return []
 
 
 class PriorConfig(StageConfig):

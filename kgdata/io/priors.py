@@ -22,7 +22,18 @@ Layout::
                            laptop, mug) for SPD/SGPA-style trainers; a category that was not
                            built is the reference prior's row when one was given, else zeros
                            (listed in report.json "mean_points_emb" "missing")
+    <out>/spd/mean_points_emb.npy  (6, Np, 3) float32 the same KGMs in SPD's frame, for SPD/SGPA
+                           code that reads ``assets/mean_points_emb.npy``: rows 0-4 as above
+                           (SPD trains those categories in the NOCS frame), the mug row
+                           body-centred as SPD's ``mug_meta`` re-aligns mugs
+                           (:func:`mug_spd_frame`); rows not built come from the reference
+                           prior as it is (it is in SPD's frame), else zeros
+    <out>/spd/mug_meta.json  {"shift": [3], "scale": s} of the mug row: ``spd = s * (nocs +
+                           shift)``, so ``nocs = spd / s - shift``
     <out>/priors.h5        all of the above in one file (below)
+
+Frames: every file here is in kgdata's NOCS frame (bbox centred at 0, diagonal 1) except
+``spd/``, whose mug row is in SPD's body-centred mug frame.
     <out>/report.json      the run report
 
 ``priors.h5``: root attributes ``format`` ("kgdata-priors/1"), ``kgdata_version``,
@@ -191,6 +202,51 @@ def mean_points_emb(models: dict[str, np.ndarray], points: int,
             if fill is not None:
                 stack[row] = fill[row]
     return stack, missing
+
+
+def mug_spd_frame(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """SPD's re-alignment of a mug (its ``mug_meta``), from the definition in SPD's shape
+    preprocessing: the body axis is put at x = 0 by a shift along x of
+    ``(min z - max z) / 2 - min x`` (the body's far side, opposite the handle at +x, goes to
+    minus half the body's depth in z), then the points are scaled by ``1 / ||2 max|p|||``
+    (the diagonal of the smallest origin-centred box around them).
+
+    Parameters
+    ----------
+    points
+        (N, 3) mug points in the NOCS frame (handle towards +x).
+
+    Returns
+    -------
+    shift
+        (3,) float64, ``[shift_x, 0, 0]``.
+    scale
+        The scale s: SPD-frame points are ``s * (points + shift)``.
+    """
+    points = np.asarray(points, np.float64)
+    shift_x = (points[:, 2].min() - points[:, 2].max()) / 2 - points[:, 0].min()
+    shift = np.array([shift_x, 0.0, 0.0])
+    size = 2 * np.abs(points + shift).max(axis=0)
+    return shift, float(1.0 / np.linalg.norm(size))
+
+
+def spd_mean_points_emb(models: dict[str, np.ndarray], points: int,
+                        fill: np.ndarray | None = None,
+                        ) -> tuple[np.ndarray, list[str], dict[str, Any] | None]:
+    """:func:`mean_points_emb` in SPD's frame: the mug row through :func:`mug_spd_frame`.
+
+    ``fill`` rows (a reference prior such as SPD's own) are taken as they are: they are in
+    SPD's frame already. Returns the (6, Np, 3) float32 stack, the missing categories and the
+    mug row's ``{"shift", "scale"}`` (``None`` when the mug came from ``fill`` or is missing).
+    """
+    stack, missing = mean_points_emb(models, points, fill)
+    meta = None
+    if "mug" in models:
+        shift, scale = mug_spd_frame(models["mug"])
+        row = SPD_ORDER.index("mug")
+        stack[row] = (scale * (np.asarray(models["mug"], np.float64) + shift)).astype(np.float32)
+        meta = {"shift": shift.tolist(), "scale": scale}
+    return stack, missing, meta
 
 
 def write_priors_h5(path: Path, priors: list[CategoryPrior], stack: np.ndarray,

@@ -34,6 +34,7 @@ from kgdata.io.priors import (
     points_sha256,
     read_category,
     read_reference,
+    spd_mean_points_emb,
     write_category,
     write_priors_h5,
 )
@@ -263,6 +264,13 @@ def write_aggregates(out_dir: Path, config: PriorConfig) -> dict[str, Any]:
         fill = None
     stack, missing = mean_points_emb({p.category: p.model for p in priors}, config.points, fill)
     write_npy(out_dir / "mean_points_emb.npy", stack)
+    spd_stack, _, mug_meta = spd_mean_points_emb({p.category: p.model for p in priors},
+                                                 config.points, fill)
+    write_npy(out_dir / "spd" / "mean_points_emb.npy", spd_stack)
+    if mug_meta is not None:
+        write_json(out_dir / "spd" / "mug_meta.json", mug_meta)
+    else:
+        (out_dir / "spd" / "mug_meta.json").unlink(missing_ok=True)
     write_priors_h5(out_dir / "priors.h5", priors, stack,
                     {"kgdata_version": kgdata.__version__,
                      "options": config.model_dump(mode="json")})

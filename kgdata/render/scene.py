@@ -474,6 +474,8 @@ def render_dataset(config: RenderConfig, out_dir: Path, workers: int | None = No
     results = run_batch(render_scene, units, workers=workers, strict=strict, on_result=on_result)
     report = build_report(results, config, time.perf_counter() - start, backgrounds_skipped,
                           models_failed, len(objects), len(distractors))
+    if config.layout_warnings():
+        report["warnings"]["layout"] = config.layout_warnings()
     write_json(out_dir / "report.json", report)
     return report
 

@@ -1,0 +1,396 @@
+"""``kgdata export nocs``: a run's frames and models in the released CAMERA layout, the one the
+NOCS, SPD, SGPA and DualPoseNet code reads unchanged.
+
+Layout of ``<out>`` (a data root like theirs)::
+
+    CAMERA/<split>/<scene:05d>/<frame:04d>_{color,coord,depth,mask}.png, <frame:04d>_meta.txt
+        exactly 10 frames per folder, folders numbered 00000.. without gaps in each split
+        (the loaders list ``10 * number of folders`` frames by index); files as kgdata's
+        frames (:mod:`kgdata.io.nocs` documents how the loaders decode them), linked or copied;
+        ``_meta.txt`` ``inst_id cls_id synset_id model_id`` with ShapeNet synsets
+    CAMERA/<split>_list_all.txt   every frame, ``<split>/<scene:05d>/<frame:04d>`` per line
+                                  (what SPD's ``create_img_list`` writes)
+    CAMERA/<split>_list.txt       the frames with at least one labelled instance
+    camera_full_depths/<split>/<scene:05d>/<frame:04d>_composed.png   composed depth (objects
+                                  over background, uint16 mm), where ``load_composed_depth``
+                                  looks for it
+    obj_models/<split>/<synset>/<model_id>/model.obj, bbox.txt
+                                  the models used by the split's frames in the released
+                                  convention: z mirrored relative to the NOCS map (vertex
+                                  ``(x, y, -z)``, faces reversed so normals stay outward), so
+                                  the z flip of SPD's model-point preprocessing and of NOCS's
+                                  mesh loader gives the NOCS frame back; ``bbox.txt`` of the
+                                  mirrored vertices, row 0 max corner, row 1 min corner
+    assets/mean_points_emb.npy    the run's priors in SPD's frame (mug row body-centred; see
+                                  :func:`kgdata.io.priors.spd_mean_points_emb`), when the run
+                                  has priors
+    export.json                   written last: ``format`` ("kgdata-export-nocs/1"), source
+                                  folders, options, intrinsics, per split its folders, frames
+                                  and models, ``frames`` {exported frame: source
+                                  ``<scene>/<frame>``}, ``dropped``, ``files`` (linked /
+                                  copied), ``warnings``
+
+Frames are re-packed: each split's frames, in (scene, frame) order, fill folders of 10 (a
+source scene of 12 frames is not cut to 10 the way the loaders would cut it). Splits are whole
+source scenes, decided as :func:`kgdata.shard.stage.split_of` decides them (seed and val
+fraction of the run's shards when it has some), so the exported val split is the shard val
+split. The whole export is written to a temporary folder and renamed at the end
+(:mod:`kgdata.export.common`); every check runs before the first file is written.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import trimesh
+from pydantic import Field
+
+import kgdata
+from kgdata.categories import SPD_ORDER
+from kgdata.config import ShardConfig, StageConfig
+from kgdata.errors import InputError
+from kgdata.export.common import (
+    ExportError,
+    place_file,
+    scenes_folder,
+    stage_folder,
+    staged_output,
+)
+from kgdata.io import nocs
+from kgdata.io.atomic import write_json, write_npy, write_text
+from kgdata.io.models import format_bbox, read_meta
+
+EXPORT_FORMAT = "kgdata-export-nocs/1"
+#: Frames per scene folder that the released loaders list (NOCS ``load_camera_scenes``,
+#: SPD/SGPA ``create_img_list``).
+CAMERA_FRAMES = 10
+#: CAMERA's intrinsics (fx, fy, cx, cy), hard-coded in the released loaders.
+CAMERA_INTRINSICS = (577.5, 577.5, 319.5, 239.5)
+SPLITS = ("train", "val")
+FRAME_FILES = ("color", "coord", "depth", "mask")
+
+
+class NocsExportConfig(StageConfig):
+    """Options of ``kgdata export nocs``.
+
+    Attributes
+    ----------
+    repack
+        Re-pack frames into folders of exactly 10; without it every source scene must hold
+        exactly 10 frames.
+    remainder
+        A split whose frame count is not a multiple of 10: ``error`` (default) or ``drop`` the
+        last frames (listed in ``export.json``).
+    val_fraction, seed
+        The scene split (default: the run's shard options, else 0.1 and 0).
+    link
+        ``hardlink`` frame files where the file system allows (else copy), or ``copy``.
+    synsets
+        Synset ids of categories outside the six NOCS ones (``{category: synset}``).
+    force
+        Replace an existing output folder (once the new export is complete).
+    """
+
+    repack: bool = True
+    remainder: Literal["error", "drop"] = "error"
+    val_fraction: float | None = Field(None, ge=0.0, le=1.0)
+    seed: int | None = Field(None, ge=0)
+    link: Literal["hardlink", "copy"] = "hardlink"
+    synsets: dict[str, str] = {}
+    force: bool = False
+
+
+@dataclass
+class SourceFrame:
+    """A complete source frame and where it goes."""
+
+    scene: str
+    frame: int
+    instances: list[nocs.NocsInstance]
+    split: str = "train"
+    target: tuple[int, int] | None = None  # (folder, frame) in the split
+
+    @property
+    def key(self) -> str:
+        return f"{self.scene}/{self.frame:04d}"
+
+
+@dataclass
+class ExportPlan:
+    """Everything an export writes, decided before any file is written."""
+
+    scenes_dir: Path
+    frames: list[SourceFrame]
+    intrinsics: dict[str, float]
+    models: dict[tuple[str, str], Path]  # (synset, model_id) -> model folder
+    synsets: dict[str, str]  # category -> synset
+    dropped: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+
+def mirror_mesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The released convention of a NOCS-frame mesh: vertices (V, 3) -> ``(x, y, -z)``; faces
+    (F, 3) reversed, so that the mirrored mesh's normals still point outwards."""
+    return np.asarray(vertices, np.float64) * np.array([1.0, 1.0, -1.0]), \
+        np.asarray(faces)[:, ::-1]
+
+
+def obj_text(vertices: np.ndarray, faces: np.ndarray) -> str:
+    """A minimal OBJ (``v x y z`` with 10 significant digits, ``f a b c`` 1-based)."""
+    lines = [f"v {x:.10g} {y:.10g} {z:.10g}" for x, y, z in vertices]
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]
+    return "\n".join(lines) + "\n"
+
+
+def _intrinsics_key(camera: dict) -> tuple:
+    return tuple(round(float(camera[k]), 6) for k in ("fx", "fy", "cx", "cy", "width", "height"))
+
+
+def _split_config(run: Path, config: NocsExportConfig) -> ShardConfig:
+    """The seed and val fraction of the split: the options, else the run's shards', else 0.1."""
+    seed, fraction = config.seed, config.val_fraction
+    index = Path(run) / "shards" / "index.json"
+    if (seed is None or fraction is None) and index.is_file():
+        try:
+            options = json.loads(index.read_text("utf-8")).get("options", {})
+        except (OSError, json.JSONDecodeError):
+            options = {}
+        seed = options.get("seed", 0) if seed is None else seed
+        fraction = options.get("val_fraction", 0.1) if fraction is None else fraction
+    return ShardConfig(seed=0 if seed is None else seed,
+                       val_fraction=0.1 if fraction is None else fraction)
+
+
+def plan_export(run: Path, config: NocsExportConfig) -> ExportPlan:
+    """Check the run and decide every exported file (nothing is written).
+
+    Raises
+    ------
+    InputError, ExportError
+        No scenes, an incomplete frame, mixed intrinsics, a model folder missing, two models
+        under one (synset, model_id), a labelled category without a synset, a scene of another
+        frame count without ``repack``, or a split that does not fill its last folder with
+        ``remainder`` "error".
+    """
+    from kgdata.shard.stage import split_of
+
+    scenes_dir = scenes_folder(run)
+    synsets = {**nocs.SYNSETS, **config.synsets}
+    split_config = _split_config(run, config)
+    frames: list[SourceFrame] = []
+    intrinsics: dict[tuple, list[str]] = {}
+    cameras: dict[tuple, dict] = {}
+    models: dict[tuple[str, str], Path] = {}
+    warnings: list[str] = []
+    distractors_left: set[str] = set()
+    for scene_dir in nocs.scene_dirs(scenes_dir):
+        indices = nocs.frame_indices(scene_dir)
+        if not indices:
+            continue
+        camera = nocs.read_scene_camera(scene_dir)
+        key = _intrinsics_key(camera)
+        intrinsics.setdefault(key, []).append(scene_dir.name)
+        cameras[key] = camera
+        if not config.repack and len(indices) != CAMERA_FRAMES:
+            raise ExportError(f"{scene_dir}: {len(indices)} frames; the released loaders read "
+                              f"exactly {CAMERA_FRAMES} per folder: export with re-packing "
+                              "(the default) or render with frames_per_scene = 10")
+        split = split_of(scene_dir.name, split_config)
+        for frame in indices:
+            for suffix in (*FRAME_FILES, "composed", "meta", "label"):
+                path = nocs.frame_path(scene_dir, frame, suffix)
+                if not path.is_file():
+                    raise InputError(path, "missing: the frame is incomplete (an interrupted "
+                                     "render? run it again to finish it)")
+            instances = nocs.read_label(nocs.frame_path(scene_dir, frame, "label"))
+            for inst in instances:
+                synset = synsets.get(inst.category) or (
+                    inst.synset if inst.synset != nocs.UNKNOWN_SYNSET else None)
+                if synset is None:
+                    if inst.class_id != 0:
+                        raise ExportError(
+                            f"{nocs.frame_path(scene_dir, frame, 'label')}: category "
+                            f"{inst.category!r} has no ShapeNet synset; give one with --synset "
+                            f"{inst.category}=<8 digits>")
+                    distractors_left.add(inst.category)
+                    continue
+                folder = nocs.model_folder(scenes_dir, inst)
+                if read_meta(folder) is None:
+                    raise InputError(folder, f"model of {scene_dir.name}/{frame:04d} instance "
+                                     f"{inst.inst_id} is missing or incomplete (the normalize "
+                                     "stage's output must stay beside the scenes)")
+                previous = models.setdefault((synset, inst.model_id), folder.resolve())
+                if previous != folder.resolve():
+                    raise ExportError(f"two models export as {synset}/{inst.model_id}: "
+                                      f"{previous} and {folder}; rename one instance folder")
+            frames.append(SourceFrame(scene_dir.name, frame, instances, split))
+    if not frames:
+        raise InputError(scenes_dir, "no frames (<frame:04d>_meta.txt) in the scene folders")
+    if len(intrinsics) > 1:
+        listing = "; ".join(f"fx fy cx cy w h = {k}: scenes {', '.join(v[:3])}"
+                            + (" ..." if len(v) > 3 else "") for k, v in intrinsics.items())
+        raise ExportError(f"{scenes_dir}: mixed intrinsics ({listing}); the released loaders "
+                          "use one camera for all of CAMERA: export runs of one camera")
+    key = next(iter(intrinsics))
+    if key[:4] != CAMERA_INTRINSICS or key[4:] != (640, 480):
+        warnings.append(f"intrinsics fx fy cx cy = {key[:4]} at {key[4]}x{key[5]} are not "
+                        f"CAMERA's {CAMERA_INTRINSICS} at 640x480, which the released loaders "
+                        "hard-code: set their camera parameters to these")
+    if distractors_left:
+        warnings.append(f"distractor models of {', '.join(sorted(distractors_left))} are not "
+                        "exported (no synset; give one with --synset CATEGORY=ID)")
+    plan = ExportPlan(scenes_dir, frames, {k: cameras[key][k] for k in
+                                           ("fx", "fy", "cx", "cy", "width", "height")},
+                      models, synsets, warnings=warnings)
+    _assign_targets(plan, config)
+    return plan
+
+
+def _assign_targets(plan: ExportPlan, config: NocsExportConfig) -> None:
+    for split in SPLITS:
+        members = [f for f in plan.frames if f.split == split]
+        extra = len(members) % CAMERA_FRAMES
+        if extra and config.remainder == "error":
+            raise ExportError(
+                f"the {split} split has {len(members)} frames, not a multiple of "
+                f"{CAMERA_FRAMES}: the released loaders read {CAMERA_FRAMES} frames per folder. "
+                f"Render a multiple of {CAMERA_FRAMES} frames per split, or export with "
+                f"--remainder drop to leave out the last {extra}")
+        keep = members[:len(members) - extra]
+        plan.dropped += [f.key for f in members[len(keep):]]
+        for number, source in enumerate(keep):
+            source.target = divmod(number, CAMERA_FRAMES)
+    plan.frames = [f for f in plan.frames if f.target is not None]
+    if not plan.frames:
+        raise ExportError("no frame left to export (fewer than 10 frames per split)")
+
+
+def target_name(split: str, target: tuple[int, int]) -> str:
+    """``<split>/<folder:05d>/<frame:04d>`` (a line of the list files)."""
+    return f"{split}/{target[0]:05d}/{target[1]:04d}"
+
+
+def _synset_of(plan: ExportPlan, inst: nocs.NocsInstance) -> str | None:
+    synset = plan.synsets.get(inst.category) or (
+        inst.synset if inst.synset != nocs.UNKNOWN_SYNSET else None)
+    return synset
+
+
+def _write_frames(plan: ExportPlan, tmp: Path, link: str, files: dict[str, int]) -> None:
+    for source in plan.frames:
+        scene_dir = plan.scenes_dir / source.scene
+        folder, frame = source.target
+        target_dir = tmp / "CAMERA" / source.split / f"{folder:05d}"
+        for suffix in FRAME_FILES:
+            kind = place_file(nocs.frame_path(scene_dir, source.frame, suffix),
+                              nocs.frame_path(target_dir, frame, suffix), link)
+            files[kind] += 1
+        kind = place_file(nocs.frame_path(scene_dir, source.frame, "composed"),
+                          nocs.frame_path(tmp / "camera_full_depths" / source.split /
+                                          f"{folder:05d}", frame, "composed"), link)
+        files[kind] += 1
+        rows = [nocs.NocsInstance(i.inst_id, i.class_id, i.category,
+                                  _synset_of(plan, i) or nocs.UNKNOWN_SYNSET, i.model_id,
+                                  i.sRT, i.size) for i in source.instances]
+        write_text(nocs.frame_path(target_dir, frame, "meta"), nocs.format_meta(rows))
+
+
+def _write_models(plan: ExportPlan, tmp: Path) -> dict[str, list[str]]:
+    used: dict[str, set[tuple[str, str]]] = {split: set() for split in SPLITS}
+    for source in plan.frames:
+        for inst in source.instances:
+            synset = _synset_of(plan, inst)
+            if synset is not None and (synset, inst.model_id) in plan.models:
+                used[source.split].add((synset, inst.model_id))
+    written: dict[str, list[str]] = {}
+    texts: dict[tuple[str, str], tuple[str, str]] = {}
+    for split, keys in used.items():
+        for key in sorted(keys):
+            if key not in texts:
+                mesh = trimesh.load(plan.models[key] / "model.obj", process=False,
+                                    force="mesh")
+                vertices, faces = mirror_mesh(mesh.vertices, mesh.faces)
+                texts[key] = (obj_text(vertices, faces), format_bbox(vertices))
+            folder = tmp / "obj_models" / split / key[0] / key[1]
+            write_text(folder / "model.obj", texts[key][0])
+            write_text(folder / "bbox.txt", texts[key][1])
+        written[split] = [f"{s}/{m}" for s, m in sorted(keys)]
+    return written
+
+
+def _write_lists(plan: ExportPlan, tmp: Path) -> None:
+    for split in SPLITS:
+        members = sorted((f for f in plan.frames if f.split == split), key=lambda f: f.target)
+        if not members:
+            continue
+        names = [target_name(split, f.target) for f in members]
+        labelled = [n for n, f in zip(names, members, strict=True)
+                    if any(1 <= i.class_id <= len(SPD_ORDER) for i in f.instances)]
+        write_text(tmp / "CAMERA" / f"{split}_list_all.txt", "".join(n + "\n" for n in names))
+        write_text(tmp / "CAMERA" / f"{split}_list.txt", "".join(n + "\n" for n in labelled))
+
+
+def _write_priors(run: Path, tmp: Path, warnings: list[str]) -> str | None:
+    from kgdata.io.priors import list_categories, read_category, spd_mean_points_emb
+
+    priors_dir = stage_folder(run, "priors")
+    if priors_dir is None or not list_categories(priors_dir):
+        return None
+    models = {}
+    for folder in list_categories(priors_dir):
+        prior = read_category(folder)
+        models[prior.category] = prior.model
+    sizes = {len(m) for m in models.values()}
+    if len(sizes) != 1:
+        warnings.append(f"priors of different sizes {sorted(sizes)}: assets/ not written")
+        return None
+    stack, missing, _ = spd_mean_points_emb(models, sizes.pop())
+    write_npy(tmp / "assets" / "mean_points_emb.npy", stack)
+    if missing:
+        warnings.append(f"assets/mean_points_emb.npy: no prior for {', '.join(missing)} "
+                        "(zeros in those rows)")
+    return str(priors_dir)
+
+
+def export_nocs(run: Path, out: Path, config: NocsExportConfig | None = None) -> dict:
+    """Export a run (or a render output folder) to the released CAMERA layout at ``out``
+    (module docstring). Returns the ``export.json`` record.
+
+    Raises
+    ------
+    InputError, ExportError
+        See :func:`plan_export`; also when ``out`` exists without ``force``. Nothing is written
+        then.
+    """
+    start = time.perf_counter()
+    config = NocsExportConfig() if config is None else config
+    run, out = Path(run), Path(out)
+    plan = plan_export(run, config)
+    files = {"link": 0, "copy": 0}
+    with staged_output(out, config.force) as tmp:
+        _write_frames(plan, tmp, config.link, files)
+        models = _write_models(plan, tmp)
+        _write_lists(plan, tmp)
+        priors = _write_priors(run, tmp, plan.warnings)
+        splits = {}
+        for split in SPLITS:
+            members = [f for f in plan.frames if f.split == split]
+            splits[split] = {"folders": len({f.target[0] for f in members}),
+                             "frames": len(members), "models": models.get(split, [])}
+        record = {
+            "format": EXPORT_FORMAT, "kgdata_version": kgdata.__version__,
+            "source": {"run": str(run), "scenes": str(plan.scenes_dir), "priors": priors},
+            "options": config.model_dump(mode="json", exclude={"force"}),
+            "intrinsics": plan.intrinsics, "frames_per_folder": CAMERA_FRAMES,
+            "splits": splits,
+            "frames": {target_name(f.split, f.target): f.key for f in plan.frames},
+            "dropped": plan.dropped, "files": files, "warnings": plan.warnings,
+            "seconds": round(time.perf_counter() - start, 3),
+        }
+        write_json(tmp / "export.json", record)
+    return record
