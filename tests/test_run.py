@@ -181,7 +181,9 @@ def test_shipped_recipes_validate(name, tmp_path):
     shutil.copy(REPO / "recipes" / name, recipes / name)
     shutil.copytree(REPO / "samples", tmp_path / "samples")
     (tmp_path / "data" / "meshes").mkdir(parents=True)
-    (tmp_path / "data" / "backgrounds").mkdir()
+    # a background folder must hold intrinsics.json and colour/depth pairs
+    shutil.copytree(REPO / "samples" / "backgrounds" / "table_000",
+                    tmp_path / "data" / "backgrounds")
     if name == "demo_render.toml":
         from kgdata.config import RenderConfig
         assert RenderConfig.from_recipe(recipes / name).frames > 0

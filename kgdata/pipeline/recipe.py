@@ -120,8 +120,14 @@ def load_recipe(path: Path, out: Path | None = None) -> Recipe:
         if out_dir is None:
             raise ConfigError("out: no output folder (give it in the recipe or with --out)")
         out_dir = _resolve(base, out_dir) if out is None else _absolute(out)
+        for name in STAGE_ORDER:
+            if name in table and not isinstance(table[name], dict):
+                raise ConfigError(f"{name}: give a table ([{name}]), not {table[name]!r}")
         settings = {name: _stage_settings(name, dict(table.get(name, {})), seed, base, out_dir,
                                           stages, configs) for name in stages}
+        _check_inputs(stages, out_dir)
+        _check_references(settings)
+        _check_across_stages(settings)
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from None
     return Recipe(path=path, out=out_dir, seed=seed, stages=stages, settings=settings)
@@ -161,7 +167,85 @@ def _stage_settings(name: str, table: dict, seed: int, base: Path, out: Path,
     # file-valued options, like the folders above, are relative to the recipe
     if isinstance(table.get("reference"), str):
         table["reference"] = str(_resolve(base, table["reference"]))
-    if isinstance(table.get("gripper"), str) and table["gripper"].endswith(".toml"):
-        table["gripper"] = str(_resolve(base, table["gripper"]))
+    gripper = table.get("gripper")
+    if isinstance(gripper, str) and (gripper.endswith(".toml") or "/" in gripper):
+        table["gripper"] = str(_resolve(base, gripper))
     return build_config(model, table, name)
+
+
+#: The outputs each stage reads: (stage that makes it, what it is).
+STAGE_INPUTS: dict[str, tuple[str, ...]] = {
+    "prior": ("normalize",), "grasp_objects": ("normalize",), "render": (),
+    "grasp_scenes": ("render", "grasp_objects"), "shard": ("render", "prior"),
+    "verify": ("render",),
+}
+
+
+def _check_inputs(stages: tuple[str, ...], out: Path) -> None:
+    """Every stage's input is made by an earlier stage of the recipe or is already there."""
+    for name in stages:
+        for source in STAGE_INPUTS.get(name, ()):
+            folder = out / STAGE_OUTPUT[source]
+            if source not in stages and not folder.is_dir():
+                raise ConfigError(f"stages: {name} reads {folder}, which neither exists nor is "
+                                  f"made by this recipe (add {source!r} to the stages)")
+
+
+def _check_references(settings: dict[str, Any]) -> None:
+    """Files and folders the options name: grippers, backgrounds, the reference prior."""
+    from kgdata.errors import KgdataError
+
+    for name in ("grasp_objects", "grasp_scenes"):
+        config = settings.get(name)
+        if config is None or config.gripper is None:
+            continue
+        try:
+            from kgdata.grasp.gripper import gripper_geometry, load_gripper
+
+            gripper_geometry(load_gripper(config.gripper))
+        except KgdataError as exc:
+            raise ConfigError(f"{name}.gripper: {exc}") from None
+    render = settings.get("render")
+    if render is not None:
+        from kgdata.render.background import find_backgrounds
+
+        for folder in render.backgrounds:
+            try:
+                find_backgrounds(folder)
+            except KgdataError as exc:
+                raise ConfigError(f"render.backgrounds: {exc}") from None
+        known = {c.name for c in _categories()}
+        for key in ("categories", "distractor_categories"):
+            unknown = sorted(set(getattr(render, key) or ()) - known)
+            if key == "categories" and unknown:
+                raise ConfigError(f"render.{key}: {unknown[0]!r} is not a NOCS category "
+                                  f"({', '.join(sorted(known))})")
+    prior = settings.get("prior")
+    if prior is not None and prior.reference is not None and not Path(prior.reference).is_file():
+        raise ConfigError(f"prior.reference: {prior.reference} does not exist")
+
+
+def _categories():
+    from kgdata.categories import NOCS_CATEGORIES
+
+    return NOCS_CATEGORIES
+
+
+def _check_across_stages(settings: dict[str, Any]) -> None:
+    """Options of one stage that bound another's: the points normalize writes per model are
+    what prior and shard can take."""
+    if "normalize" in settings:
+        written = settings["normalize"][1].points
+        needs = [("prior.points", settings["prior"].points) if "prior" in settings else None,
+                 ("shard.model_points", settings["shard"].model_points)
+                 if "shard" in settings else None]
+        for key, count in filter(None, needs):
+            if count > written:
+                raise ConfigError(f"{key} = {count} exceeds normalize.points = {written} (the "
+                                  "points each model gets): lower it or raise normalize.points")
+    render, shard = settings.get("render"), settings.get("shard")
+    if render is not None and shard is not None:
+        if shard.min_points > render.width * render.height:
+            raise ConfigError(f"shard.min_points = {shard.min_points} exceeds the "
+                              f"{render.width}x{render.height} pixels of a rendered frame")
 
