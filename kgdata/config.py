@@ -197,6 +197,10 @@ class LightConfig(StageConfig):
     albedo), ``sun`` (irradiance of a directional light from above the table), ``point``
     (irradiance at 1 m of each of ``point_lights`` lights over the table, falling off with
     distance squared); ``tint`` is the per-frame relative jitter of every albedo channel.
+    With ``match_background`` all levels are then scaled so the table top would show the
+    background's table luminance for a table albedo drawn from ``table_albedo``, and light
+    colours lean towards the table's white balance by ``white_balance`` (0: white lights).
+    ``sun_radius_deg``: angular radius of the sun (soft shadows; 0 = hard).
     """
 
     ambient: tuple[float, float] = (0.15, 0.4)
@@ -204,6 +208,27 @@ class LightConfig(StageConfig):
     point: tuple[float, float] = (0.05, 0.3)
     point_lights: int = Field(2, ge=0, le=8)
     tint: float = Field(0.15, ge=0.0, le=1.0)
+    match_background: bool = True
+    table_albedo: tuple[float, float] = (0.35, 0.65)
+    white_balance: float = Field(0.6, ge=0.0, le=1.0)
+    sun_radius_deg: float = Field(1.5, ge=0.0, le=20.0)
+
+
+class SensorConfig(StageConfig):
+    """The background camera's look on the inserted objects (``[render.sensor]``).
+
+    ``blur_px``: range of the defocus blur (Gaussian sigma, px) of the object layer; ``noise``:
+    ``measure`` adds the background's own noise level (robust estimate on the table) to the
+    object pixels, ``none`` adds none; ``gain``: range of the per-channel colour gain of the
+    objects; ``jpeg_quality``: range of the JPEG quality the object region is passed through
+    (``None``: no compression). ``enabled = false`` turns all of it off.
+    """
+
+    enabled: bool = True
+    blur_px: tuple[float, float] = (0.0, 0.7)
+    noise: Literal["measure", "none"] = "measure"
+    gain: tuple[float, float] = (0.96, 1.04)
+    jpeg_quality: tuple[int, int] | None = None
 
 
 #: Frames per scene folder of CAMERA, which the released loaders assume.
@@ -245,6 +270,16 @@ class RenderConfig(StageConfig):
         Pose samples per object before a frame is given up.
     contact_sheet
         Write ``<scene>/contact_sheet.png`` with projected 3D boxes and axes.
+    textures
+        ``source``: the model's own appearance, procedural materials (per category, drawn per
+        instance) where it has none; ``procedural``: procedural for every model; ``flat``: one
+        random albedo per instance.
+    shadows
+        Objects cast shadows of the sun on the table and on each other.
+    antialias
+        Colour composited with per-pixel coverage on silhouettes (labels stay exact).
+    sensor
+        The background camera's look (:class:`SensorConfig`).
     seed
         Recipe seed: every scene and frame derives its own generator from it.
     """
@@ -265,6 +300,10 @@ class RenderConfig(StageConfig):
     depth_noise: Literal["none", "kinect"] = "none"
     placement_tries: int = Field(200, ge=1, le=100_000)
     contact_sheet: bool = True
+    textures: Literal["source", "procedural", "flat"] = "source"
+    shadows: bool = True
+    antialias: bool = True
+    sensor: SensorConfig = SensorConfig()
     seed: int = Field(0, ge=0)
     plane: PlaneConfig = PlaneConfig()
     lights: LightConfig = LightConfig()
@@ -377,13 +416,8 @@ class GraspObjectsConfig(StageConfig):
         Grasp points: metric surface samples thinned to one per voxel of this size (m).
     collision_spacing
         Spacing (m) of the surface points tested against the gripper's boxes.
-    contact_depth
-        Depth (m) below the grasp point of the closing line on which the contacts are found;
-        less than the smallest depth, so every candidate's fingers reach it.
     width_margin
-        Clearance (m) added on each side of the contacts to make the opening.
-    min_inner_points
-        Fewest object points between the finger pads of a usable candidate.
+        Clearance (m) added on each side of the farther contact to make the opening.
     block_points
         Grasp points per work unit (bounds memory; units run in parallel).
     seed
@@ -396,9 +430,7 @@ class GraspObjectsConfig(StageConfig):
     depths: tuple[float, ...] = (0.01, 0.02, 0.03, 0.04)
     voxel_size: float = Field(0.005, gt=0.0, le=1.0)
     collision_spacing: float = Field(0.004, gt=0.0005, le=0.1)
-    contact_depth: float = Field(0.005, ge=0.0, le=0.5)
     width_margin: float = Field(0.005, gt=0.0, le=0.1)
-    min_inner_points: int = Field(5, ge=0)
     block_points: int = Field(64, ge=1, le=100_000)
     seed: int = Field(0, ge=0)
 
@@ -407,9 +439,6 @@ class GraspObjectsConfig(StageConfig):
         depths = list(self.depths)
         if not depths or any(d <= 0 for d in depths) or depths != sorted(set(depths)):
             raise ValueError(f"depths {depths}: give distinct positive depths in ascending order")
-        if self.contact_depth >= depths[0]:
-            raise ValueError(f"contact_depth {self.contact_depth} must be less than the smallest "
-                             f"depth {depths[0]}")
         return self
 
     def fingerprint(self) -> dict:

@@ -19,17 +19,26 @@ from kgdata.grasp.candidates import (
     inplane_angles,
     view_frames,
 )
-from kgdata.grasp.collision import object_collisions
-from kgdata.grasp.contacts import SurfaceRays, closing_contacts
+from kgdata.grasp.collision import _merged, box_point_counts
+from kgdata.grasp.contacts import SurfaceRays, closing_contacts, grasp_widths
 from kgdata.grasp.force_closure import FRICTION_LEVELS, friction_label, min_friction
 from kgdata.grasp.gripper import PRESETS, gripper_from_dict, gripper_geometry, load_gripper
-from kgdata.grasp.objects import grasp_objects, label_points, prepare_object
+from kgdata.grasp.objects import friction_labels, grasp_objects, label_points, prepare_object
 from kgdata.io.grasps import iter_label_blocks, read_grasp_labels
 from tests.grasp_fixtures import make_model
 
 runner = CliRunner()
 GRASPNET = gripper_geometry(PRESETS["graspnet"])
+DETECTOR = gripper_geometry(PRESETS["graspnet-detector"])
 SMALL = GraspObjectsConfig(views=24, angles=6, voxel_size=0.02, collision_spacing=0.004)
+
+
+def object_collisions(points, frames, n_angles, depths, widths, valid, geometry):
+    """Solid hits and points between the fingers, as the object stage tests them."""
+    solid = box_point_counts(points, frames, n_angles, depths, widths, valid,
+                             _merged(geometry.solids)) > 0
+    inner = box_point_counts(points, frames, n_angles, depths, widths, valid, [geometry.inner])
+    return solid, inner
 
 
 def contact_labels(mesh: trimesh.Trimesh, centres: np.ndarray, directions: np.ndarray,
@@ -51,7 +60,8 @@ def test_box_across_parallel_faces_is_mu_01():
         assert np.all(contact_labels(box, centres, directions) == np.float32(0.1))
 
 
-@pytest.mark.parametrize("theta", [np.arctan(0.3), np.arctan(1.0), 0.1, 0.4, 0.6, 0.79])
+@pytest.mark.parametrize("theta", [np.arctan(0.3), np.arctan(1.0), 0.1, 0.4, 0.6, 0.79,
+                                   np.radians(15.0)])
 def test_tilted_closing_axis_gets_smallest_level_above_tan(theta):
     box = trimesh.creation.box((0.04, 0.5, 0.5))  # faces at x = +-0.02
     direction = np.array([[np.cos(theta), np.sin(theta), 0.0]])
@@ -96,10 +106,19 @@ def test_closed_form_equals_nguyen_test_at_every_level():
 
 # --- gripper configs --------------------------------------------------------------------------
 
-def test_graspnet_preset_and_unknown_fields(tmp_path):
-    gripper = load_gripper("graspnet")
-    assert (gripper.finger_width, gripper.finger_length, gripper.height) == (0.01, 0.06, 0.02)
-    assert (gripper.approach_corridor, gripper.max_width) == (0.03, 0.1)
+def test_graspnet_presets_and_unknown_fields(tmp_path):
+    gripper = load_gripper("graspnet")  # GraspNet-1Billion's evaluation gripper
+    assert (gripper.finger_width, gripper.height, gripper.depth_base) == (0.01, 0.02, 0.02)
+    assert (gripper.max_width, gripper.empty_points, gripper.empty_voxel) == (0.1, 10, 0.008)
+    # its boxes at width 6 cm, depth 3 cm: fingers x in (-0.02, 0.03), palm (-0.03, -0.02)
+    boxes = {b.name: b.bounds(0.06, 0.03) for b in GRASPNET.solids}
+    assert np.allclose(boxes["right finger"][0], [-0.02, 0.03, -0.01])
+    assert np.allclose(boxes["right finger"][1], [0.03, 0.04, 0.01])
+    assert np.allclose(boxes["palm"][0], [-0.03, -0.04, -0.01])
+    assert np.allclose(boxes["palm"][1], [-0.02, 0.04, 0.01])
+    detector = load_gripper("graspnet-detector")  # graspnet-baseline's post-processing box
+    assert (detector.finger_width, detector.finger_length, detector.height) == (0.01, 0.06, 0.02)
+    assert (detector.approach_corridor, detector.max_width) == (0.03, 0.1)
     bad = tmp_path / "bad.toml"
     bad.write_text('kind = "box"\nfinger_widht = 0.02\n')
     with pytest.raises(ConfigError, match="finger_widht"):
@@ -130,12 +149,15 @@ def brute_force(points, views, n_angles, depths, widths, valid, geometry):
     rotations = grasp_rotations(views, inplane_angles(n_angles))
     collide = np.zeros((len(views), n_angles, len(depths)), bool)
     inner = np.zeros(collide.shape, int)
-    for v, a in zip(*np.nonzero(valid), strict=True):
+    for v, a in zip(*np.nonzero(valid.any(axis=2)), strict=True):
         q = points @ rotations[v, a]
         half = widths[v, a] / 2
         for j, depth in enumerate(depths):
-            def inside(box, q=q, half=half, depth=depth):
-                return ((q[:, 0] - depth >= box.x[0]) & (q[:, 0] - depth <= box.x[1])
+            if not valid[v, a, j]:
+                continue
+            def inside(box, q=q, half=half[j], depth=depth):
+                x_lo, x_hi = box.x[0] + box.beta[0] * depth, box.x[1] + box.beta[1] * depth
+                return ((q[:, 0] >= x_lo) & (q[:, 0] <= x_hi)
                         & (q[:, 2] >= box.z[0]) & (q[:, 2] <= box.z[1])
                         & (q[:, 1] >= box.alpha[0] * half + box.y[0])
                         & (q[:, 1] <= box.alpha[1] * half + box.y[1]))
@@ -144,15 +166,16 @@ def brute_force(points, views, n_angles, depths, widths, valid, geometry):
     return collide, inner
 
 
-def test_collision_kernel_equals_brute_force():
+@pytest.mark.parametrize("geometry", [GRASPNET, DETECTOR], ids=["graspnet", "detector"])
+def test_collision_kernel_equals_brute_force(geometry):
     rng = np.random.default_rng(2)
     points = rng.normal(0, 0.05, (120, 3))
     views, depths = fibonacci_views(30), np.array([0.01, 0.02, 0.03, 0.04])
-    widths = rng.uniform(0.005, 0.1, (30, 12))
-    valid = rng.random((30, 12)) < 0.7
+    widths = rng.uniform(0.005, 0.1, (30, 12, 4))  # a width per depth
+    valid = rng.random((30, 12, 4)) < 0.7
     collide, inner = object_collisions(points, view_frames(views), 12, depths, widths, valid,
-                                       GRASPNET)
-    expected = brute_force(points, views, 12, depths, widths, valid, GRASPNET)
+                                       geometry)
+    expected = brute_force(points, views, 12, depths, widths, valid, geometry)
     assert np.array_equal(collide, expected[0]) and np.array_equal(inner, expected[1])
     assert 0.1 < collide[valid].mean() < 0.97  # both outcomes occur
 
@@ -166,12 +189,12 @@ def test_fingers_entering_the_object_are_flagged():
     config = SMALL.model_copy(update={"views": 1})
     frames = view_frames(views)
     depths = np.asarray(config.depths)
-    widths = np.full((1, 2), 0.04)  # angles 0 and 90 degrees: across two pairs of faces
+    widths = np.full((1, 2, 4), 0.04)  # angles 0 and 90 degrees: across two pairs of faces
     free, inner = object_collisions(obj.surface_points - top, frames, 2, depths, widths,
-                                    np.ones((1, 2), bool), GRASPNET)
+                                    np.ones((1, 2, 4), bool), GRASPNET)
     assert not free.any() and (inner > 5).all()
     entering, _ = object_collisions(obj.surface_points - top, frames, 2, depths,
-                                    np.full((1, 2), 0.02), np.ones((1, 2), bool), GRASPNET)
+                                    np.full((1, 2, 4), 0.02), np.ones((1, 2, 4), bool), GRASPNET)
     assert entering.all()
     # the stage's own candidates: the side approach with the palm in the cube collides
     labels = label_points(obj, np.array([[0.015, 0.0, 0.0]]), SMALL, GRASPNET)
@@ -219,7 +242,10 @@ def test_grasp_objects_stage(tmp_path):
     blocks = list(iter_label_blocks(out / "can" / "can_a.npz", 7))
     assert np.array_equal(np.concatenate([b.scores for b in blocks]), labels.scores)
     with np.load(out / "can" / "can_a.npz") as data:  # GraspNet's loader reads it this way
-        assert set(data.files) == {"points", "offsets", "collision", "scores"}
+        assert {"points", "offsets", "collision", "scores"} <= set(data.files)
+        assert np.allclose(data["views"], fibonacci_views(24))  # and it describes itself
+        assert np.allclose(data["depths"], SMALL.depths)
+        assert json.loads(str(data["gripper"]))["name"] == "graspnet"
     summary = json.loads((out / "summary.json").read_text())
     free = int(((labels.scores > 0) & ~labels.collision).sum())
     assert summary["instances"]["can/can_a"]["collision_free"] == free > 0
@@ -256,7 +282,106 @@ def test_corrupt_label_file_is_a_clear_error(tmp_path):
     with zipfile.ZipFile(path, "w") as archive:
         archive.writestr("points.npy", b"not an array")
         archive.writestr("scores.npy", b"garbage")
+        archive.writestr("format.npy", b"")
     with pytest.raises(InputError, match="scores: not a .npy array"):
         label_grid(path)
     with pytest.raises(InputError, match="points: not a .npy array"):
         list(iter_label_blocks(path, 4))
+
+
+def test_label_file_of_an_older_layout_is_refused(tmp_path):
+    from kgdata.errors import InputError
+    from kgdata.io.grasps import label_grid
+
+    path = tmp_path / "old.npz"
+    n = 2
+    np.savez(path, points=np.zeros((n, 3), np.float32),
+             offsets=np.zeros((n, 4, 2, 1, 3), np.float32),
+             collision=np.zeros((n, 4, 2, 1), bool), scores=np.zeros((n, 4, 2, 1), np.float32))
+    for read in (read_grasp_labels, label_grid, lambda p: list(iter_label_blocks(p, 1))):
+        with pytest.raises(InputError, match="old.npz: format: missing: .*older layout"):
+            read(path)
+
+
+# --- dex-net's line of action: half-lines, per-depth contacts ---------------------------------
+
+def test_thin_wall_to_one_side_of_the_centre_has_no_grasp():
+    wall = trimesh.creation.box((0.2, 0.005, 0.2))
+    wall.apply_translation([0.0, 0.0125, 0.0])  # y in (0.01, 0.015): all on the + side
+    y = np.array([[0.0, 1.0, 0.0]])
+    contacts = closing_contacts(SurfaceRays(wall), np.zeros((1, 3)), y, 0.1)
+    assert not contacts.valid[0]  # the - jaw travels to the centre and meets nothing
+    # straddling the centre, the same wall is a grasp across its two faces
+    centred = closing_contacts(SurfaceRays(wall), np.array([[0.0, 0.0125, 0.0]]), y, 0.1)
+    assert centred.valid[0] and friction_label(centred.cos_pos, centred.cos_neg)[0] == \
+        np.float32(0.1)
+
+
+def test_jaw_starting_inside_the_object_is_no_grasp():
+    box = trimesh.creation.box((0.2, 0.12, 0.2))  # wider than the 10 cm opening
+    contacts = closing_contacts(SurfaceRays(box), np.zeros((1, 3)), np.array([[0, 1.0, 0]]),
+                                0.1)
+    assert not contacts.valid[0]
+
+
+def test_cylinder_across_and_along_its_axis():
+    cylinder = trimesh.creation.cylinder(0.02, 0.06, sections=256)  # axis z, radius 2 cm
+    rng = np.random.default_rng(3)
+    angle = rng.uniform(0, 2 * np.pi, 100)
+    across = np.stack([np.cos(angle), np.sin(angle), np.zeros(100)], axis=1)
+    centres = np.zeros((100, 3))
+    centres[:, 2] = rng.uniform(-0.02, 0.02, 100)
+    assert np.all(contact_labels(cylinder, centres, across) == np.float32(0.1))
+    widths = grasp_widths(closing_contacts(SurfaceRays(cylinder), centres, across, 0.1), 0.005,
+                          0.1)
+    assert np.allclose(widths, 0.04 + 0.01, atol=2e-4)  # the diameter plus the margins
+    along = np.tile([[0.0, 0.0, 1.0]], (10, 1))
+    assert np.all(contact_labels(cylinder, np.zeros((10, 3)), along) == np.float32(0.1))
+
+
+def test_mu_changes_with_depth_where_the_profile_does():
+    # a cylinder (r 2 cm, z 0.025..0.05) on a cone frustum whose wall leans by 25 degrees
+    lean = np.radians(25.0)
+    bottom = 0.02 - 0.025 * np.tan(lean)
+    profile = np.array([[0.0, 0.0], [bottom, 0.0], [0.02, 0.025], [0.02, 0.05], [0.0, 0.05]])
+    solid = trimesh.creation.revolve(profile, sections=256)
+    assert solid.is_watertight
+    obj = prepare_object(solid, SMALL, np.random.default_rng(0))
+    top = np.array([[0.0, 0.0, 0.05]])
+    config = SMALL.model_copy(update={"depths": (0.01, 0.02, 0.03, 0.04)})
+    x, y = np.array([0.0, 0.0, -1.0]), np.array([1.0, 0.0, 0.0])  # approach down, close on x
+    rotation = np.stack([x, y, np.cross(x, y)], axis=1)[None, None]
+    mu, _ = friction_labels(obj.rays, top, rotation, np.asarray(config.depths), 0.1, 0.005)
+    # depth 1, 2 cm: across the cylinder; 3, 4 cm: across the frustum, mu = tan 25 -> 0.5
+    assert mu[0, 0, 0].tolist() == pytest.approx([0.1, 0.1, 0.5, 0.5])
+
+
+# --- bad gripper configs ----------------------------------------------------------------------
+
+def test_mesh_gripper_errors_name_the_file_and_key(tmp_path):
+    hand = trimesh.creation.box((0.2, 0.06, 0.06))
+    hand.apply_translation([0.0, 0.0, -0.03])
+    finger = trimesh.creation.box((0.02, 0.02, 0.05))
+    finger.apply_translation([-0.01, 0.0, 0.025])  # on the -x side of the closing axis x
+    hand.export(tmp_path / "hand.stl")
+    finger.export(tmp_path / "finger.stl")
+    base = 'kind = "mesh"\nhand = "hand.stl"\nfinger = "{finger}"\nmax_width = 0.08\n{extra}'
+    good = tmp_path / "good.toml"
+    good.write_text(base.format(finger="finger.stl", extra=""))
+    geometry = gripper_geometry(load_gripper(good))
+    assert geometry.collision == "mesh" and geometry.inner.x[1] == pytest.approx(0.0)
+    leaky = finger.copy()
+    leaky.update_faces(np.arange(len(leaky.faces)) != 0)
+    leaky.export(tmp_path / "leaky.stl")
+    cases = {"leaky.toml": (base.format(finger="leaky.stl", extra=""),
+                            "leaky.stl: finger: .*not watertight"),
+             "crossed.toml": (base.format(finger="finger.stl", extra='finger_side = "+"\n'),
+                              "finger_mount/finger_side"),
+             "missing.toml": ('kind = "mesh"\nhand = "hand.stl"\nfinger = "finger.stl"\n',
+                              "missing.toml: max_width: Field required"),
+             "axes.toml": (base.format(finger="finger.stl", extra='closing = "+z"\n'),
+                           "not perpendicular")}
+    for name, (text, message) in cases.items():
+        (tmp_path / name).write_text(text)
+        with pytest.raises(ConfigError, match=message):
+            load_gripper(tmp_path / name)

@@ -29,20 +29,21 @@ def random_rotations(rng: np.random.Generator, n: int) -> np.ndarray:
     return q
 
 
-def dense_check(points: np.ndarray, rotations, origins, widths, geometry,
+def dense_check(points: np.ndarray, rotations, origins, widths, depths, geometry,
                 margins=(0.0,)) -> np.ndarray:
     """(len(margins), C) bool: a dense scene point inside a solid box grown by each margin."""
     tree = cKDTree(points)
-    centre, radius = geometry.bounding_sphere()
+    centre, radius = geometry.bounding_sphere(float(depths.max()))
     centres = origins + rotations @ centre
     out = np.zeros((len(margins), len(origins)), bool)
     boxes = _merged(geometry.solids)
     for c, near in enumerate(tree.query_ball_point(centres, radius + max(margins))):
         q = (points[near] - origins[c]) @ rotations[c]
-        half = widths[c] / 2
+        half, depth = widths[c] / 2, depths[c]
         for m, margin in enumerate(margins):
             out[m, c] = any((
-                (q[:, 0] >= box.x[0] - margin) & (q[:, 0] <= box.x[1] + margin)
+                (q[:, 0] >= box.x[0] + box.beta[0] * depth - margin)
+                & (q[:, 0] <= box.x[1] + box.beta[1] * depth + margin)
                 & (q[:, 2] >= box.z[0] - margin) & (q[:, 2] <= box.z[1] + margin)
                 & (q[:, 1] >= box.alpha[0] * half + box.y[0] - margin)
                 & (q[:, 1] <= box.alpha[1] * half + box.y[1] + margin)).any() for box in boxes)
@@ -68,9 +69,10 @@ def test_scene_collisions_agree_with_dense_points():
     anchors[:, 2] = np.abs(anchors[:, 2]) + 0.005
     rotations = random_rotations(rng, n)
     widths = rng.integers(10, 101, n) / 1000.0  # whole mm: the collider's cached openings
-    fcl_hit = collider.collide(rotations, anchors, widths)
+    depths = rng.choice([0.01, 0.02, 0.03, 0.04], n)
+    fcl_hit = collider.collide(rotations, anchors, widths, depths)
     dense_hit, grown, shrunk = dense_check(np.vstack([surface, table]), rotations, anchors,
-                                           widths, GRASPNET, (0.0, 0.003, -0.003))
+                                           widths, depths, GRASPNET, (0.0, 0.003, -0.003))
     near = grown & ~shrunk  # within 3 mm of touching
     agreement = (fcl_hit == dense_hit).mean()
     assert 0.1 < fcl_hit.mean() < 0.95 and near.sum() > 50

@@ -1,18 +1,21 @@
 """Gripper collisions: with the grasped object (point-in-box tests) and with a scene (FCL).
 
-Object stage: every candidate's solid boxes (fingers, palm, approach corridor) must hold none of
-the object's surface points, and the space between the pads at least a few of them. All
-candidates of one grasp point are tested at once. A point at polar coordinates (r, phi) in the
-(y0, z0) plane of a view lies in the finger-height slab |z| <= H of in-plane angle theta only
-when |r sin(phi - theta)| <= H, i.e. for the few angles within arcsin(H / r) of phi (mod pi), so
-(point, angle) pairs are generated only where they can matter. The depth test of a pair is an
-interval of depth indices, accumulated with a difference array; nothing loops in Python.
+Object stage: a box gripper's solid boxes (fingers, palm, approach corridor) must hold none of
+the object's surface points, and the space between the fingers at least ``empty_points`` of its
+``empty_voxel`` samples; a mesh gripper's surface is tested against the object's mesh with FCL
+(:class:`SceneCollider` with the object as the only obstacle). All candidates of one grasp
+point are tested at once. A point at polar coordinates (r, phi) in the (y0, z0) plane of a
+view lies in the finger-height slab |z| <= H of in-plane angle theta only when
+|r sin(phi - theta)| <= H, i.e. for the few angles within arcsin(H / r) of phi (mod pi), so
+(point, angle) pairs are generated only where they can matter; each pair is then tested
+against each box at each depth (a box's x extent may follow the depth) and counted with
+``bincount``; nothing loops over points or candidates in Python.
 
 Scene stage: :class:`SceneCollider` builds the FCL objects of the obstacles once per frame and
-one gripper BVH per opening (rounded up to 1 mm, so conservative by at most 0.5 mm a side) once
-per process; each check only sets a transform. Spheres around the gripper and the obstacles skip
-far pairs (broad phase); the support plane is an exact half-space test on the gripper's hull
-vertices, vectorised.
+one gripper BVH per opening (rounded up to 1 mm, so conservative by at most 0.5 mm a side) and
+depth once per process; each check only sets a transform. Spheres around the gripper and the
+obstacles skip far pairs (broad phase); the support plane is an exact half-space test on the
+gripper's hull vertices, vectorised.
 """
 
 from __future__ import annotations
@@ -26,13 +29,19 @@ from kgdata.grasp.gripper import Box, GripperGeometry, bounding_sphere
 WIDTH_STEP = 0.001
 
 
-def _reach(boxes: list[Box], half_widths: np.ndarray) -> tuple[float, float, np.ndarray, float]:
-    """x range (lo, hi), largest |y| per half opening (V,) and largest |z| of boxes.
+def _x_range(box: Box, depth: float) -> tuple[float, float]:
+    return box.x[0] + box.beta[0] * depth, box.x[1] + box.beta[1] * depth
 
-    |alpha * h + beta| is convex in h, so over openings in [0, h] it peaks at an end.
+
+def _reach(boxes: list[Box], half_widths: np.ndarray,
+           depths: np.ndarray) -> tuple[float, float, np.ndarray, float]:
+    """x range (lo, hi) over the depths, largest |y| per half opening (V,) and largest |z|.
+
+    Extents are affine in the half opening h and the depth, so over h in [0, h_max] and the
+    depths they peak at the ends.
     """
-    x_lo = min(b.x[0] for b in boxes)
-    x_hi = max(b.x[1] for b in boxes)
+    x_lo = min(_x_range(b, d)[0] for b in boxes for d in (depths[0], depths[-1]))
+    x_hi = max(_x_range(b, d)[1] for b in boxes for d in (depths[0], depths[-1]))
     y = np.zeros(len(half_widths))
     for box in boxes:
         for a, v in zip(box.alpha, box.y, strict=True):
@@ -41,33 +50,16 @@ def _reach(boxes: list[Box], half_widths: np.ndarray) -> tuple[float, float, np.
     return x_lo, x_hi, y, z
 
 
-def _depth_counts(cand: np.ndarray, x: np.ndarray, box: Box, depths: np.ndarray,
-                  n_cand: int) -> np.ndarray:
-    """Per candidate and depth, how many pairs lie within the box's x range: (C, D) int64.
-
-    A pair at x is inside for the depths d with x - d in [x_lo, x_hi], an interval of depth
-    indices [j_lo, j_hi) of the ascending ``depths``.
-    """
-    d = len(depths)
-    j_lo = np.searchsorted(depths, x - np.float32(box.x[1]), side="left")
-    j_hi = np.searchsorted(depths, x - np.float32(box.x[0]), side="right")
-    keep = j_lo < j_hi
-    base = cand[keep] * (d + 1)
-    size = n_cand * (d + 1)
-    diff = (np.bincount(base + j_lo[keep], minlength=size)
-            - np.bincount(base + j_hi[keep], minlength=size))
-    return np.cumsum(diff.reshape(n_cand, d + 1), axis=1)[:, :d]
-
-
 def _merged(boxes: tuple[Box, ...]) -> list[Box]:
-    """Boxes with equal y and z extents whose x ranges touch, merged (palm + corridor)."""
+    """Boxes with equal y, z and depth factors whose x ranges touch, merged (palm + corridor)."""
     merged: list[Box] = []
-    for box in sorted(boxes, key=lambda b: (b.y, b.alpha, b.z, b.x)):
+    for box in sorted(boxes, key=lambda b: (b.y, b.alpha, b.z, b.beta, b.x)):
         last = merged[-1] if merged else None
-        if last and (last.y, last.alpha, last.z) == (box.y, box.alpha, box.z) \
+        if last and (last.y, last.alpha, last.z, last.beta) == (box.y, box.alpha, box.z,
+                                                                 box.beta) \
                 and box.x[0] <= last.x[1]:
             merged[-1] = Box(f"{last.name} + {box.name}", (last.x[0], max(last.x[1], box.x[1])),
-                             box.y, box.alpha, box.z)
+                             box.y, box.alpha, box.z, box.beta)
         else:
             merged.append(box)
     return merged
@@ -108,49 +100,47 @@ def _valid_angles(valid: np.ndarray, column: np.ndarray, k_lo: np.ndarray,
     return pair, (q % n_angles).astype(np.int64)
 
 
-def object_collisions(points: np.ndarray, frames: np.ndarray, n_angles: int, depths: np.ndarray,
-                      widths: np.ndarray, valid: np.ndarray,
-                      geometry: GripperGeometry) -> tuple[np.ndarray, np.ndarray]:
-    """Self-collision and inner point counts of the candidates of one grasp point.
+def box_point_counts(points: np.ndarray, frames: np.ndarray, n_angles: int,
+                     depths: np.ndarray, widths: np.ndarray, valid: np.ndarray,
+                     boxes: list[Box]) -> np.ndarray:
+    """How many object points lie in gripper boxes, for every candidate of one grasp point.
 
     Parameters
     ----------
     points
-        (N, 3) object surface points (m) relative to the grasp point.
+        (N, 3) object points (m) relative to the grasp point.
     frames
         (V, 3, 3) grasp rotations at angle 0 (:func:`kgdata.grasp.candidates.view_frames`);
         angle k turns them by k*pi/n_angles about x.
     depths
         (D,) ascending depths (m).
     widths
-        (V, A) openings (m).
+        (V, A, D) openings (m).
     valid
-        (V, A) bool: candidates to test (others report no collision and no points).
+        (V, A, D) bool: candidates to test (the others count 0).
+    boxes
+        The boxes (a point in two boxes counts twice).
 
     Returns
     -------
-    collide
-        (V, A, D) bool: a solid box holds an object point.
-    inner
-        (V, A, D) int64: object points between the finger pads.
+    (V, A, D) int64.
     """
     n_views = len(frames)
-    n_cand = n_views * n_angles
-    shape = (n_views, n_angles, len(depths))
-    solids = _merged(geometry.solids)
-    keep_views = np.flatnonzero(valid.any(axis=1))
-    if not len(keep_views):
-        return np.zeros(shape, bool), np.zeros(shape, np.int64)
-    half_widths = np.where(valid, widths, 0.0).max(axis=1)[keep_views] / 2.0
-    x_lo, x_hi, y_max, z_max = _reach([*solids, geometry.inner], half_widths)
+    n_depths = len(depths)
+    shape = (n_views, n_angles, n_depths)
+    any_depth = valid.any(axis=2)
+    keep_views = np.flatnonzero(any_depth.any(axis=1))
+    if not len(keep_views) or not boxes or not len(points):
+        return np.zeros(shape, np.int64)
+    half_widths = np.where(valid, widths, 0.0).max(axis=(1, 2))[keep_views] / 2.0
+    x_lo, x_hi, y_max, z_max = _reach(boxes, half_widths, depths)
     points = np.asarray(points, np.float32)
     axes = np.asarray(frames[keep_views], np.float32)
     x = points @ axes[:, :, 0].T  # (N, V') contiguous
     y0 = points @ axes[:, :, 1].T
     z0 = points @ axes[:, :, 2].T
     r2 = y0 * y0 + z0 * z0
-    near = ((x >= x_lo + depths[0]) & (x <= x_hi + depths[-1])
-            & (r2 <= (y_max**2 + z_max**2).astype(np.float32)[None, :]))
+    near = (x >= x_lo) & (x <= x_hi) & (r2 <= (y_max**2 + z_max**2).astype(np.float32)[None, :])
     index = np.flatnonzero(near)
     column = (index % len(keep_views)).astype(np.int32)
     x, y0, z0, r2 = (a.ravel()[index] for a in (x, y0, z0, r2))
@@ -160,26 +150,26 @@ def object_collisions(points: np.ndarray, frames: np.ndarray, n_angles: int, dep
     half = np.arcsin(np.minimum(np.float32(z_max) / np.maximum(r, np.float32(1e-9)), 1))
     k_lo = np.ceil((phi - half) / step).astype(np.int32)
     count = np.clip(np.floor((phi + half) / step).astype(np.int32) - k_lo + 1, 0, n_angles)
-    pair, k = _valid_angles(valid[keep_views], column, k_lo, count)
+    pair, k = _valid_angles(any_depth[keep_views], column, k_lo, count)
     cand = keep_views[column[pair]] * n_angles + k
     psi = phi[pair] - k.astype(np.float32) * step
     y = r[pair] * np.cos(psi)
     z = r[pair] * np.sin(psi)
     x = x[pair]
-    half_width = (widths.ravel()[cand] / 2.0).astype(np.float32)
-    depths = np.asarray(depths, np.float32)
-    slabs: dict[tuple[float, float], np.ndarray] = {}
-
-    def counts(box: Box) -> np.ndarray:
-        if box.z not in slabs:
-            slabs[box.z] = (z >= box.z[0]) & (z <= box.z[1])
-        inside = (slabs[box.z] & (y >= box.alpha[0] * half_width + np.float32(box.y[0]))
-                  & (y <= box.alpha[1] * half_width + np.float32(box.y[1])))
-        return _depth_counts(cand[inside], x[inside], box, depths, n_cand)
-
-    solid = sum(counts(box) for box in solids)
-    inner = counts(geometry.inner)
-    return (solid > 0).reshape(shape), inner.reshape(shape)
+    flat_widths = widths.reshape(-1, n_depths)
+    flat_valid = valid.reshape(-1, n_depths)
+    counts = np.zeros((n_views * n_angles, n_depths), np.int64)
+    slabs = {b.z: (z >= b.z[0]) & (z <= b.z[1]) for b in boxes}
+    for j, depth in enumerate(np.asarray(depths, np.float64)):
+        half_width = (flat_widths[cand, j] / 2.0).astype(np.float32)
+        test = flat_valid[cand, j]
+        for box in boxes:
+            lo, hi = _x_range(box, depth)
+            inside = (test & slabs[box.z] & (x >= np.float32(lo)) & (x <= np.float32(hi))
+                      & (y >= box.alpha[0] * half_width + np.float32(box.y[0]))
+                      & (y <= box.alpha[1] * half_width + np.float32(box.y[1])))
+            counts[:, j] += np.bincount(cand[inside], minlength=len(counts))
+    return counts.reshape(shape)
 
 
 def _bvh(mesh: trimesh.Trimesh):
@@ -230,39 +220,45 @@ class SceneCollider:
             radii.append(radius)
         self.centres = np.reshape(centres, (-1, 3))
         self.radii = np.asarray(radii, float)
-        self.sphere_centre, self.sphere_radius = geometry.bounding_sphere()
-        self._grippers: dict[int, object] = {}
+        self._grippers: dict[tuple[int, int], object] = {}
         self._request = fcl.CollisionRequest()
         self.checks = 0
 
-    def _gripper(self, width: float):
-        key = int(np.ceil(width / WIDTH_STEP - 1e-6))
+    def _gripper(self, width: float, depth: float):
+        """The gripper's FCL object at an opening rounded up to ``WIDTH_STEP`` (conservative)
+        and the depth to 0.1 mm, built once per process."""
+        key = (int(np.ceil(width / WIDTH_STEP - 1e-6)), int(round(depth * 1e4)))
         if key not in self._grippers:
-            mesh = self.geometry.surface(min(key * WIDTH_STEP, self.geometry.max_width + 1e-3))
+            mesh = self.geometry.surface(min(key[0] * WIDTH_STEP, self.geometry.max_width + 1e-3),
+                                         key[1] * 1e-4)
             self._grippers[key] = self._fcl.CollisionObject(_bvh(mesh), self._fcl.Transform())
         return self._grippers[key]
 
-    def plane_collisions(self, rotations: np.ndarray, origins: np.ndarray,
-                         widths: np.ndarray) -> np.ndarray:
+    def plane_collisions(self, rotations: np.ndarray, origins: np.ndarray, widths: np.ndarray,
+                         depths: np.ndarray) -> np.ndarray:
         """(C,) bool: part of the gripper lies below the plane (exact for the hull)."""
         if self.plane is None:
             return np.zeros(len(origins), bool)
         normal, offset = self.plane
+        g = self.geometry
         local = np.einsum("cij,i->cj", rotations, normal)  # the normal in each grasp frame
-        heights = (local @ self.geometry.hull_vertices.T
-                   + (local[:, 1] * widths / 2.0)[:, None] * self.geometry.hull_alpha[None, :])
+        heights = (local @ g.hull_vertices.T
+                   + (local[:, 1] * widths / 2.0)[:, None] * g.hull_alpha[None, :]
+                   + (local[:, 0] * depths)[:, None] * g.hull_beta[None, :])
         return heights.min(axis=1) + origins @ normal + offset < 0.0
 
-    def candidate_pairs(self, rotations: np.ndarray, origins: np.ndarray) -> np.ndarray:
+    def candidate_pairs(self, rotations: np.ndarray, origins: np.ndarray,
+                        max_depth: float) -> np.ndarray:
         """Broad phase: (P, 2) int64 (pose, obstacle) whose bounding spheres overlap."""
-        if not len(self.objects):
+        if not len(self.objects) or not len(origins):
             return np.zeros((0, 2), np.int64)
-        centres = origins + rotations @ self.sphere_centre
+        sphere_centre, sphere_radius = self.geometry.bounding_sphere(max_depth)
+        centres = origins + rotations @ sphere_centre
         gap = np.linalg.norm(centres[:, None, :] - self.centres[None], axis=2)
-        return np.argwhere(gap < self.sphere_radius + self.radii[None, :])
+        return np.argwhere(gap < sphere_radius + self.radii[None, :])
 
-    def collide(self, rotations: np.ndarray, origins: np.ndarray,
-                widths: np.ndarray) -> np.ndarray:
+    def collide(self, rotations: np.ndarray, origins: np.ndarray, widths: np.ndarray,
+                depths: np.ndarray) -> np.ndarray:
         """Collision of C gripper poses.
 
         Parameters
@@ -270,20 +266,22 @@ class SceneCollider:
         rotations
             (C, 3, 3) grasp rotations (scene frame).
         origins
-            (C, 3) positions of the fingertip centre, x = 0 of the gripper frame (m).
-        widths
-            (C,) openings (m).
+            (C, 3) grasp points, the origin of the grasp frame (m).
+        widths, depths
+            (C,) openings and depths (m).
 
         Returns
         -------
         (C,) bool.
         """
-        hit = self.plane_collisions(rotations, origins, widths)
+        depths = np.asarray(depths, np.float64)
+        hit = self.plane_collisions(rotations, origins, widths, depths)
         fcl = self._fcl
-        for pose, obstacle in self.candidate_pairs(rotations, origins):
+        max_depth = float(depths.max()) if len(depths) else 0.0
+        for pose, obstacle in self.candidate_pairs(rotations, origins, max_depth):
             if hit[pose]:
                 continue
-            gripper = self._gripper(float(widths[pose]))
+            gripper = self._gripper(float(widths[pose]), float(depths[pose]))
             gripper.setTransform(fcl.Transform(rotations[pose], origins[pose]))
             self.checks += 1
             if fcl.collide(gripper, self.objects[obstacle], self._request,

@@ -15,9 +15,6 @@ from kgdata.grasp.gripper import GripperGeometry
 from kgdata.io.atomic import write_bytes
 from kgdata.report import plt
 
-#: Orthographic views: (title, horizontal axis, vertical axis).
-_VIEWS = (("front (x right, y up)", 0, 1), ("top (x right, z down)", 0, 2))
-
 
 def _save(figure, path: Path) -> Path:
     buffer = io.BytesIO()
@@ -27,30 +24,39 @@ def _save(figure, path: Path) -> Path:
     return Path(path)
 
 
-def gripper_figure(path: Path, geometry: GripperGeometry) -> Path:
-    """The gripper at its largest opening in the grasp frame: x-y, x-z and y-z projections."""
+def _draw_gripper(ax, geometry: GripperGeometry, width: float, depth: float, h: int, v: int,
+                  colour, transform=None) -> None:
+    """The gripper's surface at (width, depth) projected on grasp-frame axes (h, v)."""
     from matplotlib.collections import PolyCollection
 
-    mesh = geometry.surface(geometry.max_width)
-    triangles = np.asarray(mesh.triangles)
+    triangles = np.asarray(geometry.surface(width, depth).triangles)
+    if transform is not None:
+        triangles = transform(triangles)
+    ax.add_collection(PolyCollection(triangles[:, :, [h, v]], facecolor=colour,
+                                     edgecolor="none"))
+
+
+def gripper_figure(path: Path, geometry: GripperGeometry, depth: float = 0.02) -> Path:
+    """The gripper at its largest opening and ``depth`` in the grasp frame: three projections,
+    the grasp point (origin) marked, the collision boxes dashed."""
     figure, axes = plt.subplots(1, 3, figsize=(11, 3.8))
     for ax, (title, h, v) in zip(axes, (("side: x approach, y closing", 0, 1),
                                         ("x approach, z height", 0, 2),
                                         ("front: y closing, z height", 1, 2)), strict=True):
-        ax.add_collection(PolyCollection(triangles[:, :, [h, v]], facecolor=(0.3, 0.5, 0.8, 0.15),
-                                         edgecolor=(0.2, 0.3, 0.5, 0.4), linewidths=0.3))
-        for box in geometry.solids:
-            corners, alpha = box.corners()
-            corners[:, 1] += alpha * geometry.max_width / 2.0
-            lo, hi = corners.min(axis=0), corners.max(axis=0)
+        _draw_gripper(ax, geometry, geometry.max_width, depth, h, v, (0.3, 0.5, 0.8, 0.25))
+        for box in (*geometry.solids, geometry.inner):
+            lo, hi = box.bounds(geometry.max_width, depth)
             ax.add_patch(plt.Rectangle((lo[h], lo[v]), hi[h] - lo[h], hi[v] - lo[v], fill=False,
-                                       edgecolor="tab:red", linewidth=0.8, linestyle="--"))
+                                       edgecolor="tab:green" if box is geometry.inner
+                                       else "tab:red", linewidth=0.8, linestyle="--"))
+        ax.plot([0], [0], "k+", markersize=8)
         ax.autoscale_view()
         ax.set_aspect("equal")
         ax.set_title(title, fontsize=8)
         ax.tick_params(labelsize=6)
-    figure.suptitle(f"{geometry.name}: opening {geometry.max_width * 1000:.0f} mm, fingertips "
-                    "at x = 0 (dashed: collision boxes)", fontsize=9)
+    figure.suptitle(f"{geometry.name}: opening {geometry.max_width * 1000:.0f} mm, depth "
+                    f"{depth * 1000:.0f} mm; + grasp point (dashed red: solids, green: between "
+                    f"the fingers; collision by {geometry.collision})", fontsize=9)
     figure.tight_layout()
     return _save(figure, path)
 
@@ -58,7 +64,11 @@ def gripper_figure(path: Path, geometry: GripperGeometry) -> Path:
 def best_grasps_figure(path: Path, surface_points: np.ndarray, points: np.ndarray,
                        best: np.ndarray, grid: dict, geometry: GripperGeometry,
                        title: str) -> Path:
-    """The best collision-free grasps drawn as gripper outlines over the object's points.
+    """The best collision-free grasps, one panel each, with the gripper's true geometry.
+
+    Each panel looks along the grasp's finger-height axis z, so the approach (x, up the panel)
+    and the closing direction (y, across) both lie in the picture plane; the object's points
+    are drawn in that grasp frame, nearer ones darker.
 
     Parameters
     ----------
@@ -67,32 +77,33 @@ def best_grasps_figure(path: Path, surface_points: np.ndarray, points: np.ndarra
     points
         (Np, 3) grasp points.
     best
-        (K, 6) rows ``[point, view, angle, depth index, width, mu]``.
+        (K, 6) rows ``[point, view, angle, depth index, width, mu]`` (over all depths).
     grid
         ``views``, ``angles``, ``depths`` of the labels.
     """
     rotations = grasp_rotations(fibonacci_views(grid["views"]), inplane_angles(grid["angles"]))
-    pad_lo, pad_hi = geometry.inner.x
-    figure, axes = plt.subplots(1, 2, figsize=(8, 4.2))
+    count = max(1, len(best))
+    columns = min(4, count)
+    rows = int(np.ceil(count / columns))
+    figure, axes = plt.subplots(rows, columns, figsize=(2.6 * columns, 2.8 * rows + 0.4),
+                                squeeze=False)
     colours = plt.get_cmap("viridis_r")
-    for ax, (view_title, h, v) in zip(axes, _VIEWS, strict=True):
-        ax.scatter(surface_points[:, h], surface_points[:, v], s=0.5, c="0.6", linewidths=0)
-        for i, view, angle, depth, width, mu in best:
-            rotation = rotations[int(view), int(angle)]
-            d = grid["depths"][int(depth)]
-            local = np.array([[d + pad_hi, width / 2, 0], [d + pad_lo, width / 2, 0],
-                              [d + pad_lo, -width / 2, 0], [d + pad_hi, -width / 2, 0]])
-            stem = np.array([[d + pad_lo, 0, 0], [d + pad_lo - 0.02, 0, 0]])
-            colour = colours(float(mu))
-            for line in (local, stem):
-                world = points[int(i)] + line @ rotation.T
-                ax.plot(world[:, h], world[:, v], color=colour, linewidth=1.0)
+    for ax in axes.ravel():
+        ax.set_axis_off()
+    for ax, (i, view, angle, depth, width, mu) in zip(axes.ravel(), best, strict=False):
+        rotation = rotations[int(view), int(angle)]
+        local = (surface_points - points[int(i)]) @ rotation  # grasp frame
+        order = np.argsort(-local[:, 2])
+        ax.scatter(local[order, 1], local[order, 0], s=0.6, c=local[order, 2], cmap="Greys_r",
+                   linewidths=0)
+        d = grid["depths"][int(depth)]
+        _draw_gripper(ax, geometry, float(width), d, 1, 0, (*colours(float(mu))[:3], 0.45))
+        ax.plot([0], [0], "r+", markersize=6)
         ax.set_aspect("equal")
-        ax.set_title(view_title, fontsize=8)
-        ax.tick_params(labelsize=6)
-        if v == 2:
-            ax.invert_yaxis()
-    figure.suptitle(title, fontsize=9)
+        ax.set_title(f"mu {mu:.1f}, depth {d * 1000:.0f} mm, width {width * 1000:.0f} mm",
+                     fontsize=7)
+    figure.suptitle(title + "\n(each panel: closing across, approach up, + grasp point)",
+                    fontsize=8)
     figure.tight_layout()
     return _save(figure, path)
 

@@ -1,17 +1,28 @@
 """Gripper models: validated configs and the geometry every grasp stage computes with.
 
-Two kinds, both TOML-configurable (``kind = "box"`` or ``kind = "mesh"``; unknown keys fail):
+Three kinds, all TOML-configurable (``kind = "graspnet"``, ``"box"`` or ``"mesh"``; unknown
+keys fail):
 
-- :class:`BoxGripper`, the parallel-jaw box model of GraspNet's collision detector. Its
-  defaults are GraspNet's values (preset ``graspnet``).
+- :class:`GraspNetGripper`, GraspNet-1Billion's *evaluation* gripper (graspnetAPI's
+  ``collision_detection``, the model its AP is computed with; preset ``graspnet``): in the
+  grasp frame, fingers x in (-depth_base, d), |y| in (w/2, w/2 + finger_width), |z| < height/2;
+  the palm x in (-depth_base - finger_width, -depth_base), |y| < w/2 + finger_width. The fingers
+  grow with the depth d while the palm stays put. A grasp holding fewer than ``empty_points``
+  object points (voxel ``empty_voxel``) between the fingers is empty. Use it for labels that
+  mean what GraspNet's evaluation means.
+- :class:`BoxGripper`, the parallel-jaw box model of graspnet-baseline's post-processing
+  ``ModelFreeCollisionDetector`` (preset ``graspnet-detector``): fixed-length fingers whose tips
+  sit at the depth, a palm and an approach corridor behind them, all shifted with the depth.
+  Use it to reproduce that detector's filtering of predictions.
 - :class:`MeshGripper`, a hand mesh and one finger mesh (the second finger is the first turned
-  by pi about the approach axis), e.g. the Franka hand.
+  by pi about the approach axis), e.g. the Franka hand; collisions are tested against the
+  meshes themselves (FCL), which must be watertight.
 
-Both compile to a :class:`GripperGeometry` in the GraspNet grasp frame: x = approach, y =
-closing direction, z = finger height, the fingertips at x = 0 (a candidate of depth d is this
-geometry shifted by d along x, so the tips pass d beyond the grasp point). Moving parts are
-described by a multiplier ``alpha`` of the half opening: a point of the +y finger is at
-``p0 + alpha * (w / 2) * y`` with alpha = +1, the -y finger has -1, a fixed palm 0.
+All compile to a :class:`GripperGeometry` in the GraspNet grasp frame: x = approach, y =
+closing direction, z = finger height, the origin at the grasp point. A vertex is placed at
+``p0 + alpha * (w / 2) * y + beta * d * x`` for opening w and depth d: alpha is +1 on the +y
+finger, -1 on the -y finger and 0 on fixed parts; beta is 1 on parts that move with the depth
+(the fingertips pass d beyond the grasp point) and 0 on parts that stay (GraspNet's palm).
 """
 
 from __future__ import annotations
@@ -34,6 +45,10 @@ class _GripperConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     name: str = "gripper"
+    #: A grasp is empty with fewer than ``empty_points`` object points (one per voxel of
+    #: ``empty_voxel``, m) between the fingers (GraspNet's evaluation: 10 at 8 mm).
+    empty_points: int = Field(10, ge=0)
+    empty_voxel: float = Field(0.008, gt=0.0, le=0.1)
 
 
 class BoxGripper(_GripperConfig):
@@ -61,6 +76,28 @@ class BoxGripper(_GripperConfig):
     height: float = Field(0.02, gt=0.0, le=0.5)
     palm_depth: float = Field(0.01, ge=0.0, le=0.5)
     approach_corridor: float = Field(0.03, ge=0.0, le=1.0)
+    max_width: float = Field(0.1, gt=0.0, le=1.0)
+
+
+class GraspNetGripper(_GripperConfig):
+    """GraspNet-1Billion's evaluation gripper (graspnetAPI ``collision_detection``), metres.
+
+    Attributes
+    ----------
+    finger_width
+        Thickness of a finger along the closing direction, and of the palm along the approach.
+    height
+        Extent of fingers and palm along the finger-height axis z.
+    depth_base
+        How far behind the grasp point the fingers start (the palm's front face).
+    max_width
+        Largest opening between the fingers.
+    """
+
+    kind: Literal["graspnet"] = "graspnet"
+    finger_width: float = Field(0.01, gt=0.0, le=0.2)
+    height: float = Field(0.02, gt=0.0, le=0.5)
+    depth_base: float = Field(0.02, ge=0.0, le=0.5)
     max_width: float = Field(0.1, gt=0.0, le=1.0)
 
 
@@ -110,15 +147,19 @@ class MeshGripper(_GripperConfig):
         return self
 
 
-Gripper = Annotated[BoxGripper | MeshGripper, Field(discriminator="kind")]
+GripperConfig = GraspNetGripper | BoxGripper | MeshGripper
+Gripper = Annotated[GripperConfig, Field(discriminator="kind")]
 _GRIPPER = TypeAdapter(Gripper)
 
 #: Packaged presets: name -> config.
-PRESETS: dict[str, BoxGripper] = {"graspnet": BoxGripper(name="graspnet")}
+PRESETS: dict[str, GripperConfig] = {
+    "graspnet": GraspNetGripper(name="graspnet"),
+    "graspnet-detector": BoxGripper(name="graspnet-detector"),
+}
 
 
 def gripper_from_dict(data: dict, base: Path | None = None,
-                      where: str = "gripper") -> BoxGripper | MeshGripper:
+                      where: str = "gripper") -> GripperConfig:
     """Validate a gripper table; relative mesh paths are resolved against ``base``.
 
     Raises
@@ -140,7 +181,7 @@ def gripper_from_dict(data: dict, base: Path | None = None,
         raise ConfigError(f"{where}: {loc}: {error['msg']}") from None
 
 
-def load_gripper(spec: str | Path) -> BoxGripper | MeshGripper:
+def load_gripper(spec: str | Path) -> GripperConfig:
     """A preset name (``graspnet``) or a gripper TOML file."""
     path = Path(spec)
     if str(spec) in PRESETS:
@@ -153,15 +194,18 @@ def load_gripper(spec: str | Path) -> BoxGripper | MeshGripper:
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise ConfigError(f"{path}: cannot read the gripper ({exc})") from None
     table.setdefault("name", path.stem)
-    return gripper_from_dict(table, base=path.parent, where=str(path))
+    gripper = gripper_from_dict(table, base=path.parent, where=str(path))
+    gripper_geometry(gripper)  # meshes loadable, watertight, fingers facing: before any work
+    return gripper
 
 
 @dataclass(frozen=True)
 class Box:
-    """An axis-aligned box of the grasp frame whose y extent may follow the opening.
+    """An axis-aligned box of the grasp frame whose extents may follow the opening and depth.
 
-    ``x`` and ``z`` are (lo, hi) in metres (x relative to the fingertips); the y extent at
-    opening w is ``[alpha[0] * w/2 + y[0], alpha[1] * w/2 + y[1]]``.
+    At opening w and depth d the box spans x in ``[x[0] + beta[0] * d, x[1] + beta[1] * d]``,
+    y in ``[alpha[0] * w/2 + y[0], alpha[1] * w/2 + y[1]]`` and z in ``z`` (metres, grasp
+    frame with the origin at the grasp point).
     """
 
     name: str
@@ -169,13 +213,22 @@ class Box:
     y: tuple[float, float]
     alpha: tuple[float, float]
     z: tuple[float, float]
+    beta: tuple[float, float] = (1.0, 1.0)
 
-    def corners(self) -> tuple[np.ndarray, np.ndarray]:
-        """The 8 corners at zero opening (8, 3) and their alpha (8,)."""
-        corners = np.array([[x, y, z] for x in self.x for y in (0, 1) for z in self.z], float)
-        side = corners[:, 1].astype(int)
-        corners[:, 1] = np.asarray(self.y)[side]
-        return corners, np.asarray(self.alpha, float)[side]
+    def corners(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The 8 corners at zero opening and depth (8, 3), their alpha (8,) and beta (8,)."""
+        index = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+        corners = np.stack([np.asarray(self.x)[index[:, 0]], np.asarray(self.y)[index[:, 1]],
+                            np.asarray(self.z)[index[:, 2]]], axis=1).astype(float)
+        return (corners, np.asarray(self.alpha, float)[index[:, 1]],
+                np.asarray(self.beta, float)[index[:, 0]])
+
+    def bounds(self, width: float, depth: float) -> tuple[np.ndarray, np.ndarray]:
+        """(lo (3,), hi (3,)) of the box at opening ``width`` and depth ``depth``."""
+        corners, alpha, beta = self.corners()
+        placed = corners + np.outer(alpha * width / 2.0, [0, 1, 0]) + np.outer(beta * depth,
+                                                                                [1, 0, 0])
+        return placed.min(axis=0), placed.max(axis=0)
 
 
 @dataclass(frozen=True)
@@ -186,37 +239,52 @@ class GripperGeometry:
     ----------
     name, max_width
         From the config.
+    collision
+        ``"boxes"``: ``solids`` are the gripper's exact solid volume (box grippers); ``"mesh"``:
+        collisions are tested against the surface (FCL), ``solids`` only outline the parts.
     solids
-        Boxes that must not contain object points (fingers, palm, approach corridor); exact for
-        the box model, bounding boxes of the parts for a mesh gripper.
+        Boxes that must not contain object points (fingers, palm, approach corridor).
     inner
-        The space between the finger pads, which must hold enough of the object.
-    vertices, alpha, faces
-        The surface at zero opening: (V, 3) float64, (V,) float64, (F, 3) int64.
-    hull_vertices, hull_alpha
+        The space between the fingers, which must hold at least ``empty_points`` object points
+        sampled one per ``empty_voxel``.
+    vertices, alpha, beta, faces
+        The surface at zero opening and depth: (V, 3) float64, (V,), (V,), (F, 3) int64.
+    hull_vertices, hull_alpha, hull_beta
         Convex-hull vertices of each rigid part, for exact half-space (table) tests.
     """
 
     name: str
     max_width: float
+    collision: str
     solids: tuple[Box, ...]
     inner: Box
+    empty_points: int
+    empty_voxel: float
     vertices: np.ndarray
     alpha: np.ndarray
+    beta: np.ndarray
     faces: np.ndarray
     hull_vertices: np.ndarray
     hull_alpha: np.ndarray
+    hull_beta: np.ndarray
 
-    def surface(self, width: float) -> trimesh.Trimesh:
-        """The gripper surface at opening ``width`` (fingertips at x = 0)."""
-        vertices = self.vertices + np.outer(self.alpha * width / 2.0, [0.0, 1.0, 0.0])
-        return trimesh.Trimesh(vertices, self.faces, process=False)
+    def place(self, vertices: np.ndarray, alpha: np.ndarray, beta: np.ndarray, width: float,
+              depth: float) -> np.ndarray:
+        """Vertices (V, 3) at zero opening and depth moved to opening ``width``, ``depth``."""
+        return vertices + np.outer(alpha * width / 2.0, [0.0, 1.0, 0.0]) \
+            + np.outer(beta * depth, [1.0, 0.0, 0.0])
 
-    def bounding_sphere(self) -> tuple[np.ndarray, float]:
-        """Centre (3,) and radius of a sphere holding the gripper at every opening."""
+    def surface(self, width: float, depth: float = 0.0) -> trimesh.Trimesh:
+        """The gripper surface at opening ``width`` and depth ``depth`` (grasp frame)."""
+        return trimesh.Trimesh(self.place(self.vertices, self.alpha, self.beta, width, depth),
+                               self.faces, process=False)
+
+    def bounding_sphere(self, max_depth: float) -> tuple[np.ndarray, float]:
+        """Centre (3,) and radius of a sphere holding the gripper at every opening and every
+        depth in [0, max_depth] (vertices are affine in both, so the extremes suffice)."""
         return bounding_sphere(np.vstack([
-            self.hull_vertices + np.outer(self.hull_alpha * w / 2, [0, 1, 0])
-            for w in (0.0, self.max_width)]))
+            self.place(self.hull_vertices, self.hull_alpha, self.hull_beta, w, d)
+            for w in (0.0, self.max_width) for d in (0.0, max_depth)]))
 
 
 def bounding_sphere(points: np.ndarray) -> tuple[np.ndarray, float]:
@@ -225,24 +293,42 @@ def bounding_sphere(points: np.ndarray) -> tuple[np.ndarray, float]:
     return centre, float(np.linalg.norm(points - centre, axis=1).max())
 
 
-def _parts_geometry(name: str, max_width: float, parts: list[tuple[trimesh.Trimesh, np.ndarray]],
-                    solids: tuple[Box, ...], inner: Box) -> GripperGeometry:
-    """Assemble parts (mesh at zero opening, (V,) alpha per vertex) into a geometry."""
-    vertices, alpha, faces, hull_v, hull_a = [], [], [], [], []
+Part = tuple[trimesh.Trimesh, np.ndarray, np.ndarray]  # mesh at zero opening/depth, alpha, beta
+
+
+def _parts_geometry(gripper, collision: str, parts: list[Part], solids: tuple[Box, ...],
+                    inner: Box) -> GripperGeometry:
+    """Assemble parts into a geometry."""
+    vertices, alpha, beta, faces, hull_v, hull_a, hull_b = [], [], [], [], [], [], []
     offset = 0
-    for mesh, part_alpha in parts:
+    for mesh, part_alpha, part_beta in parts:
         part_vertices = np.asarray(mesh.vertices, float)
         vertices.append(part_vertices)
         alpha.append(part_alpha)
+        beta.append(part_beta)
         faces.append(np.asarray(mesh.faces) + offset)
         offset += len(part_vertices)
         hull = np.unique(np.asarray(mesh.convex_hull.faces).ravel()) if len(mesh.faces) > 12 \
             else np.arange(len(part_vertices))
         hull_v.append(part_vertices[hull])
         hull_a.append(part_alpha[hull])
-    return GripperGeometry(name, max_width, solids, inner, np.vstack(vertices),
-                           np.concatenate(alpha), np.vstack(faces).astype(np.int64),
-                           np.vstack(hull_v), np.concatenate(hull_a))
+        hull_b.append(part_beta[hull])
+    return GripperGeometry(gripper.name, gripper.max_width, collision, solids, inner,
+                           gripper.empty_points, gripper.empty_voxel, np.vstack(vertices),
+                           np.concatenate(alpha), np.concatenate(beta),
+                           np.vstack(faces).astype(np.int64), np.vstack(hull_v),
+                           np.concatenate(hull_a), np.concatenate(hull_b))
+
+
+def _box_parts(boxes: list[Box]) -> list[Part]:
+    parts = []
+    for box in boxes:
+        corners, corner_alpha, corner_beta = box.corners()
+        hull = trimesh.convex.convex_hull(corners)
+        # the hull keeps the corners but may reorder them: carry each corner's factors along
+        order = np.argmin(np.linalg.norm(corners[None] - hull.vertices[:, None], axis=2), axis=1)
+        parts.append((hull, corner_alpha[order], corner_beta[order]))
+    return parts
 
 
 def _box_geometry(g: BoxGripper) -> GripperGeometry:
@@ -257,22 +343,32 @@ def _box_geometry(g: BoxGripper) -> GripperGeometry:
         solids.append(Box("approach corridor", (back - g.approach_corridor, back), (-fw, fw),
                           (-1.0, 1.0), z))
     inner = Box("between the fingers", (-length, 0.0), (0.0, 0.0), (-1.0, 1.0), z)
-    parts = []
-    for box in solids:
-        corners, corner_alpha = box.corners()
-        hull = trimesh.convex.convex_hull(corners)
-        # the hull keeps the corners but may reorder them: carry each corner's alpha along
-        order = np.argmin(np.linalg.norm(corners[None] - hull.vertices[:, None], axis=2), axis=1)
-        parts.append((hull, corner_alpha[order]))
-    return _parts_geometry(g.name, g.max_width, parts, tuple(solids), inner)
+    return _parts_geometry(g, "boxes", _box_parts(solids), tuple(solids), inner)
 
 
-def _load_mesh(path: Path, scale: float) -> trimesh.Trimesh:
+def _graspnet_geometry(g: GraspNetGripper) -> GripperGeometry:
+    h, fw, base = g.height / 2.0, g.finger_width, g.depth_base
+    z = (-h, h)
+    # fingers from the palm (fixed) to the tips (at the depth): beta 0 at x lo, 1 at x hi
+    solids = [Box("right finger", (-base, 0.0), (0.0, fw), (1.0, 1.0), z, (0.0, 1.0)),
+              Box("left finger", (-base, 0.0), (-fw, 0.0), (-1.0, -1.0), z, (0.0, 1.0)),
+              Box("palm", (-base - fw, -base), (-fw, fw), (-1.0, 1.0), z, (0.0, 0.0))]
+    inner = Box("between the fingers", (-base, 0.0), (0.0, 0.0), (-1.0, 1.0), z, (0.0, 1.0))
+    return _parts_geometry(g, "boxes", _box_parts(solids), tuple(solids), inner)
+
+
+def _load_mesh(path: Path, scale: float, key: str) -> trimesh.Trimesh:
     try:
         mesh = trimesh.load(path, force="mesh")
     except Exception as exc:
-        raise ConfigError(f"{path}: cannot load the gripper mesh ({exc})") from None
-    return trimesh.Trimesh(np.asarray(mesh.vertices) * scale, mesh.faces, process=False)
+        raise ConfigError(f"{path}: {key}: cannot load the gripper mesh ({exc})") from None
+    if not isinstance(mesh, trimesh.Trimesh) or not len(mesh.faces):
+        raise ConfigError(f"{path}: {key}: the gripper mesh has no triangles")
+    mesh = trimesh.Trimesh(np.asarray(mesh.vertices) * scale, mesh.faces)
+    if not mesh.is_watertight:
+        raise ConfigError(f"{path}: {key}: the gripper mesh is not watertight (collisions "
+                          "with it would have holes); close it or give its convex parts")
+    return mesh
 
 
 def _bbox_box(name: str, mesh: trimesh.Trimesh, alpha: float) -> Box:
@@ -284,8 +380,8 @@ def _mesh_geometry(g: MeshGripper) -> GripperGeometry:
     approach, closing = axis_vector(g.approach), axis_vector(g.closing)
     to_grasp = np.eye(4)
     to_grasp[:3, :3] = np.stack([approach, closing, np.cross(approach, closing)])
-    hand = _load_mesh(g.hand, g.mesh_scale)
-    finger = _load_mesh(g.finger, g.mesh_scale)
+    hand = _load_mesh(g.hand, g.mesh_scale, "hand")
+    finger = _load_mesh(g.finger, g.mesh_scale, "finger")
     finger.apply_translation(np.asarray(g.finger_mount) * g.mesh_scale)
     turn = trimesh.transformations.rotation_matrix(np.pi, approach,
                                                    np.asarray(g.finger_mount) * g.mesh_scale)
@@ -297,34 +393,54 @@ def _mesh_geometry(g: MeshGripper) -> GripperGeometry:
     tips = max(plus.bounds[1][0], minus.bounds[1][0])
     for mesh in (hand, plus, minus):
         mesh.apply_translation([-tips, 0.0, 0.0])
+    # at zero opening the pads meet at y = 0: a finger across it is a wrong mount or side
+    gap = 1e-3 * max(1.0, g.max_width * 100)
+    if plus.bounds[0][1] < -gap or minus.bounds[1][1] > gap:
+        raise ConfigError(f"{g.finger}: finger_mount/finger_side: at zero opening the fingers "
+                          f"cross the closing plane (+y finger from y = {plus.bounds[0][1]:.4f} "
+                          f"m, -y finger to y = {minus.bounds[1][1]:.4f} m)")
     solids = (_bbox_box("hand", hand, 0.0), _bbox_box("+y finger", plus, 1.0),
               _bbox_box("-y finger", minus, -1.0))
     pad_lo, pad_hi = np.maximum(plus.bounds[0], minus.bounds[0]), np.minimum(plus.bounds[1],
                                                                              minus.bounds[1])
+    if pad_lo[0] >= pad_hi[0] or pad_lo[2] >= pad_hi[2]:
+        raise ConfigError(f"{g.finger}: the two fingers do not face each other (no common "
+                          "pad region along the approach and height axes)")
     inner = Box("between the fingers", (float(pad_lo[0]), float(pad_hi[0])),
                 (float(minus.bounds[1][1]), float(plus.bounds[0][1])), (-1.0, 1.0),
                 (float(pad_lo[2]), float(pad_hi[2])))
-    parts = [(mesh, np.full(len(mesh.vertices), a))
+    parts = [(mesh, np.full(len(mesh.vertices), a), np.ones(len(mesh.vertices)))
              for mesh, a in ((hand, 0.0), (plus, 1.0), (minus, -1.0))]
-    return _parts_geometry(g.name, g.max_width, parts, solids, inner)
+    return _parts_geometry(g, "mesh", parts, solids, inner)
+
+
+_BUILDERS = {"graspnet": _graspnet_geometry, "box": _box_geometry, "mesh": _mesh_geometry}
 
 
 @functools.lru_cache(maxsize=16)
 def _geometry_cached(kind: str, config_json: str) -> GripperGeometry:
-    gripper = _GRIPPER.validate_json(config_json)
-    return _box_geometry(gripper) if kind == "box" else _mesh_geometry(gripper)
+    return _BUILDERS[kind](_GRIPPER.validate_json(config_json))
 
 
-def gripper_geometry(gripper: BoxGripper | MeshGripper) -> GripperGeometry:
-    """The compiled geometry of a gripper config (cached per process)."""
+def gripper_geometry(gripper: GripperConfig) -> GripperGeometry:
+    """The compiled geometry of a gripper config (cached per process).
+
+    Raises
+    ------
+    ConfigError
+        A mesh gripper whose meshes cannot be loaded, are not watertight, or whose fingers do
+        not face each other; the message names the file and the key.
+    """
     return _geometry_cached(gripper.kind, gripper.model_dump_json())
 
 
-def describe(gripper: BoxGripper | MeshGripper) -> dict:
+def describe(gripper: GripperConfig) -> dict:
     """A JSON-able summary: the config and the derived boxes (what ``gripper show`` prints)."""
     geometry = gripper_geometry(gripper)
-    boxes = [{"name": b.name, "x": b.x, "y": b.y, "y_per_half_width": b.alpha, "z": b.z}
-             for b in (*geometry.solids, geometry.inner)]
+    boxes = [{"name": b.name, "x": b.x, "x_per_depth": b.beta, "y": b.y,
+              "y_per_half_width": b.alpha, "z": b.z} for b in (*geometry.solids, geometry.inner)]
     return {"config": gripper.model_dump(mode="json"), "frame":
-            "x approach, y closing, z finger height; fingertips at x = 0", "boxes": boxes,
+            "x approach, y closing, z finger height; origin at the grasp point, fingertips at "
+            "x = depth", "collision": geometry.collision, "boxes": boxes,
+            "empty": {"points": geometry.empty_points, "voxel": geometry.empty_voxel},
             "surface": {"vertices": len(geometry.vertices), "faces": len(geometry.faces)}}

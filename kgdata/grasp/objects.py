@@ -7,9 +7,9 @@ flags of the gripper's boxes against the object's surface points. Work units are
 grasp points (bounded memory, parallel, resumable); the blocks of an instance are then
 streamed into one label file (:mod:`kgdata.io.grasps`).
 
-The closing line of a candidate is the line through ``p + contact_depth * approach`` along its
-closing direction; it does not depend on the depth, so the contacts and mu of the D depths of a
-(point, view, angle) are shared and the depths differ in their collision flags.
+The closing line of a candidate is the line through ``p + depth * approach`` along its closing
+direction (GraspNet's labelling and evaluation close the jaws there, dex-net's line of
+action), so contacts, width and mu are computed for every depth.
 """
 
 from __future__ import annotations
@@ -31,19 +31,18 @@ import kgdata
 from kgdata.config import GraspObjectsConfig
 from kgdata.errors import InputError
 from kgdata.grasp.candidates import fibonacci_views, grasp_rotations, inplane_angles, view_frames
-from kgdata.grasp.collision import object_collisions
-from kgdata.grasp.contacts import SurfaceRays, closing_contacts
+from kgdata.grasp.collision import SceneCollider, _merged, box_point_counts
+from kgdata.grasp.contacts import SurfaceRays, closing_contacts, grasp_widths
 from kgdata.grasp.force_closure import FRICTION_LEVELS, friction_label
 from kgdata.grasp.gripper import (
-    BoxGripper,
+    GripperConfig,
     GripperGeometry,
-    MeshGripper,
     gripper_from_dict,
     gripper_geometry,
     load_gripper,
 )
 from kgdata.io.atomic import write_json
-from kgdata.io.grasps import LABEL_FORMAT, write_grasp_labels, write_label_part
+from kgdata.io.grasps import LABEL_FORMAT, LabelGrid, write_grasp_labels, write_label_part
 from kgdata.io.models import list_models, read_model
 from kgdata.mesh.sample import sample_surface
 from kgdata.pipeline.batch import UnitResult, batch_report, run_batch
@@ -66,7 +65,11 @@ class ObjectGeometry:
     grasp_points
         (Np, 3) float64 grasp points (m).
     surface_points
-        (N, 3) float64 points tested against the gripper's boxes (m).
+        (N, 3) float64 points tested against the gripper's solid boxes (m), one per
+        ``collision_spacing`` voxel.
+    inner_points
+        (N', 3) float64 points counted between the fingers, one per ``empty_voxel`` voxel of
+        the gripper (GraspNet's evaluation: 8 mm).
     warnings
         E.g. a mesh that is not watertight.
     """
@@ -76,6 +79,7 @@ class ObjectGeometry:
     rays: SurfaceRays
     grasp_points: np.ndarray
     surface_points: np.ndarray
+    inner_points: np.ndarray
     metric_diagonal: float
     warnings: list[str]
 
@@ -88,8 +92,10 @@ def voxel_thin(points: np.ndarray, voxel: float) -> np.ndarray:
 
 
 def prepare_object(mesh: trimesh.Trimesh, config: GraspObjectsConfig, rng: np.random.Generator,
-                   key: str = "object", metric_diagonal: float | None = None) -> ObjectGeometry:
-    """Sample grasp and collision points of a metric mesh (deterministic for a given rng)."""
+                   key: str = "object", metric_diagonal: float | None = None,
+                   empty_voxel: float = 0.008) -> ObjectGeometry:
+    """Sample grasp, collision and empty-test points of a metric mesh (deterministic for a
+    given rng)."""
     warnings = []
     if not mesh.is_watertight:
         warnings.append("mesh is not watertight: contacts and collisions near holes may be "
@@ -105,12 +111,60 @@ def prepare_object(mesh: trimesh.Trimesh, config: GraspObjectsConfig, rng: np.ra
         raise InputError(key, "no grasp points could be sampled")
     diagonal = float(np.linalg.norm(np.ptp(mesh.vertices, axis=0))) if metric_diagonal is None \
         else metric_diagonal
-    return ObjectGeometry(key, mesh, SurfaceRays(mesh), grasp, surface, diagonal, warnings)
+    inner = samples[voxel_thin(samples, empty_voxel)]
+    return ObjectGeometry(key, mesh, SurfaceRays(mesh), grasp, surface, inner, diagonal,
+                          warnings)
+
+
+def friction_labels(rays: SurfaceRays, points: np.ndarray, rotations: np.ndarray,
+                    depths: np.ndarray, opening: float,
+                    margin: float) -> tuple[np.ndarray, np.ndarray]:
+    """Force-closure mu and width of every candidate of grasp points.
+
+    Parameters
+    ----------
+    rays
+        The metric object surface.
+    points
+        (n, 3) grasp points (m).
+    rotations
+        (V, A, 3, 3) grasp rotations (columns x approach, y closing, z height).
+    depths
+        (D,) depths (m): the jaws close on the line through ``p + depth * x``.
+    opening, margin
+        The gripper's largest opening and the clearance per side (m).
+
+    Returns
+    -------
+    mu
+        (n, V, A, D) float64: the smallest friction level of a force closure, -1 without one.
+    widths
+        (n, V, A, D) float64 openings (m); ``opening`` where there are no contacts.
+    """
+    n_v, n_a = rotations.shape[:2]
+    grid = (len(points), n_v, n_a, len(depths))
+    centres = (points[:, None, None, None, :]
+               + depths[None, None, None, :, None] * rotations[None, :, :, None, :, 0])
+    centres = np.broadcast_to(centres, (*grid, 3)).reshape(-1, 3)
+    directions = np.broadcast_to(rotations[None, :, :, None, :, 1], (*grid, 3)).reshape(-1, 3)
+    contacts = closing_contacts(rays, centres, directions, opening)
+    widths = np.where(contacts.valid, grasp_widths(contacts, margin, opening), opening)
+    mu = np.where(contacts.valid, friction_label(contacts.cos_pos, contacts.cos_neg), -1.0)
+    return mu.reshape(grid), widths.reshape(grid)
 
 
 def label_points(obj: ObjectGeometry, points: np.ndarray, config: GraspObjectsConfig,
                  geometry: GripperGeometry) -> dict[str, np.ndarray]:
-    """Labels of grasp points.
+    """Labels of grasp points, with GraspNet-1Billion's semantics.
+
+    For every candidate (point, view, angle, depth) the jaws close on the line through
+    ``p + depth * approach`` (:func:`~kgdata.grasp.contacts.closing_contacts`); mu is the
+    closed-form force-closure level of those two contacts, so it is computed per depth; the
+    width clears the farther contact (:func:`~kgdata.grasp.contacts.grasp_widths`). A candidate
+    is flagged in ``collision`` when it has no force closure, when the gripper at its width
+    and depth holds an object point in a solid part (box grippers) or meets the object's mesh
+    (mesh grippers), or when fewer than ``empty_points`` object samples lie between the
+    fingers (GraspNet's empty grasp).
 
     Parameters
     ----------
@@ -126,33 +180,33 @@ def label_points(obj: ObjectGeometry, points: np.ndarray, config: GraspObjectsCo
     angles = inplane_angles(config.angles)
     depths = np.asarray(config.depths, np.float64)
     frames = view_frames(views)
-    closing = grasp_rotations(views, angles)[..., 1]  # (V, A, 3)
-    n, n_v, n_a, n_d = len(points), config.views, config.angles, len(depths)
-    centres = points[:, None, None, :] + config.contact_depth * frames[None, :, None, :, 0]
-    centres = np.broadcast_to(centres, (n, n_v, n_a, 3)).reshape(-1, 3)
-    directions = np.broadcast_to(closing[None], (n, n_v, n_a, 3)).reshape(-1, 3)
-    contacts = closing_contacts(obj.rays, centres, directions, geometry.max_width)
-    widths = 2.0 * np.maximum(np.abs(contacts.u_pos), np.abs(contacts.u_neg)) \
-        + 2.0 * config.width_margin
-    usable = contacts.valid & (widths <= geometry.max_width)
-    mu = np.where(usable, friction_label(contacts.cos_pos, contacts.cos_neg), -1.0)
-    mu = mu.reshape(n, n_v, n_a)
-    widths = np.where(usable, widths, geometry.max_width).reshape(n, n_v, n_a)
-    usable = usable.reshape(n, n_v, n_a)
-    collision = np.ones((n, n_v, n_a, n_d), bool)
+    rotations = grasp_rotations(views, angles)  # (V, A, 3, 3)
+    n_a = config.angles
+    mu, widths = friction_labels(obj.rays, points, rotations, depths, geometry.max_width,
+                                 config.width_margin)
+    graspable = mu > 0
+    collision = ~graspable
+    solids = _merged(geometry.solids) if geometry.collision == "boxes" else []
     # small matrix products: BLAS threads cost far more than they bring (units run in parallel)
     with threadpool_limits(limits=1, user_api="blas"):
         for i, point in enumerate(points):
-            graspable = usable[i] & (mu[i] > 0)
-            solid, inner = object_collisions(obj.surface_points - point, frames, n_a, depths,
-                                             widths[i], graspable, geometry)
-            collision[i] = solid | (inner < config.min_inner_points) | ~graspable[..., None]
-    offsets = np.empty((n, n_v, n_a, n_d, 3), np.float32)
+            test = graspable[i]
+            inner = box_point_counts(obj.inner_points - point, frames, n_a, depths, widths[i],
+                                     test, [geometry.inner])
+            empty = inner < geometry.empty_points
+            solid = box_point_counts(obj.surface_points - point, frames, n_a, depths,
+                                     widths[i], test & ~empty, solids) > 0
+            collision[i] |= empty | solid
+    if geometry.collision == "mesh":
+        i, v, a, d = np.nonzero(~collision)
+        collider = SceneCollider(geometry, [(obj.mesh, np.eye(4))])
+        collision[i, v, a, d] = collider.collide(rotations[v, a], points[i], widths[i, v, a, d],
+                                                 depths[d])
+    offsets = np.empty((*mu.shape, 3), np.float32)
     offsets[..., 0] = angles[None, None, :, None]
     offsets[..., 1] = depths
-    offsets[..., 2] = widths[..., None]
-    scores = np.repeat(mu[..., None], n_d, axis=3).astype(np.float32)
-    return {"offsets": offsets, "collision": collision, "scores": scores}
+    offsets[..., 2] = widths
+    return {"offsets": offsets, "collision": collision, "scores": mu.astype(np.float32)}
 
 
 # --- the stage --------------------------------------------------------------------------------
@@ -199,7 +253,7 @@ def label_path(out_dir: Path, key: str) -> Path:
     return Path(out_dir) / category / f"{instance}.npz"
 
 
-def resolve_gripper(config: GraspObjectsConfig) -> BoxGripper | MeshGripper:
+def resolve_gripper(config: GraspObjectsConfig) -> GripperConfig:
     """The gripper a config names (preset or TOML file)."""
     return load_gripper(config.gripper)
 
@@ -216,19 +270,21 @@ def input_hash(model_dir: Path, config: GraspObjectsConfig, gripper: dict) -> st
 
 
 @functools.lru_cache(maxsize=2)
-def _prepared(model_dir: str, config_json: str) -> ObjectGeometry:
+def _prepared(model_dir: str, config_json: str, empty_voxel: float) -> ObjectGeometry:
     config = GraspObjectsConfig.model_validate_json(config_json)
     record = read_model(Path(model_dir))
     scale = record.metric_diagonal
     nocs = record.mesh()
     mesh = trimesh.Trimesh(np.asarray(nocs.vertices) * scale, nocs.faces, process=False)
     key = f"{Path(model_dir).parent.name}/{Path(model_dir).name}"
-    return prepare_object(mesh, config, unit_rng(config.seed, STAGE, key), key, scale)
+    return prepare_object(mesh, config, unit_rng(config.seed, STAGE, key), key, scale,
+                          empty_voxel)
 
 
 def prepared(job: ObjectJob) -> ObjectGeometry:
     """The instance's :class:`ObjectGeometry` (cached per process)."""
-    return _prepared(str(job.model_dir), job.config.model_dump_json())
+    return _prepared(str(job.model_dir), job.config.model_dump_json(),
+                     float(job.gripper["empty_voxel"]))
 
 
 def label_block(unit: BlockUnit) -> UnitResult:
@@ -280,9 +336,11 @@ def finish_object(job: ObjectJob, blocks: list[BlockUnit], digest: str,
         for level, count in zip(levels, counts, strict=True):
             per_mu[f"{level:.1f}"] += int(count)
         best.append(best_candidates(scores, collision, offsets, block.start))
-    write_grasp_labels(job.label_path, obj.grasp_points, parts)
+    write_grasp_labels(job.label_path, obj.grasp_points, parts, LabelGrid(
+        fibonacci_views(config.views), inplane_angles(config.angles), np.asarray(config.depths),
+        FRICTION_LEVELS, job.gripper))
     grid = {"views": config.views, "angles": config.angles, "depths": list(config.depths),
-            "friction_levels": FRICTION_LEVELS.tolist(), "contact_depth": config.contact_depth}
+            "friction_levels": FRICTION_LEVELS.tolist()}
     candidates = len(obj.grasp_points) * config.views * config.angles * len(config.depths)
     record = {
         # the model relative to this record: the same bytes wherever the output tree lies

@@ -28,14 +28,20 @@ import trimesh
 import kgdata
 from kgdata.config import GraspScenesConfig
 from kgdata.errors import InputError
-from kgdata.grasp.candidates import fibonacci_views, grasp_rotations, inplane_angles
+from kgdata.grasp.candidates import grasp_rotations
 from kgdata.grasp.collision import SceneCollider
 from kgdata.grasp.graspness import back_project, carry_to_observed, point_graspness
 from kgdata.grasp.gripper import gripper_from_dict, gripper_geometry, load_gripper
 from kgdata.grasp.objects import label_path, read_label_record
 from kgdata.io import nocs
 from kgdata.io.atomic import write_json
-from kgdata.io.grasps import iter_label_blocks, label_grid, read_graspness, write_graspness
+from kgdata.io.grasps import (
+    iter_label_blocks,
+    label_grid,
+    read_graspness,
+    read_label_grid,
+    write_graspness,
+)
 from kgdata.io.grasps import write_npz_streamed as write_npz
 from kgdata.io.models import read_model
 from kgdata.pipeline.batch import UnitResult, batch_report, run_batch
@@ -113,18 +119,17 @@ def instance_blocks(item: SceneInstance, collider: SceneCollider, config: GraspS
     Appends each block's graspness (n,) and camera-frame label points (n, 3) to the lists, and
     counts candidates checked in ``stats``.
     """
-    grid = item.record["grid"]
-    rotations = grasp_rotations(fibonacci_views(grid["views"]), inplane_angles(grid["angles"]))
-    depths = np.asarray(grid["depths"], np.float64)
+    grid = read_label_grid(item.labels)
+    rotations = grasp_rotations(grid.views, grid.angles)
+    depths = grid.depths
     rotation, translation = item.pose[:3, :3], item.pose[:3, 3]
     for block in iter_label_blocks(item.labels, config.block_points):
         camera_points = (block.points * item.label_scale) @ rotation.T + translation
         collision = block.collision.copy()
         i, v, a, d = np.nonzero((block.scores > 0) & ~block.collision)
         grasp_r = rotation @ rotations[v, a]
-        origins = camera_points[i] + depths[d, None] * grasp_r[:, :, 0]
         widths = block.offsets[i, v, a, d, 2].astype(np.float64)
-        collision[i, v, a, d] = collider.collide(grasp_r, origins, widths)
+        collision[i, v, a, d] = collider.collide(grasp_r, camera_points[i], widths, depths[d])
         stats["candidates"] += len(i)
         graspness.append(point_graspness(block.scores, collision, config.mu_max))
         points.append(camera_points.astype(np.float32))

@@ -1,27 +1,42 @@
 """Grasp labels and graspness: the outputs of ``kgdata grasp objects`` and ``grasp scenes``.
 
-Object labels, one file per instance, GraspNet-1Billion's ``<obj>_labels.npz`` layout::
+Object labels, one file per instance, GraspNet-1Billion's ``<obj>_labels.npz`` layout (its four
+arrays, read by graspnetAPI's loaders unchanged) plus the grid and gripper that define them::
 
     <out>/<category>/<instance>.npz
         points     (Np, 3) float32   grasp points, metric object frame (NOCS axes, metres:
                                      NOCS coordinates times the instance's metric diagonal)
         offsets    (Np, V, A, D, 3) float32  [in-plane angle (rad), depth (m), width (m)]
-        collision  (Np, V, A, D) bool  the gripper hits the object itself, or holds too little
-                                       of it between the fingers (or has no contacts)
-        scores     (Np, V, A, D) float32  smallest friction coefficient mu in {0.1, ..., 1.0}
-                                          of a force-closure grasp; -1 when none
-    <out>/<category>/<instance>.json   provenance: ``format`` ("kgdata-grasp-label/1"),
-        ``model`` (folder), ``metric_diagonal``, ``gripper`` (the full config), ``grid``
-        (``views``, ``angles``, ``depths``, ``friction_levels``, ``contact_depth``), ``counts``
-        (``points``, ``candidates``, ``collision_free``, ``per_mu`` {level: collision-free
-        candidates}), ``warnings``, ``input_hash`` (an unchanged instance is skipped on rerun),
-        ``seconds``; written last, so its presence marks a complete label
+        collision  (Np, V, A, D) bool  no force closure, or the gripper hits the object itself,
+                                       or holds fewer than ``empty_points`` of it between the
+                                       fingers (an empty grasp)
+        scores     (Np, V, A, D) float32  smallest friction coefficient mu in ``friction_levels``
+                                          for which the two contacts of that candidate (at its
+                                          depth) are in force closure; -1 when none
+        views            (V, 3) float64  approach views: candidate v approaches along -views[v]
+                                         (GraspNet's ``generate_views``, Fibonacci sphere)
+        angles           (A,) float64    in-plane angles (rad), k*pi/A
+        depths           (D,) float64    depths (m): the fingertips pass this beyond the point
+        friction_levels  (L,) float64    the mu grid (GraspNet: 0.1 ... 1.0)
+        gripper          () str          the gripper config as JSON (:mod:`kgdata.grasp.gripper`)
+        format           () str          ``"kgdata-grasp-label/2"``
+    <out>/<category>/<instance>.json   provenance: ``format``, ``model`` (folder),
+        ``metric_diagonal``, ``gripper`` (the full config), ``grid`` (``views``, ``angles``,
+        ``depths``, ``friction_levels``), ``counts`` (``points``, ``candidates``,
+        ``collision_free``, ``per_mu`` {level: collision-free candidates}), ``warnings``,
+        ``input_hash`` (an unchanged instance is skipped on rerun); written last, so its
+        presence marks a complete label
     <out>/<category>/<instance>.png    the best collision-free grasps drawn on the object
     <out>/summary.json                 the run report and the counts per mu level
 
-Candidate (i, v, k, j): grasp point i, approach ``-fibonacci_views(V)[v]``, in-plane angle
-``k*pi/A``, depth ``depths[j]``; rotation as GraspNet's ``batch_viewpoint_params_to_matrix``
-(:func:`kgdata.grasp.candidates.grasp_rotations`); grasp frame x approach, y closing, z height.
+Candidate (i, v, k, j) decodes as GraspNet documents it: rotation
+``batch_viewpoint_params_to_matrix(-views[v], offsets[..., 0])``
+(:func:`kgdata.grasp.candidates.grasp_rotations`; columns x approach, y closing, z height),
+translation ``points[i]`` (the grasp point), depth ``offsets[..., 1]`` and width
+``offsets[..., 2]``: the fingertips' centre is ``points[i] + depth * x``, the fingers at
+``+- width / 2`` along y from it. The jaws close on that line (dex-net's line of action), so
+``scores`` carries a separate mu per depth. GraspNet's API score is ``1.1 - mu``; its training
+loaders keep ``0 < mu <= 0.4`` and not ``collision``.
 The npz is deterministic (fixed zip timestamps) and written by streaming blocks of points, so
 labels larger than memory can be written; :func:`iter_label_blocks` reads them back the same way.
 
@@ -50,6 +65,7 @@ Scene labels, per frame of a NOCS scene folder::
 from __future__ import annotations
 
 import io
+import json
 import zipfile
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
@@ -60,21 +76,44 @@ import numpy as np
 from kgdata.errors import InputError
 from kgdata.io.atomic import atomic_path
 
-LABEL_FORMAT = "kgdata-grasp-label/1"
+LABEL_FORMAT = "kgdata-grasp-label/2"
 LABEL_ARRAYS = ("offsets", "collision", "scores")
+GRID_ARRAYS = ("views", "angles", "depths", "friction_levels")
 _DTYPES = {"points": np.float32, "offsets": np.float32, "collision": np.bool_,
            "scores": np.float32}
 _ZIP_TIME = (1980, 1, 1, 0, 0, 0)
 
 
 @dataclass
+class LabelGrid:
+    """What a label file's candidate indices mean (see the module docstring)."""
+
+    views: np.ndarray
+    angles: np.ndarray
+    depths: np.ndarray
+    friction_levels: np.ndarray
+    gripper: dict
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The grid as the label file's arrays."""
+        return {"views": np.asarray(self.views, np.float64),
+                "angles": np.asarray(self.angles, np.float64),
+                "depths": np.asarray(self.depths, np.float64),
+                "friction_levels": np.asarray(self.friction_levels, np.float64),
+                "gripper": np.asarray(json.dumps(self.gripper, sort_keys=True)),
+                "format": np.asarray(LABEL_FORMAT)}
+
+
+@dataclass
 class GraspLabels:
-    """One instance's labels (see the module docstring for shapes)."""
+    """One instance's labels (see the module docstring for shapes); ``grid`` is read with the
+    whole file, ``None`` for the blocks of :func:`iter_label_blocks`."""
 
     points: np.ndarray
     offsets: np.ndarray
     collision: np.ndarray
     scores: np.ndarray
+    grid: LabelGrid | None = None
 
 
 def _entry(zf: zipfile.ZipFile, name: str):
@@ -130,7 +169,7 @@ def _part_blocks(parts: Sequence[Mapping[str, np.ndarray] | Path],
 
 
 def write_grasp_labels(path: Path, points: np.ndarray,
-                       parts: Sequence[Mapping[str, np.ndarray] | Path]) -> None:
+                       parts: Sequence[Mapping[str, np.ndarray] | Path], grid: LabelGrid) -> None:
     """Write an instance's labels from consecutive blocks of points.
 
     Parameters
@@ -140,14 +179,17 @@ def write_grasp_labels(path: Path, points: np.ndarray,
     parts
         In point order, mappings or ``.npz`` files (:func:`write_label_part`) with ``offsets``,
         ``collision`` and ``scores`` of consecutive points; only one block is in memory at a time.
+    grid
+        The views, angles, depths, mu levels and gripper of the labels.
     """
     points = np.asarray(points, np.float32)
-    first = {name: _part_array(parts[0], name) for name in LABEL_ARRAYS} if parts else None
-    grid = first["scores"].shape[1:] if first else (0, 0, 0)
+    shape = (len(grid.views), len(grid.angles), len(grid.depths))
     arrays = [("points", np.float32, points.shape, iter([points]))]
     for name in LABEL_ARRAYS:
-        shape = (len(points), *grid, *((3,) if name == "offsets" else ()))
-        arrays.append((name, _DTYPES[name], shape, _part_blocks(parts, name)))
+        full = (len(points), *shape, *((3,) if name == "offsets" else ()))
+        arrays.append((name, _DTYPES[name], full, _part_blocks(parts, name)))
+    for name, value in grid.arrays().items():
+        arrays.append((name, value.dtype, value.shape, iter([value])))
     write_npz_streamed(path, arrays)
 
 
@@ -161,7 +203,35 @@ def write_label_part(path: Path, offsets: np.ndarray, collision: np.ndarray,
         tmp.write_bytes(buffer.getvalue())
 
 
-def _check(path: Path, arrays: dict[str, np.ndarray]) -> None:
+def _read_grid(path: Path, data) -> LabelGrid:
+    """The grid arrays of an opened label npz; an older layout is an error naming the key."""
+    for name in ("format", *GRID_ARRAYS, "gripper"):
+        if name not in data.files:
+            raise InputError(path, f"{name}: missing: a label file from an older layout (before "
+                             f"{LABEL_FORMAT}); label the objects again with kgdata grasp objects")
+    if str(data["format"]) != LABEL_FORMAT:
+        raise InputError(path, f"format: {str(data['format'])!r}, expected {LABEL_FORMAT!r}")
+    try:
+        gripper = json.loads(str(data["gripper"]))
+    except json.JSONDecodeError as exc:
+        raise InputError(path, f"gripper: not JSON ({exc})") from None
+    grid = LabelGrid(*(np.asarray(data[name], np.float64) for name in GRID_ARRAYS), gripper)
+    if grid.views.ndim != 2 or grid.views.shape[1] != 3:
+        raise InputError(path, f"views: expected (V, 3), got {grid.views.shape}")
+    return grid
+
+
+def read_label_grid(path: Path) -> LabelGrid:
+    """The grid of a label file (the small arrays only)."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return _read_grid(path, data)
+    except (OSError, ValueError, zipfile.BadZipFile) as exc:
+        raise InputError(path, f"not a grasp label file ({exc})") from None
+
+
+def _check(path: Path, arrays: dict[str, np.ndarray], grid: LabelGrid | None = None) -> None:
     points, scores = arrays["points"], arrays["scores"]
     if points.ndim != 2 or points.shape[1] != 3:
         raise InputError(path, f"points: expected (Np, 3), got {points.shape}")
@@ -170,6 +240,10 @@ def _check(path: Path, arrays: dict[str, np.ndarray]) -> None:
                          f"{scores.shape}")
     if arrays["collision"].shape != scores.shape or arrays["offsets"].shape != (*scores.shape, 3):
         raise InputError(path, "offsets/collision do not match the shape of scores")
+    if grid is not None and scores.shape[1:] != (len(grid.views), len(grid.angles),
+                                                 len(grid.depths)):
+        raise InputError(path, f"scores: shape {scores.shape} does not match the grid's views, "
+                         "angles and depths")
 
 
 def read_grasp_labels(path: Path) -> GraspLabels:
@@ -177,11 +251,12 @@ def read_grasp_labels(path: Path) -> GraspLabels:
     path = Path(path)
     try:
         with np.load(path, allow_pickle=False) as data:
+            grid = _read_grid(path, data)
             arrays = {name: data[name] for name in ("points", *LABEL_ARRAYS)}
     except (OSError, KeyError, ValueError, zipfile.BadZipFile) as exc:
         raise InputError(path, f"not a grasp label file ({exc})") from None
-    _check(path, arrays)
-    return GraspLabels(**arrays)
+    _check(path, arrays, grid)
+    return GraspLabels(**arrays, grid=grid)
 
 
 def _open_member(zf: zipfile.ZipFile, name: str, path: Path):
@@ -203,11 +278,19 @@ def _open_member(zf: zipfile.ZipFile, name: str, path: Path):
     return fp, shape, dtype
 
 
+def _require_format(zf: zipfile.ZipFile, path: Path) -> None:
+    """An older layout (no grid, no ``format``) is an error naming the key."""
+    if "format.npy" not in zf.namelist():
+        raise InputError(path, f"format: missing: a label file from an older layout (before "
+                         f"{LABEL_FORMAT}); label the objects again with kgdata grasp objects")
+
+
 def label_grid(path: Path) -> tuple[int, int, int, int]:
     """``(Np, V, A, D)`` of a label file, from its ``scores`` header (nothing else is read)."""
     path = Path(path)
     try:
         with zipfile.ZipFile(path) as zf:
+            _require_format(zf, path)
             fp, shape, _ = _open_member(zf, "scores", path)
             fp.close()
     except (OSError, zipfile.BadZipFile) as exc:
@@ -225,6 +308,7 @@ def iter_label_blocks(path: Path, block_points: int) -> Iterator[GraspLabels]:
     except (OSError, zipfile.BadZipFile) as exc:
         raise InputError(path, f"not a grasp label file ({exc})") from None
     with zf:
+        _require_format(zf, path)
         members = {}
         try:
             for name in ("points", *LABEL_ARRAYS):  # inside the try: close what was opened
