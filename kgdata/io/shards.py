@@ -253,26 +253,109 @@ def read_index(path: Path) -> dict[str, Any]:
     if index.get("schema_version") != SCHEMA_VERSION:
         raise InputError(path, f"schema version {index.get('schema_version')} is not "
                          f"{SCHEMA_VERSION}: rebuild the shards with this kgdata")
+    check_index_shards(path, index)
     return index
+
+
+def check_index_shards(path: Path, index: dict[str, Any]) -> None:
+    """The ``shards`` of an index are untrusted: each ``name`` a plain ``.h5`` file name inside
+    the folder (no ``..``, no folder, not absolute, not hidden), ``split`` known, ``count`` a
+    non-negative integer. Raises :class:`InputError` naming the file and the field."""
+    shards = index.get("shards")
+    if not isinstance(shards, list):
+        raise InputError(path, "shards: not a list")
+    seen: set[str] = set()
+    for number, shard in enumerate(shards):
+        where = f"shards[{number}]"
+        if not isinstance(shard, dict):
+            raise InputError(path, f"{where}: not an object")
+        name = shard.get("name")
+        if (not isinstance(name, str) or not name.endswith(".h5") or name.startswith(".")
+                or name != Path(name).name or "\\" in name or name in seen):
+            raise InputError(path, f"{where}.name {name!r}: not a plain .h5 file name inside "
+                             "the shard folder (or listed twice)")
+        seen.add(name)
+        if shard.get("split") not in SPLITS:
+            raise InputError(path, f"{where}.split {shard.get('split')!r}: not one of {SPLITS}")
+        count = shard.get("count")
+        if not isinstance(count, int) or isinstance(count, bool) or count < 0:
+            raise InputError(path, f"{where}.count {count!r}: not a non-negative integer")
 
 
 class _OpenShard:
     """One shard opened in this process: the HDF5 handle and the in-memory metadata."""
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, count: int | None = None):
         try:  # no chunk cache: samples are read once each, and many shards stay open
             self.h5 = h5py.File(path, "r", rdcc_nbytes=0)
         except OSError as exc:
             raise InputError(path, f"cannot be opened as HDF5 ({exc})") from None
-        if self.h5.attrs.get("format") != SHARD_FORMAT:
+        try:
+            self._load(path, count)
+        except InputError:
             self.h5.close()
+            raise
+        except (KeyError, OSError, ValueError, TypeError) as exc:
+            self.h5.close()
+            raise InputError(path, f"not a readable kgdata shard ({type(exc).__name__}: "
+                             f"{exc})") from None
+
+    def _dataset(self, path: Path, name: str) -> h5py.Dataset:
+        """A dataset of this file only: links to other files or objects are refused."""
+        group, _, leaf = name.rpartition("/")
+        parent = self.h5[group] if group else self.h5
+        link = parent.get(leaf, getlink=True)
+        if link is None:
+            raise InputError(path, f"{name}: missing")
+        if not isinstance(link, h5py.HardLink):
+            raise InputError(path, f"{name}: a {type(link).__name__}, not a dataset of this "
+                             "file (links are not followed)")
+        dataset = parent[leaf]
+        if not isinstance(dataset, h5py.Dataset):
+            raise InputError(path, f"{name}: not a dataset")
+        if dataset.is_virtual or dataset.external:
+            raise InputError(path, f"{name}: stored in other files (not followed)")
+        return dataset
+
+    def _load(self, path: Path, count: int | None) -> None:
+        if self.h5.attrs.get("format") != SHARD_FORMAT:
             raise InputError(path, f"format is not {SHARD_FORMAT}")
-        self.arrays = {name: self.h5[name] for name in ARRAY_FIELDS}
-        self.meta = {name: (self.h5[name].asstr()[()] if META_FIELDS[name] == "str"
-                            else self.h5[name][()]) for name in META_FIELDS}
-        self.models = self.h5["models"][()]
-        self.prior_model = self.h5["priors/model"][()]
-        self.prior_dpm = self.h5["priors/dpm"][()]
+        if self.h5.get("priors", getlink=True).__class__ is not h5py.HardLink:
+            raise InputError(path, "priors: not a group of this file (links are not followed)")
+        self.arrays = {name: self._dataset(path, name) for name in ARRAY_FIELDS}
+        self.meta = {name: (self._dataset(path, name).asstr()[()] if META_FIELDS[name] == "str"
+                            else self._dataset(path, name)[()]) for name in META_FIELDS}
+        self.models = self._dataset(path, "models")[()]
+        self.prior_model = self._dataset(path, "priors/model")[()]
+        self.prior_dpm = self._dataset(path, "priors/dpm")[()]
+        try:
+            self.categories = json.loads(self.h5["priors"].attrs.get("categories", "[]"))
+        except (TypeError, ValueError):
+            raise InputError(path, "priors.categories: not a JSON list") from None
+        rows = int(self.h5.attrs.get("count", -1))
+        if count is not None and rows != count:
+            raise InputError(path, f"count: {rows} samples, the index says {count}")
+        for name, values in [*self.arrays.items(), *self.meta.items()]:
+            if len(values) != rows:
+                raise InputError(path, f"{name}: {len(values)} rows, count is {rows}")
+        classes = self.meta["class_id"].astype(int)
+        bad = np.flatnonzero((classes < 1) | (classes > len(SPD_ORDER)))
+        if len(bad):
+            raise InputError(path, f"class_id: {classes[bad[0]]} at row {bad[0]} is not a "
+                             f"class 1..{len(SPD_ORDER)}")
+        missing = sorted({SPD_ORDER[c - 1] for c in classes} - set(self.categories))
+        if missing:
+            raise InputError(path, f"class_id: no prior for {', '.join(missing)} "
+                             "(priors.categories)")
+        if self.prior_model.shape[:1] != (len(SPD_ORDER),) or \
+                self.prior_dpm.shape[:2] != (len(SPD_ORDER), 2):
+            raise InputError(path, f"priors/model {self.prior_model.shape} and priors/dpm "
+                             f"{self.prior_dpm.shape}: not one row per category in SPD order")
+        index = self.meta["model_index"].astype(np.int64)
+        bad = np.flatnonzero((index < 0) | (index >= len(self.models)))
+        if len(bad):
+            raise InputError(path, f"model_index: {index[bad[0]]} at row {bad[0]} is not a row "
+                             f"of models (0..{len(self.models) - 1})")
 
 
 class ShardReader:
@@ -326,7 +409,8 @@ class ShardReader:
         if self._pid != os.getpid():  # a forked child must not use its parent's handles
             self._pid, self._open = os.getpid(), {}
         if number not in self._open:
-            self._open[number] = _OpenShard(self.root / self.shards[number]["name"])
+            self._open[number] = _OpenShard(self.root / self.shards[number]["name"],
+                                            self.shards[number]["count"])
         return self._open[number]
 
     def _locate(self, i: int) -> tuple[int, int]:
@@ -370,9 +454,26 @@ class ShardReader:
                 shard.h5.close()
         self._open = {}
 
-    def torch(self) -> Any:
-        """This reader as a ``torch.utils.data.Dataset`` (imports torch)."""
-        return _torch_dataset_class()(self)
+    def torch(self, format: str = "dict", **options: Any) -> Any:
+        """This reader as a ``torch.utils.data.Dataset`` (imports torch).
+
+        ``format``: ``"dict"`` (default) the sample dicts with tensors for the arrays; ``"spd"``
+        SPD's ``PoseDataset`` tuple, ``"kgnet"`` that tuple plus DPM, graspness and graspable
+        label (:mod:`kgdata.io.trainer`; ``options`` go to
+        :class:`~kgdata.io.trainer.TrainerSamples`).
+        """
+        if format == "dict" and not options:
+            return _torch_dataset_class()(self)
+        from kgdata.io.trainer_torch import TrainerDataset
+
+        return TrainerDataset(self.samples(format, **options))
+
+    def samples(self, format: str = "spd", **options: Any) -> Any:
+        """This reader's samples in a trainer's format, as numpy arrays (no torch needed):
+        a :class:`~kgdata.io.trainer.TrainerSamples`."""
+        from kgdata.io.trainer import TrainerSamples
+
+        return TrainerSamples(self, format, **options)
 
 
 def _torch_dataset_class() -> type:
