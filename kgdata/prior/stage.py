@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pydantic import ValidationError
 
 import kgdata
 from kgdata.categories import SPD_ORDER, is_symmetric
@@ -26,7 +27,7 @@ from kgdata.config import PriorConfig
 from kgdata.errors import InputError
 from kgdata.geometry import chamfer_distance, nocs_normalize_points
 from kgdata.io.atomic import write_json, write_npy
-from kgdata.io.models import MODEL_FORMAT, list_models, read_model
+from kgdata.io.models import MODEL_FORMAT, read_model
 from kgdata.io.priors import (
     CategoryPrior,
     list_categories,
@@ -39,6 +40,7 @@ from kgdata.io.priors import (
     write_priors_h5,
 )
 from kgdata.pipeline.batch import UnitResult, batch_report, run_batch
+from kgdata.pipeline.run import refuse_if_running
 from kgdata.prior.dpm import DeltaStatistics, instance_deltas
 from kgdata.prior.figures import prior_figure
 from kgdata.prior.kgm import KnowledgeGuidedModel
@@ -90,28 +92,90 @@ def load_instances(category: str, folders: list[Path] | tuple[Path, ...], points
     """
     clouds, records = [], []
     for folder in folders:
-        model = read_model(folder)
-        meta = model.meta
-        if meta.get("category") != category:
-            raise InputError(folder / "meta.json", f"category {meta.get('category')!r} in a "
-                             f"{category!r} folder")
-        center, extents = (model.bbox[0] + model.bbox[1]) / 2, model.bbox[0] - model.bbox[1]
-        diagonal = float(np.linalg.norm(extents))
-        if (meta.get("format") != MODEL_FORMAT or np.abs(center).max() > FRAME_TOLERANCE
-                or abs(diagonal - 1.0) > FRAME_TOLERANCE):
-            raise InputError(folder, f"not in the NOCS frame (format {meta.get('format')!r}, "
-                             f"bbox centre {np.round(center, 4).tolist()}, diagonal "
-                             f"{diagonal:.4f}): instances of mixed frames; normalise every "
-                             "instance with kgdata normalize")
-        if len(model.points) < points:
-            raise InputError(folder / "points.npy", f"has {len(model.points)} points, fewer "
-                             f"than the {points} of the model (lower --points or normalise "
-                             "with more --points)")
-        clouds.append(model.points[:, :3].astype(np.float64))
-        records.append({"key": f"{category}/{folder.name}", "instance": folder.name,
-                        "points_sha256": points_sha256(model.points),
-                        "metric_diagonal": model.metric_diagonal})
+        try:
+            cloud, record = _load_instance(category, Path(folder), points)
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise InputError(Path(folder), f"malformed normalised model ({type(exc).__name__}: "
+                             f"{exc}); normalise it again") from None
+        clouds.append(cloud)
+        records.append(record)
     return clouds, records
+
+
+def _load_instance(category: str, folder: Path, points: int) -> tuple[np.ndarray, dict]:
+    """One instance of :func:`load_instances` (its checks; untrusted files)."""
+    if (folder / "meta.json").is_file() and (folder / "points.npy").is_file():
+        from kgdata.io.models import read_meta
+
+        if read_meta(folder) is None:
+            raise InputError(folder / "meta.json", "cannot be parsed as JSON")
+    if (folder / "points.npy").is_file():
+        try:
+            raw = np.load(folder / "points.npy", allow_pickle=False)
+        except Exception:
+            raw = None  # read_model names the problem
+        if raw is not None and raw.dtype.kind == "f" and not np.isfinite(raw).all():
+            raise InputError(folder / "points.npy", "holds NaN or infinite values")
+    model = read_model(folder)
+    meta = model.meta
+    if meta.get("category") != category:
+        raise InputError(folder / "meta.json", f"category {meta.get('category')!r} in a "
+                         f"{category!r} folder")
+    center, extents = (model.bbox[0] + model.bbox[1]) / 2, model.bbox[0] - model.bbox[1]
+    diagonal = float(np.linalg.norm(extents))
+    if (meta.get("format") != MODEL_FORMAT or np.abs(center).max() > FRAME_TOLERANCE
+            or abs(diagonal - 1.0) > FRAME_TOLERANCE):
+        raise InputError(folder, f"not in the NOCS frame (format {meta.get('format')!r}, "
+                         f"bbox centre {np.round(center, 4).tolist()}, diagonal "
+                         f"{diagonal:.4f}): instances of mixed frames; normalise every "
+                         "instance with kgdata normalize")
+    if len(model.points) < points:
+        raise InputError(folder / "points.npy", f"has {len(model.points)} points, fewer "
+                         f"than the {points} of the model (lower --points or normalise "
+                         "with more --points)")
+    diagonal = float(model.metric_diagonal)
+    if not np.isfinite(diagonal) or diagonal <= 0:
+        raise InputError(folder / "meta.json", f"metric_diagonal {diagonal}: not a positive "
+                         "length")
+    return model.points[:, :3].astype(np.float64), {
+        "key": f"{category}/{folder.name}", "instance": folder.name,
+        "points_sha256": points_sha256(model.points), "metric_diagonal": diagonal}
+
+
+def read_prior(folder: Path) -> CategoryPrior:
+    """:func:`~kgdata.io.priors.read_category`, treating the files as untrusted: arrays finite,
+    ``report.json`` with its options, one record per instance. Raises :class:`InputError`
+    naming the file and the field."""
+    folder = Path(folder)
+    try:
+        prior = read_category(folder)
+    except (KeyError, TypeError, AttributeError) as exc:
+        raise InputError(folder / "instances.json", f"malformed ({type(exc).__name__}: {exc})"
+                         ) from None
+    for name, array in (("model.npy", prior.model), ("baseline.npy", prior.baseline),
+                        ("dpm.npy", prior.dpm), ("deltas.npy", prior.deltas),
+                        ("dpm_stats.npy", prior.stats_mean), ("dpm_stats.npy", prior.stats_m2)):
+        if np.asarray(array).dtype.kind != "f" or not np.isfinite(array).all():
+            raise InputError(folder / name, "not finite floating-point values (NaN, inf or "
+                             "another type)")
+    options = prior.report.get("options") if isinstance(prior.report, dict) else None
+    if not isinstance(options, dict):
+        raise InputError(folder / "report.json", "options: missing (rebuild with kgdata prior)")
+    try:
+        PriorConfig(**options)
+    except (ValidationError, TypeError) as exc:
+        raise InputError(folder / "report.json", f"options: not valid prior options ({exc})"
+                         ) from None
+    for number, record in enumerate(prior.instances):
+        if not (isinstance(record, dict) and isinstance(record.get("key"), str)
+                and isinstance(record.get("points_sha256"), str)):
+            raise InputError(folder / "instances.json", f"instances[{number}]: needs a key and "
+                             "points_sha256")
+    for key in ("per_instance", "updates"):
+        if not isinstance(prior.report.get(key, {} if key == "per_instance" else []),
+                          dict if key == "per_instance" else list):
+            raise InputError(folder / "report.json", f"{key}: malformed")
+    return prior
 
 
 def reference_row(config: PriorConfig, category: str) -> np.ndarray | None:
@@ -206,7 +270,7 @@ def build_category(unit: PriorUnit) -> UnitResult:
 def update_category(unit: PriorUnit) -> UnitResult:
     """Add the category's instances that its priors do not have yet; the model is kept."""
     folder = unit.out_dir / unit.category
-    prior = read_category(folder)
+    prior = read_prior(folder)
     config = PriorConfig(**prior.report["options"])
     known = {r["key"]: r for r in prior.instances}
     clouds, records = load_instances(unit.category, unit.folders, config.points)
@@ -245,7 +309,9 @@ def category_folders(models_dir: Path, categories: tuple[str, ...] | None = None
                      ) -> dict[str, tuple[Path, ...]]:
     """Normalised instance folders by category (only ``categories`` when given)."""
     grouped: dict[str, list[Path]] = {}
-    for folder in list_models(models_dir):
+    # every folder with a meta.json: an unreadable one fails its category, it is not dropped
+    for folder in sorted(p.parent for p in Path(models_dir).glob("*/*/meta.json")
+                         if not p.parent.name.startswith(".")):
         grouped.setdefault(folder.parent.name, []).append(folder)
     if categories is not None:
         unknown = sorted(set(categories) - set(grouped))
@@ -257,7 +323,12 @@ def category_folders(models_dir: Path, categories: tuple[str, ...] | None = None
 
 def write_aggregates(out_dir: Path, config: PriorConfig) -> dict[str, Any]:
     """Write ``mean_points_emb.npy`` and ``priors.h5`` from every category under ``out_dir``."""
-    priors = [read_category(folder) for folder in list_categories(out_dir)]
+    priors = []
+    for folder in list_categories(out_dir):
+        try:
+            priors.append(read_prior(folder))
+        except InputError:
+            continue  # its unit failed on the same file and the report says so
     priors = [p for p in priors if len(p.model) == config.points]
     fill = read_reference(Path(config.reference)) if config.reference else None
     if fill is not None and fill.shape[1] != config.points:
@@ -322,6 +393,7 @@ def build_priors(models_dir: Path, out_dir: Path, config: PriorConfig,
         ``models_dir`` holds no normalised instance (of the requested categories).
     """
     models_dir, out_dir = Path(models_dir), Path(out_dir)
+    refuse_if_running(out_dir)
     folders = category_folders(models_dir, config.categories)
     if not folders:
         raise InputError(models_dir, "no normalised instances (run kgdata normalize first)")
@@ -344,7 +416,8 @@ def update_priors(priors_dir: Path, models_dir: Path, workers: int | None = None
     built = [folder.name for folder in list_categories(priors_dir)]
     if not built:
         raise InputError(priors_dir, "no category priors to update (run kgdata prior first)")
-    config = PriorConfig(**read_category(priors_dir / built[0]).report["options"])
+    refuse_if_running(priors_dir)
+    config = PriorConfig(**read_prior(priors_dir / built[0]).report["options"])
     folders = category_folders(models_dir)
     units = [(c, PriorUnit(c, folders[c], priors_dir, config)) for c in built if c in folders]
     return _run(update_category, units, priors_dir, config, models_dir, workers, strict,

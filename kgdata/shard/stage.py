@@ -399,7 +399,8 @@ def build_shards(scenes_dir: Path, priors_dir: Path, out_dir: Path, config: Shar
         left_out[f"fewer than {config.min_points} valid pixels in the crop window"] = window_short
     counts = {"samples": sum(s["count"] for s in shards), "train": splits["train"]["count"],
               "val": splits["val"]["count"], "left_out": sum(map(len, left_out.values()))}
-    provenance = {"scenes": _relative(scenes_dir, out_dir), "priors": _relative(priors_dir, out_dir),
+    provenance = {"scenes": _relative(scenes_dir, out_dir),
+                  "priors": _relative(priors_dir, out_dir),
                   "grasps": _relative(grasps_dir, out_dir), "frames": plan.frames,
                   "priors_sha256": digests}
     write_index(out_dir, {"kgdata_version": kgdata.__version__,
