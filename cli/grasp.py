@@ -22,7 +22,7 @@ _STRICT = typer.Option("--strict/--keep-going", help="Stop at the first failure 
 
 
 def _run(title: str, out: Path, work) -> dict:
-    report = run_with_progress(title, work)
+    report = run_with_progress(title, work, out=out)
     console.print(report_table(report, f"{title} → {out}"))
     return report
 

@@ -55,7 +55,7 @@ def normalize(
                          front=front, points=points, mesh_glob=mesh_glob, seed=seed)
     report = run_with_progress("normalize", lambda on_start, on_result: normalize_dataset(
         src, out, config, workers=workers, strict=strict, on_start=on_start,
-        on_result=on_result, figure=figure))
+        on_result=on_result, figure=figure), out=out)
     console.print(report_table(report, f"normalize → {out}"))
     console.print(f"report: {out / 'report.json'}")
     if figure and (out / "overview.png").is_file():

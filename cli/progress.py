@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import typer
 from rich.console import Console
@@ -20,6 +21,7 @@ from rich.table import Table
 from kgdata.config import Config, build_config
 from kgdata.errors import ConfigError, KgdataError
 from kgdata.pipeline.batch import BatchAborted
+from kgdata.pipeline.run import refuse_if_running
 
 console = Console(stderr=True)
 
@@ -78,10 +80,15 @@ def exit_codes() -> Iterator[None]:
         raise typer.Exit(2) from None
 
 
-def run_with_progress(description: str, work: Callable[[Callable, Callable], dict]) -> dict:
-    """``work(on_start, on_result)`` under a progress bar, with :func:`exit_codes`."""
-    with exit_codes(), unit_progress(description) as (on_start, on_result):
-        return work(on_start, on_result)
+def run_with_progress(description: str, work: Callable[[Callable, Callable], dict],
+                      out: Path | None = None) -> dict:
+    """``work(on_start, on_result)`` under a progress bar, with :func:`exit_codes`; refused
+    when a ``kgdata run`` holds ``out`` or a folder above it."""
+    with exit_codes():
+        if out is not None:
+            refuse_if_running(out)
+        with unit_progress(description) as (on_start, on_result):
+            return work(on_start, on_result)
 
 
 def make_config(model: type[Config], **options) -> Config:

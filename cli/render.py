@@ -61,7 +61,8 @@ def render(
     from kgdata.render.scene import render_dataset  # pyrender/EGL only when rendering
 
     report = run_with_progress("render scenes", lambda on_start, on_result: render_dataset(
-        config, out, workers=workers, strict=strict, on_start=on_start, on_result=on_result))
+        config, out, workers=workers, strict=strict, on_start=on_start, on_result=on_result),
+        out=out)
     console.print(report_table(report, f"render → {out}"))
     console.print(f"frames written: {report['frames_written']}, skipped: "
                   f"{len(report['frames_skipped'])}; {report['seconds']:.1f} s")
