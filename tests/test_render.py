@@ -133,7 +133,11 @@ def test_format_conventions(rendered):
     background = load_background(find_backgrounds(TABLE)[0], 640, 480)
     bg_mm = np.round(background.depth * 1000).astype(np.uint16)
     assert np.array_equal(frame["composed"][~on], bg_mm[~on])
-    assert np.array_equal(frame["color"][~on], background.color[~on])
+    # the background keeps its pixels but for shadows, which only darken it, and the
+    # anti-aliased, sensor-blurred rim within 3 px of the objects
+    away = ~cv2.dilate(on.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
+    assert (frame["color"][away] <= background.color[away]).all()
+    assert (frame["color"][away] == background.color[away]).all(axis=1).mean() > 0.5
     # objects are in front of the background where they are shown
     assert (frame["composed"][on] <= np.where(bg_mm[on] > 0, bg_mm[on], 65535)).all()
     assert (frame["coord"][on] >= -0.5).all() and (frame["coord"][on] <= 0.5).all()

@@ -104,7 +104,9 @@ def format_bbox(vertices: np.ndarray) -> str:
 def _rows(prefix: str, values: np.ndarray, fmt: str) -> str:
     if len(values) == 0:
         return ""
-    line = prefix + " " + " ".join([fmt] * values.shape[1]) + "\n"
+    if fmt.count("%") == 1:
+        fmt = " ".join([fmt] * values.shape[1])
+    line = prefix + " " + fmt + "\n"
     return "".join(line % tuple(row) for row in values.tolist())
 
 

@@ -43,7 +43,8 @@ def visible_ids(ids: np.ndarray, depth: np.ndarray, background_depth: np.ndarray
 
 def composite(background_color: np.ndarray, background_depth: np.ndarray,
               shaded: np.ndarray, alpha: np.ndarray, ids: np.ndarray,
-              depth: np.ndarray) -> Composite:
+              depth: np.ndarray, edge_ids: np.ndarray | None = None,
+              edge_depth: np.ndarray | None = None) -> Composite:
     """Composite the rendered objects over the background.
 
     Parameters
@@ -53,17 +54,26 @@ def composite(background_color: np.ndarray, background_depth: np.ndarray,
     shaded
         (H, W, 3) float32 object colour in [0, 1]; alpha: (H, W) uint8 silhouette coverage.
     ids, depth
-        (H, W) instance pass: object index + 1 and depth in metres.
+        (H, W) instance pass: object index + 1 and depth in metres (the labels).
+    edge_ids, edge_depth
+        The same, extended onto the partly covered pixels just outside the instance pass
+        (:func:`kgdata.render.shading.coverage_fill`), or ``None`` (no anti-aliasing outside).
 
-    Where an object wins the depth test the colour is ``alpha·shaded + (1 − alpha)·background``
-    (anti-aliased silhouettes); elsewhere it is the background.
+    Where an object is shown (it wins the depth test at the pixel, or covers part of a pixel
+    next to it and is nearer than the background there) the colour is ``alpha·shaded + (1 −
+    alpha)·background`` (anti-aliased silhouettes); elsewhere it is the background. Labels
+    (ids, depths) come from ``ids``/``depth`` only.
     """
     shown = visible_ids(ids, depth, background_depth)
     wins = shown > 0
+    drawn = wins
+    if edge_ids is not None and edge_depth is not None:
+        drawn = wins | ((ids == 0) & (visible_ids(edge_ids, edge_depth, background_depth) > 0)
+                        & (alpha > 0))
     color = background_color.copy()
-    a = alpha[wins].astype(np.float32)[:, None] / 255.0
-    blended = a * shaded[wins] * 255.0 + (1.0 - a) * background_color[wins]
-    color[wins] = np.clip(np.round(blended), 0, 255).astype(np.uint8)
+    a = alpha[drawn].astype(np.float32)[:, None] / 255.0
+    blended = a * shaded[drawn] * 255.0 + (1.0 - a) * background_color[drawn]
+    color[drawn] = np.clip(np.round(blended), 0, 255).astype(np.uint8)
     object_depth = np.where(wins, depth, 0.0).astype(np.float32)
     composed = np.where(wins, depth, background_depth).astype(np.float32)
     return Composite(color, composed, object_depth, shown)

@@ -13,7 +13,15 @@ unlit (pyrender's lit PBR shader costs ~5x a flat pass on llvmpipe):
 - ``normals``: vertex colours = (object-frame vertex normal + 1) / 2, 4x multisampled, RGBA
   over a transparent background (premultiplied: alpha is the silhouette coverage).
 
-Shading with randomised lights and materials is computed from the normal pass
+and, when objects have appearances, a third:
+
+- ``albedo``: pyrender's flat shader over the materials of :mod:`kgdata.render.materials`
+  (textures trilinearly mipmapped), 4x multisampled, premultiplied RGBA;
+
+and, for shadows, a depth-only pass from an orthographic camera looking along the sun
+(:meth:`SceneRenderer.render_light_depth`).
+
+Shading with randomised lights and materials is computed from the normal and albedo passes
 (:mod:`kgdata.render.shading`); the NOCS map exactly from the instance pass
 (:func:`kgdata.render.composite.nocs_map`): a vertex-colour NOCS pass through pyrender's
 multisampled framebuffer would blend every silhouette pixel with the clear colour.
@@ -29,13 +37,16 @@ import trimesh
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 import pyrender  # noqa: E402
 
+from kgdata.mesh.appearance import Appearance  # noqa: E402
 from kgdata.render.camera import Intrinsics  # noqa: E402
+from kgdata.render.materials import albedo_mesh  # noqa: E402
 
 #: OpenCV camera axes (x right, y down, z forward) -> OpenGL camera axes (x right, y up, z back).
 _CV_TO_GL = np.diag([1.0, -1.0, -1.0, 1.0])
 _Z_NEAR, _Z_FAR = 0.05, 20.0
 _FLAT = pyrender.RenderFlags.FLAT | pyrender.RenderFlags.RGBA
 _SEG = pyrender.RenderFlags.SEG
+_DEPTH = pyrender.RenderFlags.DEPTH_ONLY
 
 
 def opengl_camera_pose(world_from_camera_cv: np.ndarray) -> np.ndarray:
@@ -75,7 +86,12 @@ class SceneRenderer:
         self._scene = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 0.0], ambient_light=[0.0] * 3)
         self._camera = pyrender.IntrinsicsCamera(1.0, 1.0, 0.0, 0.0, znear=_Z_NEAR, zfar=_Z_FAR)
         self._scene.add(self._camera, pose=opengl_camera_pose(np.eye(4)))
+        self._camera_node = self._scene.main_camera_node
+        self._light_camera = pyrender.OrthographicCamera(1.0, 1.0, znear=0.01, zfar=10.0)
+        self._light_node = self._scene.add(self._light_camera, pose=np.eye(4))
+        self._scene.main_camera_node = self._camera_node
         self._objects: list[pyrender.Node] = []
+        self._albedo: list[pyrender.Node | None] = []
         self._material = pyrender.MetallicRoughnessMaterial(baseColorFactor=[1.0] * 4)
 
     def set_intrinsics(self, intrinsics: Intrinsics) -> None:
@@ -86,25 +102,52 @@ class SceneRenderer:
         self._camera.fx, self._camera.fy = intrinsics.fx, intrinsics.fy
         self._camera.cx, self._camera.cy = intrinsics.cx + 0.5, intrinsics.cy + 0.5
 
-    def set_objects(self, meshes: list[trimesh.Trimesh]) -> None:
+    def set_objects(self, meshes: list[trimesh.Trimesh],
+                    appearances: list[Appearance] | None = None) -> None:
         """Replace the scene's objects: metric meshes in their object frames, uploaded once
-        and then posed per frame (all hidden until posed)."""
-        for node in self._objects:
+        and then posed per frame (all hidden until posed); ``appearances`` (aligned with each
+        mesh's faces) add the albedo pass."""
+        for node in self._objects + [n for n in self._albedo if n is not None]:
             self._scene.remove_node(node)
-        self._objects = []
-        for mesh in meshes:
+        self._objects, self._albedo = [], []
+        for index, mesh in enumerate(meshes):
             node = pyrender.Node(mesh=pyrender.Mesh.from_trimesh(
                 render_mesh(mesh), material=self._material, smooth=True), matrix=np.eye(4))
             node.mesh.is_visible = False
             self._scene.add_node(node)
             self._objects.append(node)
+            albedo = None
+            if appearances is not None:
+                albedo = pyrender.Node(mesh=albedo_mesh(mesh, appearances[index]),
+                                       matrix=np.eye(4))
+                albedo.mesh.is_visible = False
+                self._scene.add_node(albedo)
+            self._albedo.append(albedo)
 
     def set_pose(self, index: int, pose: np.ndarray | None) -> None:
         """Pose object ``index`` (4, 4) T_camera_object, metric; ``None`` hides it."""
-        node = self._objects[index]
-        node.mesh.is_visible = pose is not None
-        if pose is not None:
-            node.matrix = pose
+        for node in (self._objects[index], self._albedo[index]):
+            if node is None:
+                continue
+            node.mesh.is_visible = pose is not None
+            if pose is not None:
+                node.matrix = pose
+
+    def _showing(self, nodes: list[pyrender.Node | None], hidden: list[pyrender.Node | None]):
+        """Visibility for one pass: ``hidden`` nodes off, ``nodes`` as posed; returns a
+        function restoring it."""
+        states = [(n, n.mesh.is_visible) for n in hidden if n is not None]
+        shown = [(n, bool(o.mesh.is_visible)) for n, o in zip(nodes, self._objects, strict=True)
+                 if n is not None]
+        for node, _ in states:
+            node.mesh.is_visible = False
+        for node, visible in shown:
+            node.mesh.is_visible = visible
+
+        def restore() -> None:
+            for node, visible in states:
+                node.mesh.is_visible = visible
+        return restore
 
     def render_instances(self) -> tuple[np.ndarray, np.ndarray]:
         """Instance pass.
@@ -123,8 +166,60 @@ class SceneRenderer:
     def render_normals(self) -> np.ndarray:
         """Normal pass: (H, W, 4) uint8, RGB = (object-frame normal + 1)/2 premultiplied by
         alpha = silhouette coverage."""
-        color, _ = self._renderer.render(self._scene, flags=_FLAT)
+        restore = self._showing(self._objects, self._albedo)
+        try:
+            color, _ = self._renderer.render(self._scene, flags=_FLAT)
+        finally:
+            restore()
         return color
+
+    def render_albedo(self) -> np.ndarray:
+        """Albedo pass: (H, W, 4) uint8, RGB = material colour x texture x vertex colour
+        (display values) premultiplied by alpha = coverage. Needs appearances."""
+        if any(node is None for node in self._albedo):
+            raise ValueError("set_objects was given no appearances: no albedo pass")
+        restore = self._showing(self._albedo, self._objects)
+        try:
+            color, _ = self._renderer.render(self._scene, flags=_FLAT)
+        finally:
+            restore()
+        return color
+
+    def render_light_depth(self, light_from_camera: np.ndarray, half_width: float,
+                           half_height: float, near: float, far: float) -> np.ndarray:
+        """Depth of the objects seen along a directional light (orthographic).
+
+        Parameters
+        ----------
+        light_from_camera
+            (4, 4) rigid transform from the (OpenCV) camera frame to a light frame whose
+            +z is the direction the light travels, x/y across it (OpenCV-like axes).
+        half_width, half_height
+            Half extents (m) of the light's view along its x and y.
+        near, far
+            Depth range (m) along +z.
+
+        Returns
+        -------
+        (H, W) float32 distance (m) along +z of the first surface, 0 where none; row r, column
+        c sees light-frame ``x = (c + 0.5) / W · 2w − w``, ``y = (r + 0.5) / H · 2h − h``.
+        """
+        self._light_camera.xmag, self._light_camera.ymag = half_width, half_height
+        self._light_camera.znear, self._light_camera.zfar = near, far
+        self._scene.set_pose(self._light_node,
+                             opengl_camera_pose(np.linalg.inv(light_from_camera)))
+        self._scene.main_camera_node = self._light_node
+        restore = self._showing(self._objects, self._albedo)
+        try:
+            depth = self._renderer.render(self._scene, flags=_DEPTH)
+        finally:
+            restore()
+            self._scene.main_camera_node = self._camera_node
+        # pyrender linearises depth as for a perspective camera; undo it for the orthographic
+        hit = depth > 0
+        ndc = (far + near - 2.0 * near * far / np.where(hit, depth, 1.0)) / (far - near)
+        linear = (ndc * (far - near) + far + near) / 2.0
+        return np.where(hit, linear, 0.0).astype(np.float32)
 
     def close(self) -> None:
         """Release the OpenGL context."""

@@ -47,6 +47,7 @@ from kgdata.io.nocs import (
     write_frame,
     write_scene_camera,
 )
+from kgdata.mesh.appearance import Appearance, Material
 from kgdata.mesh.normalize import normalize_dataset
 from kgdata.pipeline.batch import UnitResult, run_batch
 from kgdata.render.background import (
@@ -59,13 +60,24 @@ from kgdata.render.background import (
     load_background,
     support_region,
 )
+from kgdata.render.camera import pixel_rays
 from kgdata.render.composite import composite, nocs_map, visible_ids
+from kgdata.render.materials import surface_finish
 from kgdata.render.noise import kinect_noise
 from kgdata.render.placement import ObjectSpec, PlacementError, Placer, object_spec
 from kgdata.render.renderer import SceneRenderer
-from kgdata.render.shading import random_lighting, shade
+from kgdata.render.sensor import apply_sensor, noise_level
+from kgdata.render.shading import (
+    coverage_fill,
+    random_lighting,
+    shade,
+    table_irradiance,
+    table_statistics,
+)
+from kgdata.render.shadows import shadow_map, visibility
 from kgdata.render.sheet import annotate, contact_sheet
 from kgdata.seeding import unit_rng
+from kgdata.synth.textures import procedural_appearance
 
 STAGE = "render"
 SCENE_RECORD = "scene.json"
@@ -115,8 +127,9 @@ class SceneObject:
     spec: ObjectSpec
     size: np.ndarray  # (3,) NOCS-space bbox extents
     handle_x: float | None  # mugs: NOCS x beyond which a point belongs to the handle
-    albedo: np.ndarray  # (3,) RGB in [0, 1]
+    appearance: Appearance  # aligned with spec.mesh's faces
     roughness: float
+    metallic: float
     model_path: str  # as written in the label: relative to the dataset root
 
 
@@ -135,6 +148,27 @@ def cached_model(path: str) -> tuple[trimesh.Trimesh, np.ndarray, float]:
     return record.mesh(), record.bbox, record.metric_diagonal
 
 
+@functools.lru_cache(maxsize=16)
+def cached_appearance(path: str) -> Appearance:
+    """The appearance of a model folder (textures decoded once per worker)."""
+    return read_model(Path(path)).appearance()
+
+
+def object_appearance(entry: ModelEntry, mesh: trimesh.Trimesh, config: RenderConfig,
+                      rng: np.random.Generator) -> tuple[Appearance, float, float]:
+    """The appearance an object is drawn with (``config.textures``), its roughness and
+    metallic share."""
+    if config.textures == "flat":
+        roughness = float(rng.uniform(0.3, 1.0))
+        flat = Material("flat", np.append(rng.uniform(0.1, 0.95, 3), 1.0), roughness=roughness)
+        return Appearance([flat], np.zeros(len(mesh.faces), np.int32)), roughness, 0.0
+    appearance = cached_appearance(str(entry.path)) if config.textures == "source" else None
+    if appearance is None or appearance.kind == "none":
+        appearance = procedural_appearance(mesh.vertices, mesh.faces, entry.category, rng)
+    roughness, metallic = surface_finish(mesh, appearance)
+    return appearance, roughness, metallic
+
+
 # --- one frame ------------------------------------------------------------------------------
 
 def scene_object(entry: ModelEntry, config: RenderConfig, rng: np.random.Generator,
@@ -148,9 +182,9 @@ def scene_object(entry: ModelEntry, config: RenderConfig, rng: np.random.Generat
     handle_x = None
     if entry.category == "mug":  # the handle points to +x, beyond the body's radius (|z| max)
         handle_x = float(np.abs(np.asarray(mesh.vertices)[:, 2]).max()) + 0.02
+    appearance, roughness, metallic = object_appearance(entry, mesh, config, rng)
     return SceneObject(entry, object_spec(mesh, scale), bbox[0] - bbox[1], handle_x,
-                       rng.uniform(0.1, 0.95, 3), float(rng.uniform(0.3, 1.0)),
-                       os.path.relpath(entry.path, out_dir))
+                       appearance, roughness, metallic, os.path.relpath(entry.path, out_dir))
 
 
 def settle_visibility(renderer: SceneRenderer, placer: Placer, poses: list, names: list[str],
@@ -183,10 +217,85 @@ def settle_visibility(renderer: SceneRenderer, placer: Placer, poses: list, name
     raise AssertionError("unreachable")
 
 
+@dataclass
+class BackgroundLook:
+    """What the colour pipeline measures of a background once per scene."""
+
+    table: tuple[float, np.ndarray]  # table luminance and white balance
+    noise: float  # sensor noise sigma (8-bit levels)
+
+
+def background_look(background: Background, support: Support) -> BackgroundLook:
+    """Table statistics and noise level of a background (:mod:`kgdata.render.shading`,
+    :mod:`kgdata.render.sensor`)."""
+    return BackgroundLook(table_statistics(background.color, support.mask),
+                          noise_level(background.color, support.mask))
+
+
+def shade_and_composite(renderer: SceneRenderer, background: Background, support: Support,
+                        objects: list[SceneObject], poses: list, ids: np.ndarray,
+                        depth: np.ndarray, lighting, tints: np.ndarray, config: RenderConfig,
+                        look: BackgroundLook, rng: np.random.Generator, timings: dict):
+    """Colour passes, shadows, shading, compositing and the sensor look of one frame.
+
+    Returns the :class:`~kgdata.render.composite.Composite` (labels from ``ids``/``depth``).
+    """
+    clock = time.perf_counter()
+    normals = renderer.render_normals()
+    albedo = renderer.render_albedo()
+    shown = [i for i, pose in enumerate(poses) if pose is not None]
+    shadow = None
+    if config.shadows and shown:
+        centers = np.stack([poses[i][:3, :3] @ objects[i].spec.mesh.bounding_sphere.center
+                            + poses[i][:3, 3] for i in shown])
+        radii = np.array([objects[i].spec.mesh.bounding_sphere.primitive.radius for i in shown])
+        shadow = shadow_map(renderer, lighting.sun[0], centers, radii)
+    timings["passes"] += time.perf_counter() - clock
+    clock = time.perf_counter()
+    k = background.intrinsics
+    visible = visible_ids(ids, depth, background.depth) > 0
+    if config.antialias:
+        alpha = normals[..., 3]
+        fill_ids, fill_depth = coverage_fill(ids, depth, alpha)
+    else:
+        alpha = np.where(visible, 255, 0).astype(np.uint8)
+        fill_ids, fill_depth = ids, depth
+    backdrop = background.color
+    sun_seen = None
+    if shadow is not None:
+        radius = np.radians(config.lights.sun_radius_deg)
+        sun_seen = np.ones(ids.shape, np.float32)
+        on_object = fill_ids > 0
+        sun_seen[on_object] = visibility(
+            pixel_rays(k)[on_object] * fill_depth[on_object][:, None], shadow, radius)
+        table = (~visible) & (background.depth > 0)
+        lit = np.ones(ids.shape, np.float32)
+        lit[table] = visibility(pixel_rays(k)[table] * background.depth[table][:, None],
+                                shadow, radius)
+        total, sun = table_irradiance(lighting, support.plane)
+        if sun > 0 and (lit < 1).any():
+            ratio = 1.0 - (sun / max(total, 1e-6)) * (1.0 - lit)
+            backdrop = np.clip(np.round(background.color * ratio[..., None]), 0, 255
+                               ).astype(np.uint8)
+    rotations = np.stack([np.eye(3) if p is None else p[:3, :3] for p in poses])
+    shaded = shade(normals, albedo, fill_ids, fill_depth, rotations, tints,
+                   np.array([o.roughness for o in objects]),
+                   np.array([o.metallic for o in objects]), lighting, k, sun_seen)
+    frame = composite(backdrop, background.depth, shaded, alpha, ids, depth,
+                      fill_ids if config.antialias else None,
+                      fill_depth if config.antialias else None)
+    if config.sensor.enabled:
+        frame.color = apply_sensor(frame.color, alpha > 0, config.sensor, look.noise, rng)
+    timings["composite"] += time.perf_counter() - clock
+    return frame
+
+
 def render_frame(renderer: SceneRenderer, background: Background, support: Support,
                  objects: list[SceneObject], placer: Placer, config: RenderConfig,
-                 rng: np.random.Generator) -> tuple[NocsFrame, dict[str, float], list[str]]:
-    """Place, render and composite one frame.
+                 rng: np.random.Generator, look: BackgroundLook | None = None,
+                 ) -> tuple[NocsFrame, dict[str, float], list[str]]:
+    """Place, render and composite one frame (``look``: :func:`background_look`, measured
+    here when not given).
 
     Returns
     -------
@@ -208,7 +317,8 @@ def render_frame(renderer: SceneRenderer, background: Background, support: Suppo
     poses: list[np.ndarray | None] = list(placer.place_all(rng, names))
     for index, pose in enumerate(poses):
         renderer.set_pose(index, pose)
-    lighting = random_lighting(rng, support.plane, config.lights)
+    look = look if look is not None else background_look(background, support)
+    lighting = random_lighting(rng, support.plane, config.lights, look.table)
     tints = 1.0 + rng.uniform(-config.lights.tint, config.lights.tint, (len(objects), 3))
     timings["place"] += time.perf_counter() - clock
     ids, depth, warnings = settle_visibility(renderer, placer, poses, names, background,
@@ -216,16 +326,9 @@ def render_frame(renderer: SceneRenderer, background: Background, support: Suppo
     shown_objects = [i for i, pose in enumerate(poses) if pose is not None]
     if not shown_objects:
         raise PlacementError(f"no object is visible by {config.min_visible_px} px")
+    frame = shade_and_composite(renderer, background, support, objects, poses, ids, depth,
+                                lighting, tints, config, look, rng, timings)
     clock = time.perf_counter()
-    normals = renderer.render_normals()
-    timings["passes"] += time.perf_counter() - clock
-
-    clock = time.perf_counter()
-    rotations = np.stack([np.eye(3) if p is None else p[:3, :3] for p in poses])
-    albedo = np.clip(np.stack([o.albedo for o in objects]) * tints, 0.0, 1.0)
-    shaded = shade(normals, ids, depth, rotations, albedo,
-                   np.array([o.roughness for o in objects]), lighting, background.intrinsics)
-    frame = composite(background.color, background.depth, shaded, normals[..., 3], ids, depth)
     srts = [None if pose is None else pose @ np.diag([o.spec.scale] * 3 + [1.0])
             for o, pose in zip(objects, poses, strict=True)]
     coords = nocs_map(frame.ids, depth, srts, background.intrinsics)
@@ -298,7 +401,8 @@ def render_scene(unit: SceneUnit) -> UnitResult:
     objects = [scene_object(entry, config, rng, unit.out_dir) for entry in entries]
     renderer = worker_renderer(config.width, config.height)
     renderer.set_intrinsics(background.intrinsics)
-    renderer.set_objects([o.spec.mesh for o in objects])
+    renderer.set_objects([o.spec.mesh for o in objects], [o.appearance for o in objects])
+    look = background_look(background, support)
     placer = Placer([o.spec for o in objects], support, background.intrinsics,
                     config.placement_tries)
     write_scene_camera(scene_dir, {**background.intrinsics.to_json(),
@@ -314,7 +418,7 @@ def render_scene(unit: SceneUnit) -> UnitResult:
         frame_rng = unit_rng(config.seed, STAGE, name)
         try:
             data, frame_timings, frame_warnings = render_frame(
-                renderer, background, support, objects, placer, config, frame_rng)
+                renderer, background, support, objects, placer, config, frame_rng, look)
         except PlacementError as exc:
             skipped[name] = str(exc)
             continue

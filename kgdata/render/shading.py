@@ -1,16 +1,20 @@
 """Shading of the colour image from the normal pass: randomised lights and materials.
 
 Blinn-Phong, two-sided (a normal facing away from the camera is flipped, so the inside of a
-bowl is lit): ``colour = albedo · (ambient + Σ E_l max(0, n·l)) + Σ E_l k_s max(0, n·h)^p``,
-with a sun (directional, irradiance ``E``) and point lights (``E / d²``). Per instance an albedo
-and a roughness (``k_s = 0.5 (1 − roughness)``, ``p = 8 + 120 (1 − roughness)``); per frame a
-tint of the albedo and new lights.
+bowl is lit): ``colour = albedo · (ambient + Σ E_l v_l max(0, n·l)) + Σ E_l v_l k_s
+max(0, n·h)^p``, with a sun (directional, irradiance ``E``, visibility ``v`` from the shadow
+pass) and point lights (``E / d²``, ``v = 1``). The albedo is the albedo pass (textures, material
+and vertex colours) times a per-frame tint; per object a roughness (``k_s = 0.5 (1 −
+roughness)``, ``p = 8 + 120 (1 − roughness)``) and a metallic share (metals have a weaker
+diffuse term and highlights tinted by the albedo). The light set is drawn per frame and,
+optionally, scaled to the background's table (:func:`random_lighting`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from kgdata.config import LightConfig
@@ -37,38 +41,104 @@ class Lighting:
     points: list[tuple[np.ndarray, float, np.ndarray]]
 
 
-def random_lighting(rng: np.random.Generator, plane: Plane, config: LightConfig) -> Lighting:
-    """Ambient, a sun from above the table and ``config.point_lights`` lights over it."""
+def table_statistics(color: np.ndarray, mask: np.ndarray) -> tuple[float, np.ndarray]:
+    """Mean luminance (in [0, 1]) and white balance (3,) (mean RGB / its mean) of the table.
+
+    color: (H, W, 3) uint8 RGB background; mask: (H, W) bool table pixels.
+    """
+    pixels = color[mask].astype(np.float64) / 255.0 if mask.any() else (
+        color.reshape(-1, 3).astype(np.float64) / 255.0)
+    mean = pixels.mean(axis=0)
+    luminance = float(mean @ np.array([0.2126, 0.7152, 0.0722]))
+    return luminance, mean / max(float(mean.mean()), 1e-6)
+
+
+def table_irradiance(lighting: Lighting, plane: Plane) -> tuple[float, float]:
+    """(total, sun) irradiance on the table top at the plane point nearest the camera."""
     normal = np.asarray(plane.normal)
-    table = -plane.offset * normal  # the plane point nearest the camera
+    table = -plane.offset * normal
+    sun = lighting.sun[1] * max(0.0, float(-lighting.sun[0] @ normal))
+    total = lighting.ambient + sun
+    for position, irradiance, _ in lighting.points:
+        offset = position - table
+        distance2 = float(offset @ offset)
+        total += irradiance / distance2 * max(0.0, float(offset @ normal) / np.sqrt(distance2))
+    return total, sun
+
+
+def random_lighting(rng: np.random.Generator, plane: Plane, config: LightConfig,
+                    table: tuple[float, np.ndarray] | None = None) -> Lighting:
+    """Ambient, a sun from above the table and ``config.point_lights`` lights over it.
+
+    With ``table`` (:func:`table_statistics`) and ``config.match_background``, every level is
+    scaled so that the table top would show the background's own table luminance for a
+    table albedo drawn from ``config.table_albedo`` (objects neither glow nor sink), and the
+    light colours lean towards the table's white balance by ``config.white_balance``.
+    """
+    normal = np.asarray(plane.normal)
+    table_point = -plane.offset * normal  # the plane point nearest the camera
     sun = -normal + rng.normal(0.0, 0.45, 3)
     sun /= np.linalg.norm(sun)
     points = []
     for _ in range(config.point_lights):
-        position = table + normal * rng.uniform(0.3, 1.2) + rng.uniform(-0.6, 0.6, 3)
+        position = table_point + normal * rng.uniform(0.3, 1.2) + rng.uniform(-0.6, 0.6, 3)
         points.append((position, float(rng.uniform(*config.point)), 1.0 - rng.uniform(0, 0.2, 3)))
-    return Lighting(float(rng.uniform(*config.ambient)),
-                    (sun, float(rng.uniform(*config.sun)), 1.0 - rng.uniform(0, 0.15, 3)),
-                    points)
+    lighting = Lighting(float(rng.uniform(*config.ambient)),
+                        (sun, float(rng.uniform(*config.sun)), 1.0 - rng.uniform(0, 0.15, 3)),
+                        points)
+    if table is None or not config.match_background:
+        return lighting
+    luminance, balance = table
+    target = luminance / float(rng.uniform(*config.table_albedo))
+    total, _ = table_irradiance(lighting, plane)
+    gain = target / max(total, 1e-6)
+    lean = 1.0 + config.white_balance * (np.asarray(balance) - 1.0)
+    return Lighting(lighting.ambient * gain,
+                    (sun, lighting.sun[1] * gain, lighting.sun[2] * lean),
+                    [(p, e * gain, tone * lean) for p, e, tone in lighting.points])
 
 
-def shade(normals_rgba: np.ndarray, ids: np.ndarray, depth: np.ndarray,
-          rotations: np.ndarray, albedo: np.ndarray, roughness: np.ndarray, lighting: Lighting,
-          intrinsics: Intrinsics) -> np.ndarray:
+def coverage_fill(ids: np.ndarray, depth: np.ndarray, alpha: np.ndarray,
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Object index + 1 and depth also on the partly covered pixels just outside the instance
+    pass (3x3 neighbourhood), for shading anti-aliased edges.
+
+    ids, depth: (H, W) instance pass; alpha: (H, W) uint8 coverage. Returns (H, W) uint8 ids
+    and (H, W) float32 depth, equal to the inputs wherever ``ids > 0``.
+    """
+    kernel = np.ones((3, 3), np.uint8)
+    edge = (ids == 0) & (alpha > 0)
+    grown_ids = cv2.dilate(ids, kernel)
+    out_ids = np.where(edge, grown_ids, ids).astype(np.uint8)
+    nearest = -cv2.dilate(np.where(ids > 0, -depth, -np.inf).astype(np.float32), kernel)
+    out_depth = np.where(edge & np.isfinite(nearest), nearest, depth).astype(np.float32)
+    return out_ids, out_depth
+
+
+def shade(normals_rgba: np.ndarray, albedo_rgba: np.ndarray, ids: np.ndarray,
+          depth: np.ndarray, rotations: np.ndarray, tints: np.ndarray, roughness: np.ndarray,
+          metallic: np.ndarray, lighting: Lighting, intrinsics: Intrinsics,
+          sun_visibility: np.ndarray | None = None) -> np.ndarray:
     """Shaded colour of the object pixels.
 
     Parameters
     ----------
     normals_rgba
         (H, W, 4) uint8 normal pass (premultiplied object-frame normals).
+    albedo_rgba
+        (H, W, 4) uint8 albedo pass (premultiplied display colour).
     ids, depth
-        (H, W) instance pass: object index + 1 (0 = none) and depth (m).
+        (H, W) object index + 1 (0 = none) and depth (m) of the pixels to shade
+        (:func:`coverage_fill` extends them onto edge pixels).
     rotations
-        (N, 3, 3) object-to-camera rotations; albedo: (N, 3) in [0, 1]; roughness: (N,).
+        (N, 3, 3) object-to-camera rotations; tints: (N, 3) per-frame albedo gains;
+        roughness, metallic: (N,) in [0, 1].
+    sun_visibility
+        (H, W) fraction of the sun each pixel sees (shadows), or ``None`` (fully lit).
 
     Returns
     -------
-    (H, W, 3) float32 linear colour in [0, 1]; 0 where ``ids`` is 0.
+    (H, W, 3) float32 colour in [0, 1]; 0 where ``ids`` is 0.
     """
     out = np.zeros(ids.shape + (3,), np.float32)
     where = ids > 0
@@ -82,20 +152,27 @@ def shade(normals_rgba: np.ndarray, ids: np.ndarray, depth: np.ndarray,
     point = pixel_rays(intrinsics)[where] * depth[where][:, None]
     view = -point / np.maximum(np.linalg.norm(point, axis=1, keepdims=True), 1e-6)
     normal *= np.where((normal * view).sum(axis=1, keepdims=True) < 0, -1.0, 1.0)
-    base = albedo[index]
+    colour_px = albedo_rgba[where].astype(np.float32)
+    base = np.clip(colour_px[:, :3] / np.maximum(colour_px[:, 3:4], 1.0), 0.0, 1.0)
+    base = np.clip(base * tints[index], 0.0, 1.0)
     rough = roughness[index][:, None]
-    specular, exponent = 0.5 * (1.0 - rough), 8.0 + 120.0 * (1.0 - rough)
-    color = base * lighting.ambient
-    lights = [(-lighting.sun[0][None, :], lighting.sun[1], lighting.sun[2])]
+    metal = metallic[index][:, None]
+    diffuse = base * (1.0 - 0.8 * metal)
+    specular = (0.5 * (1.0 - rough)) * ((1.0 - metal) + metal * base)
+    exponent = 8.0 + 120.0 * (1.0 - rough)
+    color = diffuse * lighting.ambient
+    sun_seen = None if sun_visibility is None else sun_visibility[where][:, None]
+    lights = [(-lighting.sun[0][None, :], lighting.sun[1], lighting.sun[2], sun_seen)]
     for position, irradiance, tone in lighting.points:
         offset = position - point
         distance2 = (offset**2).sum(axis=1, keepdims=True)
-        lights.append((offset / np.sqrt(distance2), irradiance / distance2, tone))
-    for direction, irradiance, tone in lights:
+        lights.append((offset / np.sqrt(distance2), irradiance / distance2, tone, None))
+    for direction, irradiance, tone, seen in lights:
         cosine = np.clip((normal * direction).sum(axis=1, keepdims=True), 0.0, None)
         half = direction + view
         half /= np.maximum(np.linalg.norm(half, axis=1, keepdims=True), 1e-6)
         highlight = np.clip((normal * half).sum(axis=1, keepdims=True), 0.0, None) ** exponent
-        color = color + irradiance * tone * (base * cosine + specular * highlight * (cosine > 0))
+        term = irradiance * tone * (diffuse * cosine + specular * highlight * (cosine > 0))
+        color = color + (term if seen is None else term * seen)
     out[where] = np.clip(color, 0.0, 1.0)
     return out
