@@ -268,3 +268,47 @@ def load_instance(source: InstanceSource, mesh_glob: str | None = None) -> Loade
 
 def _relative(path: Path, source: InstanceSource) -> str:
     return str(path.relative_to(source.root)) if source.root.is_dir() else path.name
+
+
+def check_obj_complete(path: Path) -> None:
+    """Refuse an OBJ file cut short inside its face list (trimesh loads what is there).
+
+    A face line with fewer than three vertices, an unreadable or out-of-range vertex reference,
+    or a last face line without its end of line are the marks of a truncated file.
+
+    Raises
+    ------
+    InputError
+        Naming the file, the line and what is wrong.
+    """
+    path = Path(path)
+    if path.suffix.lower() != ".obj":
+        return
+    data = path.read_bytes()
+    vertices, last_face = 0, None
+    for number, line in enumerate(data.splitlines(), 1):
+        tokens = line.split()
+        if not tokens:
+            continue
+        if tokens[0] == b"v":
+            vertices += 1
+        elif tokens[0] == b"f":
+            last_face = number
+            refs = tokens[1:]
+            if len(refs) < 3:
+                raise InputError(path, f"line {number}: a face with {len(refs)} vertices "
+                                 "(truncated file?)")
+            for ref in refs:
+                try:
+                    index = int(ref.split(b"/")[0])
+                except ValueError:
+                    text = ref.decode(errors="replace")
+                    raise InputError(path, f"line {number}: bad vertex reference {text!r} "
+                                     "(truncated file?)") from None
+                if index == 0 or index > vertices or -index > vertices:
+                    raise InputError(path, f"line {number}: vertex {index} of {vertices} "
+                                     "(truncated file?)")
+    if last_face is not None and data and not data.endswith(b"\n") \
+            and last_face == len(data.splitlines()):
+        raise InputError(path, "the file ends inside its face list, without a final end of "
+                         "line: truncated? export it again")

@@ -23,6 +23,7 @@ import kgdata
 from kgdata.categories import category as lookup_category
 from kgdata.categories import is_symmetric
 from kgdata.config import NormalizeConfig
+from kgdata.errors import InputError
 from kgdata.geometry import bbox_center_extents, rotation_from_up_front, transform_points
 from kgdata.io.atomic import write_json
 from kgdata.io.hashing import sha256_file
@@ -39,6 +40,7 @@ from kgdata.mesh.appearance import (
 from kgdata.mesh.load import (
     InstanceSource,
     candidate_files,
+    check_obj_complete,
     discover_instances,
     load_instance,
 )
@@ -106,6 +108,43 @@ def carry_appearance(files: list[Path], vertices: np.ndarray, faces: np.ndarray,
     return appearance, list(appearance.warnings)
 
 
+#: A NOCS category's object spans at least this share of its longest side in every axis
+#: (a single triangle or a flat sheet has no volume to normalise).
+MIN_THICKNESS = 1e-3
+
+
+def check_volume(mesh: trimesh.Trimesh, category: str, path: Path) -> None:
+    """Refuse a mesh without volume (one triangle, a flat sheet) for a NOCS category.
+
+    Raises
+    ------
+    InputError
+        Naming the file, the face count and the extents.
+    """
+    if lookup_category(category) is None:
+        return  # distractors may be anything
+    extents = np.sort(np.ptp(np.asarray(mesh.vertices), axis=0))
+    if len(mesh.faces) < 4 or extents[0] <= MIN_THICKNESS * extents[2]:
+        raise InputError(path, f"no volume ({len(mesh.faces)} faces, extents "
+                         f"{np.round(extents, 6).tolist()}): a {category} needs a solid mesh")
+
+
+def check_sources(src: Path, out_dir: Path, sources: list[InstanceSource]) -> None:
+    """Refuse a run that would read its own output (``--out`` inside SRC) or give two
+    instances one model id (``a b`` and ``a_b``: meta.txt fields are space-separated)."""
+    src_abs, out_abs = Path(src).resolve(), Path(out_dir).resolve()
+    if out_abs == src_abs or src_abs in out_abs.parents:
+        raise InputError(out_dir, f"inside the source folder {src}: the models written there "
+                         "would be read as raw meshes; write them elsewhere")
+    seen: dict[tuple[str, str], str] = {}
+    for source in sources:
+        model_id = "_".join(source.instance.split())
+        other = seen.setdefault((source.category, model_id), source.instance)
+        if other != source.instance:
+            raise InputError(src, f"instances {other!r} and {source.instance!r} of "
+                             f"{source.category} map to one model id {model_id!r}: rename one")
+
+
 def choose_rotation(points: np.ndarray, category: str, config: NormalizeConfig,
                     ) -> tuple[np.ndarray, dict, list[str]]:
     """Rotation from source axes to the canonical frame, its record, and warnings.
@@ -157,6 +196,8 @@ def normalize_instance(source: InstanceSource, config: NormalizeConfig,
     clock = time.perf_counter()
 
     loaded = load_instance(source, config.mesh_glob)
+    for path in loaded.files:
+        check_obj_complete(path)
     first_file = loaded.files[0]
     validate_mesh(loaded.mesh, first_file)
     timings["load"] = time.perf_counter() - clock
@@ -164,6 +205,7 @@ def normalize_instance(source: InstanceSource, config: NormalizeConfig,
 
     mesh, repairs = repair_mesh(loaded.mesh)
     validate_mesh(mesh, first_file)
+    check_volume(mesh, source.category, first_file)
     timings["repair"] = time.perf_counter() - clock
     clock = time.perf_counter()
 
@@ -267,6 +309,7 @@ def normalize_dataset(src: Path, out_dir: Path, config: NormalizeConfig,
     """
     src, out_dir = Path(src), Path(out_dir)
     sources = discover_instances(src, config.category)
+    check_sources(src, out_dir, sources)
     units = [(s.key, NormalizeUnit(s, out_dir, config)) for s in sources]
     if on_start is not None:
         on_start(len(units))
