@@ -80,3 +80,35 @@ def _nocs_config():
     from kgdata.export.nocs import NocsExportConfig
 
     return NocsExportConfig
+
+
+@app.command("graspnet")
+def graspnet(
+    run: Annotated[Path, _RUN],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Root to write (scenes/, models/, "
+                                      "grasp_label/, collision_label/, graspness/).",
+                                      show_default=False)],
+    labels: Annotated[Path | None, typer.Option(
+        help="Object labels of kgdata grasp objects (default: RUN/grasps).")] = None,
+    graspness: Annotated[Path | None, typer.Option(
+        help="Output of kgdata grasp scenes (default: RUN/graspness).")] = None,
+    camera: Annotated[str, typer.Option(help="GraspNet camera folder: realsense or kinect.")
+                      ] = "realsense",
+    unlabelled: Annotated[str, typer.Option(
+        help="An instance without grasp labels: error, or background (label 0).")] = "error",
+    link: Annotated[str, _LINK] = "hardlink",
+    force: Annotated[bool, _FORCE] = False,
+) -> None:
+    """Write GraspNet-1Billion's layout that graspnetAPI and GraspNet-style trainers read:
+    one scene per frame (annotation 0000), models, grasp_label, collision_label, graspness.
+    Nothing is written when a check fails (exit code 2)."""
+    from kgdata.export.graspnet import GraspNetExportConfig, export_graspnet
+
+    config = make_config(GraspNetExportConfig, camera=camera, unlabelled=unlabelled, link=link,
+                         force=force)
+    with exit_codes():
+        record = export_graspnet(run, out, config, labels, graspness)
+    console.print(f"{len(record['scenes'])} scenes (one per frame), {len(record['objects'])} "
+                  f"objects, grid {record['grid']}; {record['seconds']:.1f} s")
+    _warnings(record)
+    console.print(f"record: {out / 'export.json'}")

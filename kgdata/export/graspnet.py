@@ -1,0 +1,354 @@
+"""``kgdata export graspnet``: a run's frames, models and grasp labels in GraspNet-1Billion's
+layout, the one graspnetAPI and GraspNet-style trainers (graspnet-baseline, graspness) read.
+
+GraspNet's objects stay put within a scene while the camera moves (256 annotations of one
+arrangement, one collision label per scene); kgdata places its objects anew in every frame, so
+**every kgdata frame becomes one GraspNet scene with one annotation (0000)**. Loaders that
+assume 256 annotations per scene must be told the count (``annotations`` in ``export.json``),
+and their fixed scene-id splits (train = scenes 0-99 ...) replaced by the exported list.
+
+Layout of ``<out>``::
+
+    scenes/scene_<n:04d>/
+        object_id_list.txt        the scene's object ids (below), one per line
+        rs_wrt_kn.npy             (4, 4) identity (one camera)
+        <camera>/                 ``realsense`` by default (option)
+            rgb/0000.png          kgdata's colour image (cv2 BGR on disk, as GraspNet's)
+            depth/0000.png        kgdata's composed depth (objects and table), uint16 mm
+            label/0000.png        segmentation: 0 background, object id + 1 (uint8; uint16
+                                  beyond 254 objects)
+            meta/0000.mat         ``poses`` (3, 4, N) object -> camera (metres), ``intrinsic_
+                                  matrix`` (3, 3), ``factor_depth`` [[1000]], ``cls_indexes``
+                                  (1, N) object id + 1, in ``object_id_list`` order
+            annotations/0000.xml  ``<scene><obj><obj_id/><obj_name/><obj_path/><pos_in_world/>
+                                  <ori_in_world/></obj>...``: the same poses (world = this
+                                  camera; quaternion w x y z)
+            camK.npy              (3, 3) intrinsics
+            camera_poses.npy      (1, 4, 4) identity (the annotation's camera in world)
+            cam0_wrt_table.npy    (4, 4) camera -> table frame (z up, origin on the plane)
+    models/<obj:03d>/nontextured.ply, textured.obj   the metric mesh (NOCS mesh times the
+                                  instance's metric diagonal), the frame of its grasp labels
+    grasp_label/<obj:03d>_labels.npz   kgdata's object label (the same ``points``, ``offsets``,
+                                  ``collision``, ``scores`` layout), linked or copied
+    collision_label/scene_<n:04d>/collision_labels.npz   ``arr_i`` (Np_i, V, A, D) bool: the
+                                  scene collisions of the scene's i-th object (object_id_list
+                                  order), from ``kgdata grasp scenes``
+    graspness/scene_<n:04d>/<camera>/0000.npy   (N, 1) float32 graspness of the points
+                                  ``depth > 0`` in row-major pixel order (0 off the objects;
+                                  a loader that masks further must apply its mask to both)
+    export.json                   written last: source folders, options, ``scenes`` {scene:
+                                  source frame}, ``objects`` {id: model key}, ``grid``,
+                                  ``annotations`` (1), ``files``, ``warnings``
+
+Object ids: one per (model, occurrence in a frame), so a frame that shows one model twice
+gets two objects; sorted by model key. Grasp decoding (graspnetAPI ``loadGrasp``): candidate
+(i, v, a, d) of object o has centre ``poses[o] @ points[i]``, rotation ``poses[o].R @
+batch_viewpoint_params_to_matrix(-generate_views(V)[v], offsets[..., 0])``, depth and width
+``offsets[..., 1:]``, score ``1.1 - scores`` where ``0 < scores`` and no collision. Every
+check runs before the first file is written; the export is renamed into place at the end.
+"""
+
+from __future__ import annotations
+
+import time
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import scipy.io
+import trimesh
+from pydantic import Field
+from scipy.spatial.transform import Rotation
+
+import kgdata
+from kgdata.config import StageConfig
+from kgdata.errors import InputError
+from kgdata.export.common import ExportError, place_file, scenes_folder, staged_output
+from kgdata.grasp.objects import label_path, read_label_record
+from kgdata.io import nocs
+from kgdata.io.atomic import write_bytes, write_json, write_npy, write_text
+from kgdata.io.grasps import label_grid, read_graspness, write_npz_streamed
+from kgdata.io.models import read_model
+
+EXPORT_FORMAT = "kgdata-export-graspnet/1"
+ANNOTATION = 0
+
+
+class GraspNetExportConfig(StageConfig):
+    """Options of ``kgdata export graspnet``.
+
+    Attributes
+    ----------
+    camera
+        GraspNet camera folder name the frames go to.
+    link
+        ``hardlink`` colour, depth and label files where the file system allows, or ``copy``.
+    unlabelled
+        An instance without grasp labels: ``error`` (default), or ``background`` (left out of
+        the scene: label 0, no pose).
+    scale_tolerance
+        Largest relative difference between an instance's rendered scale and the metric size
+        its labels were made at.
+    force
+        Replace an existing output folder (once the new export is complete).
+    """
+
+    camera: Literal["realsense", "kinect"] = "realsense"
+    link: Literal["hardlink", "copy"] = "hardlink"
+    unlabelled: Literal["error", "background"] = "error"
+    scale_tolerance: float = Field(0.005, gt=0.0, le=0.5)
+    force: bool = False
+
+
+@dataclass
+class SceneObject:
+    """One labelled instance of a frame."""
+
+    inst_id: int
+    key: str  # model key <category>/<instance>
+    occurrence: int
+    pose: np.ndarray  # (4, 4) metric object -> camera
+    labels: Path
+    model: Path
+    obj_id: int = -1
+
+
+@dataclass
+class FramePlan:
+    scene: str
+    frame: int
+    objects: list[SceneObject]
+    background_ids: list[int]
+    collision: Path
+    graspness: Path
+
+    @property
+    def key(self) -> str:
+        return f"{self.scene}/{self.frame:04d}"
+
+
+def _instance_key(inst: nocs.NocsInstance) -> str:
+    path = Path(inst.model_path)
+    return f"{path.parent.name}/{path.name}"
+
+
+def plan_export(run: Path, config: GraspNetExportConfig, labels_dir: Path | None = None,
+                graspness_dir: Path | None = None) -> tuple[list[FramePlan], dict, dict]:
+    """Check the run and decide every exported file (nothing is written).
+
+    Returns the frames, the objects ``{obj_id: (model key, label file, model folder)}`` and
+    the grid ``{"views", "angles", "depths"}`` shared by every label.
+
+    Raises
+    ------
+    InputError, ExportError
+        No scenes, no object labels or no scene labels (missing stages), an incomplete frame,
+        an instance without labels (unless ``unlabelled`` is "background"), an instance
+        rendered at another size than labelled, labels of different grids.
+    """
+    run = Path(run)
+    scenes_dir = scenes_folder(run)
+    labels_dir = Path(labels_dir) if labels_dir else run / "grasps"
+    graspness_dir = Path(graspness_dir) if graspness_dir else run / "graspness"
+    for folder, stage in ((labels_dir, "grasp objects"), (graspness_dir, "grasp scenes")):
+        if not folder.is_dir():
+            raise InputError(folder, f"missing: the {stage} stage has not run (run kgdata "
+                             f"{stage} first, or name its output folder)")
+    frames: list[FramePlan] = []
+    grids: dict[tuple, str] = {}
+    for scene_dir in nocs.scene_dirs(scenes_dir):
+        for frame in nocs.frame_indices(scene_dir):
+            for suffix in ("color", "composed", "mask", "label"):
+                if not nocs.frame_path(scene_dir, frame, suffix).is_file():
+                    raise InputError(nocs.frame_path(scene_dir, frame, suffix),
+                                     "missing: the frame is incomplete")
+            collision = graspness_dir / scene_dir.name / f"{frame:04d}_collision.npz"
+            graspness = graspness_dir / scene_dir.name / f"{frame:04d}_graspness.npz"
+            for path in (collision, graspness):
+                if not path.is_file():
+                    raise InputError(path, "missing: kgdata grasp scenes has not labelled this "
+                                     "frame")
+            objects, background, seen = [], [], {}
+            for inst in nocs.read_label(nocs.frame_path(scene_dir, frame, "label")):
+                key = _instance_key(inst)
+                labels = label_path(labels_dir, key)
+                record = read_label_record(labels) if labels.is_file() else None
+                if record is None:
+                    if config.unlabelled == "error":
+                        raise ExportError(
+                            f"{scene_dir.name}/{frame:04d}: instance {inst.inst_id} ({key}) has "
+                            f"no grasp labels in {labels_dir}; label it with kgdata grasp "
+                            "objects, or export with --unlabelled background")
+                    background.append(inst.inst_id)
+                    continue
+                ratio = inst.scale / float(record["metric_diagonal"])
+                if abs(ratio - 1) > config.scale_tolerance:
+                    raise ExportError(
+                        f"{scene_dir.name}/{frame:04d}: {key} is rendered at {inst.scale:.4f} m "
+                        f"but labelled at {record['metric_diagonal']:.4f} m; GraspNet objects "
+                        "have one size (render with size_jitter = 0)")
+                grids.setdefault(label_grid(labels)[1:], str(labels))
+                pose = np.eye(4)
+                pose[:3, :3] = inst.sRT[:3, :3] / inst.scale
+                pose[:3, 3] = inst.sRT[:3, 3]
+                seen[key] = seen.get(key, -1) + 1
+                objects.append(SceneObject(inst.inst_id, key, seen[key], pose, labels,
+                                           nocs.model_folder(scenes_dir, inst)))
+            frames.append(FramePlan(scene_dir.name, frame, objects, background, collision,
+                                    graspness))
+    if not frames:
+        raise InputError(scenes_dir, "no frames in the scene folders")
+    if len(grids) > 1:
+        raise ExportError(f"grasp labels of different grids {sorted(grids)} (e.g. "
+                          f"{', '.join(grids.values())}): GraspNet decodes one grid")
+    keys = sorted({(o.key, o.occurrence) for f in frames for o in f.objects})
+    ids = {k: n for n, k in enumerate(keys)}
+    objects = {}
+    for f in frames:
+        for o in f.objects:
+            o.obj_id = ids[(o.key, o.occurrence)]
+            objects[o.obj_id] = (o.key, o.labels, o.model)
+        f.objects.sort(key=lambda o: o.obj_id)
+    views, angles, depths = next(iter(grids)) if grids else (0, 0, 0)
+    return frames, objects, {"views": views, "angles": angles, "depths": depths}
+
+
+def camera_to_table(plane: dict | None) -> np.ndarray:
+    """(4, 4) transform from the camera frame to a table frame (z = the plane's upward normal,
+    origin at the plane point nearest the camera, x along the camera's x in the plane);
+    identity without a plane. ``plane``: ``normal`` (3,), ``offset`` (normal . X + offset = 0)."""
+    if not plane or "normal" not in plane:
+        return np.eye(4)
+    z = np.asarray(plane["normal"], float)
+    z /= np.linalg.norm(z)
+    origin = -float(plane["offset"]) * z
+    x = np.array([1.0, 0.0, 0.0]) - z[0] * z
+    x /= np.linalg.norm(x)
+    rotation = np.column_stack([x, np.cross(z, x), z])  # table axes in the camera frame
+    out = np.eye(4)
+    out[:3, :3] = rotation.T
+    out[:3, 3] = -rotation.T @ origin
+    return out
+
+
+def annotation_xml(objects: list[SceneObject]) -> str:
+    """graspnetAPI's annotation file of one frame (its ``xmlReader`` reads it)."""
+    top = ET.Element("scene")
+    for o in objects:
+        entry = ET.SubElement(top, "obj")
+        ET.SubElement(entry, "obj_id").text = str(o.obj_id)
+        ET.SubElement(entry, "obj_name").text = f"{o.obj_id:03d}.ply"
+        ET.SubElement(entry, "obj_path").text = f"models/{o.obj_id:03d}/nontextured.ply"
+        ET.SubElement(entry, "pos_in_world").text = " ".join(f"{v:.8f}" for v in o.pose[:3, 3])
+        x, y, z, w = Rotation.from_matrix(o.pose[:3, :3]).as_quat()
+        ET.SubElement(entry, "ori_in_world").text = " ".join(f"{v:.8f}" for v in (w, x, y, z))
+    ET.indent(top)
+    return ET.tostring(top, encoding="unicode") + "\n"
+
+
+def _write_mat(path: Path, arrays: dict) -> None:
+    import io
+
+    buffer = io.BytesIO()
+    scipy.io.savemat(buffer, arrays, do_compression=True)
+    write_bytes(path, buffer.getvalue())
+
+
+def _write_frame(plan: FramePlan, number: int, scenes_dir: Path, tmp: Path,
+                 config: GraspNetExportConfig, files: dict[str, int], label_dtype) -> None:
+    scene_name = f"scene_{number:04d}"
+    root = tmp / "scenes" / scene_name
+    cam = root / config.camera
+    scene_dir = scenes_dir / plan.scene
+    camera = nocs.read_scene_camera(scene_dir)
+    k = np.array(camera.get("K") or [[camera["fx"], 0, camera["cx"]],
+                                     [0, camera["fy"], camera["cy"]], [0, 0, 1]], float)
+    write_text(root / "object_id_list.txt", "".join(f"{o.obj_id}\n" for o in plan.objects))
+    write_npy(root / "rs_wrt_kn.npy", np.eye(4))
+    write_npy(cam / "camK.npy", k)
+    write_npy(cam / "camera_poses.npy", np.eye(4)[None])
+    write_npy(cam / "cam0_wrt_table.npy", camera_to_table(camera.get("plane")))
+    name = f"{ANNOTATION:04d}"
+    files[place_file(nocs.frame_path(scene_dir, plan.frame, "color"),
+                     cam / "rgb" / f"{name}.png", config.link)] += 1
+    files[place_file(nocs.frame_path(scene_dir, plan.frame, "composed"),
+                     cam / "depth" / f"{name}.png", config.link)] += 1
+    mask = nocs.read_mask(nocs.frame_path(scene_dir, plan.frame, "mask"))
+    seg = np.zeros(mask.shape, label_dtype)
+    for o in plan.objects:
+        seg[mask == o.inst_id] = o.obj_id + 1
+    write_bytes(cam / "label" / f"{name}.png", nocs.encode_png(seg))
+    poses = np.stack([o.pose[:3, :4] for o in plan.objects], axis=-1) if plan.objects \
+        else np.zeros((3, 4, 0))
+    _write_mat(cam / "meta" / f"{name}.mat", {
+        "poses": poses, "intrinsic_matrix": k, "factor_depth": np.array([[1000.0]]),
+        "cls_indexes": np.array([[o.obj_id + 1 for o in plan.objects]], np.float64)})
+    write_text(cam / "annotations" / f"{name}.xml", annotation_xml(plan.objects))
+    collision = read_graspness(plan.collision)
+    order = [int(i) for i in collision.get("inst_ids", [])]
+    arrays = []
+    for index, o in enumerate(plan.objects):
+        if o.inst_id not in order:
+            raise InputError(plan.collision, f"no collision label of instance {o.inst_id}")
+        block = collision[f"arr_{order.index(o.inst_id)}"].astype(bool)
+        arrays.append((f"arr_{index}", np.bool_, block.shape, iter([block])))
+    write_npz_streamed(tmp / "collision_label" / scene_name / "collision_labels.npz", arrays)
+    graspness = read_graspness(plan.graspness)
+    depth = nocs.read_depth(nocs.frame_path(scene_dir, plan.frame, "composed"))
+    values = graspness.get("graspness_map")
+    if values is None or values.shape != depth.shape:
+        raise InputError(plan.graspness, "no graspness_map of the frame's size")
+    per_point = np.nan_to_num(values[depth > 0], nan=0.0).astype(np.float32)[:, None]
+    write_npy(tmp / "graspness" / scene_name / config.camera / f"{name}.npy", per_point)
+
+
+def _write_objects(objects: dict, tmp: Path, link: str, files: dict[str, int]) -> None:
+    for obj_id, (_key, labels, model_dir) in sorted(objects.items()):
+        model = read_model(model_dir)
+        nocs_mesh = model.mesh()
+        mesh = trimesh.Trimesh(np.asarray(nocs_mesh.vertices) * model.metric_diagonal,
+                               nocs_mesh.faces, process=False)
+        folder = tmp / "models" / f"{obj_id:03d}"
+        write_bytes(folder / "nontextured.ply", mesh.export(file_type="ply"))
+        write_text(folder / "textured.obj", trimesh.exchange.obj.export_obj(
+            mesh, include_normals=False, include_color=False, include_texture=False,
+            header=None))
+        files[place_file(labels, tmp / "grasp_label" / f"{obj_id:03d}_labels.npz", link)] += 1
+
+
+def export_graspnet(run: Path, out: Path, config: GraspNetExportConfig | None = None,
+                    labels_dir: Path | None = None, graspness_dir: Path | None = None) -> dict:
+    """Export a run to GraspNet-1Billion's layout at ``out`` (module docstring); returns the
+    ``export.json`` record. Nothing is written when a check fails."""
+    start = time.perf_counter()
+    config = GraspNetExportConfig() if config is None else config
+    run, out = Path(run), Path(out)
+    frames, objects, grid = plan_export(run, config, labels_dir, graspness_dir)
+    scenes_dir = scenes_folder(run)
+    files = {"link": 0, "copy": 0}
+    label_dtype = np.uint8 if len(objects) < 255 else np.uint16
+    with staged_output(out, config.force) as tmp:
+        _write_objects(objects, tmp, config.link, files)
+        for number, plan in enumerate(frames):
+            _write_frame(plan, number, scenes_dir, tmp, config, files, label_dtype)
+        record = {
+            "format": EXPORT_FORMAT, "kgdata_version": kgdata.__version__,
+            "source": {"run": str(run), "scenes": str(scenes_dir),
+                       "labels": str(labels_dir or run / "grasps"),
+                       "graspness": str(graspness_dir or run / "graspness")},
+            "options": config.model_dump(mode="json", exclude={"force"}),
+            "camera": config.camera, "annotations": 1,
+            "scenes": {f"scene_{n:04d}": f.key for n, f in enumerate(frames)},
+            "objects": {f"{i:03d}": key for i, (key, _, _) in sorted(objects.items())},
+            "background_instances": {f.key: f.background_ids for f in frames
+                                     if f.background_ids},
+            "grid": grid, "files": files, "warnings": [],
+            "seconds": round(time.perf_counter() - start, 3),
+        }
+        write_json(tmp / "export.json", record)
+    return record
+
+
+__all__ = ["GraspNetExportConfig", "export_graspnet", "plan_export", "ExportError"]
