@@ -1,8 +1,10 @@
-"""Benchmark of ``kgdata render``: frames per second at 640x480 with 5 objects, every file
-written, on 1 and 2 workers, with the split between passes, compositing and encoding, against a
-straightforward baseline in the same run: a new pyrender renderer and scene per frame, meshes
-converted per frame, pyrender's lit PBR colour pass plus a segmentation pass and a vertex-colour
-NOCS pass, composited in numpy and written with the same writer.
+"""Benchmark of ``kgdata render``: frames per second at 640x480 with 5 textured objects
+(procedural textures on the samples), shadows, anti-aliasing and the sensor look, every file
+written, on 1 and 2 workers, with the split between passes, compositing and encoding, against
+the baseline a practitioner would write, in the same run: one reused pyrender renderer, a scene
+per frame with the same textured materials, pyrender's lit textured PBR colour pass plus its
+segmentation pass and a vertex-colour NOCS pass, composited in numpy and written with the same
+writer (no shadows on the table, no sensor look).
 
     .venv/bin/python bench/render.py [--frames 60] [--baseline-frames 10]
 """
@@ -30,6 +32,7 @@ from kgdata.render.background import (  # noqa: E402
     load_background,
     support_region,
 )
+from kgdata.render.materials import albedo_mesh  # noqa: E402
 from kgdata.render.placement import Placer  # noqa: E402
 from kgdata.render.renderer import opengl_camera_pose  # noqa: E402
 from kgdata.render.scene import model_pool, render_dataset, scene_object  # noqa: E402
@@ -47,13 +50,13 @@ def baseline(config: RenderConfig, out: Path, frames: int) -> float:
     support = support_region(background, find_plane(background, config.plane, 0), config.plane)
     k = background.intrinsics
     rng = np.random.default_rng(0)
+    renderer = pyrender.OffscreenRenderer(config.width, config.height)
     start = time.perf_counter()
     for frame in range(frames):
         chosen = [scene_object(objects[i], config, rng, out)
                   for i in rng.choice(len(objects), config.objects, replace=False)]
         placer = Placer([o.spec for o in chosen], support, k, config.placement_tries)
         poses = placer.place_all(rng, [o.entry.model_id for o in chosen])
-        renderer = pyrender.OffscreenRenderer(config.width, config.height)
         scene = pyrender.Scene(bg_color=[0, 0, 0, 0], ambient_light=[0.3] * 3)
         nocs_scene = pyrender.Scene(bg_color=[0, 0, 0, 0])
         camera = pyrender.IntrinsicsCamera(k.fx, k.fy, k.cx + 0.5, k.cy + 0.5, 0.05, 20.0)
@@ -62,9 +65,7 @@ def baseline(config: RenderConfig, out: Path, frames: int) -> float:
         scene.add(pyrender.DirectionalLight(intensity=3.0), pose=opengl_camera_pose(np.eye(4)))
         seg_map = {}
         for index, (obj, pose) in enumerate(zip(chosen, poses, strict=True)):
-            material = pyrender.MetallicRoughnessMaterial(baseColorFactor=[*obj.albedo, 1.0])
-            node = scene.add(pyrender.Mesh.from_trimesh(obj.spec.mesh, material=material),
-                             pose=pose)
+            node = scene.add(albedo_mesh(obj.spec.mesh, obj.appearance), pose=pose)
             seg_map[node] = [index + 1] * 3
             nocs = trimesh.Trimesh(obj.spec.mesh.vertices, obj.spec.mesh.faces, process=False)
             nocs.visual.vertex_colors = np.clip(
@@ -74,7 +75,6 @@ def baseline(config: RenderConfig, out: Path, frames: int) -> float:
         ids, depth = renderer.render(scene, flags=pyrender.RenderFlags.SEG,
                                      seg_node_map=seg_map)
         coord, _ = renderer.render(nocs_scene, flags=pyrender.RenderFlags.FLAT)
-        renderer.delete()
         ids = ids[..., 0]
         wins = (ids > 0) & ((background.depth <= 0) | (depth < background.depth))
         alpha = color[..., 3:4] / 255.0
@@ -88,7 +88,9 @@ def baseline(config: RenderConfig, out: Path, frames: int) -> float:
         data = NocsFrame(rgb, depth_to_mm(np.where(wins, depth, 0)), depth_to_mm(composed), mask,
                          coord.astype(np.float32) / 255.0 - 0.5, instances)
         write_frame(out / "00000", frame, data)
-    return time.perf_counter() - start
+    seconds = time.perf_counter() - start
+    renderer.delete()
+    return seconds
 
 
 def main() -> None:
@@ -122,7 +124,7 @@ def main() -> None:
         seconds = baseline(config, tmp / "baseline", args.baseline_frames)
         rate = args.baseline_frames / seconds
         print(f"baseline workers=1: {args.baseline_frames} frames in {seconds:6.2f} s = "
-              f"{rate:5.1f} frames/s (new renderer + scene per frame, lit PBR + seg + NOCS)")
+              f"{rate:5.1f} frames/s (one renderer, textured lit PBR + seg + NOCS)")
         print(f"ratio kgdata/baseline: 1 worker {results[1] / rate:.1f}x, "
               f"2 workers {results[2] / rate:.1f}x")
 

@@ -273,10 +273,12 @@ def shade_and_composite(renderer: SceneRenderer, background: Background, support
         lit[table] = visibility(pixel_rays(k)[table] * background.depth[table][:, None],
                                 shadow, radius)
         total, sun = table_irradiance(lighting, support.plane)
-        if sun > 0 and (lit < 1).any():
-            ratio = 1.0 - (sun / max(total, 1e-6)) * (1.0 - lit)
-            backdrop = np.clip(np.round(background.color * ratio[..., None]), 0, 255
-                               ).astype(np.uint8)
+        dark = lit < 1
+        if sun > 0 and dark.any():
+            ratio = 1.0 - (sun / max(total, 1e-6)) * (1.0 - lit[dark])
+            backdrop = background.color.copy()
+            backdrop[dark] = np.clip(np.round(background.color[dark] * ratio[:, None]), 0, 255
+                                     ).astype(np.uint8)
     rotations = np.stack([np.eye(3) if p is None else p[:3, :3] for p in poses])
     shaded = shade(normals, albedo, fill_ids, fill_depth, rotations, tints,
                    np.array([o.roughness for o in objects]),

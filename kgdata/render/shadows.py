@@ -106,14 +106,23 @@ def visibility(points: np.ndarray, shadow: ShadowMap, radius_rad: float,
     row = (local[:, 1] + shadow.half[1]) / (2 * shadow.half[1]) * h - 0.5
     texel = shadow.texel
     bias = 2.0 * texel + 0.003 if bias is None else bias
-    occupied = np.where(shadow.depth > 0, shadow.depth, np.inf).astype(np.float32)
-    # nearest blocker within the largest penumbra (in texels) around each receiver
-    reach_px = int(np.clip(np.ceil(0.5 * np.tan(radius_rad) / texel), 1, 40))
-    nearest = cv2.erode(occupied, np.ones((2 * reach_px + 1,) * 2, np.uint8))
+    reach_px = int(np.clip(np.ceil(0.5 * np.tan(radius_rad) / texel), 1, 24))
+    # work on the part of the map the objects cover, grown by the largest penumbra
+    rows, cols = np.nonzero(shadow.depth > 0)
+    r_lo, r_hi = max(rows.min() - reach_px, 0), min(rows.max() + reach_px + 1, h)
+    c_lo, c_hi = max(cols.min() - reach_px, 0), min(cols.max() + reach_px + 1, w)
     r0, c0 = np.round(row).astype(int), np.round(col).astype(int)
-    inside = (r0 >= 0) & (r0 < h) & (c0 >= 0) & (c0 < w)
+    inside = (r0 >= r_lo) & (r0 < r_hi) & (c0 >= c_lo) & (c0 < c_hi)
     index = np.flatnonzero(inside)
-    blocker = nearest[r0[index], c0[index]]
+    if len(index) == 0:
+        return out
+    crop = shadow.depth[r_lo:r_hi, c_lo:c_hi]
+    occupied = np.where(crop > 0, crop, np.inf).astype(np.float32)
+    # nearest blocker within the largest penumbra (in texels) around each receiver
+    nearest = cv2.erode(occupied, np.ones((2 * reach_px + 1,) * 2, np.uint8))
+    row, col = row - r_lo, col - c_lo
+    h, w = occupied.shape
+    blocker = nearest[r0[index] - r_lo, c0[index] - c_lo]
     t = local[index, 2]
     candidate = np.isfinite(blocker) & (blocker < t - bias)
     index, t, blocker = index[candidate], t[candidate], blocker[candidate]
