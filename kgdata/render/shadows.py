@@ -101,21 +101,29 @@ def visibility(points: np.ndarray, shadow: ShadowMap, radius_rad: float,
     if len(points) == 0 or not (shadow.depth > 0).any():
         return out
     h, w = shadow.depth.shape
-    local = points @ shadow.transform[:3, :3].T + shadow.transform[:3, 3]
-    col = (local[:, 0] + shadow.half[0]) / (2 * shadow.half[0]) * w - 0.5
-    row = (local[:, 1] + shadow.half[1]) / (2 * shadow.half[1]) * h - 0.5
+    # column by column: an (N, 3) @ (3, 3) matmul goes through BLAS, slow here for large N
+    p = np.asarray(points, np.float32)
+    m = shadow.transform.astype(np.float32)
+    local = np.stack([p[:, 0] * m[i, 0] + p[:, 1] * m[i, 1] + p[:, 2] * m[i, 2] + m[i, 3]
+                      for i in range(3)], axis=1)
+    col = (local[:, 0] + np.float32(shadow.half[0])) * np.float32(w / (2 * shadow.half[0])) - 0.5
+    row = (local[:, 1] + np.float32(shadow.half[1])) * np.float32(h / (2 * shadow.half[1])) - 0.5
     texel = shadow.texel
     bias = 2.0 * texel + 0.003 if bias is None else bias
     reach_px = int(np.clip(np.ceil(0.5 * np.tan(radius_rad) / texel), 1, 24))
     # work on the part of the map the objects cover, grown by the largest penumbra
-    rows, cols = np.nonzero(shadow.depth > 0)
-    r_lo, r_hi = max(rows.min() - reach_px, 0), min(rows.max() + reach_px + 1, h)
-    c_lo, c_hi = max(cols.min() - reach_px, 0), min(cols.max() + reach_px + 1, w)
-    r0, c0 = np.round(row).astype(int), np.round(col).astype(int)
-    inside = (r0 >= r_lo) & (r0 < r_hi) & (c0 >= c_lo) & (c0 < c_hi)
+    rows = np.flatnonzero((shadow.depth > 0).any(axis=1))
+    cols = np.flatnonzero((shadow.depth > 0).any(axis=0))
+    r_lo, r_hi = max(rows[0] - reach_px, 0), min(rows[-1] + reach_px + 1, h)
+    c_lo, c_hi = max(cols[0] - reach_px, 0), min(cols[-1] + reach_px + 1, w)
+    inside = (row >= r_lo - 0.5) & (row < r_hi - 0.5) & (col >= c_lo - 0.5) & (col < c_hi - 0.5)
     index = np.flatnonzero(inside)
     if len(index) == 0:
         return out
+    r0 = np.zeros(len(points), np.int64)
+    c0 = np.zeros(len(points), np.int64)
+    r0[index] = np.round(row[index]).clip(r_lo, r_hi - 1)
+    c0[index] = np.round(col[index]).clip(c_lo, c_hi - 1)
     crop = shadow.depth[r_lo:r_hi, c_lo:c_hi]
     occupied = np.where(crop > 0, crop, np.inf).astype(np.float32)
     # nearest blocker within the largest penumbra (in texels) around each receiver
