@@ -50,6 +50,8 @@ def run(
         typer.echo(json.dumps(summary, indent=2))
     else:
         console.print(summary_table(summary))
+        for line in failure_lines(summary):
+            console.print(f"[red]failed[/] {line}", markup=True, highlight=False)
         console.print(f"outputs: {loaded.out}  (run.json, run.log, index.html)")
     if summary["failed"]:
         raise typer.Exit(1)
@@ -66,6 +68,18 @@ def _run_with_progress(recipe, strict: bool, quiet: bool) -> dict:
         return run_recipe(recipe, strict=strict, on_stage=on_stage)
     finally:
         stack.close()
+
+
+def failure_lines(summary: dict, limit: int = 20) -> list[str]:
+    """One line per failed unit: ``stage key: reason (path)``; tracebacks stay in run.json."""
+    lines = []
+    for name, record in summary["stages"].items():
+        for failure in record["failed"]:
+            where = f" ({failure['path']})" if failure.get("path") else ""
+            lines.append(f"{name} {failure.get('key')}: {failure.get('reason')}{where}")
+    if len(lines) > limit:
+        lines = lines[:limit] + [f"... and {len(lines) - limit} more (run.json)"]
+    return lines
 
 
 def summary_table(summary: dict) -> Table:

@@ -172,7 +172,10 @@ def umeyama(source: np.ndarray, target: np.ndarray) -> tuple[float, np.ndarray, 
     if np.linalg.det(u) * np.linalg.det(vt) < 0:
         sign[2, 2] = -1.0
     rotation = u @ sign @ vt
-    scale = float(np.trace(np.diag(d) @ sign) / (xs**2).sum(axis=1).mean())
+    spread = float((xs**2).sum(axis=1).mean())
+    if not spread > 0:  # every source point the same (a flat NOCS map): no similarity
+        return 0.0, np.eye(3), mu_t
+    scale = float(np.trace(np.diag(d) @ sign) / spread)
     return scale, rotation, mu_t - scale * rotation @ mu_s
 
 

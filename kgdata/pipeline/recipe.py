@@ -241,11 +241,11 @@ def _check_across_stages(settings: dict[str, Any]) -> None:
                  if "shard" in settings else None]
         for key, count in filter(None, needs):
             if count > written:
-                raise ConfigError(f"{key} = {count} exceeds normalize.points = {written} (the "
+                raise ConfigError(f"{key}: {count} exceeds normalize.points = {written} (the "
                                   "points each model gets): lower it or raise normalize.points")
     render, shard = settings.get("render"), settings.get("shard")
     if render is not None and shard is not None:
         if shard.min_points > render.width * render.height:
-            raise ConfigError(f"shard.min_points = {shard.min_points} exceeds the "
+            raise ConfigError(f"shard.min_points: {shard.min_points} exceeds the "
                               f"{render.width}x{render.height} pixels of a rendered frame")
 

@@ -105,6 +105,14 @@ def run_lock(out: Path) -> Iterator[None]:
         handle.close()
 
 
+class _QuietFileHandler(logging.FileHandler):
+    """``run.log``: a log line that cannot be written (disk full) is dropped, not printed to
+    the terminal with a traceback; the error itself reaches the user."""
+
+    def handleError(self, record: logging.LogRecord) -> None:  # noqa: N802 (logging's name)
+        pass
+
+
 def _normalize(recipe: Recipe, callbacks: dict) -> dict:
     from kgdata.mesh.normalize import normalize_dataset
 
@@ -197,7 +205,7 @@ def run_recipe(recipe: Recipe, strict: bool = False,
     """
     out = recipe.out
     with run_lock(out):
-        handler = logging.FileHandler(out / "run.log")
+        handler = _QuietFileHandler(out / "run.log")
         handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
         log.addHandler(handler)
         log.setLevel(logging.INFO)
