@@ -35,12 +35,14 @@ WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EIO, errno.EROFS, er
 TEMP_NAME = re.compile(r"^\..+\.[A-Za-z0-9_]{8}\.tmp(\.[^.]+)?$")
 
 
-def write_failure(exc: OSError) -> str | None:
+def write_failure(exc: BaseException) -> str | None:
     """A one-line reason when ``exc`` is a write failure of the disk or folder (disk full, I/O
-    error, read-only, permission), else ``None``. HDF5 reports ENOSPC in its message only."""
+    error, read-only, permission), else ``None``. HDF5 reports ENOSPC in its message only (as
+    an ``OSError`` or a ``RuntimeError``)."""
     text = str(exc)
-    if exc.errno in WRITE_ERRNOS:
-        return f"cannot write: {exc.strerror or os.strerror(exc.errno)}"
+    code = getattr(exc, "errno", None)
+    if isinstance(exc, OSError) and code in WRITE_ERRNOS:
+        return f"cannot write: {exc.strerror or os.strerror(code)}"
     if "No space left" in text or "file write failed" in text:
         return "cannot write: No space left on device" if "No space" in text else \
             f"cannot write: {text.splitlines()[0][:200]}"
@@ -72,7 +74,7 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     try:
         yield tmp_path
         os.replace(tmp_path, path)
-    except OSError as exc:
+    except (OSError, RuntimeError) as exc:
         tmp_path.unlink(missing_ok=True)
         reason = write_failure(exc)
         if reason is None:
