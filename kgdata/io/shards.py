@@ -65,6 +65,7 @@ name and renamed into place.
 from __future__ import annotations
 
 import bisect
+import copy
 import json
 import os
 from collections.abc import Iterable, Iterator
@@ -471,9 +472,13 @@ class ShardReader:
     def samples(self, format: str = "spd", **options: Any) -> Any:
         """This reader's samples in a trainer's format, as numpy arrays (no torch needed):
         a :class:`~kgdata.io.trainer.TrainerSamples`."""
-        from kgdata.io.trainer import TrainerSamples
+        from kgdata.io.trainer import NEEDED, TrainerSamples
 
-        return TrainerSamples(self, format, **options)
+        reader = self
+        if NEEDED.get(format) and set(NEEDED[format]) <= set(self.fields):
+            reader = copy.copy(self)  # read only the arrays the format uses
+            reader.fields, reader._pid, reader._open = tuple(NEEDED[format]), None, {}
+        return TrainerSamples(reader, format, **options)
 
 
 def _torch_dataset_class() -> type:

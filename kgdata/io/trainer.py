@@ -39,6 +39,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import cv2
 import numpy as np
 
 from kgdata.categories import SPD_ORDER, is_symmetric
@@ -55,11 +56,16 @@ NEEDED = {"dict": None, "spd": ("rgb", "choose", "points", "nocs"),
           "kgnet": ("rgb", "choose", "points", "nocs", "graspness")}
 
 
+#: ``(v / 255 - mean_c) / std_c`` in float32 for every byte value v and channel c: (3, 256).
+_NORMALIZED = ((np.arange(256, dtype=np.float32)[None] / np.float32(255.0) - IMAGENET_MEAN[:, None])
+               / IMAGENET_STD[:, None]).astype(np.float32)
+_LUT = np.ascontiguousarray(_NORMALIZED.T[None])  # cv2.LUT's (1, 256, channels) table
+
+
 def normalize_rgb(rgb: np.ndarray) -> np.ndarray:
     """(S, S, 3) uint8 RGB -> (3, S, S) float32, torchvision's ``ToTensor`` then ``Normalize``
-    with ImageNet's mean and std."""
-    image = rgb.astype(np.float32) / np.float32(255.0)
-    return np.ascontiguousarray(((image - IMAGENET_MEAN) / IMAGENET_STD).transpose(2, 0, 1))
+    with ImageNet's mean and std (the same float32 arithmetic, looked up per byte value)."""
+    return np.ascontiguousarray(cv2.LUT(np.ascontiguousarray(rgb), _LUT).transpose(2, 0, 1))
 
 
 def symmetric_canonical(rotation: np.ndarray) -> np.ndarray:
