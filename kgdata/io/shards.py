@@ -66,6 +66,7 @@ from __future__ import annotations
 
 import bisect
 import copy
+import io
 import json
 import os
 from collections.abc import Iterable, Iterator
@@ -78,7 +79,7 @@ import numpy as np
 
 from kgdata.categories import SPD_ORDER
 from kgdata.errors import InputError
-from kgdata.io.atomic import atomic_path, write_json
+from kgdata.io.atomic import write_bytes, write_json
 from kgdata.io.hashing import sha256_file
 
 SHARD_FORMAT = "kgdata-shard/1"
@@ -163,7 +164,8 @@ def _meta_array(name: str, values: list) -> np.ndarray:
 def write_shard(path: Path, samples: Iterable[dict[str, Any]], capacity: int, crop: int,
                 points: int, priors: ShardPriors, attrs: dict[str, Any],
                 compression: str = "gzip") -> int:
-    """Write one shard atomically from a stream of samples (one in memory at a time).
+    """Write one shard atomically from a stream of samples (one decoded sample in memory at a
+    time; the compressed file is built in memory and written in one go).
 
     Parameters
     ----------
@@ -183,7 +185,10 @@ def write_shard(path: Path, samples: Iterable[dict[str, Any]], capacity: int, cr
     models: dict[str, int] = {}
     model_arrays: list[np.ndarray] = []
     count = 0
-    with atomic_path(path) as tmp, h5py.File(tmp, "w", track_order=False) as h5:
+    # The file is built in memory (one shard's compressed bytes) and written in one atomic
+    # write: a full disk is then one OSError, never an HDF5 file half-flushed and crashing.
+    buffer = io.BytesIO()
+    with h5py.File(buffer, "w", track_order=False) as h5:
         arrays = {}
         for name, (shape, dtype) in ARRAY_FIELDS.items():
             sample_shape = shape(crop, points)
@@ -224,6 +229,7 @@ def write_shard(path: Path, samples: Iterable[dict[str, Any]], capacity: int, cr
         h5.attrs["count"] = count
         h5.attrs["kgdata_version"] = attrs["kgdata_version"]
         h5.attrs["options"] = json.dumps(attrs["options"], sort_keys=True)
+    write_bytes(path, buffer.getvalue())
     return count
 
 

@@ -9,8 +9,9 @@
 3. **Shards**: each split's samples in (scene, frame, inst_id) order, cut into ``per_shard``
    runs; one work unit per shard (run in parallel), which reads its frames one at a time and
    streams the samples into ``<split>-<n:05d>.h5`` (:func:`kgdata.io.shards.write_shard`), so
-   memory stays at one frame plus the models of the shard. Each sample's point subset comes
-   from ``unit_rng(seed, "shard", key)``: the bytes do not depend on workers or shard size.
+   memory stays at one frame, the models and the compressed bytes of the shard. Each sample's
+   point subset comes from ``unit_rng(seed, "shard", key)``: the bytes do not depend on
+   workers or shard size.
 4. ``index.json`` (last) and ``report.json``. A frame that cannot be read, or that fails the
    cheap checks of ``kgdata verify`` (:func:`kgdata.verify.frame_array_problems`: mask ids in
    the meta, depth under every visible instance, NOCS inside the box and smooth; files that
@@ -32,14 +33,10 @@ without that file get NaN.
 
 from __future__ import annotations
 
-import contextlib
-import gc
 import hashlib
-import io
 import json
 import os
 import re
-import sys
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -51,7 +48,7 @@ import numpy as np
 import kgdata
 from kgdata.categories import SPD_ORDER
 from kgdata.config import ShardConfig
-from kgdata.errors import InputError, OutputError
+from kgdata.errors import InputError
 from kgdata.io import nocs
 from kgdata.io.atomic import clean_temp_files, write_json
 from kgdata.io.grasps import read_graspness
@@ -285,32 +282,6 @@ def frame_samples(unit: ShardUnit, ref: FrameRef, models: _Models,
     return samples
 
 
-@contextlib.contextmanager
-def quiet_hdf5_write_failures() -> Iterator[None]:
-    """When an HDF5 write fails (disk full), h5py's objects of the file fail again as they are
-    freed and print tracebacks to stderr; the failure itself is raised and reported once, so
-    those echoes are dropped (stderr of this block is kept only when no write failed)."""
-    previous, captured = sys.unraisablehook, io.StringIO()
-
-    def hook(unraisable) -> None:
-        if not (isinstance(unraisable.exc_value, RuntimeError | OSError)
-                and "write failed" in str(unraisable.exc_value)):
-            previous(unraisable)
-
-    sys.unraisablehook = hook
-    try:
-        with contextlib.redirect_stderr(captured):
-            try:
-                yield
-            finally:
-                gc.collect()  # free the failed file's objects while the hook is in place
-    finally:
-        sys.unraisablehook = previous
-        text = captured.getvalue()
-        if text and "write failed" not in text:
-            sys.stderr.write(text)
-
-
 def write_one_shard(unit: ShardUnit) -> UnitResult:
     """Write one shard (a work unit); unreadable frames are left out and listed in ``info``
     (with ``unit.strict`` the first one fails the unit instead)."""
@@ -331,18 +302,10 @@ def write_one_shard(unit: ShardUnit) -> UnitResult:
             yield from samples
 
     path = unit.out_dir / unit.name
-    failure = None
-    with quiet_hdf5_write_failures():
-        try:
-            count = write_shard(path, stream(), unit.capacity, unit.config.crop,
-                                unit.config.points, unit.priors,
-                                {"split": unit.split, "kgdata_version": kgdata.__version__,
-                                 "options": unit.config.fingerprint()},
-                                unit.config.compression)
-        except OutputError as exc:  # keep only the words: its traceback holds the h5py objects
-            failure = (exc.path, exc.reason)
-    if failure is not None:
-        raise OutputError(*failure)
+    count = write_shard(path, stream(), unit.capacity, unit.config.crop, unit.config.points,
+                        unit.priors, {"split": unit.split, "kgdata_version": kgdata.__version__,
+                                      "options": unit.config.fingerprint()},
+                        unit.config.compression)
     info = {"split": unit.split, "count": count, "sha256": sha256_file(path),
             "bytes": path.stat().st_size, "scenes": sorted({f.scene for f in unit.frames}),
             "failed_frames": failed, "left_out": left_out}
