@@ -75,7 +75,7 @@ from kgdata.render.shading import (
     table_statistics,
 )
 from kgdata.render.shadows import shadow_map, visibility
-from kgdata.render.sheet import annotate, contact_sheet
+from kgdata.render.sheet import annotate, contact_sheet, frame_panel
 from kgdata.seeding import unit_rng
 from kgdata.synth.textures import procedural_appearance
 
@@ -435,14 +435,16 @@ def render_scene(unit: SceneUnit) -> UnitResult:
         timings["write"] += time.perf_counter() - clock
         written.append(frame)
         if config.contact_sheet:
-            sheet.append(annotate(data.color, data.instances, background.intrinsics))
+            sheet.append(frame_panel(annotate(data.color, data.instances,
+                                              background.intrinsics), data.mask, data.coord))
             titles.append(f"{frame:04d}: {len(data.instances)} objects")
     if not written:
         first = next(iter(skipped.values()))
         return UnitResult(key, "failed", path=str(scene_dir),
                           reason=f"every frame skipped: {first}", info={"skipped": skipped})
     if sheet:
-        image = cv2.cvtColor(contact_sheet(sheet, titles), cv2.COLOR_RGB2BGR)
+        image = cv2.cvtColor(contact_sheet(sheet, titles, columns=2, thumb_width=720),
+                             cv2.COLOR_RGB2BGR)
         write_bytes(scene_dir / "contact_sheet.png", encode_png(image))
     warnings += [f"{name} skipped: {reason}" for name, reason in skipped.items()]
     write_json(scene_dir / SCENE_RECORD, {

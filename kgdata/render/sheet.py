@@ -1,4 +1,5 @@
-"""The per-scene contact sheet: every frame with projected 3D boxes and axes (to look at)."""
+"""The per-scene contact sheet: every frame with projected 3D boxes and axes, beside its mask
+and NOCS map (to look at)."""
 
 from __future__ import annotations
 
@@ -44,6 +45,19 @@ def annotate(color: np.ndarray, instances: list[NocsInstance],
         cv2.putText(image, label, tuple(uv.min(axis=0)), cv2.FONT_HERSHEY_SIMPLEX, 0.4, shade, 1,
                     cv2.LINE_AA)
     return image
+
+
+def frame_panel(annotated: np.ndarray, mask: np.ndarray, coord: np.ndarray) -> np.ndarray:
+    """(H, 3W, 3) uint8 RGB: the annotated colour frame, its mask (one colour per instance,
+    black background) and its NOCS map (x, y, z + 0.5 as RGB, black outside the objects).
+
+    mask: (H, W) uint8, 255 = background; coord: (H, W, 3) float32 NOCS coordinates.
+    """
+    palette = np.array(_CLASS_COLORS * 40, np.uint8)[:256]
+    mask_rgb = np.where((mask == 255)[..., None], 0, palette[mask]).astype(np.uint8)
+    nocs = np.where((mask == 255)[..., None], 0.0, coord + 0.5)
+    nocs_rgb = np.clip(np.round(nocs * 255), 0, 255).astype(np.uint8)
+    return np.hstack([annotated, mask_rgb, nocs_rgb])
 
 
 def contact_sheet(images: list[np.ndarray], titles: list[str], columns: int = 5,

@@ -8,9 +8,12 @@ Layout written under ``out_dir``::
     backgrounds/table_000/{color.png, depth.png, intrinsics.json, plane.json}
     manifest.json                          the truth about every file (see below)
 
-The meshes are procedural instances (:mod:`kgdata.synth.shapes`) stored the way real data
-arrives: in metres, centimetres or millimetres, z-up or y-up, with an arbitrary yaw about the up
-axis and the origin on the object's base. ``manifest.json`` records per instance the
+The meshes are procedural instances (:mod:`kgdata.synth.shapes`) with procedural materials
+(:mod:`kgdata.synth.textures`), stored the way real data arrives: OBJ with an MTL and a PNG
+texture (the split bottle's cap with a plain MTL colour: two materials), GLB with the texture
+embedded, PLY with the texture baked into vertex colours, STL without appearance; in metres,
+centimetres or millimetres, z-up or y-up, with an arbitrary yaw about the up axis and the
+origin on the object's base. ``manifest.json`` records per instance the
 transform from the canonical metric frame to the file's coordinates and the true canonical
 extents, so tests can check what ``kgdata normalize`` recovers. Same seed => same bytes.
 """
@@ -22,12 +25,17 @@ from pathlib import Path
 import cv2
 import numpy as np
 import trimesh
+from PIL import Image
 
 from kgdata.geometry import rotation_about_y
 from kgdata.io.atomic import write_bytes, write_json
 from kgdata.seeding import unit_rng
 from kgdata.synth.background import make_table_background
 from kgdata.synth.shapes import CATEGORIES, generate_parts
+from kgdata.synth.textures import procedural_appearance
+
+#: Side (px) of the sample textures (small: samples/ stays a few MB).
+SAMPLE_TEXTURE_PX = 128
 
 FORMATS: tuple[str, ...] = ("obj", "ply", "stl", "glb")
 #: Length of one file unit in metres.
@@ -63,6 +71,61 @@ def raw_transform(points_m: np.ndarray, yaw: float, up: str, unit: str,
     return np.diag([1 / UNITS[unit]] * 3 + [1.0]) @ transform
 
 
+def _png(image: np.ndarray) -> bytes:
+    ok, data = cv2.imencode(".png", cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise RuntimeError("cv2 could not encode a PNG")
+    return data.tobytes()
+
+
+def textured_obj(mesh: trimesh.Trimesh, uv: np.ndarray | None, unit: str, mtl_name: str,
+                 material: str) -> str:
+    """OBJ text with ``vt`` lines and per-corner UV indices ((F, 3, 2) ``uv``), or faces
+    without UVs (``uv`` None), using ``material`` from ``mtl_name``."""
+    digits = _OBJ_DIGITS[unit]
+    lines = ["# kgdata synthetic sample", f"mtllib {mtl_name}"]
+    lines += [f"v {x:.{digits}f} {y:.{digits}f} {z:.{digits}f}" for x, y, z in mesh.vertices]
+    faces = np.asarray(mesh.faces) + 1
+    if uv is not None:
+        table, corner = np.unique(np.round(uv.reshape(-1, 2), 4), axis=0, return_inverse=True)
+        lines += [f"vt {a:.4f} {b:.4f}" for a, b in table]
+        corner = corner.reshape(-1, 3) + 1
+    lines.append(f"usemtl {material}")
+    for index, (a, b, c) in enumerate(faces):
+        if uv is None:
+            lines.append(f"f {a} {b} {c}")
+        else:
+            ta, tb, tc = corner[index]
+            lines.append(f"f {a}/{ta} {b}/{tb} {c}/{tc}")
+    return "\n".join(lines) + "\n"
+
+
+def _corner_mesh(mesh: trimesh.Trimesh, uv: np.ndarray, image: np.ndarray, roughness: float,
+                 metallic: float) -> trimesh.Trimesh:
+    """The mesh with one vertex per (position, UV) pair and a textured PBR material (GLB)."""
+    faces = np.asarray(mesh.faces)
+    keys = np.column_stack([faces.reshape(-1, 1), np.round(uv.reshape(-1, 2), 4) * 1e4])
+    unique, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    vertices = np.asarray(mesh.vertices)[faces.reshape(-1)[first]]
+    material = trimesh.visual.material.PBRMaterial(
+        baseColorTexture=Image.fromarray(image), baseColorFactor=[255, 255, 255, 255],
+        roughnessFactor=roughness, metallicFactor=metallic)
+    return trimesh.Trimesh(vertices, inverse.reshape(-1, 3), process=False,
+                           visual=trimesh.visual.TextureVisuals(
+                               uv=uv.reshape(-1, 2)[first], material=material))
+
+
+def _baked_colors(mesh: trimesh.Trimesh, uv: np.ndarray, image: np.ndarray) -> np.ndarray:
+    """(V, 4) uint8 vertex colours: the texture at each vertex's (first corner's) UV."""
+    h, w = image.shape[:2]
+    first = np.zeros((len(mesh.vertices), 2))
+    first[np.asarray(mesh.faces)[:, ::-1].ravel()] = uv[:, ::-1].reshape(-1, 2)
+    col = (np.mod(first[:, 0], 1.0) * w).astype(int).clip(0, w - 1)
+    row = ((1.0 - np.mod(first[:, 1], 1.0)) * h).astype(int).clip(0, h - 1)
+    rgb = image[row, col, :3]
+    return np.column_stack([rgb, np.full(len(rgb), 255, np.uint8)])
+
+
 def mesh_bytes(mesh: trimesh.Trimesh, file_format: str, unit: str) -> bytes:
     """The file content of ``mesh`` in ``file_format``, free of timestamps and versions."""
     if file_format == "obj":
@@ -71,7 +134,8 @@ def mesh_bytes(mesh: trimesh.Trimesh, file_format: str, unit: str) -> bytes:
             digits=_OBJ_DIGITS[unit], header="kgdata synthetic sample")
         return text.encode("utf-8")
     if file_format == "ply":
-        return trimesh.exchange.ply.export_ply(mesh, encoding="binary", vertex_normal=False)
+        return trimesh.exchange.ply.export_ply(mesh, encoding="binary", vertex_normal=False,
+                                               include_attributes=False)
     if file_format == "stl":
         return trimesh.exchange.stl.export_stl(mesh)
     if file_format == "glb":
@@ -100,12 +164,44 @@ def _write_instance(out_dir: Path, category: str, k: int, index: int, seed: int)
         layout, pieces = "file", {f"{name}.{file_format}": whole}
     else:
         layout, pieces = "folder", {f"{name}/model.{file_format}": whole}
-    files = []
+    # procedural appearance on the canonical mesh (NOCS-scaled for the UV mapping)
+    diagonal = float(np.linalg.norm(whole.extents))
+    look = procedural_appearance(whole.vertices / diagonal, whole.faces, category,
+                                 unit_rng(seed, "samples/texture", f"{category}/{k}"),
+                                 SAMPLE_TEXTURE_PX)
+    texture = look.materials[0].texture
+    roughness, metallic = look.materials[0].roughness, look.materials[0].metallic
+    files, start = [], 0
     for rel, mesh in pieces.items():
+        uv = look.uv[start:start + len(mesh.faces)]
+        start += len(mesh.faces)
         raw = mesh.copy()
         raw.apply_transform(transform)
         path = Path("meshes", category, rel)
-        write_bytes(out_dir / path, mesh_bytes(raw, file_format, unit))
+        if file_format == "obj":
+            plain = split and path.stem == "cap"  # a second material: a plain MTL colour
+            mtl_name = f"{path.stem}.mtl"
+            data = textured_obj(raw, None if plain else uv, unit, mtl_name, "surface").encode()
+            if plain:
+                cap_rng = unit_rng(seed, "samples/texture", f"{category}/{k}/cap")
+                r, g, b = cap_rng.uniform(0.05, 0.9, 3)
+                mtl = f"newmtl surface\nKd {r:.4f} {g:.4f} {b:.4f}\nNs 40\n"
+            else:
+                texture_name = f"{path.stem}_texture.png"
+                mtl = f"newmtl surface\nKd 1 1 1\nNs 20\nmap_Kd {texture_name}\n"
+                write_bytes(out_dir / path.with_name(texture_name), _png(texture))
+            write_bytes(out_dir / path.with_name(mtl_name), mtl.encode())
+        elif file_format == "glb":
+            data = trimesh.exchange.gltf.export_glb(trimesh.Scene(
+                _corner_mesh(raw, uv, texture, roughness, metallic)), include_normals=False)
+        elif file_format == "ply":
+            raw.visual = trimesh.visual.ColorVisuals(raw, vertex_colors=_baked_colors(
+                raw, uv, texture))
+            data = trimesh.exchange.ply.export_ply(raw, encoding="binary", vertex_normal=False,
+                                                   include_attributes=False)
+        else:
+            data = mesh_bytes(raw, file_format, unit)
+        write_bytes(out_dir / path, data)
         files.append(path.as_posix())
     extents = whole.extents
     return {
@@ -114,6 +210,8 @@ def _write_instance(out_dir: Path, category: str, k: int, index: int, seed: int)
         "yaw_deg": float(np.rad2deg(yaw)), "transform_canonical_to_file": transform,
         "extents_m": extents, "diagonal_m": float(np.linalg.norm(extents)),
         "faces": int(len(whole.faces)), "parts": sorted(parts) if split else None,
+        "appearance": {"obj": "texture", "glb": "texture", "ply": "vertex_colors",
+                       "stl": "none"}[file_format],
     }
 
 

@@ -124,7 +124,7 @@ def _finish_texture(rng: np.random.Generator) -> tuple[np.ndarray, float, float]
 
 
 def procedural_appearance(vertices: np.ndarray, faces: np.ndarray, category: str,
-                          rng: np.random.Generator) -> Appearance:
+                          rng: np.random.Generator, size: int = TEXTURE_PX) -> Appearance:
     """A textured appearance for a mesh without one.
 
     Parameters
@@ -135,6 +135,8 @@ def procedural_appearance(vertices: np.ndarray, faces: np.ndarray, category: str
         Picks the family of materials (module docstring).
     rng
         Draws the instance's look.
+    size
+        Side of the texture (pixels).
     """
     corners = np.asarray(vertices, float)[np.asarray(faces)]
     metallic = 0.0
@@ -147,6 +149,8 @@ def procedural_appearance(vertices: np.ndarray, faces: np.ndarray, category: str
         image, roughness, metallic = _finish_texture(rng)
     uv = cylindrical_uv(corners) if category in _ROUND else box_uv(corners)
     texture = np.clip(np.round(image * 255.0), 0, 255).astype(np.uint8)
+    if size != TEXTURE_PX:
+        texture = cv2.resize(texture, (size, size), interpolation=cv2.INTER_AREA)
     material = Material(f"procedural_{category}", np.ones(4), texture, roughness, metallic,
                         "procedural")
     return Appearance([material], np.zeros(len(faces), np.int32), uv)

@@ -1,0 +1,207 @@
+"""How far rendered objects are from real ones: a real-vs-rendered discriminator.
+
+Real crops: objects standing on the table in the real tabletop frames of the shared data
+(background points 1-30 cm above the RANSAC table plane, connected components of >= 400 px
+inside the table's image region). Rendered crops: kgdata's objects (the samples' meshes, with
+their procedural materials) composited on the same backgrounds, one crop per visible instance
+(>= 400 px). Both: the bounding box grown by 15 %, resized to 64x64. Features a practitioner
+would try first: HSV colour histograms, gradient-magnitude and orientation histograms, uniform
+rotation-invariant local binary patterns. Classifier: standardised 5-fold cross-validated
+logistic regression (scikit-learn), classes balanced; the score is the balanced accuracy (50 % =
+indistinguishable). Printed for each appearance step, each including the ones before:
+
+    flat       one random albedo per object (before issue 10), hard edges, no shadows
+    textured   the models' textures / procedural materials
+    lighting   + light levels and colour matched to the background's table
+    shadows    + sun shadows on the table and on each other
+    full       + anti-aliased silhouettes and the background camera's look
+
+    KGDATA_TEST_DATA=../shared/data .venv/bin/python bench/appearance.py [--frames 24]
+        [--figure crops.png]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+from sklearn.linear_model import LogisticRegression  # noqa: E402
+from sklearn.model_selection import StratifiedKFold, cross_val_predict  # noqa: E402
+from sklearn.pipeline import make_pipeline  # noqa: E402
+from sklearn.preprocessing import StandardScaler  # noqa: E402
+
+from kgdata.config import (  # noqa: E402
+    LightConfig,
+    NormalizeConfig,
+    PlaneConfig,
+    RenderConfig,
+    SensorConfig,  # noqa: E402
+)
+from kgdata.mesh.normalize import normalize_dataset  # noqa: E402
+from kgdata.render.background import (  # noqa: E402
+    find_backgrounds,
+    find_plane,
+    load_background,
+    support_region,
+)
+from kgdata.render.camera import backproject  # noqa: E402
+from kgdata.render.scene import render_dataset  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+DATA = Path(os.environ.get("KGDATA_TEST_DATA", REPO.parent / "shared" / "data"))
+TABLETOPS = ("uoc_tabletop_demo", "graspnet_baseline_example")
+MIN_PX = 400
+CROP = 64
+
+
+def crop_box(mask: np.ndarray, grow: float = 0.15) -> tuple[int, int, int, int]:
+    """(r0, r1, c0, c1) of the mask's bounding box grown by ``grow`` on each side."""
+    rows, cols = np.nonzero(mask)
+    r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
+    dr, dc = int((r1 - r0) * grow), int((c1 - c0) * grow)
+    h, w = mask.shape
+    return max(r0 - dr, 0), min(r1 + dr, h), max(c0 - dc, 0), min(c1 + dc, w)
+
+
+def crop(color: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    r0, r1, c0, c1 = crop_box(mask)
+    return cv2.resize(color[r0:r1, c0:c1], (CROP, CROP), interpolation=cv2.INTER_AREA)
+
+
+def real_crops() -> list[np.ndarray]:
+    """Crops of the real objects standing on the tables."""
+    crops = []
+    for folder in TABLETOPS:
+        for source in find_backgrounds(DATA / "rgbd" / folder):
+            background = load_background(source, 640, 480)
+            plane = find_plane(background, PlaneConfig(), seed=0)
+            support = support_region(background, plane, PlaneConfig())
+            height = plane.signed_distance(backproject(background.depth, background.intrinsics))
+            above = (background.depth > 0) & (height > 0.01) & (height < 0.3)
+            hull = cv2.convexHull(np.argwhere(support.mask)[:, ::-1].astype(np.int32))
+            region = np.zeros(above.shape, np.uint8)
+            cv2.fillConvexPoly(region, hull, 1)
+            above &= region.astype(bool)
+            above = cv2.morphologyEx(above.astype(np.uint8), cv2.MORPH_OPEN,
+                                     np.ones((5, 5), np.uint8))
+            count, labels, stats, _ = cv2.connectedComponentsWithStats(above)
+            for label in range(1, count):
+                if stats[label, cv2.CC_STAT_AREA] >= MIN_PX:
+                    crops.append(crop(background.color, labels == label))
+    return crops
+
+
+def rendered_crops(out: Path) -> list[np.ndarray]:
+    """Crops of the visible instances of a rendered dataset."""
+    crops = []
+    for meta in sorted(out.glob("*/*_meta.txt")):
+        prefix = str(meta)[: -len("_meta.txt")]
+        color = cv2.imread(prefix + "_color.png")[:, :, ::-1]
+        mask = cv2.imread(prefix + "_mask.png")[:, :, 2]
+        for inst in np.unique(mask):
+            if inst != 255 and (mask == inst).sum() >= MIN_PX:
+                crops.append(crop(color, mask == inst))
+    return crops
+
+
+def lbp_histogram(grey: np.ndarray) -> np.ndarray:
+    """10-bin histogram of uniform rotation-invariant 8-neighbour LBP codes (riu2)."""
+    g = grey.astype(np.int16)
+    centre = g[1:-1, 1:-1]
+    ring = [(0, 0), (0, 1), (0, 2), (1, 2), (2, 2), (2, 1), (2, 0), (1, 0)]
+    bits = np.stack([g[r:r + centre.shape[0], c:c + centre.shape[1]] >= centre for r, c in ring])
+    transitions = (bits != np.roll(bits, 1, axis=0)).sum(axis=0)
+    code = np.where(transitions <= 2, bits.sum(axis=0), 9)
+    return np.bincount(code.ravel(), minlength=10) / code.size
+
+
+def features(image: np.ndarray) -> np.ndarray:
+    """Colour, gradient and texture histograms of a (64, 64, 3) uint8 RGB crop."""
+    hsv = cv2.cvtColor(image, cv2.COLOR_RGB2HSV)
+    colour = [np.histogram(hsv[..., i], 16, (0, 180 if i == 0 else 256))[0] for i in range(3)]
+    colour += [np.histogram(image[..., i], 16, (0, 256))[0] for i in range(3)]
+    grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY).astype(np.float32)
+    gx, gy = cv2.Sobel(grey, cv2.CV_32F, 1, 0), cv2.Sobel(grey, cv2.CV_32F, 0, 1)
+    magnitude = np.hypot(gx, gy)
+    angle = np.mod(np.arctan2(gy, gx), np.pi)
+    gradient = np.histogram(np.log1p(magnitude), 16, (0, 8))[0]
+    orientation = np.histogram(angle, 12, (0, np.pi), weights=magnitude)[0]
+    orientation = orientation / max(orientation.sum(), 1e-6)
+    parts = [np.concatenate(colour) / grey.size / 2, gradient / grey.size, orientation,
+             lbp_histogram(grey.astype(np.uint8))]
+    return np.concatenate(parts)
+
+
+def discriminate(real: list[np.ndarray], fake: list[np.ndarray]) -> float:
+    """Balanced 5-fold cross-validated accuracy of real-vs-rendered logistic regression."""
+    x = np.array([features(c) for c in real + fake])
+    y = np.array([1] * len(real) + [0] * len(fake))
+    model = make_pipeline(StandardScaler(), LogisticRegression(
+        max_iter=5000, C=0.5, class_weight="balanced"))
+    predicted = cross_val_predict(model, x, y, cv=StratifiedKFold(5, shuffle=True,
+                                                                  random_state=0))
+    return float(np.mean([(predicted[y == c] == c).mean() for c in (0, 1)]))
+
+
+STEPS = {
+    "flat": dict(textures="flat", shadows=False, antialias=False,
+                 lights=LightConfig(match_background=False), sensor=SensorConfig(enabled=False)),
+    "textured": dict(textures="source", shadows=False, antialias=False,
+                     lights=LightConfig(match_background=False),
+                     sensor=SensorConfig(enabled=False)),
+    "lighting": dict(textures="source", shadows=False, antialias=False,
+                     sensor=SensorConfig(enabled=False)),
+    "shadows": dict(textures="source", shadows=True, antialias=False,
+                    sensor=SensorConfig(enabled=False)),
+    "full": dict(textures="source", shadows=True, antialias=True),
+}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=24)
+    parser.add_argument("--figure", type=Path, default=None,
+                        help="write real (top) and rendered (bottom, full appearance) crops")
+    args = parser.parse_args()
+    if not (DATA / "rgbd").is_dir():
+        raise SystemExit(f"shared data not found at {DATA} (set KGDATA_TEST_DATA)")
+    real = real_crops()
+    print(f"real crops: {len(real)} from {', '.join(TABLETOPS)}")
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        normalize_dataset(REPO / "samples" / "meshes", tmp / "models", NormalizeConfig(),
+                          workers=2, figure=False)
+        backgrounds = [DATA / "rgbd" / t for t in TABLETOPS]
+        results, fakes = {}, {}
+        for step, options in STEPS.items():
+            config = RenderConfig(models=[tmp / "models"], backgrounds=backgrounds,
+                                  frames=args.frames, frames_per_scene=2, objects=4,
+                                  min_visible_px=MIN_PX, placement_tries=400, seed=5,
+                                  contact_sheet=False, **options)
+            start = time.perf_counter()
+            render_dataset(config, tmp / step, workers=2)
+            fakes[step] = rendered_crops(tmp / step)
+            results[step] = discriminate(real, fakes[step])
+            print(f"{step:9s}: {len(fakes[step]):4d} rendered crops, discriminator balanced "
+                  f"accuracy {100 * results[step]:5.1f} %  ({time.perf_counter() - start:.0f} s)")
+        steps = list(results)
+        lower = all(results[b] < results[a] for a, b in zip(steps, steps[1:], strict=False))
+        print(f"each step lower than the one before: {lower}; full appearance "
+              f"{100 * results['full']:.1f} % (goal <= 70 %)")
+        if args.figure is not None:
+            count = min(10, len(real), len(fakes["full"]))
+            rows = [np.hstack(real[:count]), np.hstack(fakes["flat"][:count]),
+                    np.hstack(fakes["full"][:count])]
+            cv2.imwrite(str(args.figure), cv2.cvtColor(np.vstack(rows), cv2.COLOR_RGB2BGR))
+            print(f"figure: {args.figure} (rows: real, flat, full)")
+
+
+if __name__ == "__main__":
+    main()
