@@ -218,6 +218,9 @@ def test_models_are_mirrored_in_z_as_released(exported, run):
             bbox = np.loadtxt(obj.parent / "bbox.txt")
             np.testing.assert_allclose(bbox, [exported_v.max(0), exported_v.min(0)], atol=1e-9)
     assert set(models) >= {"camera_000", "mug_000", "laptop_000"}
+    for split in ("train", "val"):  # SPD's preprocessing lists every synset folder of a split
+        assert all((out / "obj_models" / split / s).is_dir() for s in SHAPENET.values())
+        assert (out / "CAMERA" / f"{split}_list_all.txt").is_file()
     # the camera is not mirror-symmetric in z: an export without the mirror would fail above
     source_v, _ = read_obj(scenes / "models" / "meshes" / "camera" / "camera_000" / "model.obj")
     mirror_gap = cKDTree(source_v).query(source_v * [1, 1, -1])[0].max()

@@ -10,11 +10,13 @@ Layout of ``<out>`` (a data root like theirs)::
         ``_meta.txt`` ``inst_id cls_id synset_id model_id`` with ShapeNet synsets
     CAMERA/<split>_list_all.txt   every frame, ``<split>/<scene:05d>/<frame:04d>`` per line
                                   (what SPD's ``create_img_list`` writes)
-    CAMERA/<split>_list.txt       the frames with at least one labelled instance
+    CAMERA/<split>_list.txt       the frames with at least one labelled instance (both lists
+                                  and CAMERA/<split>/ exist for both splits, empty or not)
     camera_full_depths/<split>/<scene:05d>/<frame:04d>_composed.png   composed depth (objects
                                   over background, uint16 mm), where ``load_composed_depth``
                                   looks for it
     obj_models/<split>/<synset>/<model_id>/model.obj, bbox.txt
+                                  (the six synset folders exist in both splits, empty or not)
                                   the models used by the split's frames in the released
                                   convention: z mirrored relative to the NOCS map (vertex
                                   ``(x, y, -z)``, faces reversed so normals stay outward), so
@@ -309,6 +311,9 @@ def _write_models(plan: ExportPlan, tmp: Path) -> dict[str, list[str]]:
                 used[source.split].add((synset, inst.model_id))
     written: dict[str, list[str]] = {}
     texts: dict[tuple[str, str], tuple[str, str]] = {}
+    for split in SPLITS:  # SPD's shape preprocessing lists all six synset folders of each split
+        for synset in nocs.SYNSETS.values():
+            (tmp / "obj_models" / split / synset).mkdir(parents=True, exist_ok=True)
     for split, keys in used.items():
         for key in sorted(keys):
             if key not in texts:
@@ -326,8 +331,7 @@ def _write_models(plan: ExportPlan, tmp: Path) -> dict[str, list[str]]:
 def _write_lists(plan: ExportPlan, tmp: Path) -> None:
     for split in SPLITS:
         members = sorted((f for f in plan.frames if f.split == split), key=lambda f: f.target)
-        if not members:
-            continue
+        (tmp / "CAMERA" / split).mkdir(parents=True, exist_ok=True)  # listed even when empty
         names = [target_name(split, f.target) for f in members]
         labelled = [n for n, f in zip(names, members, strict=True)
                     if any(1 <= i.class_id <= len(SPD_ORDER) for i in f.instances)]
