@@ -48,7 +48,11 @@ def grasp_rotations(views: np.ndarray, angles: np.ndarray) -> np.ndarray:
     GraspNet's ``batch_viewpoint_params_to_matrix(-views, angles)``: the angle-0 frame turned
     about its x axis, so y = cos(a) y0 + sin(a) z0 and z = -sin(a) y0 + cos(a) z0.
     """
-    base = view_frames(views)
+    return turned_frames(view_frames(views), angles)
+
+
+def turned_frames(base: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """(V, 3, 3) frames turned about their x axis by (A,) angles: (V, A, 3, 3)."""
     c, s = np.cos(angles)[None, :, None], np.sin(angles)[None, :, None]
     x0, y0, z0 = base[:, None, :, 0], base[:, None, :, 1], base[:, None, :, 2]
     x = np.broadcast_to(x0, (len(base), len(angles), 3))

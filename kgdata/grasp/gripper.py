@@ -49,6 +49,10 @@ class _GripperConfig(BaseModel):
     #: ``empty_voxel``, m) between the fingers (GraspNet's evaluation: 10 at 8 mm).
     empty_points: int = Field(10, ge=0)
     empty_voxel: float = Field(0.008, gt=0.0, le=0.1)
+    #: How far behind the fingertips (m) the jaws close: GraspNet closes them on the line
+    #: through the fingertips (0); a hand whose grasp centre (TCP) sits between its pads gives
+    #: the tips-to-TCP distance (the Franka hand: 0.1122 - 0.1034 = 0.0088).
+    closing_offset: float = Field(0.0, ge=0.0, le=0.2)
 
 
 class BoxGripper(_GripperConfig):
@@ -237,7 +241,7 @@ class GripperGeometry:
 
     Attributes
     ----------
-    name, max_width
+    name, max_width, closing_offset
         From the config.
     collision
         ``"boxes"``: ``solids`` are the gripper's exact solid volume (box grippers); ``"mesh"``:
@@ -255,6 +259,7 @@ class GripperGeometry:
 
     name: str
     max_width: float
+    closing_offset: float
     collision: str
     solids: tuple[Box, ...]
     inner: Box
@@ -313,7 +318,8 @@ def _parts_geometry(gripper, collision: str, parts: list[Part], solids: tuple[Bo
         hull_v.append(part_vertices[hull])
         hull_a.append(part_alpha[hull])
         hull_b.append(part_beta[hull])
-    return GripperGeometry(gripper.name, gripper.max_width, collision, solids, inner,
+    return GripperGeometry(gripper.name, gripper.max_width, gripper.closing_offset, collision,
+                           solids, inner,
                            gripper.empty_points, gripper.empty_voxel, np.vstack(vertices),
                            np.concatenate(alpha), np.concatenate(beta),
                            np.vstack(faces).astype(np.int64), np.vstack(hull_v),

@@ -30,7 +30,7 @@ from threadpoolctl import threadpool_limits
 import kgdata
 from kgdata.config import GraspObjectsConfig
 from kgdata.errors import InputError
-from kgdata.grasp.candidates import fibonacci_views, grasp_rotations, inplane_angles, view_frames
+from kgdata.grasp.candidates import fibonacci_views, inplane_angles, turned_frames, view_frames
 from kgdata.grasp.collision import SceneCollider, _merged, box_point_counts
 from kgdata.grasp.contacts import SurfaceRays, closing_contacts, grasp_widths
 from kgdata.grasp.force_closure import FRICTION_LEVELS, friction_label
@@ -155,35 +155,46 @@ def friction_labels(rays: SurfaceRays, points: np.ndarray, rotations: np.ndarray
 
 def label_points(obj: ObjectGeometry, points: np.ndarray, config: GraspObjectsConfig,
                  geometry: GripperGeometry) -> dict[str, np.ndarray]:
-    """Labels of grasp points, with GraspNet-1Billion's semantics.
+    """Labels of grasp points on the config's grid (:func:`label_candidates` of its views,
+    angles and depths); shapes as in :mod:`kgdata.io.grasps`."""
+    frames = view_frames(fibonacci_views(config.views))
+    return label_candidates(obj, points, frames, config.angles,
+                            np.asarray(config.depths, np.float64), config.width_margin, geometry)
+
+
+def label_candidates(obj: ObjectGeometry, points: np.ndarray, frames: np.ndarray, n_angles: int,
+                     depths: np.ndarray, width_margin: float,
+                     geometry: GripperGeometry) -> dict[str, np.ndarray]:
+    """Labels of candidates, with GraspNet-1Billion's semantics.
 
     For every candidate (point, view, angle, depth) the jaws close on the line through
-    ``p + depth * approach`` (:func:`~kgdata.grasp.contacts.closing_contacts`); mu is the
-    closed-form force-closure level of those two contacts, so it is computed per depth; the
-    width clears the farther contact (:func:`~kgdata.grasp.contacts.grasp_widths`). A candidate
-    is flagged in ``collision`` when it has no force closure, when the gripper at its width
-    and depth holds an object point in a solid part (box grippers) or meets the object's mesh
-    (mesh grippers), or when fewer than ``empty_points`` object samples lie between the
-    fingers (GraspNet's empty grasp).
+    ``p + (depth - closing_offset) * approach`` (GraspNet: through the fingertips)
+    (:func:`~kgdata.grasp.contacts.closing_contacts`); mu is the closed-form force-closure level
+    of those two contacts, so it is computed per depth; the width clears the farther contact
+    (:func:`~kgdata.grasp.contacts.grasp_widths`). A candidate is flagged in ``collision`` when
+    it has no force closure, when the gripper at its width and depth holds an object point in a
+    solid part (box grippers) or meets the object's mesh (mesh grippers), or when fewer than
+    ``empty_points`` object samples lie between the fingers (GraspNet's empty grasp).
 
     Parameters
     ----------
     points
         (n, 3) grasp points (m), on ``obj``'s surface.
+    frames, n_angles
+        (V, 3, 3) grasp frames at angle 0 and the number of in-plane angles k*pi/n_angles.
+    depths
+        (D,) ascending depths (m).
 
     Returns
     -------
     ``offsets`` (n, V, A, D, 3) float32, ``collision`` (n, V, A, D) bool, ``scores`` (n, V, A,
-    D) float32, as in :mod:`kgdata.io.grasps`.
+    D) float32.
     """
-    views = fibonacci_views(config.views)
-    angles = inplane_angles(config.angles)
-    depths = np.asarray(config.depths, np.float64)
-    frames = view_frames(views)
-    rotations = grasp_rotations(views, angles)  # (V, A, 3, 3)
-    n_a = config.angles
-    mu, widths = friction_labels(obj.rays, points, rotations, depths, geometry.max_width,
-                                 config.width_margin)
+    angles = inplane_angles(n_angles)
+    rotations = turned_frames(frames, angles)  # (V, A, 3, 3)
+    n_a = n_angles
+    mu, widths = friction_labels(obj.rays, points, rotations, depths - geometry.closing_offset,
+                                 geometry.max_width, width_margin)
     graspable = mu > 0
     collision = ~graspable
     solids = _merged(geometry.solids) if geometry.collision == "boxes" else []
