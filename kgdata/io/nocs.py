@@ -44,6 +44,10 @@ bbox diagonal), ``size`` (3: NOCS-space bbox extents, diagonal 1, as SPD's ``siz
 
 Depth 0 means no depth; SPD treats 32001 as invalid, which kgdata never writes (depths beyond
 32 m are written as 0).
+
+This render layout is not the released CAMERA tree (``_composed.png`` beside the frames, any
+number of frames per folder, models in the NOCS frame): ``kgdata export nocs``
+(:mod:`kgdata.export.nocs`) writes that tree from it.
 """
 
 from __future__ import annotations
