@@ -609,7 +609,9 @@ def test_kill_the_process_group_at_many_moments_and_resume_to_the_same_bytes(
     killed = []
     for stage, pattern in MOMENTS:
         before = set(out.glob(pattern))
-        process = kgdata("run", "recipes/small.toml", "--out", "killed", "--workers", "2",
+        # one worker: the files come in one order, so every moment comes (with several, a
+        # scene can be finished before the moment of its neighbour is reached)
+        process = kgdata("run", "recipes/small.toml", "--out", "killed", "--workers", "1",
                          cwd=project, start_new_session=True)
         deadline = time.monotonic() + 300
         while process.poll() is None and time.monotonic() < deadline:
@@ -619,10 +621,11 @@ def test_kill_the_process_group_at_many_moments_and_resume_to_the_same_bytes(
         if process.poll() is None:
             os.killpg(process.pid, signal.SIGKILL)
             killed.append(stage)
-        process.communicate()
+        output, _ = process.communicate()
+        assert process.returncode == -signal.SIGKILL, f"{stage} {pattern}: " + output[-2000:]
         leftovers = [p for p in out.rglob("*") if p.is_file() and ".tmp" in p.name]
         assert all(p.name.startswith(".") for p in leftovers), leftovers  # never a final name
-    assert len(killed) >= 10 and len(set(killed)) >= 6, killed
+    assert killed == [stage for stage, _ in MOMENTS], killed
     final = kgdata("run", "recipes/small.toml", "--out", "killed", "--workers", "2",
                    cwd=project)
     output, _ = final.communicate(timeout=600)
