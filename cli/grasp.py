@@ -34,7 +34,9 @@ def objects(
                                                show_default=False)],
     out: Annotated[Path, typer.Option("--out", "-o", help="Output folder of <category>/"
                                       "<instance>.npz labels.", show_default=False)],
-    gripper: Annotated[str, typer.Option(help="Preset name or gripper TOML file.")] = "graspnet",
+    gripper: Annotated[str, typer.Option(
+        help="Preset (graspnet: GraspNet-1Billion's evaluation gripper; graspnet-detector: "
+             "graspnet-baseline's collision box) or a gripper TOML file.")] = "graspnet",
     views: Annotated[int, typer.Option(help="Approach views (Fibonacci sphere).")] = 300,
     angles: Annotated[int, typer.Option(help="In-plane angles k*pi/angles.")] = 12,
     depths: Annotated[str, typer.Option(
@@ -47,9 +49,12 @@ def objects(
     workers: Annotated[int | None, _WORKERS] = None,
     strict: Annotated[bool, _STRICT] = False,
 ) -> None:
-    """Label every model: candidates, contacts by ray casting, closed-form force closure (mu in
-    0.1..1.0 or -1), self-collision. Writes GraspNet-layout .npz files, summary.json and a
-    picture per instance; unchanged instances are skipped. Exit code 1 when any failed."""
+    """Label every model with GraspNet-1Billion's semantics: per candidate and depth, the jaws
+    close from +-max_width/2 towards the line's centre (dex-net's line of action), the
+    closed-form force-closure mu of the two contacts (0.1..1.0, -1 without), the width that
+    clears them, and collisions of the gripper with the object (empty grasps too). Writes
+    self-describing GraspNet-layout .npz files, summary.json and a picture per instance;
+    unchanged instances are skipped. Exit code 1 when any failed."""
     from kgdata.grasp.objects import grasp_objects
 
     try:
@@ -82,6 +87,8 @@ def scenes(
     out: Annotated[Path, typer.Option("--out", "-o", help="Output folder (<scene>/<frame>_"
                                       "graspness.npz, _collision.npz).", show_default=False)],
     mu_max: Annotated[float, typer.Option(help="Largest mu of a good grasp.")] = 0.8,
+    graspable_threshold: Annotated[float, typer.Option(
+        help="Graspable: normalised graspness above this (GSNet: 0.1).")] = 0.1,
     gripper: Annotated[str | None, typer.Option(
         help="Override the gripper the labels were made with.")] = None,
     figure: Annotated[bool, typer.Option(help="Write a graspness heat map per frame.")] = True,
@@ -92,7 +99,8 @@ def scenes(
     graspness, carried onto the observed points of each instance."""
     from kgdata.grasp.scenes import grasp_scenes
 
-    config = make_config(GraspScenesConfig, mu_max=mu_max, gripper=gripper, figure=figure)
+    config = make_config(GraspScenesConfig, mu_max=mu_max, gripper=gripper, figure=figure,
+                         graspable_threshold=graspable_threshold)
     report = _run("grasp scenes", out, lambda start, result: grasp_scenes(
         scenes_dir, labels, out, config, workers=workers, strict=strict, on_start=start,
         on_result=result))
@@ -103,7 +111,8 @@ def scenes(
 
 @gripper_app.command("show")
 def show(
-    name: Annotated[str, typer.Argument(help="Preset name (graspnet) or gripper TOML file.",
+    name: Annotated[str, typer.Argument(help="Preset name (graspnet, graspnet-detector) or "
+                                        "gripper TOML file.",
                                         show_default=False)],
     picture: Annotated[Path | None, typer.Option(
         help="Where to write the picture (default: <name>.png here).")] = None,

@@ -203,14 +203,14 @@ class LightConfig(StageConfig):
     ``sun_radius_deg``: angular radius of the sun (soft shadows; 0 = hard).
     """
 
-    ambient: tuple[float, float] = (0.15, 0.4)
-    sun: tuple[float, float] = (0.4, 0.9)
+    ambient: tuple[float, float] = (0.3, 0.6)
+    sun: tuple[float, float] = (0.3, 0.8)
     point: tuple[float, float] = (0.05, 0.3)
     point_lights: int = Field(2, ge=0, le=8)
     tint: float = Field(0.15, ge=0.0, le=1.0)
     match_background: bool = True
-    table_albedo: tuple[float, float] = (0.35, 0.65)
-    white_balance: float = Field(0.6, ge=0.0, le=1.0)
+    table_albedo: tuple[float, float] = (0.25, 0.55)
+    white_balance: float = Field(0.3, ge=0.0, le=1.0)
     sun_radius_deg: float = Field(1.5, ge=0.0, le=20.0)
 
 
@@ -459,9 +459,13 @@ class GraspScenesConfig(StageConfig):
         Label points processed at a time (bounds memory).
     figure
         Write ``<frame>_graspness.png`` (heat map over the colour image).
+    graspable_threshold
+        A point is graspable when its per-frame normalised graspness exceeds this (GSNet's
+        graspness threshold: 0.1).
     """
 
     mu_max: float = Field(0.8, gt=0.0, le=1.0)
+    graspable_threshold: float = Field(0.1, ge=0.0, lt=1.0)
     gripper: str | None = None
     block_points: int = Field(256, ge=1, le=1_000_000)
     figure: bool = True

@@ -126,6 +126,15 @@ def test_scene_graspness_outputs(table_scene):
     rows, cols = data["pixels"].T
     assert np.allclose(data["graspness_map"][rows, cols], data["graspness"])
     assert np.median(data["distance"]) < 0.01  # observed points lie on the labelled surface
+    # GSNet's targets: min-max over the frame's observed points, graspable above 0.1
+    raw = data["graspness"].astype(np.float64)
+    expected = (raw - raw.min()) / (raw.max() - raw.min())
+    assert np.allclose(data["graspness_normalized"], expected, atol=1e-6)
+    assert data["graspness_normalized"].min() == 0 and data["graspness_normalized"].max() == 1
+    assert np.array_equal(data["graspable"], expected > 0.1)
+    assert 0 < data["graspable"].mean() < 1
+    assert np.array_equal(data["graspable_map"][rows, cols], data["graspable"])
+    assert data["graspable_map"].sum() == data["graspable"].sum()
     with np.load(out / "00000" / "0000_collision.npz") as collision:
         assert list(collision["inst_ids"]) == [1, 2]
         assert collision["arr_0"].shape[1:] == (24, 6, 4)

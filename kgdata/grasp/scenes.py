@@ -218,7 +218,8 @@ def label_frame(unit: FrameUnit) -> UnitResult:
         depth_file = nocs.frame_path(unit.scene_dir, unit.frame, "depth")
     depth = nocs.read_depth(depth_file).astype(np.float64) * camera.get("depth_unit_m", 0.001)
     mask = nocs.read_mask(nocs.frame_path(unit.scene_dir, unit.frame, "mask"))
-    out = observed_graspness(depth, mask, camera, graspness, label_points)
+    out = observed_graspness(depth, mask, camera, graspness, label_points,
+                             unit.config.graspable_threshold)
     out["mu_max"] = np.float32(unit.config.mu_max)
     out["input_hash"] = np.asarray(digest)
     if unit.config.figure:  # before the .npz, whose input hash marks the frame done
@@ -233,7 +234,8 @@ def label_frame(unit: FrameUnit) -> UnitResult:
 
 def observed_graspness(depth: np.ndarray, mask: np.ndarray, camera: dict,
                        graspness: dict[int, list[np.ndarray]],
-                       label_points: dict[int, list[np.ndarray]]) -> dict[str, np.ndarray]:
+                       label_points: dict[int, list[np.ndarray]],
+                       graspable_threshold: float) -> dict[str, np.ndarray]:
     """The ``_graspness.npz`` arrays (:mod:`kgdata.io.grasps`) from per-instance label values.
 
     depth: (H, W) metres (0 = none); mask: (H, W) instance ids, 255 background.
@@ -266,12 +268,34 @@ def observed_graspness(depth: np.ndarray, mask: np.ndarray, camera: dict,
             return np.concatenate(parts).astype(dtype)
         return np.zeros((0,) if width is None else (0, width), dtype)
 
+    raw = cat(values_all, np.float32)
+    pixels = cat(rows_all, np.int32, 2)
+    normalised = normalise_graspness(raw)
+    graspable = normalised > graspable_threshold
+    normalised_map = np.full(mask.shape, np.nan, np.float32)
+    normalised_map[pixels[:, 0], pixels[:, 1]] = normalised
+    graspable_map = np.zeros(mask.shape, bool)
+    graspable_map[pixels[:, 0], pixels[:, 1]] = graspable
     return {"label_points": cat(l_points, np.float32, 3),
             "label_graspness": cat(l_values, np.float32),
-            "label_instance": cat(l_ids, np.int32), "pixels": cat(rows_all, np.int32, 2),
-            "points": cat(points_all, np.float32, 3), "graspness": cat(values_all, np.float32),
+            "label_instance": cat(l_ids, np.int32), "pixels": pixels,
+            "points": cat(points_all, np.float32, 3), "graspness": raw,
+            "graspness_normalized": normalised, "graspable": graspable,
             "instance": cat(ids_all, np.int32), "distance": cat(dist_all, np.float32),
-            "graspness_map": graspness_map}
+            "graspness_map": graspness_map, "graspness_normalized_map": normalised_map,
+            "graspable_map": graspable_map,
+            "graspable_threshold": np.float32(graspable_threshold)}
+
+
+def normalise_graspness(values: np.ndarray) -> np.ndarray:
+    """Min-max normalisation over a frame's observed points, as the public graspness
+    implementation (GSNet) prepares its targets: (M,) -> (M,) float32 in [0, 1]; all zeros
+    when every value is equal."""
+    values = np.asarray(values, np.float32)
+    if not len(values):
+        return values
+    low, span = float(values.min()), float(values.max() - values.min())
+    return ((values - low) / span if span > 0 else np.zeros_like(values)).astype(np.float32)
 
 
 def grasp_scenes(scenes_dir: Path, labels_dir: Path, out_dir: Path, config: GraspScenesConfig,

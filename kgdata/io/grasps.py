@@ -53,10 +53,16 @@ Scene labels, per frame of a NOCS scene folder::
         label_instance   (L,) int32      instance id of each label point
         pixels           (M, 2) int32    (row, col) of the observed points
         points           (M, 3) float32  observed points, depth back-projected, camera frame
-        graspness        (M,) float32    s of the nearest label point of the same instance
+        graspness        (M,) float32    raw s of the nearest label point of the same instance
+        graspness_normalized (M,) float32  graspness min-max normalised over the frame's
+                                           observed points (GSNet's per-scene targets)
+        graspable        (M,) bool       graspness_normalized > graspable_threshold
         instance         (M,) int32      instance id of each observed point
         distance         (M,) float32    distance (m) to that nearest label point
-        graspness_map    (H, W) float32  per pixel; NaN where there is no observed point
+        graspness_map    (H, W) float32  raw s per pixel; NaN where there is no observed point
+        graspness_normalized_map (H, W) float32  the normalised value per pixel (NaN: none)
+        graspable_map    (H, W) bool     graspable per pixel
+        graspable_threshold () float32   the threshold used
         mu_max           () float32      the threshold used
     <out>/<scene:05d>/<frame:04d>_graspness.png   heat map over the colour image
     <out>/report.json                             the run report
