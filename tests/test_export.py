@@ -215,6 +215,9 @@ def test_models_are_mirrored_in_z_as_released(exported, run):
             # the released preprocessing's flip gives kgdata's NOCS-frame model back
             np.testing.assert_allclose(exported_v * [1, 1, -1], source_v, atol=1e-6)
             assert np.array_equal(exported_f, source_f[:, ::-1])
+            source = scenes / "models" / "meshes" / category / model_id
+            for extra in [*source.glob("model.mtl"), *source.glob("texture_*.png")]:
+                assert (obj.parent / extra.name).read_bytes() == extra.read_bytes()
             bbox = np.loadtxt(obj.parent / "bbox.txt")
             np.testing.assert_allclose(bbox, [exported_v.max(0), exported_v.min(0)], atol=1e-9)
     assert set(models) >= {"camera_000", "mug_000", "laptop_000"}

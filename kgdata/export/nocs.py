@@ -19,7 +19,8 @@ Layout of ``<out>`` (a data root like theirs)::
                                   (the six synset folders exist in both splits, empty or not)
                                   the models used by the split's frames in the released
                                   convention: z mirrored relative to the NOCS map (vertex
-                                  ``(x, y, -z)``, faces reversed so normals stay outward), so
+                                  ``(x, y, -z)``, faces reversed so normals stay outward; UVs,
+                                  ``model.mtl`` and textures kept), so
                                   the z flip of SPD's model-point preprocessing and of NOCS's
                                   mesh loader gives the NOCS frame back; ``bbox.txt`` of the
                                   mirrored vertices, row 0 max corner, row 1 min corner
@@ -49,7 +50,6 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-import trimesh
 from pydantic import Field
 
 import kgdata
@@ -135,18 +135,31 @@ class ExportPlan:
     warnings: list[str] = field(default_factory=list)
 
 
-def mirror_mesh(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The released convention of a NOCS-frame mesh: vertices (V, 3) -> ``(x, y, -z)``; faces
-    (F, 3) reversed, so that the mirrored mesh's normals still point outwards."""
-    return np.asarray(vertices, np.float64) * np.array([1.0, 1.0, -1.0]), \
-        np.asarray(faces)[:, ::-1]
+def _negate(token: str) -> str:
+    """A decimal number's text, negated without rounding (``0.25`` -> ``-0.25``)."""
+    return token[1:] if token.startswith("-") else f"-{token.lstrip('+')}"
 
 
-def obj_text(vertices: np.ndarray, faces: np.ndarray) -> str:
-    """A minimal OBJ (``v x y z`` with 10 significant digits, ``f a b c`` 1-based)."""
-    lines = [f"v {x:.10g} {y:.10g} {z:.10g}" for x, y, z in vertices]
-    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]
-    return "\n".join(lines) + "\n"
+def mirror_obj_text(text: str) -> tuple[str, np.ndarray]:
+    """The released convention of a NOCS-frame OBJ: every vertex ``(x, y, z)`` -> ``(x, y,
+    -z)`` (and every normal), every face's corners reversed so that the mirrored surface still
+    faces outwards; UVs, colours, materials and the order of everything kept. The numbers are
+    negated as text, so flipping z again gives the source's values exactly.
+
+    Returns the OBJ text and the mirrored vertices (V, 3) float64.
+    """
+    lines, vertices = [], []
+    for line in text.splitlines():
+        parts = line.split()
+        if parts and parts[0] in ("v", "vn") and len(parts) >= 4:
+            parts[3] = _negate(parts[3])
+            if parts[0] == "v":
+                vertices.append([float(v) for v in parts[1:4]])
+            line = " ".join(parts)
+        elif parts and parts[0] == "f":
+            line = " ".join(["f", *parts[:0:-1]])
+        lines.append(line)
+    return "\n".join(lines) + "\n", np.asarray(vertices, np.float64).reshape(-1, 3)
 
 
 def _intrinsics_key(camera: dict) -> tuple:
@@ -302,7 +315,7 @@ def _write_frames(plan: ExportPlan, tmp: Path, link: str, files: dict[str, int])
         write_text(nocs.frame_path(target_dir, frame, "meta"), nocs.format_meta(rows))
 
 
-def _write_models(plan: ExportPlan, tmp: Path) -> dict[str, list[str]]:
+def _write_models(plan: ExportPlan, tmp: Path, link: str) -> dict[str, list[str]]:
     used: dict[str, set[tuple[str, str]]] = {split: set() for split in SPLITS}
     for source in plan.frames:
         for inst in source.instances:
@@ -316,14 +329,15 @@ def _write_models(plan: ExportPlan, tmp: Path) -> dict[str, list[str]]:
             (tmp / "obj_models" / split / synset).mkdir(parents=True, exist_ok=True)
     for split, keys in used.items():
         for key in sorted(keys):
+            source = plan.models[key]
             if key not in texts:
-                mesh = trimesh.load(plan.models[key] / "model.obj", process=False,
-                                    force="mesh")
-                vertices, faces = mirror_mesh(mesh.vertices, mesh.faces)
-                texts[key] = (obj_text(vertices, faces), format_bbox(vertices))
+                obj, vertices = mirror_obj_text((source / "model.obj").read_text("utf-8"))
+                texts[key] = (obj, format_bbox(vertices))
             folder = tmp / "obj_models" / split / key[0] / key[1]
             write_text(folder / "model.obj", texts[key][0])
             write_text(folder / "bbox.txt", texts[key][1])
+            for extra in sorted([*source.glob("model.mtl"), *source.glob("texture_*.png")]):
+                place_file(extra, folder / extra.name, link)  # appearance, as it is
         written[split] = [f"{s}/{m}" for s, m in sorted(keys)]
     return written
 
@@ -378,7 +392,7 @@ def export_nocs(run: Path, out: Path, config: NocsExportConfig | None = None) ->
     files = {"link": 0, "copy": 0}
     with staged_output(out, config.force) as tmp:
         _write_frames(plan, tmp, config.link, files)
-        models = _write_models(plan, tmp)
+        models = _write_models(plan, tmp, config.link)
         _write_lists(plan, tmp)
         priors = _write_priors(run, tmp, plan.warnings)
         splits = {}
