@@ -96,6 +96,9 @@ def graspnet(
                       ] = "realsense",
     unlabelled: Annotated[str, typer.Option(
         help="An instance without grasp labels: error, or background (label 0).")] = "error",
+    annotations: Annotated[int, typer.Option(
+        help="Annotations per scene (the frame linked again; 256 for loaders that read "
+             "GraspNet's 256 unchanged).")] = 1,
     link: Annotated[str, _LINK] = "hardlink",
     force: Annotated[bool, _FORCE] = False,
 ) -> None:
@@ -105,7 +108,7 @@ def graspnet(
     from kgdata.export.graspnet import GraspNetExportConfig, export_graspnet
 
     config = make_config(GraspNetExportConfig, camera=camera, unlabelled=unlabelled, link=link,
-                         force=force)
+                         annotations=annotations, force=force)
     with exit_codes():
         record = export_graspnet(run, out, config, labels, graspness)
     console.print(f"{len(record['scenes'])} scenes (one per frame), {len(record['objects'])} "

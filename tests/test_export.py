@@ -495,6 +495,12 @@ def test_graspnet_export_refuses_missing_stages_and_unlabelled_objects(grasp_run
     with pytest.raises(KgdataError, match="no grasp labels"):
         export_graspnet(copy, tmp_path / "a")
     assert not (tmp_path / "a").exists() and not list(tmp_path.glob(".a*"))
-    record = export_graspnet(copy, tmp_path / "a", GraspNetExportConfig(unlabelled="background"))
+    record = export_graspnet(copy, tmp_path / "a", GraspNetExportConfig(
+        unlabelled="background", annotations=3))
     assert record["background_instances"] and list(record["objects"].values()) == \
         ["box/box_a", "box/box_a"]
+    cam = tmp_path / "a" / "scenes" / "scene_0000" / "realsense"
+    assert np.load(cam / "camera_poses.npy").shape == (3, 4, 4)
+    for kind, ext in (("rgb", "png"), ("depth", "png"), ("label", "png"), ("meta", "mat")):
+        first, third = cam / kind / f"0000.{ext}", cam / kind / f"0002.{ext}"
+        assert os.stat(first).st_ino == os.stat(third).st_ino

@@ -5,7 +5,9 @@ GraspNet's objects stay put within a scene while the camera moves (256 annotatio
 arrangement, one collision label per scene); kgdata places its objects anew in every frame, so
 **every kgdata frame becomes one GraspNet scene with one annotation (0000)**. Loaders that
 assume 256 annotations per scene must be told the count (``annotations`` in ``export.json``),
-and their fixed scene-id splits (train = scenes 0-99 ...) replaced by the exported list.
+or the export repeats the frame as annotations 0001.. by hard links (option ``annotations``,
+256 for such loaders unchanged); their fixed scene-id splits (train = scenes 0-99 ...) must
+be replaced by the exported list.
 
 Layout of ``<out>``::
 
@@ -24,7 +26,7 @@ Layout of ``<out>``::
                                   <ori_in_world/></obj>...``: the same poses (world = this
                                   camera; quaternion w x y z)
             camK.npy              (3, 3) intrinsics
-            camera_poses.npy      (1, 4, 4) identity (the annotation's camera in world)
+            camera_poses.npy      (A, 4, 4) identity (each annotation's camera in world)
             cam0_wrt_table.npy    (4, 4) camera -> table frame (z up, origin on the plane)
     models/<obj:03d>/nontextured.ply, textured.obj   the metric mesh (NOCS mesh times the
                                   instance's metric diagonal), the frame of its grasp labels
@@ -88,6 +90,9 @@ class GraspNetExportConfig(StageConfig):
     unlabelled
         An instance without grasp labels: ``error`` (default), or ``background`` (left out of
         the scene: label 0, no pose).
+    annotations
+        Annotations per scene: the frame as annotation 0000, linked again as 0001.. (256 for
+        loaders that read GraspNet's 256 per scene unchanged; the same frame each time).
     scale_tolerance
         Largest relative difference between an instance's rendered scale and the metric size
         its labels were made at.
@@ -99,6 +104,7 @@ class GraspNetExportConfig(StageConfig):
     link: Literal["hardlink", "copy"] = "hardlink"
     unlabelled: Literal["error", "background"] = "error"
     scale_tolerance: float = Field(0.005, gt=0.0, le=0.5)
+    annotations: int = Field(1, ge=1, le=256)
     force: bool = False
 
 
@@ -268,7 +274,7 @@ def _write_frame(plan: FramePlan, number: int, scenes_dir: Path, tmp: Path,
     write_text(root / "object_id_list.txt", "".join(f"{o.obj_id}\n" for o in plan.objects))
     write_npy(root / "rs_wrt_kn.npy", np.eye(4))
     write_npy(cam / "camK.npy", k)
-    write_npy(cam / "camera_poses.npy", np.eye(4)[None])
+    write_npy(cam / "camera_poses.npy", np.repeat(np.eye(4)[None], config.annotations, 0))
     write_npy(cam / "cam0_wrt_table.npy", camera_to_table(camera.get("plane")))
     name = f"{ANNOTATION:04d}"
     files[place_file(nocs.frame_path(scene_dir, plan.frame, "color"),
@@ -302,6 +308,13 @@ def _write_frame(plan: FramePlan, number: int, scenes_dir: Path, tmp: Path,
         raise InputError(plan.graspness, "no graspness_map of the frame's size")
     per_point = np.nan_to_num(values[depth > 0], nan=0.0).astype(np.float32)[:, None]
     write_npy(tmp / "graspness" / scene_name / config.camera / f"{name}.npy", per_point)
+    copies = [cam / f"{kind}/{name}.{ext}" for kind, ext in (
+        ("rgb", "png"), ("depth", "png"), ("label", "png"), ("meta", "mat"),
+        ("annotations", "xml"))] + [tmp / "graspness" / scene_name / config.camera /
+                                    f"{name}.npy"]
+    for annotation in range(1, config.annotations):  # the same frame again: links
+        for path in copies:
+            place_file(path, path.with_name(f"{annotation:04d}{path.suffix}"), "hardlink")
 
 
 def _write_objects(objects: dict, tmp: Path, link: str, files: dict[str, int]) -> None:
@@ -339,7 +352,7 @@ def export_graspnet(run: Path, out: Path, config: GraspNetExportConfig | None = 
                        "labels": str(labels_dir or run / "grasps"),
                        "graspness": str(graspness_dir or run / "graspness")},
             "options": config.model_dump(mode="json", exclude={"force"}),
-            "camera": config.camera, "annotations": 1,
+            "camera": config.camera, "annotations": config.annotations,
             "scenes": {f"scene_{n:04d}": f.key for n, f in enumerate(frames)},
             "objects": {f"{i:03d}": key for i, (key, _, _) in sorted(objects.items())},
             "background_instances": {f.key: f.background_ids for f in frames
