@@ -227,6 +227,12 @@ class Box:
         return (corners, np.asarray(self.alpha, float)[index[:, 1]],
                 np.asarray(self.beta, float)[index[:, 0]])
 
+    def grown(self, margin: float) -> Box:
+        """The box grown by ``margin`` (m) on every side."""
+        return Box(self.name, (self.x[0] - margin, self.x[1] + margin),
+                   (self.y[0] - margin, self.y[1] + margin), self.alpha,
+                   (self.z[0] - margin, self.z[1] + margin), self.beta)
+
     def bounds(self, width: float, depth: float) -> tuple[np.ndarray, np.ndarray]:
         """(lo (3,), hi (3,)) of the box at opening ``width`` and depth ``depth``."""
         corners, alpha, beta = self.corners()

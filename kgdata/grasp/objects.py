@@ -159,12 +159,13 @@ def label_points(obj: ObjectGeometry, points: np.ndarray, config: GraspObjectsCo
     angles and depths); shapes as in :mod:`kgdata.io.grasps`."""
     frames = view_frames(fibonacci_views(config.views))
     return label_candidates(obj, points, frames, config.angles,
-                            np.asarray(config.depths, np.float64), config.width_margin, geometry)
+                            np.asarray(config.depths, np.float64), config.width_margin, geometry,
+                            config.collision_clearance)
 
 
 def label_candidates(obj: ObjectGeometry, points: np.ndarray, frames: np.ndarray, n_angles: int,
-                     depths: np.ndarray, width_margin: float,
-                     geometry: GripperGeometry) -> dict[str, np.ndarray]:
+                     depths: np.ndarray, width_margin: float, geometry: GripperGeometry,
+                     clearance: float = 0.001) -> dict[str, np.ndarray]:
     """Labels of candidates, with GraspNet-1Billion's semantics.
 
     For every candidate (point, view, angle, depth) the jaws close on the line through
@@ -184,6 +185,9 @@ def label_candidates(obj: ObjectGeometry, points: np.ndarray, frames: np.ndarray
         (V, 3, 3) grasp frames at angle 0 and the number of in-plane angles k*pi/n_angles.
     depths
         (D,) ascending depths (m).
+    clearance
+        Box grippers: the solid boxes are grown by this (m), so that no object surface
+        between the ``collision_spacing`` samples slips into a finger or the palm.
 
     Returns
     -------
@@ -197,7 +201,8 @@ def label_candidates(obj: ObjectGeometry, points: np.ndarray, frames: np.ndarray
                                  geometry.max_width, width_margin)
     graspable = mu > 0
     collision = ~graspable
-    solids = _merged(geometry.solids) if geometry.collision == "boxes" else []
+    solids = [box.grown(clearance) for box in _merged(geometry.solids)] \
+        if geometry.collision == "boxes" else []
     # small matrix products: BLAS threads cost far more than they bring (units run in parallel)
     with threadpool_limits(limits=1, user_api="blas"):
         for i, point in enumerate(points):

@@ -28,7 +28,7 @@ MESHES = {"mug": "mug/objectsim_grab_mug.stl", "bottle": "bottle/objectsim_grab_
           "can": "can/ycb_YcbTomatoSoupCan/textured_simple_reoriented.obj"}
 LEVELS = np.round(np.arange(1, 11) * 0.1, 10)
 OPENING = 0.1
-CONFIG = GraspObjectsConfig(voxel_size=0.005, collision_spacing=0.002)
+CONFIG = GraspObjectsConfig()  # the defaults a user gets
 
 
 # --- the definitions, written independently ---------------------------------------------------
