@@ -75,9 +75,11 @@ SHARD = ShardConfig(points=64, model_points=64, seed=5)
 
 
 def data_files(root: Path) -> dict[str, bytes]:
-    """Every data file under ``root`` by relative path (records and hidden files left out)."""
+    """Every data file under ``root`` by relative path (records, hidden files and the hidden
+    working folders of unfinished units, such as grasp label parts, left out)."""
     return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
-            if p.is_file() and p.name not in RECORDS and not p.name.startswith(".")}
+            if p.is_file() and p.name not in RECORDS
+            and not any(part.startswith(".") for part in p.relative_to(root).parts)}
 
 
 def assert_same(files: dict[str, bytes], reference: dict[str, bytes]) -> None:
