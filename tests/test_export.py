@@ -442,6 +442,14 @@ def test_graspnet_export_decodes_to_grasps_on_the_scene(grasp_run, tmp_path):
         cloud = np.stack([(u - k[0, 2]) * z / k[0, 0], (v - k[1, 2]) * z / k[1, 1], z], -1)
         graspness = np.load(out / "graspness" / scene / "realsense" / "0000.npy")
         assert graspness.shape == ((depth > 0).sum(), 1)
+        source_scene, source_frame = record["scenes"][scene].split("/")
+        with np.load(grasp_run / "graspness" / source_scene /
+                     f"{source_frame}_graspness.npz") as source:
+            key = next(k for k in ("graspness_normalized_map", "graspness_map")
+                       if k in source.files)
+            expected = np.nan_to_num(source[key][depth > 0], nan=0.0)
+        np.testing.assert_array_equal(graspness[:, 0], expected)
+        assert graspness.max() > 0
         with np.load(out / "collision_label" / scene / "collision_labels.npz") as collisions:
             scene_collision = [collisions[f"arr_{i}"] for i in range(len(collisions.files))]
         assert len(scene_collision) == len(ids)

@@ -37,7 +37,10 @@ Layout of ``<out>``::
                                   order), from ``kgdata grasp scenes``
     graspness/scene_<n:04d>/<camera>/0000.npy   (N, 1) float32 graspness of the points
                                   ``depth > 0`` in row-major pixel order (0 off the objects;
-                                  a loader that masks further must apply its mask to both)
+                                  a loader that masks further must apply its mask to both):
+                                  the frame's min-max normalised graspness (GSNet's targets,
+                                  ``graspness_normalized_map``), the raw s_i where the scene
+                                  labels have no normalised map
     export.json                   written last: source folders, options, ``scenes`` {scene:
                                   source frame}, ``objects`` {id: model key}, ``grid``,
                                   ``annotations`` (1), ``files``, ``warnings``
@@ -303,7 +306,7 @@ def _write_frame(plan: FramePlan, number: int, scenes_dir: Path, tmp: Path,
     write_npz_streamed(tmp / "collision_label" / scene_name / "collision_labels.npz", arrays)
     graspness = read_graspness(plan.graspness)
     depth = nocs.read_depth(nocs.frame_path(scene_dir, plan.frame, "composed"))
-    values = graspness.get("graspness_map")
+    values = graspness.get("graspness_normalized_map", graspness.get("graspness_map"))
     if values is None or values.shape != depth.shape:
         raise InputError(plan.graspness, "no graspness_map of the frame's size")
     per_point = np.nan_to_num(values[depth > 0], nan=0.0).astype(np.float32)[:, None]
