@@ -31,6 +31,14 @@ def _synsets(values: list[str] | None) -> dict[str, str]:
     return mapping
 
 
+def _refuse_while_running(run: Path, out: Path) -> None:
+    """No export of a run that a ``kgdata run`` is still writing, nor into one."""
+    from kgdata.pipeline.run import refuse_if_running
+
+    refuse_if_running(run)
+    refuse_if_running(out)
+
+
 def _warnings(record: dict) -> None:
     for warning in record.get("warnings", []):
         console.print(f"[yellow]warning:[/] {warning}")
@@ -66,6 +74,7 @@ def nocs(
     from kgdata.export.nocs import export_nocs
 
     with exit_codes():
+        _refuse_while_running(run, out)
         record = export_nocs(run, out, config)
     for split, info in record["splits"].items():
         console.print(f"{split}: {info['frames']} frames in {info['folders']} folders, "
@@ -110,6 +119,7 @@ def graspnet(
     config = make_config(GraspNetExportConfig, camera=camera, unlabelled=unlabelled, link=link,
                          annotations=annotations, force=force)
     with exit_codes():
+        _refuse_while_running(run, out)
         record = export_graspnet(run, out, config, labels, graspness)
     console.print(f"{len(record['scenes'])} scenes (one per frame), {len(record['objects'])} "
                   f"objects, grid {record['grid']}; {record['seconds']:.1f} s")

@@ -512,3 +512,18 @@ def test_graspnet_export_refuses_missing_stages_and_unlabelled_objects(grasp_run
     for kind, ext in (("rgb", "png"), ("depth", "png"), ("label", "png"), ("meta", "mat")):
         first, third = cam / kind / f"0000.{ext}", cam / kind / f"0002.{ext}"
         assert os.stat(first).st_ino == os.stat(third).st_ino
+
+
+def test_cli_refuses_a_run_that_is_still_writing(run, tmp_path):
+    import fcntl
+
+    from cli.main import app
+
+    copy = _copy_scenes(run[0], tmp_path)
+    with open(copy / ".kgdata.lock", "w") as handle:  # what kgdata run holds while it works
+        handle.write("pid 1 since now\n")
+        handle.flush()
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        result = CliRunner().invoke(app, ["export", "nocs", str(copy), "--out",
+                                          str(tmp_path / "a"), "--remainder", "drop"])
+    assert result.exit_code == 2 and not (tmp_path / "a").exists()
