@@ -20,7 +20,7 @@ import json
 import os
 import shutil
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -82,6 +82,7 @@ class ObjectGeometry:
     inner_points: np.ndarray
     metric_diagonal: float
     warnings: list[str]
+    colliders: dict = field(default_factory=dict)
 
 
 def voxel_thin(points: np.ndarray, voxel: float) -> np.ndarray:
@@ -215,7 +216,10 @@ def label_candidates(obj: ObjectGeometry, points: np.ndarray, frames: np.ndarray
             collision[i] |= empty | solid
     if geometry.collision == "mesh":
         i, v, a, d = np.nonzero(~collision)
-        collider = SceneCollider(geometry, [(obj.mesh, np.eye(4))])
+        key = (geometry.name, geometry.max_width, len(geometry.vertices))
+        if key not in obj.colliders:  # the object's BVH and the gripper's, once per process
+            obj.colliders[key] = SceneCollider(geometry, [(obj.mesh, np.eye(4))])
+        collider = obj.colliders[key]
         collision[i, v, a, d] = collider.collide(rotations[v, a], points[i], widths[i, v, a, d],
                                                  depths[d])
     offsets = np.empty((*mu.shape, 3), np.float32)
