@@ -4,7 +4,7 @@ Real crops: objects standing on the table in the real tabletop frames of the sha
 (background points 1-30 cm above the RANSAC table plane, connected components of >= 400 px
 inside the table's image region). Rendered crops: kgdata's objects (the samples' meshes, with
 their procedural materials) composited on the same backgrounds, one crop per visible instance
-(>= 400 px). Both: the bounding box grown by 15 %, resized to 64x64. Features a practitioner
+(>= 400 px). Both: the bounding box grown by 15 %, at native resolution. Features a practitioner
 would try first: HSV colour histograms, gradient-magnitude and orientation histograms, uniform
 rotation-invariant local binary patterns. Classifier: standardised 5-fold cross-validated
 logistic regression (scikit-learn), classes balanced; the score is the balanced accuracy (50 % =
@@ -71,8 +71,14 @@ def crop_box(mask: np.ndarray, grow: float = 0.15) -> tuple[int, int, int, int]:
 
 
 def crop(color: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """The object's grown bounding box at native resolution (resampling would change the
+    gradient statistics of small crops: upsampled crops look smooth)."""
     r0, r1, c0, c1 = crop_box(mask)
-    return cv2.resize(color[r0:r1, c0:c1], (CROP, CROP), interpolation=cv2.INTER_AREA)
+    return np.ascontiguousarray(color[r0:r1, c0:c1])
+
+
+def thumbnail(image: np.ndarray) -> np.ndarray:
+    return cv2.resize(image, (CROP, CROP), interpolation=cv2.INTER_AREA)
 
 
 def real_crops() -> list[np.ndarray]:
@@ -123,7 +129,7 @@ def lbp_histogram(grey: np.ndarray) -> np.ndarray:
 
 
 def features(image: np.ndarray) -> np.ndarray:
-    """Colour, gradient and texture histograms of a (64, 64, 3) uint8 RGB crop."""
+    """Colour, gradient and texture histograms (each normalised) of an (H, W, 3) uint8 crop."""
     hsv = cv2.cvtColor(image, cv2.COLOR_RGB2HSV)
     colour = [np.histogram(hsv[..., i], 16, (0, 180 if i == 0 else 256))[0] for i in range(3)]
     colour += [np.histogram(image[..., i], 16, (0, 256))[0] for i in range(3)]
@@ -197,8 +203,8 @@ def main() -> None:
               f"{100 * results['full']:.1f} % (goal <= 70 %)")
         if args.figure is not None:
             count = min(10, len(real), len(fakes["full"]))
-            rows = [np.hstack(real[:count]), np.hstack(fakes["flat"][:count]),
-                    np.hstack(fakes["full"][:count])]
+            rows = [np.hstack([thumbnail(c) for c in crops[:count]])
+                    for crops in (real, fakes["flat"], fakes["full"])]
             cv2.imwrite(str(args.figure), cv2.cvtColor(np.vstack(rows), cv2.COLOR_RGB2BGR))
             print(f"figure: {args.figure} (rows: real, flat, full)")
 

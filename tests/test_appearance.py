@@ -398,3 +398,24 @@ def test_texture_mapping_matches_pyrender(test_data, tmp_path, instance, file):
     print(f"\n{instance}: PSNR {psnr:.1f} dB over {inside.sum()} px")
     assert inside.sum() > 5000
     assert psnr >= 30.0
+
+
+# --- the background camera's look ---------------------------------------------------------------
+
+def test_sensor_look_stays_on_the_objects_and_matches_the_measured_noise():
+    from kgdata.render.sensor import apply_sensor, noise_level
+
+    rng = np.random.default_rng(0)
+    image = np.full((240, 320, 3), 120, np.uint8)
+    region = np.zeros((240, 320), bool)
+    region[60:180, 80:240] = True
+    config = SensorConfig(blur_px=(0.0, 0.0), gain=(1.0, 1.0), jpeg_quality=(70, 90))
+    out = apply_sensor(image, region, config, 2.5, rng)
+    far = ~cv2.dilate(region.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
+    assert np.array_equal(out[far], image[far])  # the background keeps its pixels
+    plain = apply_sensor(image, region, SensorConfig(blur_px=(0.0, 0.0), gain=(1.0, 1.0)),
+                         2.5, np.random.default_rng(1))
+    measured = noise_level(plain, region)
+    print(f"\nnoise level read back: {measured:.2f} (asked 2.5)")
+    assert abs(measured - 2.5) < 0.4
+    assert out[region].std() > 1.0

@@ -7,12 +7,15 @@ its own pixels and labels are untouched:
 1. colour gain: a per-channel factor drawn from ``gain``;
 2. defocus: Gaussian blur of sigma drawn from ``blur_px`` (the objects' edges soften against
    the background as a lens would blur them);
-3. noise: Gaussian noise of the background's own level, measured on the table as the robust
-   (MAD) spread of the residual of a 3x3 median filter;
+3. noise: luminance-heavy, spatially correlated Gaussian noise (:func:`sensor_noise`) scaled
+   so that the background's own estimator (:func:`noise_level`, the spread of the residual of
+   a 3x3 median filter on the table) reads the same level on it as on the table;
 4. compression: a JPEG round trip at a quality drawn from ``jpeg_quality``, kept in the region.
 """
 
 from __future__ import annotations
+
+import functools
 
 import cv2
 import numpy as np
@@ -23,31 +26,67 @@ from kgdata.config import SensorConfig
 def noise_level(color: np.ndarray, mask: np.ndarray) -> float:
     """Noise sigma (8-bit levels) of (H, W, 3) uint8 ``color`` on the (H, W) bool ``mask``.
 
-    1.4826 · median |I − median3x3(I)| of the grey image: for i.i.d. Gaussian noise on a
-    smooth surface this is close to sigma; texture raises it a little.
+    The spread of ``I − median3x3(I)`` on the table, ``sqrt(π/2) · mean |r|`` over residuals
+    under 8 levels (texture edges left out; a median of absolute values would be stuck on the
+    integer levels): for i.i.d. Gaussian noise on a smooth surface this is close to sigma.
     """
     grey = cv2.cvtColor(color, cv2.COLOR_RGB2GRAY)
     residual = grey.astype(np.float32) - cv2.medianBlur(grey, 3).astype(np.float32)
     inner = cv2.erode(mask.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
-    values = residual[inner] if inner.sum() > 100 else residual.ravel()
-    return float(1.4826 * np.median(np.abs(values - np.median(values))))
+    values = np.abs(residual[inner] if inner.sum() > 100 else residual.ravel())
+    values = values[values < 8]
+    return float(np.sqrt(np.pi / 2) * values.mean()) if len(values) else 0.0
+
+
+#: Spatial correlation (Gaussian sigma, px) of the sensor noise: demosaicing spreads it.
+NOISE_CORRELATION_PX = 0.7
+#: Share of the noise that differs between channels (the rest is luminance noise).
+CHROMA_SHARE = 0.3
+
+
+def sensor_noise(rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarray:
+    """(H, W, 3) float32 noise field: luminance plus a chroma share, spatially correlated."""
+    luma = rng.normal(0.0, 1.0, shape + (1,)).astype(np.float32)
+    chroma = rng.normal(0.0, 1.0, shape + (3,)).astype(np.float32)
+    field = (1.0 - CHROMA_SHARE) * luma + CHROMA_SHARE * chroma
+    return cv2.GaussianBlur(field, (0, 0), NOISE_CORRELATION_PX)
+
+
+@functools.lru_cache(maxsize=1)
+def _unit_noise_level() -> float:
+    """What :func:`noise_level` measures on a flat grey image plus :func:`sensor_noise`: the
+    noise added is scaled so that the same estimator reads the background's level on it."""
+    field = sensor_noise(np.random.default_rng(0), (256, 256)) * 4.0
+    image = np.clip(np.round(128.0 + field), 0, 255).astype(np.uint8)
+    return noise_level(image, np.ones((256, 256), bool)) / 4.0
 
 
 def apply_sensor(color: np.ndarray, region: np.ndarray, config: SensorConfig, noise: float,
                  rng: np.random.Generator) -> np.ndarray:
-    """(H, W, 3) uint8 ``color`` with the sensor look applied inside ``region`` (H, W) bool."""
+    """(H, W, 3) uint8 ``color`` with the sensor look applied inside ``region`` (H, W) bool.
+
+    Works on the region's bounding box grown by 16 px (its corner on the 8 px JPEG grid of
+    the frame), so the cost follows the objects' size, not the frame's.
+    """
     if not config.enabled or not region.any():
         return color
-    grown = cv2.dilate(region.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
-    out = color.astype(np.float32)
+    h, w = region.shape
+    rows = np.flatnonzero(region.any(axis=1))
+    cols = np.flatnonzero(region.any(axis=0))
+    r0, c0 = max(rows[0] - 16, 0) // 8 * 8, max(cols[0] - 16, 0) // 8 * 8
+    r1, c1 = min(rows[-1] + 17, h), min(cols[-1] + 17, w)
+    box = (slice(r0, r1), slice(c0, c1))
+    part, inside = color[box], region[box]
+    grown = cv2.dilate(inside.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    out = part.astype(np.float32)
     gain = rng.uniform(*config.gain, 3).astype(np.float32)
-    out[region] *= gain
+    out[inside] *= gain
     sigma = float(rng.uniform(*config.blur_px))
     if sigma > 0.05:
         blurred = cv2.GaussianBlur(out, (0, 0), sigma)
         out[grown] = blurred[grown]
     if config.noise == "measure" and noise > 0:
-        out[region] += rng.normal(0.0, noise, (int(region.sum()), 3)).astype(np.float32)
+        out[inside] += (noise / _unit_noise_level()) * sensor_noise(rng, inside.shape)[inside]
     result = np.clip(np.round(out), 0, 255).astype(np.uint8)
     if config.jpeg_quality is not None:
         quality = int(rng.integers(config.jpeg_quality[0], config.jpeg_quality[1] + 1))
@@ -56,4 +95,6 @@ def apply_sensor(color: np.ndarray, region: np.ndarray, config: SensorConfig, no
         if ok:
             decoded = cv2.cvtColor(cv2.imdecode(data, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
             result[grown] = decoded[grown]
-    return np.where(grown[..., None], result, color)
+    final = color.copy()
+    final[box] = np.where(grown[..., None], result, part)
+    return final

@@ -73,7 +73,8 @@ def random_lighting(rng: np.random.Generator, plane: Plane, config: LightConfig,
     With ``table`` (:func:`table_statistics`) and ``config.match_background``, every level is
     scaled so that the table top would show the background's own table luminance for a
     table albedo drawn from ``config.table_albedo`` (objects neither glow nor sink), and the
-    light colours lean towards the table's white balance by ``config.white_balance``.
+    light colours lean towards the table's white balance by ``config.white_balance`` (at most
+    ±15 % per channel: a coloured table is not a coloured light).
     """
     normal = np.asarray(plane.normal)
     table_point = -plane.offset * normal  # the plane point nearest the camera
@@ -92,7 +93,7 @@ def random_lighting(rng: np.random.Generator, plane: Plane, config: LightConfig,
     target = luminance / float(rng.uniform(*config.table_albedo))
     total, _ = table_irradiance(lighting, plane)
     gain = target / max(total, 1e-6)
-    lean = 1.0 + config.white_balance * (np.asarray(balance) - 1.0)
+    lean = np.clip(1.0 + config.white_balance * (np.asarray(balance) - 1.0), 0.85, 1.15)
     return Lighting(lighting.ambient * gain,
                     (sun, lighting.sun[1] * gain, lighting.sun[2] * lean),
                     [(p, e * gain, tone * lean) for p, e, tone in lighting.points])

@@ -49,7 +49,8 @@ def _noise(rng: np.random.Generator, cells: int, size: int = TEXTURE_PX) -> np.n
     return cv2.resize(grid, (size, size), interpolation=cv2.INTER_CUBIC)
 
 
-def _hue_color(rng: np.random.Generator, saturation=(0.3, 0.9), value=(0.3, 0.95)) -> np.ndarray:
+def _hue_color(rng: np.random.Generator, saturation=(0.25, 0.85), value=(0.5, 1.0),
+               ) -> np.ndarray:
     """(3,) RGB in [0, 1] of a random hue."""
     hsv = np.uint8([[[rng.integers(0, 180), rng.uniform(*saturation) * 255,
                       rng.uniform(*value) * 255]]])
@@ -89,7 +90,9 @@ def _label_texture(rng: np.random.Generator, metal_ends: bool) -> tuple[np.ndarr
 def _glaze_texture(rng: np.random.Generator) -> tuple[np.ndarray, float]:
     """A glazed mug or bowl: colour, slow variation and a pattern."""
     n = TEXTURE_PX
-    base = _hue_color(rng, (0.0, 0.7), (0.4, 0.97))
+    white = rng.random() < 0.4  # white and cream ceramics are the most common
+    base = _hue_color(rng, (0.0, 0.12), (0.85, 0.98)) if white else _hue_color(
+        rng, (0.1, 0.7), (0.45, 0.97))
     image = np.tile(base, (n, n, 1)).astype(np.float32)
     image *= (1.0 + 0.05 * _noise(rng, 6))[..., None]
     second = _hue_color(rng)
