@@ -46,8 +46,8 @@ CHROMA_SHARE = 0.3
 
 def sensor_noise(rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarray:
     """(H, W, 3) float32 noise field: luminance plus a chroma share, spatially correlated."""
-    luma = rng.normal(0.0, 1.0, shape + (1,)).astype(np.float32)
-    chroma = rng.normal(0.0, 1.0, shape + (3,)).astype(np.float32)
+    luma = rng.standard_normal(shape + (1,), dtype=np.float32)
+    chroma = rng.standard_normal(shape + (3,), dtype=np.float32)
     field = (1.0 - CHROMA_SHARE) * luma + CHROMA_SHARE * chroma
     return cv2.GaussianBlur(field, (0, 0), NOISE_CORRELATION_PX)
 

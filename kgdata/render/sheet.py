@@ -47,17 +47,24 @@ def annotate(color: np.ndarray, instances: list[NocsInstance],
     return image
 
 
-def frame_panel(annotated: np.ndarray, mask: np.ndarray, coord: np.ndarray) -> np.ndarray:
-    """(H, 3W, 3) uint8 RGB: the annotated colour frame, its mask (one colour per instance,
-    black background) and its NOCS map (x, y, z + 0.5 as RGB, black outside the objects).
+def frame_panel(annotated: np.ndarray, mask: np.ndarray, coord: np.ndarray,
+                width: int = 240) -> np.ndarray:
+    """(h, 3·width, 3) uint8 RGB thumbnails side by side: the annotated colour frame, its mask
+    (one colour per instance, black background) and its NOCS map (x, y, z + 0.5 as RGB,
+    black outside the objects); ``h`` keeps the aspect ratio.
 
     mask: (H, W) uint8, 255 = background; coord: (H, W, 3) float32 NOCS coordinates.
     """
+    size = (width, round(mask.shape[0] * width / mask.shape[1]))
+    small_mask = cv2.resize(mask, size, interpolation=cv2.INTER_NEAREST)
+    small_coord = cv2.resize(coord, size, interpolation=cv2.INTER_NEAREST)
     palette = np.array(_CLASS_COLORS * 40, np.uint8)[:256]
-    mask_rgb = np.where((mask == 255)[..., None], 0, palette[mask]).astype(np.uint8)
-    nocs = np.where((mask == 255)[..., None], 0.0, coord + 0.5)
-    nocs_rgb = np.clip(np.round(nocs * 255), 0, 255).astype(np.uint8)
-    return np.hstack([annotated, mask_rgb, nocs_rgb])
+    outside = (small_mask == 255)[..., None]
+    mask_rgb = np.where(outside, 0, palette[small_mask]).astype(np.uint8)
+    nocs_rgb = np.where(outside, 0, np.clip(np.round((small_coord + 0.5) * 255), 0, 255)
+                        ).astype(np.uint8)
+    colour = cv2.resize(annotated, size, interpolation=cv2.INTER_AREA)
+    return np.hstack([colour, mask_rgb, nocs_rgb])
 
 
 def contact_sheet(images: list[np.ndarray], titles: list[str], columns: int = 5,
