@@ -1,5 +1,5 @@
-"""``python -m cli``: the same as the ``kgdata`` console script."""
+"""``python -m kgdata_cli``: the same as the ``kgdata`` console script."""
 
-from cli.main import app
+from kgdata_cli.main import app
 
 app(prog_name="kgdata")

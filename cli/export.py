@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from cli.progress import console, exit_codes, make_config
+from kgdata_cli.progress import console, exit_codes, make_config
 
 app = typer.Typer(help="Write a run in the field's released layouts (CAMERA, GraspNet-1Billion).",
                   no_args_is_help=True)

@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from cli.progress import console, exit_codes, make_config, report_table, run_with_progress
+from kgdata_cli.progress import console, exit_codes, make_config, report_table, run_with_progress
 from kgdata.config import GraspObjectsConfig, GraspScenesConfig
 
 app = typer.Typer(help="GraspNet-style grasp labels and point-wise graspness.",

@@ -7,15 +7,15 @@ from typing import Annotated
 import typer
 
 import kgdata
-from cli.export import app as export_app
-from cli.grasp import app as grasp_app
-from cli.normalize import normalize
-from cli.prior import app as prior_app
-from cli.render import render
-from cli.run import run
-from cli.samples import samples
-from cli.shard import shard
-from cli.verify import verify
+from kgdata_cli.export import app as export_app
+from kgdata_cli.grasp import app as grasp_app
+from kgdata_cli.normalize import normalize
+from kgdata_cli.prior import app as prior_app
+from kgdata_cli.render import render
+from kgdata_cli.run import run
+from kgdata_cli.samples import samples
+from kgdata_cli.shard import shard
+from kgdata_cli.verify import verify
 
 app = typer.Typer(
     name="kgdata",

@@ -13,7 +13,7 @@ import click
 import typer
 from typer.core import TyperGroup
 
-from cli.progress import console, make_config, report_table, run_with_progress
+from kgdata_cli.progress import console, make_config, report_table, run_with_progress
 from kgdata.config import PriorConfig
 from kgdata.prior.stage import build_priors, update_priors
 

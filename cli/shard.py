@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from cli.progress import console, make_config, report_table, run_with_progress
+from kgdata_cli.progress import console, make_config, report_table, run_with_progress
 from kgdata.config import ShardConfig
 
 

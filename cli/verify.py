@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from cli.progress import console, exit_codes
+from kgdata_cli.progress import console, exit_codes
 from kgdata.verify import Tolerances, verify_dataset
 
 

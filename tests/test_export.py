@@ -347,7 +347,7 @@ def test_bad_runs_are_refused_before_anything_is_written(run, tmp_path):
 
 
 def test_cli_exit_codes(run, tmp_path):
-    from cli.main import app
+    from kgdata_cli.main import app
 
     runner = CliRunner()
     result = runner.invoke(app, ["export", "nocs", str(run[0]), "--out", str(tmp_path / "a")])
@@ -517,7 +517,7 @@ def test_graspnet_export_refuses_missing_stages_and_unlabelled_objects(grasp_run
 def test_cli_refuses_a_run_that_is_still_writing(run, tmp_path):
     import fcntl
 
-    from cli.main import app
+    from kgdata_cli.main import app
 
     copy = _copy_scenes(run[0], tmp_path)
     with open(copy / ".kgdata.lock", "w") as handle:  # what kgdata run holds while it works

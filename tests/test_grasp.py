@@ -10,7 +10,7 @@ import pytest
 import trimesh
 from typer.testing import CliRunner
 
-from cli.grasp import app as grasp_app
+from kgdata_cli.grasp import app as grasp_app
 from kgdata.config import GraspObjectsConfig
 from kgdata.errors import ConfigError
 from kgdata.grasp.candidates import (

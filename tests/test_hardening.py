@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from cli.main import app
+from kgdata_cli.main import app
 from kgdata.config import ShardConfig
 from kgdata.errors import ConfigError, InputError
 from kgdata.io import nocs

@@ -16,7 +16,7 @@ import pytest
 import trimesh
 from typer.testing import CliRunner
 
-from cli.main import app
+from kgdata_cli.main import app
 from kgdata.config import NormalizeConfig
 from kgdata.geometry import (
     axis_aligned_rotations,
@@ -215,7 +215,7 @@ def test_killed_run_resumes_without_redoing(tmp_path):
     for k in range(8):
         export(generate_instance("bowl", unit_rng(3, "kill", k)), src / "bowl" / f"b{k}.obj")
     out = tmp_path / "out"
-    command = [sys.executable, "-m", "cli", "normalize", str(src), "--out", str(out),
+    command = [sys.executable, "-m", "kgdata", "normalize", str(src), "--out", str(out),
                "--workers", "1"]
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                cwd=Path(__file__).resolve().parents[1], start_new_session=True)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from cli.prior import app
+from kgdata_cli.prior import app
 from kgdata.categories import SPD_ORDER
 from kgdata.config import NormalizeConfig, PriorConfig
 from kgdata.geometry import rotation_about_y

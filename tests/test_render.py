@@ -318,8 +318,8 @@ def test_render_and_verify_commands(raw_models, tmp_path):
     import typer
     from typer.testing import CliRunner
 
-    from cli.render import render
-    from cli.verify import verify
+    from kgdata_cli.render import render
+    from kgdata_cli.verify import verify
 
     app = typer.Typer()
     app.command("render")(render)

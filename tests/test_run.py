@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from cli.main import app
+from kgdata_cli.main import app
 from kgdata.errors import ConfigError
 from kgdata.io.shards import ShardReader
 from kgdata.pipeline.batch import UnitResult, run_batch
@@ -134,7 +134,7 @@ def test_killed_runs_resume_to_the_same_bytes(small_recipe, tmp_path):
     reference = tmp_path / "reference"
     assert run_recipe(load_recipe(small_recipe, reference))["failed"] == 0
     out = tmp_path / "killed"
-    command = [sys.executable, "-m", "cli", "run", str(small_recipe), "--out", str(out),
+    command = [sys.executable, "-m", "kgdata", "run", str(small_recipe), "--out", str(out),
                "--workers", "1"]
     # kill -9 as soon as each stage has written its first output: each rerun resumes what the
     # last one left

@@ -319,7 +319,7 @@ def test_a_category_without_prior_fails_before_any_work(scenes, priors, tmp_path
 def test_command_line(scenes, priors, tmp_path):
     import typer
 
-    from cli.shard import shard
+    from kgdata_cli.shard import shard
 
     app = typer.Typer()
     app.command()(shard)

@@ -6,7 +6,7 @@ import numpy as np
 import typer
 from typer.testing import CliRunner
 
-from cli.verify import verify
+from kgdata_cli.verify import verify
 from kgdata.geometry import rotation_about_y
 from kgdata.seeding import unit_rng
 from kgdata.verify import iou_3d, robust_umeyama, rotation_error_deg, umeyama
