@@ -15,6 +15,8 @@ from kgdata.io.models import read_model
 from kgdata.mesh.load import InstanceSource, load_instance
 from kgdata.mesh.normalize import normalize_dataset
 
+pytestmark = pytest.mark.real
+
 UNIT_SCALE = {"m": 1.0, "cm": 0.01}
 
 

@@ -21,6 +21,8 @@ from kgdata.prior.kgm import KnowledgeGuidedModel
 from kgdata.prior.stage import build_priors, category_folders, load_instances
 from kgdata.seeding import unit_rng
 
+pytestmark = pytest.mark.real
+
 SPD_PRIOR = "shape_priors/spd_object_deformnet/mean_points_emb.npy"
 #: Held-out instances per category for the calibration check (spread over the category).
 HELD_OUT = 4
