@@ -102,3 +102,23 @@ def chamfer_distance(a: np.ndarray, b: np.ndarray, tree_a: cKDTree | None = None
     tree_a = tree_a if tree_a is not None else cKDTree(a)
     tree_b = tree_b if tree_b is not None else cKDTree(b)
     return float(tree_b.query(a)[0].mean()), float(tree_a.query(b)[0].mean())
+
+
+def camera_rays(width: int, height: int, fx: float, fy: float, cx: float,
+                cy: float) -> np.ndarray:
+    """(H, W, 3) float64 ray directions in the camera frame, scaled so that z = 1.
+
+    With this scaling the ray parameter of a hit is its depth.
+    """
+    u, v = np.meshgrid(np.arange(width, dtype=float), np.arange(height, dtype=float))
+    return np.stack([(u - cx) / fx, (v - cy) / fy, np.ones_like(u)], axis=-1)
+
+
+def backproject_pixels(rows: np.ndarray, cols: np.ndarray, z: np.ndarray, fx: float, fy: float,
+                       cx: float, cy: float) -> np.ndarray:
+    """Camera-frame points (N, 3) float64 of pixels (N,) ``rows``, ``cols`` at depths (N,) ``z``.
+
+    The pinhole model (OpenCV frame): ``x = (col − cx)·z/fx``, ``y = (row − cy)·z/fy``; ``z`` in
+    metres gives metres. (Whole images: :func:`kgdata.render.camera.backproject`.)
+    """
+    return np.stack([(cols - cx) * z / fx, (rows - cy) * z / fy, z], axis=1)

@@ -14,8 +14,9 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from kgdata.categories import SPD_ORDER, category
+from kgdata.geometry import camera_rays
 from kgdata.seeding import unit_rng
-from kgdata.synth.background import CLUTTER, TABLE_TOP, camera_rays, make_table_background
+from kgdata.synth.background import CLUTTER, TABLE_TOP, make_table_background
 from kgdata.synth.samples import FORMATS, UNITS, write_samples
 from kgdata.synth.shapes import CATEGORIES, generate_instance, generate_parts
 from kgdata.synth.templates import canonical_templates, has_template

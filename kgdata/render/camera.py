@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from kgdata.errors import InputError
-from kgdata.synth.background import camera_rays
+from kgdata.geometry import camera_rays
 
 
 @dataclass(frozen=True)

@@ -28,6 +28,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from kgdata.geometry import backproject_pixels
 from kgdata.io.nocs import BACKGROUND_ID
 from kgdata.mesh.sample import farthest_point_indices
 
@@ -93,7 +94,7 @@ def back_project(rows: np.ndarray, cols: np.ndarray, depth_mm: np.ndarray,
     """
     fx, fy, cx, cy = intrinsics
     z = depth_mm.astype(np.float64) / 1000.0
-    return np.column_stack([(cols - cx) * z / fx, (rows - cy) * z / fy, z]).astype(np.float32)
+    return backproject_pixels(rows, cols, z, fx, fy, cx, cy).astype(np.float32)
 
 
 def crop_color(color: np.ndarray, window: tuple[int, int, int, int], crop: int) -> np.ndarray:

@@ -13,6 +13,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from kgdata.geometry import camera_rays
+
 #: Surface ids of the ``labels`` map.
 NOTHING, FLOOR, WALL, TABLE_TOP, TABLE_SIDE, CLUTTER = range(6)
 
@@ -42,16 +44,6 @@ class Background(NamedTuple):
     intrinsics: dict
     plane: dict
     labels: np.ndarray
-
-
-def camera_rays(width: int, height: int, fx: float, fy: float, cx: float,
-                cy: float) -> np.ndarray:
-    """(H, W, 3) float64 ray directions in the camera frame, scaled so that z = 1.
-
-    With this scaling the ray parameter of a hit is its depth.
-    """
-    u, v = np.meshgrid(np.arange(width, dtype=float), np.arange(height, dtype=float))
-    return np.stack([(u - cx) / fx, (v - cy) / fy, np.ones_like(u)], axis=-1)
 
 
 def ray_plane(origin: np.ndarray, dirs: np.ndarray, normal: np.ndarray,
