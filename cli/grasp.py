@@ -8,8 +8,8 @@ from typing import Annotated
 
 import typer
 
-from kgdata_cli.progress import console, exit_codes, make_config, report_table, run_with_progress
 from kgdata.config import GraspObjectsConfig, GraspScenesConfig
+from kgdata_cli.progress import console, exit_codes, make_config, report_table, run_with_progress
 
 app = typer.Typer(help="GraspNet-style grasp labels and point-wise graspness.",
                   no_args_is_help=True)

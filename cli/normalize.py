@@ -7,9 +7,9 @@ from typing import Annotated
 
 import typer
 
-from kgdata_cli.progress import console, make_config, report_table, run_with_progress
 from kgdata.config import NormalizeConfig
 from kgdata.mesh.normalize import normalize_dataset
+from kgdata_cli.progress import console, make_config, report_table, run_with_progress
 
 
 def normalize(

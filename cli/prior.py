@@ -13,9 +13,9 @@ import click
 import typer
 from typer.core import TyperGroup
 
-from kgdata_cli.progress import console, make_config, report_table, run_with_progress
 from kgdata.config import PriorConfig
 from kgdata.prior.stage import build_priors, update_priors
+from kgdata_cli.progress import console, make_config, report_table, run_with_progress
 
 
 class _BuildByDefault(TyperGroup):

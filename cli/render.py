@@ -8,9 +8,9 @@ from typing import Annotated
 import typer
 from pydantic import ValidationError
 
-from kgdata_cli.progress import console, report_table, run_with_progress
 from kgdata.config import RenderConfig, validation_message
 from kgdata.errors import KgdataError
+from kgdata_cli.progress import console, report_table, run_with_progress
 
 
 def render(

@@ -10,10 +10,10 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from kgdata_cli.progress import console, exit_codes, unit_progress
 from kgdata.pipeline.executors import DaskExecutor, LocalExecutor, use_executor
 from kgdata.pipeline.recipe import load_recipe
 from kgdata.pipeline.run import run_recipe
+from kgdata_cli.progress import console, exit_codes, unit_progress
 
 
 def run(

@@ -7,8 +7,8 @@ from typing import Annotated
 
 import typer
 
-from kgdata_cli.progress import console, make_config, report_table, run_with_progress
 from kgdata.config import ShardConfig
+from kgdata_cli.progress import console, make_config, report_table, run_with_progress
 
 
 def shard(

@@ -8,8 +8,8 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from kgdata_cli.progress import console, exit_codes
 from kgdata.verify import Tolerances, verify_dataset
+from kgdata_cli.progress import console, exit_codes
 
 
 def verify(

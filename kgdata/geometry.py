@@ -122,3 +122,39 @@ def backproject_pixels(rows: np.ndarray, cols: np.ndarray, z: np.ndarray, fx: fl
     metres gives metres. (Whole images: :func:`kgdata.render.camera.backproject`.)
     """
     return np.stack([(cols - cx) * z / fx, (rows - cy) * z / fy, z], axis=1)
+
+
+def umeyama(source: np.ndarray, target: np.ndarray,
+            about_y: bool = False) -> tuple[float, np.ndarray, np.ndarray]:
+    """Least-squares similarity taking paired ``source`` points onto ``target`` (Umeyama 1991).
+
+    Parameters
+    ----------
+    source, target
+        (N, 3) paired points, N >= 3, in any units (the translation comes out in the target's).
+    about_y
+        Restrict the rotation to rotations about +y (closed form for the angle): categories
+        symmetric about y.
+
+    Returns
+    -------
+    scale, rotation, translation
+        float, (3, 3) float64 proper rotation, (3,) float64 minimising
+        ``sum |scale R source_k + t - target_k|^2``. When every source point is the same
+        (no spread, e.g. a flat NOCS map) there is no similarity: ``0.0, I, mean(target)``.
+    """
+    mu_s, mu_t = source.mean(axis=0), target.mean(axis=0)
+    s, t = source - mu_s, target - mu_t
+    variance = float((s * s).sum())
+    if not variance > 0:
+        return 0.0, np.eye(3), mu_t
+    cross = t.T @ s  # (3, 3): sum_k t_k s_k^T
+    if about_y:
+        rotation = rotation_about_y(np.arctan2(cross[0, 2] - cross[2, 0],
+                                               cross[0, 0] + cross[2, 2]))
+    else:
+        u, _, vt = np.linalg.svd(cross)
+        fix = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt)) or 1.0])
+        rotation = u @ fix @ vt
+    scale = float(np.sum(cross * rotation)) / variance
+    return scale, rotation, mu_t - scale * rotation @ mu_s

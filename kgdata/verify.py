@@ -29,7 +29,7 @@ import numpy as np
 
 from kgdata.categories import is_symmetric
 from kgdata.errors import InputError
-from kgdata.geometry import rotation_about_y, transform_points
+from kgdata.geometry import rotation_about_y, transform_points, umeyama
 from kgdata.io import nocs
 from kgdata.render.camera import Intrinsics, backproject
 from kgdata.render.sheet import box_corners
@@ -157,26 +157,6 @@ class FrameCheck:
     frame: str
     problems: list[str] = field(default_factory=list)
     instances: list[dict] = field(default_factory=list)
-
-
-def umeyama(source: np.ndarray, target: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-    """Similarity (s, R, t) minimising ``|target − (s R source + t)|²`` (Umeyama 1991).
-
-    source, target: (N, 3) corresponding points, N >= 3. Returns s, R (3, 3) proper, t (3,).
-    """
-    mu_s, mu_t = source.mean(axis=0), target.mean(axis=0)
-    xs, xt = source - mu_s, target - mu_t
-    covariance = xt.T @ xs / len(source)
-    u, d, vt = np.linalg.svd(covariance)
-    sign = np.eye(3)
-    if np.linalg.det(u) * np.linalg.det(vt) < 0:
-        sign[2, 2] = -1.0
-    rotation = u @ sign @ vt
-    spread = float((xs**2).sum(axis=1).mean())
-    if not spread > 0:  # every source point the same (a flat NOCS map): no similarity
-        return 0.0, np.eye(3), mu_t
-    scale = float(np.trace(np.diag(d) @ sign) / spread)
-    return scale, rotation, mu_t - scale * rotation @ mu_s
 
 
 def robust_umeyama(source: np.ndarray, target: np.ndarray) -> tuple[float, np.ndarray,

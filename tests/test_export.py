@@ -21,6 +21,7 @@ from typer.testing import CliRunner
 from kgdata.config import PriorConfig, RenderConfig
 from kgdata.errors import KgdataError
 from kgdata.export.nocs import NocsExportConfig, export_nocs
+from kgdata.geometry import umeyama
 from kgdata.io.priors import CategoryPrior, write_category
 from kgdata.prior.stage import write_aggregates
 from kgdata.render.scene import render_dataset
@@ -103,16 +104,6 @@ def load_camera_frame(prefix: str) -> dict:
 def composed_path(data_root: Path, name: str) -> Path:
     """Where ``load_composed_depth`` looks: CAMERA/ -> camera_full_depths/."""
     return data_root / "camera_full_depths" / f"{name}_composed.png"
-
-
-def umeyama(source: np.ndarray, target: np.ndarray):
-    """target ≈ s R source + t (Umeyama 1991)."""
-    ms, mt = source.mean(0), target.mean(0)
-    u, d, vt = np.linalg.svd((target - mt).T @ (source - ms) / len(source))
-    e = np.diag([1.0, 1.0, np.sign(np.linalg.det(u) * np.linalg.det(vt))])
-    r = u @ e @ vt
-    s = np.trace(np.diag(d) @ e) / ((source - ms) ** 2).sum(1).mean()
-    return s, r, mt - s * r @ ms
 
 
 def read_obj(path: Path) -> tuple[np.ndarray, np.ndarray]:

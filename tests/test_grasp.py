@@ -10,7 +10,6 @@ import pytest
 import trimesh
 from typer.testing import CliRunner
 
-from kgdata_cli.grasp import app as grasp_app
 from kgdata.config import GraspObjectsConfig
 from kgdata.errors import ConfigError
 from kgdata.grasp.candidates import (
@@ -25,6 +24,7 @@ from kgdata.grasp.force_closure import FRICTION_LEVELS, friction_label, min_fric
 from kgdata.grasp.gripper import PRESETS, gripper_from_dict, gripper_geometry, load_gripper
 from kgdata.grasp.objects import friction_labels, grasp_objects, label_points, prepare_object
 from kgdata.io.grasps import iter_label_blocks, read_grasp_labels
+from kgdata_cli.grasp import app as grasp_app
 from tests.grasp_fixtures import make_model
 
 runner = CliRunner()

@@ -24,7 +24,6 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from kgdata_cli.main import app
 from kgdata.config import ShardConfig
 from kgdata.errors import ConfigError, InputError
 from kgdata.io import nocs
@@ -34,6 +33,7 @@ from kgdata.pipeline.recipe import load_recipe
 from kgdata.pipeline.run import RunLocked, run_recipe
 from kgdata.shard.stage import build_shards
 from kgdata.verify import verify_dataset
+from kgdata_cli.main import app
 
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent

@@ -16,7 +16,6 @@ import pytest
 import trimesh
 from typer.testing import CliRunner
 
-from kgdata_cli.main import app
 from kgdata.config import NormalizeConfig
 from kgdata.geometry import (
     axis_aligned_rotations,
@@ -29,6 +28,7 @@ from kgdata.io.models import read_model
 from kgdata.mesh.normalize import normalize_dataset
 from kgdata.seeding import unit_rng
 from kgdata.synth.shapes import generate_instance
+from kgdata_cli.main import app
 
 runner = CliRunner()
 

@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from kgdata_cli.prior import app
 from kgdata.categories import SPD_ORDER
 from kgdata.config import NormalizeConfig, PriorConfig
 from kgdata.geometry import rotation_about_y
@@ -23,6 +22,7 @@ from kgdata.prior.registration import Similarity, fit_similarity
 from kgdata.prior.stage import build_priors, category_folders, load_instances, update_priors
 from kgdata.seeding import unit_rng
 from kgdata.synth.shapes import generate_instance
+from kgdata_cli.prior import app
 
 runner = CliRunner()
 NP = 128

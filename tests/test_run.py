@@ -16,13 +16,13 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from kgdata_cli.main import app
 from kgdata.errors import ConfigError
 from kgdata.io.shards import ShardReader
 from kgdata.pipeline.batch import UnitResult, run_batch
 from kgdata.pipeline.executors import DaskExecutor, use_executor
 from kgdata.pipeline.recipe import load_recipe
 from kgdata.pipeline.run import RunLocked, run_lock, run_recipe
+from kgdata_cli.main import app
 
 REPO = Path(__file__).resolve().parents[1]
 runner = CliRunner()

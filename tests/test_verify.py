@@ -6,10 +6,10 @@ import numpy as np
 import typer
 from typer.testing import CliRunner
 
-from kgdata_cli.verify import verify
-from kgdata.geometry import rotation_about_y
+from kgdata.geometry import rotation_about_y, umeyama
 from kgdata.seeding import unit_rng
-from kgdata.verify import iou_3d, robust_umeyama, rotation_error_deg, umeyama
+from kgdata.verify import iou_3d, robust_umeyama, rotation_error_deg
+from kgdata_cli.verify import verify
 
 
 def random_rotation(rng: np.random.Generator) -> np.ndarray:

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from kgdata.geometry import rotation_about_y
+from kgdata.geometry import umeyama
 
 
 @dataclass(frozen=True)
@@ -59,21 +59,10 @@ def fit_similarity(source: np.ndarray, target: np.ndarray, about_y: bool = False
 
     Returns
     -------
-    The similarity minimising ``sum |scale R source_k + t - target_k|^2``.
+    The similarity minimising ``sum |scale R source_k + t - target_k|^2``
+    (:func:`kgdata.geometry.umeyama`).
     """
-    mu_s, mu_t = source.mean(axis=0), target.mean(axis=0)
-    s, t = source - mu_s, target - mu_t
-    cross = t.T @ s  # (3, 3): sum_k t_k s_k^T
-    if about_y:
-        rotation = rotation_about_y(np.arctan2(cross[0, 2] - cross[2, 0],
-                                               cross[0, 0] + cross[2, 2]))
-    else:
-        u, _, vt = np.linalg.svd(cross)
-        fix = np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt)) or 1.0])
-        rotation = u @ fix @ vt
-    variance = float((s * s).sum())
-    scale = float(np.sum(cross * rotation)) / variance if variance > 0 else 1.0
-    return Similarity(scale, rotation, mu_t - scale * rotation @ mu_s)
+    return Similarity(*umeyama(source, target, about_y))
 
 
 def icp_similarity(source: np.ndarray, target: np.ndarray, about_y: bool,
