@@ -288,10 +288,11 @@ def write_index(out: Path, summary: dict, max_images: int = 24) -> Path:
         f"<tr><td>{html.escape(name)}</td><td>{r['counts']['done']}</td>"
         f"<td>{r['counts']['skipped']}</td><td>{r['counts']['failed']}</td>"
         f"<td>{r['seconds']:.1f}</td></tr>" for name, r in summary["stages"].items())
-    # stage figures, and the graspness heat maps of the first frames (not every frame's PNGs)
+    # stage figures, and the graspness heat maps of the first frames (not every frame's PNGs,
+    # nor the models' texture images)
     pictures = sorted(p.relative_to(out) for p in out.rglob("*.png")
-                      if not p.name.startswith(".") and (not p.name[:4].isdigit()
-                                                         or p.name.endswith("_graspness.png")))
+                      if not p.name.startswith((".", "texture_"))
+                      and (not p.name[:4].isdigit() or p.name.endswith("_graspness.png")))
     figures = "".join(
         f'<figure><a href="{html.escape(str(p))}"><img src="{html.escape(str(p))}"></a>'
         f"<figcaption>{html.escape(str(p))}</figcaption></figure>" for p in pictures[:max_images])
