@@ -419,3 +419,29 @@ def test_sensor_look_stays_on_the_objects_and_matches_the_measured_noise():
     print(f"\nnoise level read back: {measured:.2f} (asked 2.5)")
     assert abs(measured - 2.5) < 0.4
     assert out[region].std() > 1.0
+
+
+def test_multi_material_parts_keep_their_materials(tmp_path):
+    """samples' split bottle: a textured body (body.mtl) and a cap with a plain colour (cap.mtl)."""
+    raw = tmp_path / "raw" / "bottle"
+    raw.mkdir(parents=True)
+    os.symlink(REPO / "samples" / "meshes" / "bottle" / "bottle_000", raw / "bottle_000")
+    report = normalize_dataset(tmp_path / "raw", tmp_path / "models", NormalizeConfig(),
+                               workers=1, figure=False)
+    assert not report["failed"], report["failed"]
+    record = read_model(tmp_path / "models" / "bottle" / "bottle_000")
+    materials = record.meta["appearance"]["materials"]
+    assert len(materials) == 2
+    textured = [m for m in materials if m["texture"] is not None]
+    plain = [m for m in materials if m["texture"] is None]
+    assert len(textured) == 1 and len(plain) == 1
+    kd = next(line for line in (raw / "bottle_000" / "cap.mtl").read_text().splitlines()
+              if line.startswith("Kd"))
+    kd_rgb = [float(v) for v in kd.split()[1:]]
+    assert np.allclose(plain[0]["color"][:3], kd_rgb, atol=0.5 / 255 + 1e-4)  # trimesh: 8 bit
+    # the cap's faces are the plain ones: the cap is the top of the bottle (NOCS +y)
+    appearance, mesh = record.appearance(), record.mesh()
+    cap_index = next(i for i, m in enumerate(appearance.materials) if m.texture is None)
+    centres = mesh.triangles_center
+    cap = appearance.face_material == cap_index
+    assert cap.sum() > 0 and centres[cap, 1].min() > centres[~cap, 1].mean()
