@@ -9,7 +9,23 @@ import typer
 
 from kgdata.config import NormalizeConfig
 from kgdata.mesh.normalize import normalize_dataset
-from kgdata_cli.progress import console, make_config, report_table, run_with_progress
+from kgdata_cli.progress import (
+    config_option,
+    console,
+    field_default,
+    make_config,
+    report_table,
+    run_with_progress,
+)
+
+
+def option(name: str):
+    """The option of a :class:`NormalizeConfig` field: its documentation as the help."""
+    return config_option(NormalizeConfig, name)
+
+
+def default(name: str):
+    return field_default(NormalizeConfig, name)
 
 
 def normalize(
@@ -20,24 +36,14 @@ def normalize(
     out: Annotated[Path, typer.Option("--out", "-o", help="Output folder of "
                                       "<category>/<instance>/{model.obj,bbox.txt,points.npy,"
                                       "meta.json}.", show_default=False)],
-    category: Annotated[str | None, typer.Option(
-        help="Category of every instance; SRC is then one category folder or file.")] = None,
-    units: Annotated[str, typer.Option(
-        help="Source units: auto (detect from the size), m, cm or mm.")] = "auto",
-    orient: Annotated[str, typer.Option(
-        help="auto: match canonical templates (24 axis rotations, then yaw for asymmetric "
-             "categories); none: trust the source axes.")] = "auto",
-    up: Annotated[str | None, typer.Option(
-        help="Source axis that points up, e.g. +z (overrides --orient).")] = None,
-    front: Annotated[str | None, typer.Option(
-        help="Source axis that becomes canonical +x: the mug handle, camera lens or laptop "
-             "user side (with --up).")] = None,
-    points: Annotated[int, typer.Option(help="Surface points per instance in points.npy.")] = 2048,
-    mesh_glob: Annotated[str | None, typer.Option(
-        help="Merge only the instance files whose relative path matches this glob "
-             "(default: ignore collision proxies, keep the most detailed alternative, merge "
-             "parts).")] = None,
-    seed: Annotated[int, typer.Option(help="Seed of the surface sampling.")] = 0,
+    category: Annotated[str | None, option("category")] = default("category"),
+    units: Annotated[str, option("units")] = default("units"),
+    orient: Annotated[str, option("orient")] = default("orient"),
+    up: Annotated[str | None, option("up")] = default("up"),
+    front: Annotated[str | None, option("front")] = default("front"),
+    points: Annotated[int, option("points")] = default("points"),
+    mesh_glob: Annotated[str | None, option("mesh_glob")] = default("mesh_glob"),
+    seed: Annotated[int, option("seed")] = default("seed"),
     workers: Annotated[int | None, typer.Option(
         help="Worker processes (default: all CPUs).")] = None,
     strict: Annotated[bool, typer.Option(

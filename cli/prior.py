@@ -15,7 +15,23 @@ from typer.core import TyperGroup
 
 from kgdata.config import PriorConfig
 from kgdata.prior.stage import build_priors, update_priors
-from kgdata_cli.progress import console, make_config, report_table, run_with_progress
+from kgdata_cli.progress import (
+    config_option,
+    console,
+    field_default,
+    make_config,
+    report_table,
+    run_with_progress,
+)
+
+
+def option(name: str, *param_decls: str, extra: str = ""):
+    """The option of a :class:`PriorConfig` field: its documentation as the help."""
+    return config_option(PriorConfig, name, *param_decls, extra=extra)
+
+
+def default(name: str):
+    return field_default(PriorConfig, name)
 
 
 class _BuildByDefault(TyperGroup):
@@ -41,17 +57,13 @@ def build(
                                                show_default=False)],
     out: Annotated[Path, typer.Option("--out", "-o", help="Priors folder to write.",
                                       show_default=False)],
-    categories: Annotated[list[str] | None, typer.Option(
-        "--categories", help="Only these categories (repeat the option).")] = None,
-    points: Annotated[int, typer.Option(help="Np, points of each categorical model.")] = 1024,
-    oversample: Annotated[int, typer.Option(help="k: points * k surface points per instance.")
-                          ] = 2,
-    dimensionless: Annotated[bool, typer.Option(
-        help="Align per-axis unit-box shapes (KGNet's dimensionless normalisation).")] = True,
-    seed: Annotated[int, typer.Option(help="Seed of the stage.")] = 0,
-    reference: Annotated[Path | None, typer.Option(
-        help="mean_points_emb.npy (SPD order) to compare against in reports and figures.")
-        ] = None,
+    categories: Annotated[list[str] | None, option("categories", "--categories",
+                                                   extra=" Repeat the option.")] = None,
+    points: Annotated[int, option("points")] = default("points"),
+    oversample: Annotated[int, option("oversample")] = default("oversample"),
+    dimensionless: Annotated[bool, option("dimensionless")] = default("dimensionless"),
+    seed: Annotated[int, option("seed")] = default("seed"),
+    reference: Annotated[Path | None, option("reference")] = None,
     workers: Workers = None,
     strict: Strict = False,
 ) -> None:

@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import contextlib
+import functools
+import inspect
+import re
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import typer
 from rich.console import Console
@@ -98,3 +102,42 @@ def make_config(model: type[Config], **options) -> Config:
         return build_config(model, options)
     except ConfigError as exc:
         raise typer.BadParameter(str(exc)) from None
+
+
+@functools.cache
+def field_docs(model: type[Config]) -> dict[str, str]:
+    """The ``Attributes`` section of a config model's docstring: field name -> its text (one
+    line, RST literals unquoted). ``up, front`` entries give the text to each name."""
+    lines = (inspect.getdoc(model) or "").splitlines()
+    try:
+        start = lines.index("Attributes") + 2  # the header and its ---- rule
+    except ValueError:
+        return {}
+    docs: dict[str, list[str]] = {}
+    names: list[str] = []
+    for line in lines[start:]:
+        if line and not line.startswith(" "):
+            if not re.fullmatch(r"\w+(, \w+)*", line):
+                break  # the next section
+            names = line.split(", ")
+            for name in names:
+                docs[name] = []
+        elif line.strip():
+            for name in names:
+                docs[name].append(line.strip())
+    return {name: re.sub(r"``([^`]*)``", r"\1", " ".join(text)) for name, text in docs.items()}
+
+
+def field_default(model: type[Config], name: str) -> Any:
+    """The default of a config field: the one source of a command-line option's default."""
+    return model.model_fields[name].default
+
+
+def config_option(model: type[Config], name: str, *param_decls: str, extra: str = "",
+                  **kwargs) -> Any:
+    """A typer option whose help is the config field's documentation (plus ``extra``, for what
+    only the command line has); its default is :func:`field_default`, given by the caller."""
+    help_text = field_docs(model).get(name)
+    if help_text is None:
+        raise KeyError(f"{model.__name__}.{name} is not documented in its Attributes section")
+    return typer.Option(*param_decls, help=help_text + extra, **kwargs)

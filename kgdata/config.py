@@ -115,13 +115,18 @@ class NormalizeConfig(StageConfig):
     units
         Source length unit, or ``auto`` to detect it from the size.
     orient
-        ``auto`` matches against canonical templates; ``none`` trusts the source axes.
-    up, front
-        Source axes that become canonical +y and +x (handle, lens or user side), e.g. ``+z``.
+        ``auto`` matches against canonical templates (the 24 axis-aligned rotations, then yaw
+        for asymmetric categories); ``none`` trusts the source axes.
+    up
+        Source axis that becomes canonical +y, e.g. ``+z`` (overrides ``orient``).
+    front
+        Source axis that becomes canonical +x: the mug handle, camera lens or laptop user side
+        (with ``up``).
     points
-        Surface points written to ``points.npy``.
+        Surface points per instance written to ``points.npy``.
     mesh_glob
-        Only merge the instance files whose relative path matches this glob.
+        Only merge the instance files whose relative path matches this glob (default: ignore
+        collision proxies, keep the most detailed alternative, merge parts).
     seed
         Seed of the surface sampling.
     """
