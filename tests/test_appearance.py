@@ -209,9 +209,9 @@ def test_cube_shadow_matches_the_analytic_polygon():
     from kgdata.mesh.appearance import Appearance, Material
     from kgdata.render.placement import object_spec, upright_pose
     from kgdata.render.scene import (
-        BackgroundLook,
         ModelEntry,
         SceneObject,
+        background_look,
         shade_and_composite,
         worker_renderer,
     )
@@ -247,7 +247,7 @@ def test_cube_shadow_matches_the_analytic_polygon():
     sun = -normal + np.array([1.2, 0.0, 0.3])
     sun /= np.linalg.norm(sun)
     lighting = Lighting(0.3, (sun, 0.7, np.ones(3)), [])
-    look = BackgroundLook((0.6, np.ones(3)), 0.0)
+    look = background_look(background, support)  # the lights are given: only its points count
 
     def run(shadows: bool):
         config = RenderConfig(models=[Path(".")], backgrounds=[Path(".")], shadows=shadows,

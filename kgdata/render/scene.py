@@ -223,13 +223,18 @@ class BackgroundLook:
 
     table: tuple[float, np.ndarray]  # table luminance and white balance
     noise: float  # sensor noise sigma (8-bit levels)
+    pixels: np.ndarray | None = None  # (N,) flat indices of the pixels with depth
+    points: np.ndarray | None = None  # (N, 3) float32 their camera-frame points (m)
 
 
 def background_look(background: Background, support: Support) -> BackgroundLook:
-    """Table statistics and noise level of a background (:mod:`kgdata.render.shading`,
-    :mod:`kgdata.render.sensor`)."""
+    """Table statistics, noise level and back-projected points of a background
+    (:mod:`kgdata.render.shading`, :mod:`kgdata.render.sensor`, shadow receivers)."""
+    pixels = np.flatnonzero(background.depth.ravel() > 0)
+    points = (pixel_rays(background.intrinsics).reshape(-1, 3)[pixels]
+              * background.depth.ravel()[pixels][:, None]).astype(np.float32)
     return BackgroundLook(table_statistics(background.color, support.mask),
-                          noise_level(background.color, support.mask))
+                          noise_level(background.color, support.mask), pixels, points)
 
 
 def shade_and_composite(renderer: SceneRenderer, background: Background, support: Support,
@@ -268,10 +273,16 @@ def shade_and_composite(renderer: SceneRenderer, background: Background, support
         on_object = fill_ids > 0
         sun_seen[on_object] = visibility(
             pixel_rays(k)[on_object] * fill_depth[on_object][:, None], shadow, radius)
-        table = (~visible) & (background.depth > 0)
-        lit = np.ones(ids.shape, np.float32)
-        lit[table] = visibility(pixel_rays(k)[table] * background.depth[table][:, None],
-                                shadow, radius)
+        lit = np.ones(ids.size, np.float32)
+        if look.points is not None:
+            lit[look.pixels] = visibility(look.points, shadow, radius)
+            lit = lit.reshape(ids.shape)
+            lit[visible] = 1.0  # object pixels: not the table's
+        else:
+            lit = lit.reshape(ids.shape)
+            table = (~visible) & (background.depth > 0)
+            lit[table] = visibility(pixel_rays(k)[table] * background.depth[table][:, None],
+                                    shadow, radius)
         total, sun = table_irradiance(lighting, support.plane)
         dark = lit < 1
         if sun > 0 and dark.any():
