@@ -106,10 +106,13 @@ def main() -> None:
                               backgrounds=[REPO / "samples" / "backgrounds" / "table_000"],
                               frames=args.frames, frames_per_scene=10, objects=5)
         results = {}
+        cpu = {}
         for workers in (1, 2):
-            start = time.perf_counter()
+            start, cpu_start = time.perf_counter(), time.process_time()
             report = render_dataset(config, tmp / f"out{workers}", workers=workers)
             seconds = time.perf_counter() - start
+            if workers == 1:  # in this process: CPU time of all its threads (llvmpipe's too)
+                cpu["kgdata"] = (time.process_time() - cpu_start) / report["frames_written"]
             results[workers] = report["frames_written"] / seconds
             print(f"kgdata   workers={workers}: {report['frames_written']} frames in "
                   f"{seconds:6.2f} s = {results[workers]:5.1f} frames/s (incl. start-up; "
@@ -121,12 +124,18 @@ def main() -> None:
                                   f"({1000 * value / report['frames_written']:.1f} ms)"
                                   for step, value in timings.items())
                 print(f"  split per frame (1 worker): {split}")
+        cpu_start = time.process_time()
         seconds = baseline(config, tmp / "baseline", args.baseline_frames)
+        cpu["baseline"] = (time.process_time() - cpu_start) / args.baseline_frames
         rate = args.baseline_frames / seconds
         print(f"baseline workers=1: {args.baseline_frames} frames in {seconds:6.2f} s = "
               f"{rate:5.1f} frames/s (one renderer, textured lit PBR + seg + NOCS)")
         print(f"ratio kgdata/baseline: 1 worker {results[1] / rate:.1f}x, "
               f"2 workers {results[2] / rate:.1f}x")
+        # wall-clock rates suffer when other work shares the cores; CPU time per frame does less
+        for name, value in cpu.items():
+            print(f"CPU time per frame {name:8s}: {1000 * value:6.1f} ms -> {2 / value:5.1f} "
+                  "frames/s on 2 free cores at full parallel efficiency")
 
 
 if __name__ == "__main__":
