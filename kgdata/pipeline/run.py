@@ -258,10 +258,17 @@ def _run_stages(recipe: Recipe, strict: bool, on_stage, on_stage_done) -> dict:
             brief = {k: v for k, v in failure.items() if k != "traceback"} \
                 if isinstance(failure, dict) else failure
             log.warning("%s failed: %s%s", name, brief, f"\n{trace}" if trace else "")
-        write_json(recipe.out / "run.json", summary)
+        try:
+            write_json(recipe.out / "run.json", summary)
+        except KgdataError as exc:  # a full disk after the stage: still name the stage
+            log.error("%s: %s", name, exc)
+            raise StageError(f"stage {name}: {exc}") from None
         if on_stage_done:
             on_stage_done(name, record)
-    write_index(recipe.out, summary)
+    try:
+        write_index(recipe.out, summary)
+    except KgdataError as exc:
+        raise StageError(f"run summary: {exc}") from None
     return summary
 
 
