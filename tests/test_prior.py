@@ -17,7 +17,7 @@ from kgdata.geometry import rotation_about_y
 from kgdata.io.priors import read_category, read_priors_h5
 from kgdata.mesh.normalize import normalize_dataset
 from kgdata.prior.dpm import DeltaStatistics, instance_deltas
-from kgdata.prior.kgm import KnowledgeGuidedModel
+from kgdata.prior.kgm import KnowledgeGuidedModel, lloyd_kmeans
 from kgdata.prior.registration import Similarity, fit_similarity
 from kgdata.prior.stage import build_priors, category_folders, load_instances, update_priors
 from kgdata.seeding import unit_rng
@@ -176,3 +176,17 @@ def test_cli_build_and_update(models, tmp_path):
     assert result.exit_code == 0, result.output
     result = runner.invoke(app, [str(tmp_path / "nothing"), "--out", str(out)])
     assert result.exit_code == 2
+
+
+@pytest.mark.parametrize("iterations", [3, 300])
+def test_lloyd_kmeans_equals_scikit_learn_kmeans_from_the_same_start(iterations):
+    KMeans = pytest.importorskip("sklearn.cluster").KMeans
+    rng = unit_rng(0, "test", "kmeans")
+    # a category-like pool: noisy surface points of a few shapes, K centres from a mean shape
+    points = np.concatenate([generate_instance("mug", unit_rng(0, "kmeans", k)).sample(1500, seed=k)
+                             for k in range(3)]) + rng.normal(0, 0.002, (4500, 3))
+    start = generate_instance("mug", unit_rng(1, "kmeans", 0)).sample(64, seed=7)
+    ours = lloyd_kmeans(points, start, iterations, rng)
+    theirs = KMeans(len(start), init=start, n_init=1, max_iter=iterations, tol=0.0,
+                    algorithm="lloyd").fit(points).cluster_centers_
+    np.testing.assert_allclose(ours, theirs, rtol=0, atol=1e-9)
