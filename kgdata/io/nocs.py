@@ -307,18 +307,6 @@ def read_label(path: Path) -> list[NocsInstance]:
         raise InputError(path, f"not a kgdata label ({exc!r})") from None
 
 
-def read_frame(scene_dir: Path, frame: int) -> NocsFrame:
-    """Read a whole frame (raises :class:`InputError` naming the first bad file)."""
-    composed_path = frame_path(scene_dir, frame, "composed")
-    return NocsFrame(
-        color=read_color(frame_path(scene_dir, frame, "color")),
-        depth=read_depth(frame_path(scene_dir, frame, "depth")),
-        composed=read_depth(composed_path) if composed_path.is_file() else None,
-        mask=read_mask(frame_path(scene_dir, frame, "mask")),
-        coord=read_coord(frame_path(scene_dir, frame, "coord")),
-        instances=read_label(frame_path(scene_dir, frame, "label")))
-
-
 def read_scene_camera(scene_dir: Path) -> dict[str, Any]:
     """The parsed ``scene_camera.json``."""
     path = Path(scene_dir) / "scene_camera.json"

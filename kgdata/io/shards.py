@@ -427,11 +427,6 @@ class ShardReader:
         number = bisect.bisect_right(self._starts, i) - 1
         return number, i - self._starts[number]
 
-    def locate(self, i: int) -> tuple[str, int]:
-        """``(shard file name, row in it)`` of sample ``i``."""
-        number, row = self._locate(int(i))
-        return self.shards[number]["name"], row
-
     def __getitem__(self, i: int) -> dict[str, Any]:
         number, row = self._locate(int(i))
         shard = self._shard(number)
