@@ -114,19 +114,22 @@ def main() -> None:
         print(f"meshes with >= 10k faces ({len(large)}): seconds per 20k faces per core "
               f"median {np.median(per_20k):.3f}, max {np.max(per_20k):.3f} (goal < 1)")
 
+    # the same instances on both sides: those kgdata normalised (it refuses broken files)
+    failed = {f["key"] for f in report["failed"]}
+    done = [s for s in sources if s.key not in failed]
     start = time.perf_counter()
-    for source in sources:
+    for source in done:
         baseline_instance(source)
     baseline = time.perf_counter() - start
-    kgdata_compute = sum(sum(t.values()) for t in report["timings"].values())
-    print(f"baseline (1 process): {baseline:7.2f} s for {len(sources)} instances, "
-          f"{len(sources) / baseline:6.2f} instances/s")
+    kgdata_compute = sum(sum(report["timings"][s.key].values()) for s in done)
+    print(f"baseline (1 process): {baseline:7.2f} s for {len(done)} instances, "
+          f"{len(done) / baseline:6.2f} instances/s")
     print(f"kgdata   (1 worker, compute only): {kgdata_compute:7.2f} s, "
-          f"{len(sources) / kgdata_compute:6.2f} instances/s")
+          f"{len(done) / kgdata_compute:6.2f} instances/s")
     print(f"ratio baseline / kgdata (1 worker, same instances, compute only): "
           f"{baseline / kgdata_compute:5.1f}x")
     print(f"ratio baseline / kgdata (2 workers, wall, all files written): "
-          f"{baseline / results[2][0]:5.1f}x")
+          f"{baseline * len(sources) / len(done) / results[2][0]:5.1f}x")
 
 if __name__ == "__main__":
     main()
