@@ -10,6 +10,7 @@ from pydantic import ValidationError
 
 from kgdata.config import RenderConfig, validation_message
 from kgdata.errors import KgdataError
+from kgdata.pipeline.recipe import load_recipe
 from kgdata_cli.progress import console, report_table, run_with_progress
 
 
@@ -46,6 +47,8 @@ def render(
     Scenes already rendered with the same settings are skipped, so a killed run resumes; the
     exit code is 1 when any scene failed.
     """
+    if recipe is not None and not models:
+        models = _pipeline_models(recipe)
     overrides = {"models": models or None, "backgrounds": backgrounds or None, "frames": frames,
                  "frames_per_scene": frames_per_scene, "objects": objects,
                  "distractors": distractors, "width": width, "height": height,
@@ -71,3 +74,25 @@ def render(
     console.print(f"report: {out / 'report.json'}")
     if report["failed"]:
         raise typer.Exit(1)
+
+
+def _pipeline_models(recipe: Path) -> list[Path] | None:
+    """The models of a pipeline recipe whose ``[render]`` table names none: its normalize
+    stage's output, as ``kgdata run`` renders them; ``None`` when the recipe has no normalize
+    stage (then ``RenderConfig`` names the missing field)."""
+    try:
+        loaded = load_recipe(recipe)
+    except KgdataError:
+        return None  # not a pipeline recipe, or an invalid one: RenderConfig says what is wrong
+    if "normalize" not in loaded.stages or "render" not in loaded.settings:
+        return None
+    folders = list(loaded.settings["render"].models)
+    if folders != [loaded.output("normalize")]:
+        return None  # the recipe names its models: RenderConfig.from_recipe reads them
+    missing = [f for f in folders if not f.is_dir()]
+    if missing:
+        raise typer.BadParameter(
+            f"models: in {recipe} they are the normalize stage's output, {missing[0]}, which "
+            f"does not exist yet: run `kgdata run {recipe}` (or `kgdata normalize`) first, or "
+            "give --models")
+    return folders

@@ -34,3 +34,29 @@ def test_field_docs_read_the_attributes_section():
     assert docs["points"] == "Np, points of the categorical model and rows of the DPM."
     assert docs["gpa_iterations"] == docs["kmeans_iterations"]  # one entry for several
     assert set(docs) == set(PriorConfig.model_fields)
+
+
+def test_render_takes_a_pipeline_recipes_models_from_its_normalize_stage(tmp_path):
+    from typer.testing import CliRunner
+
+    from kgdata_cli.render import render
+    from tests.conftest import REPO, link_sample_meshes
+
+    recipe = tmp_path / "recipe.toml"
+    recipe.write_text('out = "run"\nstages = ["normalize", "render"]\n[normalize]\n'
+                      'src = "raw"\n[render]\nbackgrounds = ["%s"]\nframes = 1\n'
+                      'frames_per_scene = 1\nobjects = 1\nmin_visible_px = 100\n'
+                      % (REPO / "samples" / "backgrounds" / "table_000"))
+    (tmp_path / "raw").mkdir()
+    app = typer.Typer()
+    app.command("render")(render)
+    app.command("other")(lambda: None)
+    runner = CliRunner()
+    command = ["render", "--recipe", str(recipe), "--out", str(tmp_path / "out"),
+               "--workers", "1"]
+    result = runner.invoke(app, command)
+    assert result.exit_code == 2 and "normalize stage" in result.output, result.output
+    link_sample_meshes(tmp_path / "run" / "models", ("can/can_001",))  # as if normalised
+    result = runner.invoke(app, command)
+    assert result.exit_code == 0, result.output
+    assert len(list((tmp_path / "out").glob("00000/*_label.json"))) == 1
