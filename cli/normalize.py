@@ -9,23 +9,10 @@ import typer
 
 from kgdata.config import NormalizeConfig
 from kgdata.mesh.normalize import normalize_dataset
-from kgdata_cli.progress import (
-    config_option,
-    console,
-    field_default,
-    make_config,
-    report_table,
-    run_with_progress,
-)
+from kgdata_cli.progress import config_fields, console, make_config, report_table, run_with_progress
 
-
-def option(name: str):
-    """The option of a :class:`NormalizeConfig` field: its documentation as the help."""
-    return config_option(NormalizeConfig, name)
-
-
-def default(name: str):
-    return field_default(NormalizeConfig, name)
+#: options of NormalizeConfig fields: help and default from the field
+option, default = config_fields(NormalizeConfig)
 
 
 def normalize(

@@ -15,23 +15,10 @@ from typer.core import TyperGroup
 
 from kgdata.config import PriorConfig
 from kgdata.prior.stage import build_priors, update_priors
-from kgdata_cli.progress import (
-    config_option,
-    console,
-    field_default,
-    make_config,
-    report_table,
-    run_with_progress,
-)
+from kgdata_cli.progress import config_fields, console, make_config, report_table, run_with_progress
 
-
-def option(name: str, *param_decls: str, extra: str = ""):
-    """The option of a :class:`PriorConfig` field: its documentation as the help."""
-    return config_option(PriorConfig, name, *param_decls, extra=extra)
-
-
-def default(name: str):
-    return field_default(PriorConfig, name)
+#: options of PriorConfig fields: help and default from the field
+option, default = config_fields(PriorConfig)
 
 
 class _BuildByDefault(TyperGroup):

@@ -141,3 +141,9 @@ def config_option(model: type[Config], name: str, *param_decls: str, extra: str 
     if help_text is None:
         raise KeyError(f"{model.__name__}.{name} is not documented in its Attributes section")
     return typer.Option(*param_decls, help=help_text + extra, **kwargs)
+
+
+def config_fields(model: type[Config]) -> tuple[Callable[..., Any], Callable[[str], Any]]:
+    """``(option, default)`` for the options of one config model: ``option(name, *param_decls,
+    extra="")`` is :func:`config_option`, ``default(name)`` is :func:`field_default`."""
+    return functools.partial(config_option, model), functools.partial(field_default, model)
