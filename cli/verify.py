@@ -8,25 +8,31 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
+from kgdata.config import VerifyConfig
 from kgdata.verify import Tolerances, verify_dataset
-from kgdata_cli.progress import console, exit_codes
+from kgdata_cli.progress import config_fields, console, exit_codes, make_config
+
+#: options of VerifyConfig fields: help and default from the field
+option, default = config_fields(VerifyConfig)
 
 
 def verify(
     root: Annotated[Path, typer.Argument(help="Dataset folder of <scene:05d>/ folders.",
                                          show_default=False)],
-    min_pixels: Annotated[int, typer.Option(
-        help="Check the pose of instances with at least this many pixels.")] = 500,
-    max_rotation: Annotated[float, typer.Option(help="Rotation tolerance (deg).")] = 2.0,
-    max_translation: Annotated[float, typer.Option(help="Translation tolerance (cm).")] = 1.0,
-    max_scale: Annotated[float, typer.Option(help="Relative scale tolerance.")] = 0.02,
-    min_iou: Annotated[float, typer.Option(help="Smallest 3D IoU.")] = 0.9,
+    min_pixels: Annotated[int, option("min_pixels")] = default("min_pixels"),
+    max_rotation: Annotated[float, option("max_rotation")] = default("max_rotation"),
+    max_translation: Annotated[float, option("max_translation")] = default("max_translation"),
+    max_scale: Annotated[float, option("max_scale")] = default("max_scale"),
+    min_iou: Annotated[float, option("min_iou")] = default("min_iou"),
     intrinsics: Annotated[str | None, typer.Option(
         help="camera or real: NOCS intrinsics for scenes without scene_camera.json.")] = None,
 ) -> None:
     """Check files, encodings, mask/meta/label consistency and the poses recovered from the
     NOCS map and depth (Umeyama); exit code 1 on any failure."""
-    tolerances = Tolerances(min_pixels, max_rotation, max_translation, max_scale, min_iou)
+    config = make_config(VerifyConfig, min_pixels=min_pixels, max_rotation=max_rotation,
+                         max_translation=max_translation, max_scale=max_scale, min_iou=min_iou)
+    tolerances = Tolerances(config.min_pixels, config.max_rotation, config.max_translation,
+                            config.max_scale, config.min_iou)
     with exit_codes(), console.status("verifying…"):
         report = verify_dataset(root, tolerances, intrinsics)
     table = Table(title=f"verify {root}")

@@ -482,7 +482,21 @@ class GraspScenesConfig(StageConfig):
 
 
 class VerifyConfig(StageConfig):
-    """Tolerances of ``kgdata verify`` (and the ``verify`` stage of a recipe)."""
+    """Tolerances of ``kgdata verify`` (and the ``verify`` stage of a recipe).
+
+    Attributes
+    ----------
+    min_pixels
+        Check the pose of instances with at least this many pixels.
+    max_rotation
+        Rotation tolerance (deg).
+    max_translation
+        Translation tolerance (cm).
+    max_scale
+        Relative scale tolerance.
+    min_iou
+        Smallest 3D IoU.
+    """
 
     min_pixels: int = Field(500, ge=0)
     max_rotation: float = Field(2.0, gt=0.0)

@@ -5,10 +5,11 @@ from __future__ import annotations
 import pytest
 import typer
 
-from kgdata.config import NormalizeConfig, PriorConfig
+from kgdata.config import NormalizeConfig, PriorConfig, VerifyConfig
 from kgdata_cli.normalize import normalize
 from kgdata_cli.prior import build
 from kgdata_cli.progress import field_docs
+from kgdata_cli.verify import verify
 
 
 def options(function) -> dict:
@@ -18,11 +19,11 @@ def options(function) -> dict:
 
 
 @pytest.mark.parametrize(("function", "model"), [(normalize, NormalizeConfig),
-                                                 (build, PriorConfig)])
+                                                 (build, PriorConfig), (verify, VerifyConfig)])
 def test_options_of_config_fields_repeat_the_field(function, model):
     shared = {name: param for name, param in options(function).items()
               if name in model.model_fields}
-    assert len(shared) >= 6
+    assert len(shared) >= 5
     for name, param in shared.items():
         default = model.model_fields[name].default
         assert param.default == default or (param.default is None and default is None), name
