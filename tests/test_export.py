@@ -21,7 +21,7 @@ from typer.testing import CliRunner
 from kgdata.config import PriorConfig, RenderConfig
 from kgdata.errors import KgdataError
 from kgdata.export.nocs import NocsExportConfig, export_nocs
-from kgdata.geometry import umeyama
+from kgdata.geometry import backproject_pixels, umeyama
 from kgdata.io.priors import CategoryPrior, write_category
 from kgdata.prior.stage import write_aggregates
 from kgdata.render.scene import render_dataset
@@ -166,7 +166,7 @@ def test_exported_frames_decode_and_recover_every_pose(exported, run):
             if where.sum() < 500:
                 continue
             z = frame["depth"][where] / 1000.0
-            points = np.column_stack([(u[where] - cx) * z / fx, (v[where] - cy) * z / fy, z])
+            points = backproject_pixels(v[where], u[where], z, fx, fy, cx, cy)
             s, r, t = umeyama(frame["coord"][where], points)
             r_true = np.array(inst["R"])
             if inst["category"] in ("bottle", "bowl", "can"):
