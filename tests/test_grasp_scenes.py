@@ -159,3 +159,122 @@ def test_frame_without_labels_fails_clearly_and_rerun_skips(table_scene, tmp_pat
     assert "no _label.json" in failure["reason"]
     saved = json.loads((out / "report.json").read_text())
     assert saved["counts"]["failed"] == 1
+
+
+# --- the fast path (distance-grid prune + FCL) against the exact FCL path -------------------
+
+def test_distance_grid_never_overestimates():
+    from kgdata.grasp.collision import DistanceGrid, surface_samples
+
+    rng = np.random.default_rng(4)
+    mesh = trimesh.creation.annulus(0.03, 0.04, 0.09)
+    grid = DistanceGrid(surface_samples(mesh, 0.002, rng), 0.002)
+    queries = rng.uniform(-0.15, 0.15, (3000, 3))
+    true = np.abs(trimesh.proximity.signed_distance(mesh, queries))
+    bound = grid.lower_bound(queries)
+    assert np.all(bound <= true + 1e-9)
+    assert np.mean(true - bound) < 0.02  # and tight enough to prune
+
+
+def test_fast_path_equals_fcl_on_cluttered_frames():
+    """20 cluttered arrangements (touching objects, a cube in a mug's opening, the table):
+    the pruned path gives exactly the FCL flags while skipping FCL for poses clear of all."""
+    from kgdata.grasp.collision import DistanceGrid, surface_samples
+
+    rng = np.random.default_rng(5)
+    mug = trimesh.creation.annulus(0.03, 0.04, 0.09)
+    mug_pose = np.eye(4)
+    mug_pose[2, 3] = 0.045
+    total, pruned = 0, 0
+    for _frame in range(20):
+        obstacles = []
+        cube = trimesh.creation.box((0.03, 0.03, 0.03))
+        inside = np.eye(4)  # in the mug's opening, at the rim or deeper
+        inside[:3, 3] = [rng.uniform(-0.01, 0.01), rng.uniform(-0.01, 0.01),
+                         rng.uniform(0.06, 0.09)]
+        obstacles.append((cube, inside))
+        for _ in range(3):  # neighbours touching the mug or each other
+            extents = rng.uniform(0.02, 0.07, 3)
+            pose = trimesh.transformations.rotation_matrix(rng.uniform(0, np.pi), [0, 0, 1])
+            angle = rng.uniform(0, 2 * np.pi)
+            pose[:3, 3] = [(0.04 + extents[0] / 2 + rng.uniform(-0.004, 0.004)) * np.cos(angle),
+                           (0.04 + extents[1] / 2 + rng.uniform(-0.004, 0.004)) * np.sin(angle),
+                           extents[2] / 2]
+            obstacles.append((trimesh.creation.box(extents), pose))
+        plane = (np.array([0.0, 0.0, 1.0]), 0.0)
+        samples = np.vstack([surface_samples(m, 0.002, rng) @ p[:3, :3].T + p[:3, 3]
+                             for m, p in obstacles])
+        exact = SceneCollider(GRASPNET, obstacles, plane)
+        fast = SceneCollider(GRASPNET, obstacles, plane, DistanceGrid(samples, 0.002))
+        n = 1500  # grasps at the mug's surface, the mug being the labelled object
+        points = trimesh.sample.sample_surface(mug, n, seed=rng)[0] + mug_pose[:3, 3]
+        rotations = random_rotations(rng, n)
+        widths = rng.integers(20, 101, n) / 1000.0
+        depths = rng.choice([0.01, 0.02, 0.03, 0.04], n)
+        assert np.array_equal(exact.collide(rotations, points, widths, depths),
+                              fast.collide(rotations, points, widths, depths))
+        total += n
+        pruned += fast.pruned
+    assert pruned > 0.01 * total  # poses clear of the clutter skip FCL
+
+
+@pytest.mark.parametrize("offset, colliding", [(-0.001, True), (0.001, False)])
+def test_fast_path_near_contact(offset, colliding):
+    """A wall 1 mm into / 1 mm clear of a finger's outer face: both paths say so."""
+    from kgdata.grasp.collision import DistanceGrid, surface_samples
+
+    width, depth = 0.06, 0.02
+    outer = width / 2 + 0.01  # the +y finger's outer face
+    rng = np.random.default_rng(0)
+    for shift in np.linspace(-0.01, 0.01, 9):  # the wall slid along the approach
+        wall = trimesh.creation.box((0.04, 0.01, 0.04))
+        pose = np.eye(4)
+        pose[:3, 3] = [shift, outer + offset + 0.005, 0.0]
+        grid = DistanceGrid(surface_samples(wall, 0.002, rng) + pose[:3, 3], 0.002)
+        for collider in (SceneCollider(GRASPNET, [(wall, pose)]),
+                         SceneCollider(GRASPNET, [(wall, pose)], None, grid)):
+            hit = collider.collide(np.eye(3)[None], np.zeros((1, 3)), np.array([width]),
+                                   np.array([depth]))[0]
+            assert hit == colliding
+
+
+def test_fast_and_exact_stage_paths_give_the_same_graspness(tmp_path):
+    """20 cluttered frames through ``grasp scenes`` both ways: the same flags and graspness."""
+    models = tmp_path / "models"
+    mug = make_model(models, "mug", "ring", trimesh.creation.annulus(0.03, 0.04, 0.08))
+    can = make_model(models, "can", "can_a", trimesh.creation.cylinder(0.025, 0.08, sections=40))
+    cube = make_model(models, "box", "cube", trimesh.creation.box((0.04, 0.04, 0.04)))
+    small = make_model(models, "box", "small", trimesh.creation.box((0.025, 0.025, 0.025)))
+    labels = tmp_path / "labels"
+    coarse = SMALL.model_copy(update={"views": 12, "angles": 4, "voxel_size": 0.015})
+    assert not grasp_objects(models, labels, coarse, workers=1)["failed"]
+    rng = np.random.default_rng(3)
+    scenes = tmp_path / "scenes"
+    for frame in range(20):
+        gap = rng.uniform(0.0, 0.004)  # touching to a few mm apart
+        inner = on_table(small, rng.uniform(-0.005, 0.005), rng.uniform(-0.005, 0.005))
+        inner[2, 3] -= rng.uniform(0.0, 0.05)  # down into the ring's opening
+        write_scene(scenes, [(mug, on_table(mug, 0.0, 0.0)), (small, inner),
+                             (can, on_table(can, 0.04 + 0.025 + gap, 0.0)),
+                             (cube, on_table(cube, -0.04 - 0.02 - gap, 0.01,
+                                             rng.uniform(0, 1.5)))],
+                    scene=frame // 10, frame=frame % 10)
+    out = {}
+    for path in ("exact", "fast"):
+        report = grasp_scenes(scenes, labels, tmp_path / path,
+                              GraspScenesConfig(collision=path, figure=False), workers=1)
+        assert report["counts"]["done"] == 20, report["failed"]
+        out[path] = tmp_path / path
+    agree = total = 0
+    for scene in ("00000", "00001"):
+        for frame in range(10):
+            name = f"{frame:04d}"
+            with np.load(out["exact"] / scene / f"{name}_collision.npz") as a, \
+                    np.load(out["fast"] / scene / f"{name}_collision.npz") as b:
+                for key in (k for k in a.files if k.startswith("arr_")):
+                    agree += int((a[key] == b[key]).sum())
+                    total += a[key].size
+            ga = read_graspness(out["exact"] / scene / f"{name}_graspness.npz")
+            gb = read_graspness(out["fast"] / scene / f"{name}_graspness.npz")
+            assert np.abs(ga["graspness"] - gb["graspness"]).max() <= 0.01
+    assert agree == total

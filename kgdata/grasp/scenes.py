@@ -29,9 +29,9 @@ import kgdata
 from kgdata.config import GraspScenesConfig
 from kgdata.errors import InputError
 from kgdata.grasp.candidates import grasp_rotations
-from kgdata.grasp.collision import SceneCollider
+from kgdata.grasp.collision import DistanceGrid, SceneCollider, surface_samples
 from kgdata.grasp.graspness import back_project, carry_to_observed, point_graspness
-from kgdata.grasp.gripper import gripper_from_dict, gripper_geometry, load_gripper
+from kgdata.grasp.gripper import GripperGeometry, gripper_from_dict, gripper_geometry, load_gripper
 from kgdata.grasp.objects import label_path, read_label_record
 from kgdata.io import nocs
 from kgdata.io.atomic import write_json
@@ -45,6 +45,7 @@ from kgdata.io.grasps import (
 from kgdata.io.grasps import write_npz_streamed as write_npz
 from kgdata.io.models import read_model
 from kgdata.pipeline.batch import UnitResult, batch_report, run_batch
+from kgdata.seeding import unit_rng
 
 STAGE = "grasp-scenes"
 SCALE_TOLERANCE = 0.02
@@ -111,9 +112,36 @@ def load_instances(label_file: Path, labels_dir: Path) -> list[SceneInstance]:
     return instances
 
 
-def instance_blocks(item: SceneInstance, collider: SceneCollider, config: GraspScenesConfig,
-                    graspness: list[np.ndarray], points: list[np.ndarray],
-                    stats: dict) -> Iterator[np.ndarray]:
+_SAMPLES: dict[tuple[str, float, float], np.ndarray] = {}
+
+
+def obstacle_samples(item: SceneInstance, spacing: float) -> np.ndarray:
+    """Surface samples of an instance in the camera frame: (N, 3) (m). Sampled once per model,
+    scale and spacing in a process (seeded by the model), then posed."""
+    key = (item.key, round(float(np.linalg.norm(np.ptp(item.mesh.vertices, axis=0))), 9),
+           spacing)
+    if key not in _SAMPLES:
+        _SAMPLES[key] = surface_samples(item.mesh, spacing, unit_rng(0, STAGE, item.key))
+    return _SAMPLES[key] @ item.pose[:3, :3].T + item.pose[:3, 3]
+
+
+def frame_collider(item: SceneInstance, others: list[SceneInstance], geometry: GripperGeometry,
+                   plane: tuple[np.ndarray, float] | None,
+                   config: GraspScenesConfig) -> SceneCollider:
+    """The collider of one instance's candidates against the rest of the frame: python-fcl
+    mesh against mesh, behind a distance-grid prune of the other objects' surface samples with
+    ``collision = "fast"`` (the same flags, fewer FCL checks)."""
+    grid = None
+    if config.collision == "fast":
+        samples = [obstacle_samples(o, config.sample_spacing) for o in others]
+        grid = DistanceGrid(np.vstack(samples) if samples else np.zeros((0, 3)),
+                            config.sample_spacing)
+    return SceneCollider(geometry, [(o.mesh, o.pose) for o in others], plane, grid)
+
+
+def instance_blocks(item: SceneInstance, collider: SceneCollider,
+                    config: GraspScenesConfig, graspness: list[np.ndarray],
+                    points: list[np.ndarray], stats: dict) -> Iterator[np.ndarray]:
     """Scene collision labels of one instance, block by block of label points.
 
     Appends each block's graspness (n,) and camera-frame label points (n, 3) to the lists, and
@@ -201,8 +229,8 @@ def label_frame(unit: FrameUnit) -> UnitResult:
     for k, item in enumerate(labelled):
         spec = unit.gripper or item.record["gripper"]
         geometry = gripper_geometry(gripper_from_dict(spec))
-        obstacles = [(o.mesh, o.pose) for o in instances if o is not item]
-        collider = SceneCollider(geometry, obstacles, plane)
+        collider = frame_collider(item, [o for o in instances if o is not item], geometry,
+                                  plane, unit.config)
         colliders.append(collider)
         graspness[item.inst_id], label_points[item.inst_id] = [], []
         arrays.append((f"arr_{k}", np.bool_, label_grid(item.labels),
