@@ -359,7 +359,8 @@ def test_bad_meshes_are_named(tmp_path):
     raw = tmp_path / "raw"
     obj = (REPO / "samples" / "meshes" / "bowl" / "bowl_001" / "model.obj").read_bytes()
     (raw / "bowl" / "cut").mkdir(parents=True)
-    (raw / "bowl" / "cut" / "model.obj").write_bytes(obj[: len(obj) * 2 // 3])
+    cut = obj[: len(obj) * 2 // 3]  # cut inside a face reference, as a transfer stops
+    (raw / "bowl" / "cut" / "model.obj").write_bytes(cut[: cut.rindex(b"/") + 1])
     (raw / "bowl" / "flat").mkdir()
     (raw / "bowl" / "flat" / "model.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
     (raw / "bowl" / "fine").mkdir()

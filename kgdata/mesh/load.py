@@ -274,7 +274,9 @@ def check_obj_complete(path: Path) -> None:
     """Refuse an OBJ file cut short inside its face list (trimesh loads what is there).
 
     A face line with fewer than three vertices, an unreadable or out-of-range vertex reference,
-    or a last face line without its end of line are the marks of a truncated file.
+    or a last line without its end of line that breaks the pattern of the face before it (fewer
+    vertices, or references of another form: ``7`` after ``1/2/3``) are the marks of a
+    truncated file. Many exporters end the last line without a newline; that alone is fine.
 
     Raises
     ------
@@ -285,16 +287,21 @@ def check_obj_complete(path: Path) -> None:
     if path.suffix.lower() != ".obj":
         return
     data = path.read_bytes()
-    vertices, last_face = 0, None
-    for number, line in enumerate(data.splitlines(), 1):
+    lines = data.splitlines()
+    vertices, faces = 0, []
+
+    def form(refs: list[bytes]) -> list[tuple[bool, ...]]:
+        return [tuple(bool(part) for part in ref.split(b"/")) for ref in refs]
+
+    for number, line in enumerate(lines, 1):
         tokens = line.split()
         if not tokens:
             continue
         if tokens[0] == b"v":
             vertices += 1
         elif tokens[0] == b"f":
-            last_face = number
             refs = tokens[1:]
+            faces.append((number, refs))
             if len(refs) < 3:
                 raise InputError(path, f"line {number}: a face with {len(refs)} vertices "
                                  "(truncated file?)")
@@ -308,7 +315,8 @@ def check_obj_complete(path: Path) -> None:
                 if index == 0 or index > vertices or -index > vertices:
                     raise InputError(path, f"line {number}: vertex {index} of {vertices} "
                                      "(truncated file?)")
-    if last_face is not None and data and not data.endswith(b"\n") \
-            and last_face == len(data.splitlines()):
-        raise InputError(path, "the file ends inside its face list, without a final end of "
-                         "line: truncated? export it again")
+    if len(faces) >= 2 and not data.endswith(b"\n") and faces[-1][0] == len(lines):
+        (_, last), (_, before) = faces[-1], faces[-2]
+        if len(last) < len(before) or any(f != form(before)[0] for f in form(last)):
+            raise InputError(path, "the file ends inside its face list (the last face is "
+                             "cut short): truncated? export it again")
