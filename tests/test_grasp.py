@@ -252,7 +252,11 @@ def test_grasp_objects_stage(tmp_path):
     assert sum(summary["instances"]["can/can_a"]["per_mu"].values()) == free
     assert (out / "can" / "can_a.png").is_file()
     first = (out / "can" / "can_a.npz").read_bytes()
+    orphan = out / "can" / ".can_a.parts"  # as a run killed after writing the record leaves
+    orphan.mkdir()
+    (orphan / "0000000-abc.npz").write_bytes(b"")
     again = grasp_objects(models, out, SMALL, workers=1)
+    assert not orphan.exists()
     assert again["counts"] == {"done": 0, "skipped": 2, "failed": 1}
     assert (out / "can" / "can_a.npz").read_bytes() == first
 

@@ -199,7 +199,7 @@ def test_verify_passes_and_catches_damage(rendered, tmp_path):
     report = verify_dataset(damaged)
     problems = {f["frame"]: " ".join(f["problems"]) for f in report["failed"]}
     assert "mask ids [17]" in problems["00000/0000"]
-    assert "coord: cannot be decoded" in problems["00000/0001"]
+    assert "0001_coord.png is not a PNG file" in problems["00000/0001"]
 
 
 def test_depth_of_a_plane_at_known_distance():

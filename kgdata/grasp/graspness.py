@@ -33,13 +33,6 @@ def point_graspness(scores: np.ndarray, collision: np.ndarray, mu_max: float) ->
     return good.reshape(len(scores), -1).mean(axis=1).astype(np.float32)
 
 
-def back_project(depth_m: np.ndarray, rows: np.ndarray, cols: np.ndarray, fx: float, fy: float,
-                 cx: float, cy: float) -> np.ndarray:
-    """Camera-frame points (OpenCV) of pixels: (M,) depths (m), rows, cols -> (M, 3) float64."""
-    z = np.asarray(depth_m, np.float64)
-    return np.stack([(cols - cx) * z / fx, (rows - cy) * z / fy, z], axis=1)
-
-
 def carry_to_observed(label_points: np.ndarray, label_values: np.ndarray,
                       observed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Values of the nearest label point: (K, 3), (K,), (M, 3) -> (M,) values, (M,) distances."""

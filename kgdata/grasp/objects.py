@@ -416,6 +416,8 @@ def grasp_objects(models_dir: Path, out_dir: Path, config: GraspObjectsConfig,
         record = read_label_record(job.label_path)
         if record is not None and record.get("input_hash") == digest \
                 and job.label_path.is_file():
+            # parts left by a run killed after its record was written
+            shutil.rmtree(job.parts_dir, ignore_errors=True)
             results[job.key] = UnitResult(job.key, "skipped", warnings=record["warnings"])
             continue
         try:

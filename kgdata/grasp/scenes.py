@@ -28,9 +28,10 @@ import trimesh
 import kgdata
 from kgdata.config import GraspScenesConfig
 from kgdata.errors import InputError
+from kgdata.geometry import backproject_pixels
 from kgdata.grasp.candidates import grasp_rotations
 from kgdata.grasp.collision import DistanceGrid, SceneCollider, surface_samples
-from kgdata.grasp.graspness import back_project, carry_to_observed, point_graspness
+from kgdata.grasp.graspness import carry_to_observed, point_graspness
 from kgdata.grasp.gripper import GripperGeometry, gripper_from_dict, gripper_geometry, load_gripper
 from kgdata.grasp.objects import label_path, read_label_record
 from kgdata.io import nocs
@@ -281,8 +282,8 @@ def observed_graspness(depth: np.ndarray, mask: np.ndarray, camera: dict,
         rows, cols = np.nonzero((mask == inst_id) & (depth > 0))
         if not len(points) or not len(rows):
             continue
-        observed = back_project(depth[rows, cols], rows, cols, camera["fx"], camera["fy"],
-                                camera["cx"], camera["cy"])
+        observed = backproject_pixels(rows, cols, depth[rows, cols], camera["fx"], camera["fy"],
+                                      camera["cx"], camera["cy"])
         value, distance = carry_to_observed(points, values, observed)
         graspness_map[rows, cols] = value
         rows_all.append(np.stack([rows, cols], axis=1))
