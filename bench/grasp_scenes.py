@@ -1,13 +1,12 @@
-"""``grasp scenes`` per 5-object frame: the exact FCL path against the fast sampled path.
+"""``grasp scenes`` per 5-object frame at the default label density: where the time goes.
 
-Same frames, same labels, one process: five procedural objects (bottle, bowl, can, two mugs)
-labelled once at the default density and GraspNet's full grid (300 views x 12 angles x 4
-depths, grasp points every 5 mm; cached in ``--cache``), placed in clutter on a table, several
-frames. The baseline is kgdata's previous default and the reference, python-fcl mesh against
-mesh with cached objects (``--collision exact``); the fast path skips FCL for poses a distance
-grid of the other objects' surface samples shows to be clear (``--collision fast``, the same
-flags). Prints seconds per frame of both, the ratio, the agreement of the collision flags and
-the largest graspness difference, and the camera25 recipe's cost from the measured rate.
+Five procedural objects (bottle, bowl, can, two mugs) labelled once at the default density and
+GraspNet's full grid (300 views x 12 angles x 4 depths, grasp points every 5 mm; cached in
+``--cache``), placed touching in a ring on a table, several frames, one process. Prints seconds
+per frame, candidates and FCL checks per frame, the share of the FCL loop, and the camera25
+recipe's cost from the measured rate. (Issue 14's fast path is not built yet: this is its
+baseline. A distance-grid prune before FCL was tried and removed: in this clutter 62 % of the
+candidates are within 2.6 cm of another object, and the prune cost what it saved, 0.9x.)
 
 Run: ``.venv/bin/python bench/grasp_scenes.py [--frames 3] [--cache DIR]``.
 """
@@ -28,7 +27,6 @@ sys.path.insert(0, str(REPO))
 from kgdata.config import GraspObjectsConfig, GraspScenesConfig  # noqa: E402
 from kgdata.grasp.objects import grasp_objects  # noqa: E402
 from kgdata.grasp.scenes import grasp_scenes  # noqa: E402
-from kgdata.io.grasps import read_graspness  # noqa: E402
 from kgdata.synth.shapes import generate_instance  # noqa: E402
 from tests.grasp_fixtures import make_model, on_table, write_scene  # noqa: E402
 
@@ -77,38 +75,20 @@ def main() -> None:
     print(f"labels ready ({time.perf_counter() - clock:.0f} s)")
     with tempfile.TemporaryDirectory() as tmp:
         scenes = cluttered_frames(Path(tmp) / "scenes", folders, args.frames)
-        seconds, outputs = {}, {}
-        for path in ("exact", "fast"):
-            config = GraspScenesConfig(collision=path, figure=False)
-            clock = time.perf_counter()
-            report = grasp_scenes(scenes, args.cache / "labels", Path(tmp) / path, config,
-                                  workers=1)
-            seconds[path] = (time.perf_counter() - clock) / args.frames
-            assert not report["failed"], report["failed"]
-            outputs[path] = Path(tmp) / path / "00000"
-        agree, total, worst = 0, 0, 0.0
-        missed = 0
-        for frame in range(args.frames):
-            with np.load(outputs["exact"] / f"{frame:04d}_collision.npz") as exact, \
-                    np.load(outputs["fast"] / f"{frame:04d}_collision.npz") as fast:
-                for key in exact.files:
-                    if key.startswith("arr_"):
-                        agree += int((exact[key] == fast[key]).sum())
-                        total += exact[key].size
-                        missed += int((exact[key] & ~fast[key]).sum())
-            a = read_graspness(outputs["exact"] / f"{frame:04d}_graspness.npz")
-            b = read_graspness(outputs["fast"] / f"{frame:04d}_graspness.npz")
-            worst = max(worst, float(np.abs(a["graspness"] - b["graspness"]).max()))
-    ratio = seconds["exact"] / seconds["fast"]
-    print(f"5-object frame, default density, full grid, 1 core ({args.frames} frames):")
-    print(f"    exact (python-fcl, the reference): {seconds['exact']:8.2f} s/frame")
-    print(f"    fast (distance-grid prune + fcl):  {seconds['fast']:8.2f} s/frame  "
-          f"({ratio:.1f}x; goal >= 15x)")
-    print(f"    collision flags agree on {agree / total:.5f} of {total:,} candidates; "
-          f"colliding in exact but free in fast: {missed}; graspness max |diff| {worst:.4f}")
-    hours = CAMERA25_FRAMES * seconds["fast"] / 3600
-    print(f"    camera25 graspness at this rate: {hours:,.0f} core-hours "
-          f"({hours / 64:.1f} h on 64 cores)")
+        clock = time.perf_counter()
+        report = grasp_scenes(scenes, args.cache / "labels", Path(tmp) / "out",
+                              GraspScenesConfig(figure=False), workers=1)
+        seconds = (time.perf_counter() - clock) / args.frames
+        assert not report["failed"], report["failed"]
+    frames = report["frames"].values()
+    candidates = sum(f["candidates"] for f in frames) / args.frames
+    checks = sum(f["checks"] for f in frames) / args.frames
+    print(f"5-object frame, default density, full grid, 1 core ({args.frames} frames): "
+          f"{seconds:.2f} s/frame, {candidates:,.0f} candidates tested, {checks:,.0f} FCL "
+          f"checks ({checks / seconds:,.0f}/s)")
+    hours = CAMERA25_FRAMES * seconds / 3600
+    print(f"camera25 graspness at this rate: {hours:,.0f} core-hours "
+          f"({hours / 64:.1f} h on 64 cores; issue 14's goal: <= 100 core-hours)")
 
 
 if __name__ == "__main__":

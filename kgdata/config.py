@@ -472,17 +472,10 @@ class GraspScenesConfig(StageConfig):
     graspable_threshold
         A point is graspable when its per-frame normalised graspness exceeds this (GSNet's
         graspness threshold: 0.1).
-    collision
-        ``exact``: python-fcl, the gripper's mesh against the other objects' meshes for every
-        candidate near them; ``fast``: the same, after a distance-grid prune built from the
-        other objects' surface samples every ``sample_spacing`` (poses certainly clear skip
-        FCL: the same flags).
     """
 
     mu_max: float = Field(0.8, gt=0.0, le=1.0)
     graspable_threshold: float = Field(0.1, ge=0.0, lt=1.0)
-    collision: Literal["fast", "exact"] = "fast"
-    sample_spacing: float = Field(0.002, gt=0.0002, le=0.02)
     gripper: str | None = None
     block_points: int = Field(256, ge=1, le=1_000_000)
     figure: bool = True

@@ -199,109 +199,6 @@ def plane_collisions(geometry: GripperGeometry, plane: tuple[np.ndarray, float] 
     return heights.min(axis=1) + origins @ normal + offset < 0.0
 
 
-def surface_samples(mesh: trimesh.Trimesh, spacing: float, rng: np.random.Generator,
-                    oversampling: int = 4) -> np.ndarray:
-    """Area-weighted surface samples thinned to one per ``spacing`` voxel: (N, 3) float64."""
-    count = int(min(400_000, max(1000, oversampling * float(mesh.area) / spacing**2)))
-    samples, _ = trimesh.sample.sample_surface(mesh, count, seed=rng)
-    keys = np.floor(samples / spacing).astype(np.int64)
-    return samples[np.sort(np.unique(keys, axis=0, return_index=True)[1])]
-
-
-class DistanceGrid:
-    """A lower bound of the distance (m) to obstacle surfaces, from their surface samples.
-
-    The samples (one per ``spacing`` voxel of the surface) are marked in a ``voxel`` grid;
-    scipy's Euclidean distance transform gives each cell the distance to the nearest marked
-    cell. A query point's bound subtracts the cell diagonal (query and sample inside their
-    cells) and ``2 * spacing`` (surface between samples), so the true distance is never less.
-    Points outside the grid are at least ``padding`` minus those margins from every sample.
-
-    Parameters
-    ----------
-    samples
-        (N, 3) obstacle surface samples (m).
-    spacing
-        Their spacing (m).
-    voxel, padding
-        Grid cell (m) and margin around the samples' bounding box (m).
-    """
-
-    def __init__(self, samples: np.ndarray, spacing: float, voxel: float = 0.004,
-                 padding: float = 0.1):
-        from scipy.ndimage import distance_transform_edt
-
-        samples = np.asarray(samples, np.float64).reshape(-1, 3)
-        self.voxel = voxel
-        self.margin = voxel * np.sqrt(3.0) + 2.0 * spacing
-        self.empty = not len(samples)
-        if self.empty:
-            return
-        self.origin = samples.min(axis=0) - padding
-        shape = np.ceil((samples.max(axis=0) + padding - self.origin) / voxel).astype(int) + 1
-        occupied = np.zeros(shape, bool)
-        occupied[tuple(np.floor((samples - self.origin) / voxel).astype(int).T)] = True
-        self.distance = distance_transform_edt(~occupied).astype(np.float32) * voxel
-        self.outside = padding - self.margin
-
-    def lower_bound(self, points: np.ndarray) -> np.ndarray:
-        """(M,) float32 distances (m) no greater than the true distance of (M, 3) points."""
-        if self.empty:
-            return np.full(len(points), np.inf, np.float32)
-        cell = np.floor((points - self.origin) / self.voxel).astype(np.int64)
-        inside = np.all((cell >= 0) & (cell < np.asarray(self.distance.shape)), axis=1)
-        bound = np.full(len(points), self.outside, np.float32)
-        c = cell[inside]
-        bound[inside] = self.distance[c[:, 0], c[:, 1], c[:, 2]] - self.margin
-        return bound
-
-
-#: Largest side (m) of the pieces the gripper's boxes are cut into for the distance prune.
-PIECE = 0.02
-
-
-def clear_of(grid: DistanceGrid, geometry: GripperGeometry, rotations: np.ndarray,
-             origins: np.ndarray, widths: np.ndarray, depths: np.ndarray) -> np.ndarray:
-    """Gripper poses certainly clear of the obstacles of a :class:`DistanceGrid`.
-
-    Each solid box (at its candidate's width and depth) is cut into pieces of at most
-    ``PIECE`` along its longest axis; a pose is clear when every piece's bounding sphere is
-    closer to its centre than the obstacles' distance bound. Only a prune: a pose that is not
-    clear may still be free (the exact test decides).
-
-    Returns
-    -------
-    (C,) bool.
-    """
-    clear = np.ones(len(origins), bool)
-    for box in geometry.solids:
-        corners, alpha, beta = box.corners()
-        lo0, hi0 = corners.min(axis=0), corners.max(axis=0)
-        # the box's extents are affine in the half width and the depth
-        lo = np.repeat(lo0[None], len(origins), axis=0)
-        hi = np.repeat(hi0[None], len(origins), axis=0)
-        lo[:, 0] += box.beta[0] * depths
-        hi[:, 0] += box.beta[1] * depths
-        lo[:, 1] += box.alpha[0] * widths / 2.0
-        hi[:, 1] += box.alpha[1] * widths / 2.0
-        size = hi - lo
-        longest = int(np.argmax(size.max(axis=0)))
-        pieces = max(1, int(np.ceil(size[:, longest].max() / PIECE)))
-        step = size[:, longest] / pieces
-        piece_size = size.copy()
-        piece_size[:, longest] = step
-        radius = np.linalg.norm(piece_size, axis=1) / 2.0
-        for k in range(pieces):
-            todo = np.flatnonzero(clear)
-            if not len(todo):
-                return clear
-            centre = (lo[todo] + hi[todo]) / 2.0
-            centre[:, longest] = lo[todo, longest] + (k + 0.5) * step[todo]
-            world = origins[todo] + np.einsum("cij,cj->ci", rotations[todo], centre)
-            clear[todo] = grid.lower_bound(world) > radius[todo]
-    return clear
-
-
 def _bvh(mesh: trimesh.Trimesh):
     import fcl
 
@@ -325,24 +222,17 @@ class SceneCollider:
         ``(normal (3,), offset)`` of the support plane ``normal . X + offset = 0`` with the
         normal pointing to the free side, or ``None``.
 
-    grid
-        A :class:`DistanceGrid` of the obstacles: poses it shows to be clear skip FCL (the
-        results are the same; the fast path of ``grasp scenes``).
 
     Attributes
     ----------
-    checks, pruned
-        Narrow-phase FCL checks made so far (gripper pose x obstacle), and poses the grid
-        cleared without one.
+    checks
+        Narrow-phase FCL checks made so far (gripper pose x obstacle).
     """
 
     def __init__(self, geometry: GripperGeometry,
                  obstacles: list[tuple[trimesh.Trimesh, np.ndarray]],
-                 plane: tuple[np.ndarray, float] | None = None,
-                 grid: DistanceGrid | None = None):
+                 plane: tuple[np.ndarray, float] | None = None):
         import fcl
-
-        self.grid = grid
 
         self._fcl = fcl
         self.geometry = geometry
@@ -361,7 +251,6 @@ class SceneCollider:
         self._grippers: dict[tuple[int, int], object] = {}
         self._request = fcl.CollisionRequest()
         self.checks = 0
-        self.pruned = 0
 
     def _gripper(self, width: float, depth: float):
         """The gripper's FCL object at an opening rounded up to ``WIDTH_STEP`` (conservative)
@@ -409,10 +298,6 @@ class SceneCollider:
         hit = self.plane_collisions(rotations, origins, widths, depths)
         fcl = self._fcl
         near = np.flatnonzero(~hit)
-        if self.grid is not None and len(near):  # skip poses certainly clear of everything
-            near = near[~clear_of(self.grid, self.geometry, rotations[near], origins[near],
-                                  widths[near], depths[near])]
-        self.pruned += int((~hit).sum()) - len(near)
         max_depth = float(depths.max()) if len(depths) else 0.0
         pairs = self.candidate_pairs(rotations[near], origins[near], max_depth)
         pairs[:, 0] = near[pairs[:, 0]]

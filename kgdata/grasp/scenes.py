@@ -30,9 +30,9 @@ from kgdata.config import GraspScenesConfig
 from kgdata.errors import InputError
 from kgdata.geometry import backproject_pixels
 from kgdata.grasp.candidates import grasp_rotations
-from kgdata.grasp.collision import DistanceGrid, SceneCollider, surface_samples
+from kgdata.grasp.collision import SceneCollider
 from kgdata.grasp.graspness import carry_to_observed, point_graspness
-from kgdata.grasp.gripper import GripperGeometry, gripper_from_dict, gripper_geometry, load_gripper
+from kgdata.grasp.gripper import gripper_from_dict, gripper_geometry, load_gripper
 from kgdata.grasp.objects import label_path, read_label_record
 from kgdata.io import nocs
 from kgdata.io.atomic import write_json
@@ -46,7 +46,6 @@ from kgdata.io.grasps import (
 from kgdata.io.grasps import write_npz_streamed as write_npz
 from kgdata.io.models import read_model
 from kgdata.pipeline.batch import UnitResult, batch_report, run_batch
-from kgdata.seeding import unit_rng
 
 STAGE = "grasp-scenes"
 SCALE_TOLERANCE = 0.02
@@ -111,33 +110,6 @@ def load_instances(label_file: Path, labels_dir: Path) -> list[SceneInstance]:
                                      f"{record['metric_diagonal']:.4f} m: labels scaled")
         instances.append(item)
     return instances
-
-
-_SAMPLES: dict[tuple[str, float, float], np.ndarray] = {}
-
-
-def obstacle_samples(item: SceneInstance, spacing: float) -> np.ndarray:
-    """Surface samples of an instance in the camera frame: (N, 3) (m). Sampled once per model,
-    scale and spacing in a process (seeded by the model), then posed."""
-    key = (item.key, round(float(np.linalg.norm(np.ptp(item.mesh.vertices, axis=0))), 9),
-           spacing)
-    if key not in _SAMPLES:
-        _SAMPLES[key] = surface_samples(item.mesh, spacing, unit_rng(0, STAGE, item.key))
-    return _SAMPLES[key] @ item.pose[:3, :3].T + item.pose[:3, 3]
-
-
-def frame_collider(item: SceneInstance, others: list[SceneInstance], geometry: GripperGeometry,
-                   plane: tuple[np.ndarray, float] | None,
-                   config: GraspScenesConfig) -> SceneCollider:
-    """The collider of one instance's candidates against the rest of the frame: python-fcl
-    mesh against mesh, behind a distance-grid prune of the other objects' surface samples with
-    ``collision = "fast"`` (the same flags, fewer FCL checks)."""
-    grid = None
-    if config.collision == "fast":
-        samples = [obstacle_samples(o, config.sample_spacing) for o in others]
-        grid = DistanceGrid(np.vstack(samples) if samples else np.zeros((0, 3)),
-                            config.sample_spacing)
-    return SceneCollider(geometry, [(o.mesh, o.pose) for o in others], plane, grid)
 
 
 def instance_blocks(item: SceneInstance, collider: SceneCollider,
@@ -230,8 +202,8 @@ def label_frame(unit: FrameUnit) -> UnitResult:
     for k, item in enumerate(labelled):
         spec = unit.gripper or item.record["gripper"]
         geometry = gripper_geometry(gripper_from_dict(spec))
-        collider = frame_collider(item, [o for o in instances if o is not item], geometry,
-                                  plane, unit.config)
+        collider = SceneCollider(geometry, [(o.mesh, o.pose) for o in instances
+                                            if o is not item], plane)
         colliders.append(collider)
         graspness[item.inst_id], label_points[item.inst_id] = [], []
         arrays.append((f"arr_{k}", np.bool_, label_grid(item.labels),
