@@ -233,7 +233,7 @@ def bench_stage(mesh: trimesh.Trimesh) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         models = Path(tmp) / "models"
         big = mesh.copy()
-        big.apply_scale(1.9)  # about 3,500 grasp points at 5 mm
+        big.apply_scale(2.1)  # about 3,500 grasp points at 5 mm
         make_model(models, "mug", "bench", big)
         clock = time.perf_counter()
         report = grasp_objects(models, Path(tmp) / "labels", CONFIG, workers=2)
