@@ -33,7 +33,7 @@ def _synsets(values: list[str] | None) -> dict[str, str]:
 
 def _refuse_while_running(run: Path, out: Path) -> None:
     """No export of a run that a ``kgdata run`` is still writing, nor into one."""
-    from kgdata.pipeline.run import refuse_if_running
+    from kgdata.io.lock import refuse_if_running
 
     refuse_if_running(run)
     refuse_if_running(out)

@@ -24,8 +24,8 @@ from rich.table import Table
 
 from kgdata.config import Config, build_config
 from kgdata.errors import ConfigError, KgdataError
+from kgdata.io.lock import refuse_if_running
 from kgdata.pipeline.batch import BatchAborted
-from kgdata.pipeline.run import refuse_if_running
 
 console = Console(stderr=True)
 

@@ -39,19 +39,12 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
 RANK = {name: rank for rank, (name, _) in enumerate(reversed(LAYERS))}
 
 #: Climbs that remain, each in a file whose owner moves it (then delete the entry here):
-ALLOWED_CLIMBS: set[tuple[str, str]] = {
-    # refuse_if_running ("a kgdata run is writing this folder") belongs below the stages
-    # (pipeline.batch or io.atomic), not in the orchestration that calls them
-    ("kgdata.prior.stage", "kgdata.pipeline.run"),
-    ("kgdata.shard.stage", "kgdata.pipeline.run"),
-}
+ALLOWED_CLIMBS: set[tuple[str, str]] = set()
 #: Import cycles that remain (as the sorted modules of the cycle):
 ALLOWED_CYCLES: set[tuple[str, ...]] = {
     # run_batch picks the current executor; the executors run batch's run_unit: the executor
     # protocol and run_unit belong in one module (or the executor is passed in)
     ("kgdata.pipeline.batch", "kgdata.pipeline.executors"),
-    # the two climbs to refuse_if_running above, with pipeline.run calling both stages
-    ("kgdata.pipeline.run", "kgdata.prior.stage", "kgdata.shard.stage"),
 }
 
 

@@ -27,52 +27,15 @@ from typing import Any
 import kgdata
 from kgdata.errors import KgdataError
 from kgdata.io.atomic import clean_temp_files, write_json, write_text
+from kgdata.io.lock import HELD, LOCK_NAME, RunLocked, refuse_if_running
 from kgdata.pipeline.batch import BatchAborted
 from kgdata.pipeline.recipe import Recipe
 
-LOCK_NAME = ".kgdata.lock"
 log = logging.getLogger("kgdata.run")
-
-
-class RunLocked(KgdataError):
-    """Another kgdata run holds the output folder."""
 
 
 class StageError(KgdataError):
     """A stage of a run stopped as a whole (its message names the stage, the file and why)."""
-
-
-#: Lock files this process holds (its own stages may write under them).
-_HELD: set[Path] = set()
-
-
-def refuse_if_running(folder: Path) -> None:
-    """Refuse to write into ``folder`` while a ``kgdata run`` of another process holds it or
-    any folder above it (the run's lock covers its whole output tree).
-
-    Raises
-    ------
-    RunLocked
-        Naming the folder, the run's output folder and the holder.
-    """
-    folder = Path(os.path.abspath(folder))
-    for parent in (folder, *folder.parents):
-        lock = parent / LOCK_NAME
-        if lock in _HELD or not lock.is_file():
-            continue
-        try:
-            handle = open(lock)
-        except OSError:
-            continue
-        with handle:
-            try:
-                fcntl.flock(handle, fcntl.LOCK_SH | fcntl.LOCK_NB)
-            except BlockingIOError:
-                holder = handle.read().strip() or "another process"
-                where = "here" if parent == folder else f"into {parent}"
-                raise RunLocked(f"{folder}: a kgdata run is writing {where} ({holder}); wait "
-                                "for it to finish or stop it, then run again") from None
-            fcntl.flock(handle, fcntl.LOCK_UN)
 
 
 @contextlib.contextmanager
@@ -96,11 +59,11 @@ def run_lock(out: Path) -> Iterator[None]:
     handle.truncate()
     handle.write(f"pid {os.getpid()} since {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
     handle.flush()
-    _HELD.add(out / LOCK_NAME)
+    HELD.add(out / LOCK_NAME)
     try:
         yield
     finally:
-        _HELD.discard(out / LOCK_NAME)
+        HELD.discard(out / LOCK_NAME)
         fcntl.flock(handle, fcntl.LOCK_UN)
         handle.close()
 

@@ -27,6 +27,7 @@ from kgdata.config import PriorConfig
 from kgdata.errors import InputError
 from kgdata.geometry import chamfer_distance, nocs_normalize_points
 from kgdata.io.atomic import write_json, write_npy
+from kgdata.io.lock import refuse_if_running
 from kgdata.io.models import MODEL_FORMAT, read_model
 from kgdata.io.priors import (
     CategoryPrior,
@@ -40,7 +41,6 @@ from kgdata.io.priors import (
     write_priors_h5,
 )
 from kgdata.pipeline.batch import UnitResult, batch_report, run_batch
-from kgdata.pipeline.run import refuse_if_running
 from kgdata.prior.dpm import DeltaStatistics, instance_deltas
 from kgdata.prior.figures import prior_figure
 from kgdata.prior.kgm import KnowledgeGuidedModel

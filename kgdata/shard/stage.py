@@ -53,11 +53,11 @@ from kgdata.io import nocs
 from kgdata.io.atomic import clean_temp_files, write_json
 from kgdata.io.grasps import read_graspness
 from kgdata.io.hashing import sha256_file
+from kgdata.io.lock import refuse_if_running
 from kgdata.io.models import read_model
 from kgdata.io.priors import list_categories, read_category
 from kgdata.io.shards import INDEX_NAME, ShardPriors, write_index, write_shard
 from kgdata.pipeline.batch import UnitResult, failure_record, run_batch
-from kgdata.pipeline.run import refuse_if_running
 from kgdata.seeding import unit_rng
 from kgdata.shard.samples import model_subset, observed_sample, point_graspness
 

@@ -1,0 +1,53 @@
+"""The lock of an output tree: ``<out>/.kgdata.lock``, held by a running ``kgdata run``.
+
+A run holds the file exclusively (``fcntl.flock``) for its whole life and writes its holder
+(host and pid) into it; its lock covers every folder below ``<out>``. Stage commands and the
+library's stages check it before writing (:func:`refuse_if_running`), so nothing writes into a
+tree another process's run is writing.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+from pathlib import Path
+
+from kgdata.errors import KgdataError
+
+LOCK_NAME = ".kgdata.lock"
+
+#: Lock files this process holds (its own stages may write under them).
+HELD: set[Path] = set()
+
+
+class RunLocked(KgdataError):
+    """Another kgdata run holds the output folder."""
+
+
+def refuse_if_running(folder: Path) -> None:
+    """Refuse to write into ``folder`` while a ``kgdata run`` of another process holds it or
+    any folder above it (the run's lock covers its whole output tree).
+
+    Raises
+    ------
+    RunLocked
+        Naming the folder, the run's output folder and the holder.
+    """
+    folder = Path(os.path.abspath(folder))
+    for parent in (folder, *folder.parents):
+        lock = parent / LOCK_NAME
+        if lock in HELD or not lock.is_file():
+            continue
+        try:
+            handle = open(lock)
+        except OSError:
+            continue
+        with handle:
+            try:
+                fcntl.flock(handle, fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = handle.read().strip() or "another process"
+                where = "here" if parent == folder else f"into {parent}"
+                raise RunLocked(f"{folder}: a kgdata run is writing {where} ({holder}); wait "
+                                "for it to finish or stop it, then run again") from None
+            fcntl.flock(handle, fcntl.LOCK_UN)
