@@ -17,6 +17,19 @@ TABLE_Z = 0.6
 PLANE = {"normal": [0.0, 0.0, -1.0], "offset": TABLE_Z}
 #: Upright on the table: canonical +y (up) -> camera -z (towards the camera).
 UPRIGHT = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+#: The Franka hand as a mesh gripper TOML, ``root``: the shared data's contact_graspnet panda
+#: meshes (ACRONYM's frame: z approach, x closing; fingertips at 0.1122 m, the TCP at 0.1034 m).
+FRANKA_TOML = """name = "franka"
+kind = "mesh"
+hand = "{root}/hand.stl"
+finger = "{root}/finger.stl"
+approach = "+z"
+closing = "+x"
+finger_mount = [0.0, 0.0, 0.0584]
+finger_side = "-"
+max_width = 0.08
+closing_offset = 0.0088
+"""
 
 
 def make_model(root: Path, category: str, name: str, metric: trimesh.Trimesh) -> Path:

@@ -10,7 +10,6 @@ the recipe file and ``--out`` is relative to the client's working folder, as a u
 from __future__ import annotations
 
 import os
-import shutil
 import signal
 import socket
 import subprocess
@@ -20,50 +19,9 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+from tests.run_fixtures import data_files, make_project
+
 BIN = Path(sys.executable).parent
-#: Files that record a run (timings, hosts, absolute paths of the run) rather than its data.
-RECORDS = {"report.json", "run.json", "run.log", "index.html", "scene.json", "summary.json",
-           ".kgdata.lock"}
-
-RECIPE = """\
-# the demo's stages on four sample meshes; every path relative to this file
-seed = 5
-out = "../out"
-stages = ["normalize", "prior", "grasp_objects", "render", "grasp_scenes", "shard", "verify"]
-
-[normalize]
-src = "../raw"
-points = 1024
-
-[prior]
-points = 256
-
-[grasp_objects]
-views = 12
-angles = 4
-voxel_size = 0.02
-
-[render]
-backgrounds = ["../backgrounds/table_000"]
-frames = 4
-frames_per_scene = 2
-objects = 2
-
-[grasp_scenes]
-
-[shard]
-model_points = 512
-
-[verify]
-"""
-
-
-def data_files(root: Path) -> dict[str, bytes]:
-    """Every data file under ``root`` (records left out), by relative path: raw bytes, no
-    path rewriting, since records keep paths relative to the output root."""
-    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
-            if p.is_file() and p.name not in RECORDS and not p.name.startswith(".")}
 
 
 def free_port() -> int:
@@ -75,14 +33,7 @@ def free_port() -> int:
 @pytest.fixture(scope="module")
 def project(tmp_path_factory) -> Path:
     """``recipes/small.toml`` with ``raw/`` and ``backgrounds/`` beside it (relative paths)."""
-    root = tmp_path_factory.mktemp("project")
-    for key in ("mug/mug_000", "mug/mug_001", "bowl/bowl_001", "bowl/bowl_002"):
-        shutil.copytree(REPO / "samples" / "meshes" / key, root / "raw" / key)
-    shutil.copytree(REPO / "samples" / "backgrounds" / "table_000",
-                    root / "backgrounds" / "table_000")
-    (root / "recipes").mkdir()
-    (root / "recipes" / "small.toml").write_text(RECIPE)
-    return root
+    return make_project(tmp_path_factory.mktemp("project"))
 
 
 def kgdata_run(project: Path, out: str, *options: str, **popen) -> subprocess.Popen:

@@ -34,52 +34,12 @@ from kgdata.pipeline.run import RunLocked, run_recipe
 from kgdata.shard.stage import build_shards
 from kgdata.verify import verify_dataset
 from kgdata_cli.main import app
+from tests.run_fixtures import RECIPE, data_files, make_project
 
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 runner = CliRunner()
-#: Files that record a run (timings, hosts) rather than its data.
-RECORDS = {"report.json", "run.json", "run.log", "index.html", "scene.json", "summary.json",
-           ".kgdata.lock"}
-RECIPE = """\
-seed = 5
-out = "../out"
-stages = ["normalize", "prior", "grasp_objects", "render", "grasp_scenes", "shard", "verify"]
-
-[normalize]
-src = "../raw"
-points = 1024
-
-[prior]
-points = 256
-
-[grasp_objects]
-views = 12
-angles = 4
-voxel_size = 0.02
-
-[render]
-backgrounds = ["../backgrounds/table_000"]
-frames = 4
-frames_per_scene = 2
-objects = 2
-
-[grasp_scenes]
-
-[shard]
-model_points = 512
-
-[verify]
-"""
 SHARD = ShardConfig(points=64, model_points=64, seed=5)
-
-
-def data_files(root: Path) -> dict[str, bytes]:
-    """Every data file under ``root`` by relative path (records, hidden files and the hidden
-    working folders of unfinished units, such as grasp label parts, left out)."""
-    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
-            if p.is_file() and p.name not in RECORDS
-            and not any(part.startswith(".") for part in p.relative_to(root).parts)}
 
 
 def assert_same(files: dict[str, bytes], reference: dict[str, bytes]) -> None:
@@ -96,14 +56,7 @@ def kgdata(*args: str, cwd: Path, **popen) -> subprocess.Popen:
 
 @pytest.fixture(scope="module")
 def project(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("project")
-    for key in ("mug/mug_000", "mug/mug_001", "bowl/bowl_001", "bowl/bowl_002"):
-        shutil.copytree(REPO / "samples" / "meshes" / key, root / "raw" / key)
-    shutil.copytree(REPO / "samples" / "backgrounds" / "table_000",
-                    root / "backgrounds" / "table_000")
-    (root / "recipes").mkdir()
-    (root / "recipes" / "small.toml").write_text(RECIPE)
-    return root
+    return make_project(tmp_path_factory.mktemp("project"))
 
 
 @pytest.fixture(scope="module")
@@ -113,7 +66,7 @@ def reference(project) -> dict[str, bytes]:
                      cwd=project)
     output, _ = process.communicate(timeout=600)
     assert process.returncode == 0, output[-3000:]
-    return data_files(project / "reference")
+    return data_files(project / "reference", working_folders=False)
 
 
 def copy_tree(project: Path, tmp_path: Path, parts=("models", "priors", "scenes")) -> Path:
@@ -175,7 +128,8 @@ def test_a_run_cleans_the_temp_files_of_interrupted_writes(project, reference, t
     assert summary["failed"] == 0
     assert not any(t.exists() for t in temps)
     assert (out / "scenes" / "00000" / "notes.tmp.txt").exists()
-    assert_same(data_files(out), {**reference, "scenes/00000/notes.tmp.txt": b"the user's"})
+    assert_same(data_files(out, working_folders=False),
+                {**reference, "scenes/00000/notes.tmp.txt": b"the user's"})
 
 
 # --- 2. disk full ----------------------------------------------------------------------------
@@ -235,7 +189,7 @@ def test_disk_full_one_clear_line_a_failed_record_and_an_identical_resume(
                      cwd=project)
     output, _ = resumed.communicate(timeout=600)
     assert resumed.returncode == 0, output[-3000:]
-    assert_same(data_files(out), reference)
+    assert_same(data_files(out, working_folders=False), reference)
 
 
 # --- 3. verify sees every broken frame; shard packs only sound ones ---------------------------
@@ -651,4 +605,4 @@ def test_kill_the_process_group_at_many_moments_and_resume_to_the_same_bytes(
                    cwd=project)
     output, _ = final.communicate(timeout=600)
     assert final.returncode == 0, output[-3000:]
-    assert_same(data_files(out), reference)
+    assert_same(data_files(out, working_folders=False), reference)

@@ -197,7 +197,6 @@ def label_candidates(obj: ObjectGeometry, points: np.ndarray, frames: np.ndarray
     """
     angles = inplane_angles(n_angles)
     rotations = turned_frames(frames, angles)  # (V, A, 3, 3)
-    n_a = n_angles
     mu, widths = friction_labels(obj.rays, points, rotations, depths - geometry.closing_offset,
                                  geometry.max_width, width_margin)
     graspable = mu > 0
@@ -208,10 +207,10 @@ def label_candidates(obj: ObjectGeometry, points: np.ndarray, frames: np.ndarray
     with threadpool_limits(limits=1, user_api="blas"):
         for i, point in enumerate(points):
             test = graspable[i]
-            inner = box_point_counts(obj.inner_points - point, frames, n_a, depths, widths[i],
-                                     test, [geometry.inner])
+            inner = box_point_counts(obj.inner_points - point, frames, n_angles, depths,
+                                     widths[i], test, [geometry.inner])
             empty = inner < geometry.empty_points
-            solid = box_point_counts(obj.surface_points - point, frames, n_a, depths,
+            solid = box_point_counts(obj.surface_points - point, frames, n_angles, depths,
                                      widths[i], test & ~empty, solids) > 0
             collision[i] |= empty | solid
     if geometry.collision == "mesh":

@@ -12,26 +12,16 @@ from kgdata.grasp.objects import grasp_objects
 from kgdata.grasp.scenes import grasp_scenes
 from kgdata.io.grasps import read_grasp_labels, read_graspness
 from kgdata.mesh.normalize import normalize_dataset
-from tests.grasp_fixtures import make_model, on_table, write_scene
+from tests.grasp_fixtures import FRANKA_TOML, make_model, on_table, write_scene
 
 pytestmark = pytest.mark.real
 
-FRANKA = """name = "franka"
-kind = "mesh"
-hand = "{root}/hand.stl"
-finger = "{root}/finger.stl"
-approach = "+z"
-closing = "+x"
-finger_mount = [0.0, 0.0, 0.0584]
-finger_side = "-"
-max_width = 0.08
-"""
 
 
 @pytest.fixture
 def franka(test_data, tmp_path):
     path = tmp_path / "franka.toml"
-    path.write_text(FRANKA.format(root=test_data / "grippers" / "panda_contact_graspnet"))
+    path.write_text(FRANKA_TOML.format(root=test_data / "grippers" / "panda_contact_graspnet"))
     return path
 
 

@@ -20,6 +20,7 @@ from kgdata.config import GraspObjectsConfig
 from kgdata.grasp.candidates import fibonacci_views, grasp_rotations, inplane_angles
 from kgdata.grasp.gripper import PRESETS, gripper_geometry, load_gripper
 from kgdata.grasp.objects import friction_labels, label_candidates, label_points, prepare_object
+from tests.grasp_fixtures import FRANKA_TOML
 
 pytestmark = pytest.mark.real
 
@@ -200,17 +201,6 @@ def test_full_grid_decodes_with_graspnets_documented_decoding(objects):
     assert crossed / len(i) >= 0.99, crossed / len(i)
 
 
-FRANKA = """name = "franka"
-kind = "mesh"
-hand = "{root}/hand.stl"
-finger = "{root}/finger.stl"
-approach = "+z"
-closing = "+x"
-finger_mount = [0.0, 0.0, 0.0584]
-finger_side = "-"
-max_width = 0.08
-closing_offset = 0.0088  # fingertips at 0.1122 m, the Franka TCP at 0.1034 m
-"""
 
 
 def test_franka_labels_against_acronym_simulation(test_data, tmp_path):
@@ -223,7 +213,7 @@ def test_franka_labels_against_acronym_simulation(test_data, tmp_path):
     of ACRONYM's successes and 79 % of its failures (failures there are dynamic: slips and
     torques under shaking), so precision >= 0.9 comes only with a low mu threshold."""
     path = tmp_path / "franka.toml"
-    path.write_text(FRANKA.format(root=test_data / "grippers" / "panda_contact_graspnet"))
+    path.write_text(FRANKA_TOML.format(root=test_data / "grippers" / "panda_contact_graspnet"))
     gripper = load_gripper(path)
     geometry = gripper_geometry(gripper)
     record = test_data / "grasps" / "acronym" / \

@@ -1,0 +1,66 @@
+"""A small project for the whole-pipeline tests (cluster, faults, hardening): the demo's stages
+on four sample meshes, four frames and a coarse grasp grid, every path relative to the recipe,
+and how to compare two runs' data files."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+#: Files that record a run (timings, hosts, absolute paths of the run) rather than its data.
+RECORDS = {"report.json", "run.json", "run.log", "index.html", "scene.json", "summary.json",
+           ".kgdata.lock"}
+
+RECIPE = """\
+# the demo's stages on four sample meshes; every path relative to this file
+seed = 5
+out = "../out"
+stages = ["normalize", "prior", "grasp_objects", "render", "grasp_scenes", "shard", "verify"]
+
+[normalize]
+src = "../raw"
+points = 1024
+
+[prior]
+points = 256
+
+[grasp_objects]
+views = 12
+angles = 4
+voxel_size = 0.02
+
+[render]
+backgrounds = ["../backgrounds/table_000"]
+frames = 4
+frames_per_scene = 2
+objects = 2
+
+[grasp_scenes]
+
+[shard]
+model_points = 512
+
+[verify]
+"""
+
+
+def make_project(root: Path) -> Path:
+    """``root/recipes/small.toml`` with ``raw/`` and ``backgrounds/`` beside it."""
+    for key in ("mug/mug_000", "mug/mug_001", "bowl/bowl_001", "bowl/bowl_002"):
+        shutil.copytree(REPO / "samples" / "meshes" / key, root / "raw" / key)
+    shutil.copytree(REPO / "samples" / "backgrounds" / "table_000",
+                    root / "backgrounds" / "table_000")
+    (root / "recipes").mkdir()
+    (root / "recipes" / "small.toml").write_text(RECIPE)
+    return root
+
+
+def data_files(root: Path, working_folders: bool = True) -> dict[str, bytes]:
+    """Every data file under ``root`` by relative path, raw bytes (records keep paths relative
+    to the output root, so no rewriting): records and hidden files left out, and with
+    ``working_folders=False`` also the hidden folders of unfinished units (grasp label parts)."""
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
+            if p.is_file() and p.name not in RECORDS and not p.name.startswith(".")
+            and (working_folders
+                 or not any(part.startswith(".") for part in p.relative_to(root).parts))}
