@@ -52,7 +52,7 @@ from kgdata.render.background import (  # noqa: E402
     support_region,
 )
 from kgdata.render.camera import backproject  # noqa: E402
-from kgdata.render.scene import render_dataset  # noqa: E402
+from kgdata.render.stage import render_dataset  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("KGDATA_TEST_DATA", REPO.parent / "shared" / "data"))

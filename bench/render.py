@@ -34,8 +34,10 @@ from kgdata.render.background import (  # noqa: E402
 )
 from kgdata.render.materials import albedo_mesh  # noqa: E402
 from kgdata.render.placement import Placer  # noqa: E402
+from kgdata.render.pool import model_pool  # noqa: E402
 from kgdata.render.renderer import opengl_camera_pose  # noqa: E402
-from kgdata.render.scene import model_pool, render_dataset, scene_object  # noqa: E402
+from kgdata.render.scene import scene_object  # noqa: E402
+from kgdata.render.stage import render_dataset  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -103,7 +103,7 @@ def spd_sample(prefix: str, inst_id: int, intrinsics, n_pts: int = 1024, img_siz
 def make_inputs(work: Path) -> tuple[Path, Path]:
     """Render the demo recipe and build small priors into ``work``."""
     from kgdata.prior.stage import build_priors
-    from kgdata.render.scene import render_dataset
+    from kgdata.render.stage import render_dataset
 
     scenes = work / "scenes"
     render_dataset(RenderConfig.from_recipe(REPO / "recipes" / "demo_render.toml",

@@ -61,7 +61,7 @@ def render(
         raise typer.BadParameter(str(exc)) from None
     for warning in config.layout_warnings():
         console.print(f"[yellow]warning:[/] {warning}")
-    from kgdata.render.scene import render_dataset  # pyrender/EGL only when rendering
+    from kgdata.render.stage import render_dataset  # pyrender/EGL only when rendering
 
     report = run_with_progress("render scenes", lambda on_start, on_result: render_dataset(
         config, out, workers=workers, strict=strict, on_start=on_start, on_result=on_result),

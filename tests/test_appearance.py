@@ -19,7 +19,7 @@ from kgdata.io.models import read_model
 from kgdata.mesh.normalize import normalize_dataset
 from kgdata.render.background import Background, Plane, support_region
 from kgdata.render.camera import Intrinsics
-from kgdata.render.scene import render_dataset
+from kgdata.render.stage import render_dataset
 from tests.test_render import frames_of, load_frame, similarity
 
 REPO = Path(__file__).resolve().parents[1]
@@ -207,14 +207,9 @@ def test_bad_textures_warn_name_the_file_and_fall_back(tmp_path):
 def test_cube_shadow_matches_the_analytic_polygon():
     from kgdata.geometry import transform_points
     from kgdata.mesh.appearance import Appearance, Material
+    from kgdata.render.frame import SceneObject, background_look, shade_and_composite
     from kgdata.render.placement import object_spec, upright_pose
-    from kgdata.render.scene import (
-        ModelEntry,
-        SceneObject,
-        background_look,
-        shade_and_composite,
-        worker_renderer,
-    )
+    from kgdata.render.pool import ModelEntry, worker_renderer
     from kgdata.render.shading import Lighting
 
     k = Intrinsics(577.5, 577.5, 319.5, 239.5, 640, 480)
@@ -357,8 +352,8 @@ def reference_renderer():
 def test_texture_mapping_matches_pyrender(test_data, tmp_path, instance, file):
     import pyrender
 
+    from kgdata.render.pool import worker_renderer
     from kgdata.render.renderer import opengl_camera_pose
-    from kgdata.render.scene import worker_renderer
     from kgdata.render.shading import Lighting, shade
 
     category, name = instance.split("/")

@@ -24,7 +24,7 @@ from kgdata.export.nocs import NocsExportConfig, export_nocs
 from kgdata.geometry import backproject_pixels, umeyama
 from kgdata.io.priors import CategoryPrior, write_category
 from kgdata.prior.stage import write_aggregates
-from kgdata.render.scene import render_dataset
+from kgdata.render.stage import render_dataset
 from tests.conftest import link_sample_meshes
 
 REPO = Path(__file__).resolve().parents[1]

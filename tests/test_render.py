@@ -18,7 +18,7 @@ from kgdata.errors import ConfigError, InputError
 from kgdata.io.models import read_model
 from kgdata.render.background import find_backgrounds, load_background
 from kgdata.render.camera import Intrinsics
-from kgdata.render.scene import render_dataset
+from kgdata.render.stage import render_dataset
 from kgdata.verify import iou_3d, verify_dataset
 from tests.conftest import link_sample_meshes
 
@@ -203,7 +203,7 @@ def test_verify_passes_and_catches_damage(rendered, tmp_path):
 
 
 def test_depth_of_a_plane_at_known_distance():
-    from kgdata.render.scene import worker_renderer
+    from kgdata.render.pool import worker_renderer
 
     k = Intrinsics(577.5, 577.5, 319.5, 239.5, 640, 480)
     renderer = worker_renderer(640, 480)

@@ -20,7 +20,7 @@ from kgdata.io.grasps import write_graspness
 from kgdata.io.hashing import sha256_file
 from kgdata.io.priors import CategoryPrior, write_category
 from kgdata.io.shards import ShardReader, read_index
-from kgdata.render.scene import render_dataset
+from kgdata.render.stage import render_dataset
 from kgdata.shard.samples import crop_window, resize_choose, select_points
 from kgdata.shard.stage import build_shards
 from tests.conftest import link_sample_meshes

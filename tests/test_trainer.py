@@ -16,7 +16,7 @@ from kgdata.config import RenderConfig, ShardConfig
 from kgdata.io.grasps import write_graspness
 from kgdata.io.priors import CategoryPrior, write_category
 from kgdata.io.shards import ShardReader
-from kgdata.render.scene import render_dataset
+from kgdata.render.stage import render_dataset
 from kgdata.shard.stage import build_shards
 from tests.conftest import link_sample_meshes
 

@@ -72,6 +72,8 @@ _MAX_DEPTH_MM = 32000  # 32001 is SPD's invalid marker; farther is written as 0
 SYNSETS = {"bottle": "02876657", "bowl": "02880940", "camera": "02942699", "can": "02946921",
            "laptop": "03642806", "mug": "03797390"}
 UNKNOWN_SYNSET = "00000000"
+#: The files of one frame (:func:`frame_path` suffixes), the completion marker ``label`` last.
+FRAME_SUFFIXES = ("color", "depth", "composed", "mask", "coord", "meta", "label")
 _SCENE_NAME = re.compile(r"^\d{5}$")
 _FRAME_NAME = re.compile(r"^(\d{4})_meta\.txt$")
 

@@ -98,7 +98,7 @@ def _grasp_objects(recipe: Recipe, callbacks: dict) -> dict:
 
 
 def _render(recipe: Recipe, callbacks: dict) -> dict:
-    from kgdata.render.scene import render_dataset
+    from kgdata.render.stage import render_dataset
 
     return render_dataset(recipe.settings["render"], recipe.output("render"), **callbacks)
 

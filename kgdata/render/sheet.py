@@ -50,19 +50,20 @@ def annotate(color: np.ndarray, instances: list[NocsInstance],
 def frame_panel(annotated: np.ndarray, mask: np.ndarray, coord: np.ndarray,
                 width: int = 240) -> np.ndarray:
     """(h, 3·width, 3) uint8 RGB thumbnails side by side: the annotated colour frame, its mask
-    (one colour per instance, black background) and its NOCS map (x, y, z + 0.5 as RGB,
-    black outside the objects); ``h`` keeps the aspect ratio.
+    (one colour per instance, black background) and its NOCS map as ``_coord.png`` shows it;
+    ``h`` keeps the aspect ratio.
 
-    mask: (H, W) uint8, 255 = background; coord: (H, W, 3) float32 NOCS coordinates.
+    mask: (H, W) uint8, 255 = background; coord: (H, W, 3) uint8 R, G, B of ``_coord.png``
+    (:func:`kgdata.io.nocs.encode_coord` reversed to RGB), black outside the objects. The
+    panel depends only on what a frame's files hold, so it can be rebuilt from them.
     """
     size = (width, round(mask.shape[0] * width / mask.shape[1]))
     small_mask = cv2.resize(mask, size, interpolation=cv2.INTER_NEAREST)
-    small_coord = cv2.resize(coord, size, interpolation=cv2.INTER_NEAREST)
+    small_coord = cv2.resize(np.ascontiguousarray(coord), size, interpolation=cv2.INTER_NEAREST)
     palette = np.array(_CLASS_COLORS * 40, np.uint8)[:256]
     outside = (small_mask == 255)[..., None]
     mask_rgb = np.where(outside, 0, palette[small_mask]).astype(np.uint8)
-    nocs_rgb = np.where(outside, 0, np.clip(np.round((small_coord + 0.5) * 255), 0, 255)
-                        ).astype(np.uint8)
+    nocs_rgb = np.where(outside, 0, small_coord).astype(np.uint8)
     colour = cv2.resize(annotated, size, interpolation=cv2.INTER_AREA)
     return np.hstack([colour, mask_rgb, nocs_rgb])
 

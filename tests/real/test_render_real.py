@@ -12,7 +12,7 @@ import pytest
 from kgdata.config import PlaneConfig, RenderConfig
 from kgdata.render.background import find_backgrounds, find_plane, load_background, support_region
 from kgdata.render.camera import backproject
-from kgdata.render.scene import render_dataset
+from kgdata.render.stage import render_dataset
 from kgdata.verify import verify_dataset
 
 pytestmark = pytest.mark.real

@@ -1,0 +1,247 @@
+"""One frame of a scene: place the objects, settle their visibility, render the passes,
+shade, shadow and composite over the background, and build the labels.
+
+A frame depends on the scene's objects and background and on its own generator only: the
+placer, the renderer and the background's look carry nothing from one frame to the next (the
+renderer's objects are posed anew at the start of every frame), so any frame can be rendered
+alone and gives the bytes it gives in a run of the whole scene. Per frame, objects are placed,
+the instance pass is checked for visibility (objects under ``min_visible_px`` are moved, up to
+``VISIBILITY_ROUNDS`` times, then dropped), then the colour passes run.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from kgdata.config import RenderConfig
+from kgdata.io.nocs import (
+    BACKGROUND_ID,
+    SYNSETS,
+    UNKNOWN_SYNSET,
+    NocsFrame,
+    NocsInstance,
+    depth_to_mm,
+    mask_bbox,
+)
+from kgdata.mesh.appearance import Appearance
+from kgdata.render.background import Background, Support
+from kgdata.render.camera import pixel_rays
+from kgdata.render.composite import composite, nocs_map, visible_ids
+from kgdata.render.noise import kinect_noise
+from kgdata.render.placement import ObjectSpec, PlacementError, Placer
+from kgdata.render.pool import ModelEntry
+from kgdata.render.renderer import SceneRenderer
+from kgdata.render.sensor import apply_sensor, noise_level
+from kgdata.render.shading import (
+    coverage_fill,
+    random_lighting,
+    shade,
+    table_irradiance,
+    table_statistics,
+)
+from kgdata.render.shadows import shadow_map, visibility
+
+#: Times the objects under ``min_visible_px`` are moved before they are dropped.
+VISIBILITY_ROUNDS = 3
+#: Handle pixels needed for a mug's handle to count as visible.
+HANDLE_MIN_PX = 10
+
+
+@dataclass
+class SceneObject:
+    """An object of a scene: its model, labels and placement data at metric size."""
+
+    entry: ModelEntry
+    spec: ObjectSpec
+    size: np.ndarray  # (3,) NOCS-space bbox extents
+    handle_x: float | None  # mugs: NOCS x beyond which a point belongs to the handle
+    appearance: Appearance  # aligned with spec.mesh's faces
+    roughness: float
+    metallic: float
+    model_path: str  # as written in the label: relative to the dataset root
+
+
+def settle_visibility(renderer: SceneRenderer, placer: Placer, poses: list, names: list[str],
+                      background: Background, min_px: int, rng: np.random.Generator,
+                      timings: dict[str, float]) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Render the instance pass until every shown object has ``min_px`` visible pixels.
+
+    Objects under the threshold are moved (``VISIBILITY_ROUNDS`` times), then hidden; ``poses``
+    is updated in place. Returns the last instance pass (ids, depth) and warnings.
+    """
+    warnings = []
+    for round_ in range(VISIBILITY_ROUNDS + 2):
+        clock = time.perf_counter()
+        ids, depth = renderer.render_instances()
+        shown = visible_ids(ids, depth, background.depth)
+        counts = np.bincount(shown.ravel(), minlength=len(poses) + 1)[1:]
+        timings["passes"] += time.perf_counter() - clock
+        low = [i for i, pose in enumerate(poses) if pose is not None and counts[i] < min_px]
+        if not low or round_ == VISIBILITY_ROUNDS + 1:
+            return ids, depth, warnings
+        clock = time.perf_counter()
+        for i in low:
+            if round_ < VISIBILITY_ROUNDS:
+                poses[i] = placer.place(i, poses, rng)
+            else:
+                poses[i] = None
+                warnings.append(f"{names[i]} dropped: {counts[i]} visible px < {min_px}")
+            renderer.set_pose(i, poses[i])
+        timings["place"] += time.perf_counter() - clock
+    raise AssertionError("unreachable")
+
+
+@dataclass
+class BackgroundLook:
+    """What the colour pipeline measures of a background once per scene."""
+
+    table: tuple[float, np.ndarray]  # table luminance and white balance
+    noise: float  # sensor noise sigma (8-bit levels)
+    pixels: np.ndarray | None = None  # (N,) flat indices of the pixels with depth
+    points: np.ndarray | None = None  # (N, 3) float32 their camera-frame points (m)
+
+
+def background_look(background: Background, support: Support) -> BackgroundLook:
+    """Table statistics, noise level and back-projected points of a background
+    (:mod:`kgdata.render.shading`, :mod:`kgdata.render.sensor`, shadow receivers)."""
+    pixels = np.flatnonzero(background.depth.ravel() > 0)
+    points = (pixel_rays(background.intrinsics).reshape(-1, 3)[pixels]
+              * background.depth.ravel()[pixels][:, None]).astype(np.float32)
+    return BackgroundLook(table_statistics(background.color, support.mask),
+                          noise_level(background.color, support.mask), pixels, points)
+
+
+def shade_and_composite(renderer: SceneRenderer, background: Background, support: Support,
+                        objects: list[SceneObject], poses: list, ids: np.ndarray,
+                        depth: np.ndarray, lighting, tints: np.ndarray, config: RenderConfig,
+                        look: BackgroundLook, rng: np.random.Generator, timings: dict):
+    """Colour passes, shadows, shading, compositing and the sensor look of one frame.
+
+    Returns the :class:`~kgdata.render.composite.Composite` (labels from ``ids``/``depth``).
+    """
+    clock = time.perf_counter()
+    normals = renderer.render_normals()
+    albedo = renderer.render_albedo()
+    shown = [i for i, pose in enumerate(poses) if pose is not None]
+    shadow = None
+    if config.shadows and shown:
+        centers = np.stack([poses[i][:3, :3] @ objects[i].spec.mesh.bounding_sphere.center
+                            + poses[i][:3, 3] for i in shown])
+        radii = np.array([objects[i].spec.mesh.bounding_sphere.primitive.radius for i in shown])
+        shadow = shadow_map(renderer, lighting.sun[0], centers, radii)
+    timings["passes"] += time.perf_counter() - clock
+    clock = time.perf_counter()
+    k = background.intrinsics
+    visible = visible_ids(ids, depth, background.depth) > 0
+    if config.antialias:
+        alpha = normals[..., 3]
+        fill_ids, fill_depth = coverage_fill(ids, depth, alpha)
+    else:
+        alpha = np.where(visible, 255, 0).astype(np.uint8)
+        fill_ids, fill_depth = ids, depth
+    backdrop = background.color
+    sun_seen = None
+    if shadow is not None:
+        radius = np.radians(config.lights.sun_radius_deg)
+        sun_seen = np.ones(ids.shape, np.float32)
+        on_object = fill_ids > 0
+        sun_seen[on_object] = visibility(
+            pixel_rays(k)[on_object] * fill_depth[on_object][:, None], shadow, radius)
+        lit = np.ones(ids.size, np.float32)
+        if look.points is not None:
+            lit[look.pixels] = visibility(look.points, shadow, radius)
+            lit = lit.reshape(ids.shape)
+            lit[visible] = 1.0  # object pixels: not the table's
+        else:
+            lit = lit.reshape(ids.shape)
+            table = (~visible) & (background.depth > 0)
+            lit[table] = visibility(pixel_rays(k)[table] * background.depth[table][:, None],
+                                    shadow, radius)
+        total, sun = table_irradiance(lighting, support.plane)
+        dark = lit < 1
+        if sun > 0 and dark.any():
+            ratio = 1.0 - (sun / max(total, 1e-6)) * (1.0 - lit[dark])
+            backdrop = background.color.copy()
+            backdrop[dark] = np.clip(np.round(background.color[dark] * ratio[:, None]), 0, 255
+                                     ).astype(np.uint8)
+    rotations = np.stack([np.eye(3) if p is None else p[:3, :3] for p in poses])
+    shaded = shade(normals, albedo, fill_ids, fill_depth, rotations, tints,
+                   np.array([o.roughness for o in objects]),
+                   np.array([o.metallic for o in objects]), lighting, k, sun_seen)
+    frame = composite(backdrop, background.depth, shaded, alpha, ids, depth,
+                      fill_ids if config.antialias else None,
+                      fill_depth if config.antialias else None)
+    if config.sensor.enabled:
+        frame.color = apply_sensor(frame.color, alpha > 0, config.sensor, look.noise, rng)
+    timings["composite"] += time.perf_counter() - clock
+    return frame
+
+
+def render_frame(renderer: SceneRenderer, background: Background, support: Support,
+                 objects: list[SceneObject], placer: Placer, config: RenderConfig,
+                 rng: np.random.Generator, look: BackgroundLook | None = None,
+                 ) -> tuple[NocsFrame, dict[str, float], list[str]]:
+    """Place, render and composite one frame (``look``: :func:`background_look`, measured
+    here when not given).
+
+    Returns
+    -------
+    frame
+        Colour, depths, mask, NOCS map and instances (ids 1..N in object order).
+    timings
+        Seconds in ``place``, ``passes`` and ``composite``.
+    warnings
+        Objects dropped for visibility.
+
+    Raises
+    ------
+    PlacementError
+        An object could not be placed, or no object is visible enough.
+    """
+    timings = {"place": 0.0, "passes": 0.0, "composite": 0.0}
+    clock = time.perf_counter()
+    names = [f"{o.entry.category}/{o.entry.model_id}" for o in objects]
+    poses: list[np.ndarray | None] = list(placer.place_all(rng, names))
+    for index, pose in enumerate(poses):
+        renderer.set_pose(index, pose)
+    look = look if look is not None else background_look(background, support)
+    lighting = random_lighting(rng, support.plane, config.lights, look.table)
+    tints = 1.0 + rng.uniform(-config.lights.tint, config.lights.tint, (len(objects), 3))
+    timings["place"] += time.perf_counter() - clock
+    ids, depth, warnings = settle_visibility(renderer, placer, poses, names, background,
+                                             config.min_visible_px, rng, timings)
+    shown_objects = [i for i, pose in enumerate(poses) if pose is not None]
+    if not shown_objects:
+        raise PlacementError(f"no object is visible by {config.min_visible_px} px")
+    frame = shade_and_composite(renderer, background, support, objects, poses, ids, depth,
+                                lighting, tints, config, look, rng, timings)
+    clock = time.perf_counter()
+    srts = [None if pose is None else pose @ np.diag([o.spec.scale] * 3 + [1.0])
+            for o, pose in zip(objects, poses, strict=True)]
+    coords = nocs_map(frame.ids, depth, srts, background.intrinsics)
+    composed = frame.composed_depth
+    if config.depth_noise == "kinect":
+        composed = kinect_noise(composed, frame.ids > 0, background.intrinsics.fx, rng)
+    object_depth = np.where(frame.ids > 0, composed, 0.0)
+    lut = np.full(len(objects) + 1, BACKGROUND_ID, np.uint8)
+    lut[[i + 1 for i in shown_objects]] = np.arange(1, len(shown_objects) + 1)
+    mask = lut[frame.ids]
+    instances = []
+    for inst_id, index in enumerate(shown_objects, 1):
+        obj, where = objects[index], mask == inst_id
+        handle = None
+        if obj.handle_x is not None:
+            handle = bool((coords[where][:, 0] > obj.handle_x).sum() >= HANDLE_MIN_PX)
+        entry = obj.entry
+        instances.append(NocsInstance(
+            inst_id=inst_id, class_id=entry.class_id, category=entry.category,
+            synset=SYNSETS.get(entry.category, UNKNOWN_SYNSET), model_id=entry.model_id,
+            sRT=srts[index], size=obj.size, visible_px=int(where.sum()),
+            bbox=mask_bbox(where), handle_visible=handle, model_path=obj.model_path))
+    timings["composite"] += time.perf_counter() - clock
+    data = NocsFrame(frame.color, depth_to_mm(object_depth), depth_to_mm(composed), mask, coords,
+                     instances)
+    return data, timings, warnings

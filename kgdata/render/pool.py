@@ -1,0 +1,85 @@
+"""What the scenes of a render draw from: the model pool, the prepared backgrounds, and the
+per-process caches (one renderer per output size, decoded meshes and appearances).
+
+The caches live once per worker process: a scene reuses the renderer, meshes and textures the
+scenes before it in the same process loaded; nothing in them depends on which scene or frame
+used them first (they hold file contents and an OpenGL context, never per-frame state).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from kgdata.categories import NOCS_CATEGORIES
+from kgdata.config import RenderConfig
+from kgdata.errors import ConfigError, InputError
+from kgdata.io.models import read_model
+from kgdata.mesh.appearance import Appearance
+from kgdata.render.background import BackgroundSource, Plane
+from kgdata.render.renderer import SceneRenderer
+
+
+@dataclass(frozen=True)
+class ModelEntry:
+    """A model of the pool: its folder and the labels it gets."""
+
+    path: Path
+    category: str
+    class_id: int
+    model_id: str
+
+
+@dataclass(frozen=True)
+class BackgroundEntry:
+    """A usable background and its table plane (found once, before the scenes)."""
+
+    source: BackgroundSource
+    plane: Plane
+
+
+def model_pool(folders: list[Path], config: RenderConfig,
+               ) -> tuple[tuple[ModelEntry, ...], tuple[ModelEntry, ...]]:
+    """Split model folders into labelled objects and distractors (class 0)."""
+    wanted = set(config.categories or [c.name for c in NOCS_CATEGORIES])
+    objects, distractors = [], []
+    for folder in folders:
+        meta = read_model(folder).meta
+        category, class_id = meta["category"], int(meta.get("class_id", 0))
+        model_id = "_".join(folder.name.split())  # meta.txt fields are space-separated
+        entry = ModelEntry(folder, category, class_id, model_id)
+        if category in config.distractor_categories or class_id == 0:
+            distractors.append(ModelEntry(folder, category, 0, model_id))
+        elif category in wanted:
+            objects.append(entry)
+    if not objects:
+        raise InputError(config.models[0], f"no model of the categories {sorted(wanted)}")
+    if config.distractors and not distractors:
+        raise ConfigError(f"distractors = {config.distractors} but no distractor model (give "
+                          "distractor_categories or models outside the NOCS categories)")
+    return tuple(objects), tuple(distractors)
+
+
+# --- per-worker caches ----------------------------------------------------------------------
+
+@functools.lru_cache(maxsize=4)
+def worker_renderer(width: int, height: int) -> SceneRenderer:
+    """The renderer of this process for an output size (created once, reused)."""
+    return SceneRenderer(width, height)
+
+
+@functools.lru_cache(maxsize=64)
+def cached_model(path: str) -> tuple[trimesh.Trimesh, np.ndarray, float]:
+    """NOCS mesh, (2, 3) bbox (max, min) and metric diagonal of a model folder."""
+    record = read_model(Path(path))
+    return record.mesh(), record.bbox, record.metric_diagonal
+
+
+@functools.lru_cache(maxsize=16)
+def cached_appearance(path: str) -> Appearance:
+    """The appearance of a model folder (textures decoded once per worker)."""
+    return read_model(Path(path)).appearance()

@@ -1,0 +1,139 @@
+"""The render stage's entry point: plan the scenes, run them as a batch, write the report.
+
+The models are resolved (raw mesh folders normalised first), split into objects and
+distractors (:mod:`kgdata.render.pool`), every background's table is found once, and each
+scene becomes a :class:`~kgdata.render.scene.SceneUnit` whose input hash covers everything its
+frames depend on (options, model and background bytes, its index and frames): the resume
+check of :func:`kgdata.render.scene.render_scene`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+from pathlib import Path
+
+import kgdata
+from kgdata.config import NormalizeConfig, RenderConfig
+from kgdata.errors import InputError
+from kgdata.io.atomic import write_json
+from kgdata.io.hashing import sha256_file
+from kgdata.io.models import list_models
+from kgdata.mesh.normalize import normalize_dataset
+from kgdata.pipeline.batch import run_batch
+from kgdata.render import STAGE
+from kgdata.render.background import find_backgrounds, find_plane, load_background
+from kgdata.render.pool import BackgroundEntry, model_pool
+from kgdata.render.report import build_report
+from kgdata.render.scene import SceneUnit, render_scene
+from kgdata.seeding import unit_rng
+
+
+def resolve_models(config: RenderConfig, out_dir: Path, workers: int | None,
+                   ) -> tuple[list[Path], list[dict]]:
+    """Normalised model folders of the recipe, normalising raw mesh folders into
+    ``<out>/models/<folder name>`` first (unchanged instances are skipped on rerun).
+
+    Returns the model folders and the instances that failed to normalise.
+    """
+    folders, failed = [], []
+    for folder in config.models:
+        folder = Path(folder)
+        if not folder.is_dir():
+            raise InputError(folder, "model folder not found")
+        found = list_models(folder)
+        if not found:
+            cache = out_dir / "models" / folder.name
+            report = normalize_dataset(folder, cache, NormalizeConfig(seed=config.seed),
+                                       workers=workers)
+            failed += report["failed"]
+            found = list_models(cache)
+        if not found:
+            raise InputError(folder, "holds neither normalised models nor meshes that "
+                             "normalise")
+        folders += found
+    return folders, failed
+
+
+def prepare_backgrounds(config: RenderConfig) -> tuple[list[BackgroundEntry], dict[str, str]]:
+    """Load every background and find its table; unusable ones are returned with the reason."""
+    usable, skipped = [], {}
+    for folder in config.backgrounds:
+        try:
+            sources = find_backgrounds(Path(folder))
+        except InputError as exc:
+            skipped[str(folder)] = str(exc)
+            continue
+        for source in sources:
+            try:
+                background = load_background(source, config.width, config.height)
+                seed = int(unit_rng(config.seed, STAGE, f"plane/{source.key}").integers(2**31))
+                usable.append(BackgroundEntry(source, find_plane(background, config.plane, seed)))
+            except InputError as exc:
+                skipped[source.key] = str(exc)
+    if not usable:
+        detail = "; ".join(f"{k}: {v}" for k, v in skipped.items())
+        raise InputError(config.backgrounds[0], f"no usable background ({detail})")
+    return usable, skipped
+
+
+def _file_digest(path: Path) -> str:
+    return sha256_file(path) if path.is_file() else "missing"
+
+
+def base_hash(config: RenderConfig, objects, distractors, backgrounds) -> hashlib._Hash:
+    """Digest of everything every scene depends on (options, model and background bytes)."""
+    payload = {
+        "version": kgdata.__version__,
+        "options": config.fingerprint(),
+        "models": [[str(e.path), e.class_id, _file_digest(e.path / "meta.json")]
+                   for e in (*objects, *distractors)],
+        "backgrounds": [[b.source.key, _file_digest(b.source.color),
+                         _file_digest(b.source.depth), b.plane.to_json()] for b in backgrounds],
+    }
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode())
+
+
+def render_dataset(config: RenderConfig, out_dir: Path, workers: int | None = None,
+                   strict: bool = False, on_start=None, on_result=None) -> dict:
+    """Render ``config.frames`` frames into ``out_dir`` and write ``report.json``.
+
+    Parameters
+    ----------
+    on_start
+        Called with the number of scenes before they start (for progress bars).
+    on_result
+        Called with each scene's :class:`~kgdata.pipeline.batch.UnitResult`.
+
+    Returns
+    -------
+    The report: counts of scenes, frames written and skipped (with reasons), backgrounds
+    skipped (with reasons), models that failed to normalise, timings.
+    """
+    out_dir = Path(out_dir)
+    start = time.perf_counter()
+    folders, models_failed = resolve_models(config, out_dir, workers)
+    objects, distractors = model_pool(folders, config)
+    backgrounds, backgrounds_skipped = prepare_backgrounds(config)
+    digest = base_hash(config, objects, distractors, backgrounds)
+    count = math.ceil(config.frames / config.frames_per_scene)
+    units = []
+    for index in range(count):
+        frames = tuple(range(min(config.frames_per_scene,
+                                 config.frames - index * config.frames_per_scene)))
+        scene_digest = digest.copy()
+        scene_digest.update(json.dumps([index, frames]).encode())
+        units.append((f"{index:05d}", SceneUnit(index, frames, tuple(backgrounds), objects,
+                                                distractors, out_dir, config,
+                                                scene_digest.hexdigest())))
+    if on_start is not None:
+        on_start(len(units))
+    results = run_batch(render_scene, units, workers=workers, strict=strict, on_result=on_result)
+    report = build_report(results, config, time.perf_counter() - start, backgrounds_skipped,
+                          models_failed, len(objects), len(distractors))
+    if config.layout_warnings():
+        report["warnings"]["layout"] = config.layout_warnings()
+    write_json(out_dir / "report.json", report)
+    return report
