@@ -41,7 +41,9 @@ from kgdata.config import GraspObjectsConfig  # noqa: E402
 from kgdata.grasp.candidates import fibonacci_views, grasp_rotations, inplane_angles  # noqa: E402
 from kgdata.grasp.collision import SceneCollider  # noqa: E402
 from kgdata.grasp.gripper import PRESETS, gripper_geometry  # noqa: E402
-from kgdata.grasp.objects import grasp_objects, label_points, prepare_object  # noqa: E402
+from kgdata.grasp.objects import label_points, prepare_object  # noqa: E402
+from kgdata.grasp.stage import run_grasp_objects  # noqa: E402
+from kgdata.pipeline.executors import LocalExecutor  # noqa: E402
 from kgdata.synth.shapes import generate_instance  # noqa: E402
 from tests.grasp_fixtures import make_model  # noqa: E402
 
@@ -236,7 +238,7 @@ def bench_stage(mesh: trimesh.Trimesh) -> None:
         big.apply_scale(2.1)  # about 3,500 grasp points at 5 mm
         make_model(models, "mug", "bench", big)
         clock = time.perf_counter()
-        report = grasp_objects(models, Path(tmp) / "labels", CONFIG, workers=2)
+        report = run_grasp_objects(CONFIG, models, Path(tmp) / "labels", LocalExecutor(2))
         seconds = time.perf_counter() - clock
         points = report["instances"]["mug/bench"]["points"]
         print(f"(c) grasp objects stage, {points} points x 14,400 candidates on 2 workers: "

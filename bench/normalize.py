@@ -34,7 +34,8 @@ from kgdata.categories import is_symmetric
 from kgdata.config import NormalizeConfig
 from kgdata.geometry import axis_aligned_rotations, nocs_normalize_points, rotation_about_y
 from kgdata.mesh.load import candidate_files, discover_instances
-from kgdata.mesh.normalize import normalize_dataset
+from kgdata.mesh.stage import run_normalize
+from kgdata.pipeline.executors import LocalExecutor
 from kgdata.synth.templates import canonical_templates
 
 
@@ -90,7 +91,7 @@ def main() -> None:
     for workers in (1, 2):
         with tempfile.TemporaryDirectory() as out:
             start = time.perf_counter()
-            report = normalize_dataset(meshes, Path(out), NormalizeConfig(), workers=workers)
+            report = run_normalize(NormalizeConfig(), meshes, Path(out), LocalExecutor(workers))
             seconds = time.perf_counter() - start
             for meta in Path(out).glob("*/*/meta.json"):  # faces per instance
                 data = json.loads(meta.read_text())

@@ -27,9 +27,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from kgdata.config import PriorConfig, RenderConfig, ShardConfig
+from kgdata.config import PriorConfig, ShardConfig
 from kgdata.io.shards import ShardReader
-from kgdata.shard.stage import build_shards
+from kgdata.pipeline.executors import LocalExecutor
+from kgdata.shard.stage import run_shard
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -102,14 +103,15 @@ def spd_sample(prefix: str, inst_id: int, intrinsics, n_pts: int = 1024, img_siz
 
 def make_inputs(work: Path) -> tuple[Path, Path]:
     """Render the demo recipe and build small priors into ``work``."""
-    from kgdata.prior.stage import build_priors
+    from kgdata.pipeline.recipe import stage_config
+    from kgdata.prior.stage import run_prior
     from kgdata.render.stage import render_dataset
 
     scenes = work / "scenes"
-    render_dataset(RenderConfig.from_recipe(REPO / "recipes" / "demo_render.toml",
-                                            contact_sheet=False), scenes, workers=2)
-    build_priors(scenes / "models" / "meshes", work / "priors",
-                 PriorConfig(points=1024, icp_iterations=5, kmeans_iterations=5), workers=2)
+    render_dataset(stage_config(REPO / "recipes" / "demo_render.toml", "render",
+                                contact_sheet=False), scenes, workers=2)
+    run_prior(PriorConfig(points=1024, icp_iterations=5, kmeans_iterations=5),
+              scenes / "models" / "meshes", work / "priors", LocalExecutor(2))
     return scenes, work / "priors"
 
 
@@ -124,7 +126,7 @@ def main() -> None:
         work = Path(tmp)
         scenes, priors = (args.scenes, args.priors) if args.scenes else make_inputs(work)
         start = time.perf_counter()
-        report = build_shards(scenes, priors, work / "shards", ShardConfig(), workers=2)
+        report = run_shard(ShardConfig(), scenes, priors, work / "shards", LocalExecutor(2))
         print(f"sharded {report['samples']['samples']} samples in "
               f"{time.perf_counter() - start:.1f} s (2 workers)")
         reader = ShardReader(work / "shards", split=None)
@@ -198,14 +200,15 @@ def trainer_bench(scenes: Path, priors: Path, work: Path, order, keys: list[str]
     except ImportError:
         print("torch is not installed: trainer-ready benchmark skipped (pip install kgdata[torch])")
         return
-    from kgdata.export.nocs import NocsExportConfig, export_nocs
+    from kgdata.export.nocs import NocsExportConfig
+    from kgdata.export.stage import run_export_nocs
 
     # one intra-op thread, as DataLoader workers have: on a loaded 2-core machine torch's
     # thread pool makes default_collate's torch.stack ~50x slower in the main process
     torch.set_num_threads(1)
 
-    record = export_nocs(scenes, work / "export", NocsExportConfig(val_fraction=0.0,
-                                                                     remainder="drop"))
+    record = run_export_nocs(NocsExportConfig(val_fraction=0.0, remainder="drop"), scenes,
+                             work / "export", LocalExecutor(2))
     exported = {source: name for name, source in record["frames"].items()}
     from kgdata.io.priors import list_categories, read_category, spd_mean_points_emb
 

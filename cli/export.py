@@ -71,11 +71,11 @@ def nocs(
     config = make_config(_nocs_config(), repack=repack, remainder=remainder,
                          val_fraction=val_fraction, seed=seed, link=link,
                          synsets=_synsets(synset), force=force)
-    from kgdata.export.nocs import export_nocs
+    from kgdata.export.stage import run_export_nocs
 
     with exit_codes():
         _refuse_while_running(run, out)
-        record = export_nocs(run, out, config)
+        record = run_export_nocs(config, run, out)
     for split, info in record["splits"].items():
         console.print(f"{split}: {info['frames']} frames in {info['folders']} folders, "
                       f"{len(info['models'])} models")
@@ -114,13 +114,15 @@ def graspnet(
     """Write GraspNet-1Billion's layout that graspnetAPI and GraspNet-style trainers read:
     one scene per frame (annotation 0000), models, grasp_label, collision_label, graspness.
     Nothing is written when a check fails (exit code 2)."""
-    from kgdata.export.graspnet import GraspNetExportConfig, export_graspnet
+    from kgdata.export.graspnet import GraspNetExportConfig
+    from kgdata.export.stage import run_export_graspnet
 
     config = make_config(GraspNetExportConfig, camera=camera, unlabelled=unlabelled, link=link,
                          annotations=annotations, force=force)
     with exit_codes():
         _refuse_while_running(run, out)
-        record = export_graspnet(run, out, config, labels, graspness)
+        record = run_export_graspnet(config, run, out, labels_dir=labels,
+                                     graspness_dir=graspness)
     console.print(f"{len(record['scenes'])} scenes (one per frame), {len(record['objects'])} "
                   f"objects, grid {record['grid']}; {record['seconds']:.1f} s")
     _warnings(record)

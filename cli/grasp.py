@@ -55,7 +55,8 @@ def objects(
     clears them, and collisions of the gripper with the object (empty grasps too). Writes
     self-describing GraspNet-layout .npz files, summary.json and a picture per instance;
     unchanged instances are skipped. Exit code 1 when any failed."""
-    from kgdata.grasp.objects import grasp_objects
+    from kgdata.grasp.stage import run_grasp_objects
+    from kgdata.pipeline.executors import LocalExecutor
 
     try:
         depth_values = tuple(float(v) for v in depths.split(",") if v.strip())
@@ -65,8 +66,8 @@ def objects(
     config = make_config(GraspObjectsConfig, gripper=gripper, views=views, angles=angles,
                      depths=depth_values, voxel_size=voxel_size,
                      collision_spacing=collision_spacing, block_points=block_points, seed=seed)
-    report = _run("grasp objects", out, lambda start, result: grasp_objects(
-        models_dir, out, config, workers=workers, strict=strict, on_start=start,
+    report = _run("grasp objects", out, lambda start, result: run_grasp_objects(
+        config, models_dir, out, LocalExecutor(workers), strict=strict, on_start=start,
         on_result=result))
     rate = report["candidates_per_s"]["wall"]
     console.print("per mu (collision-free candidates): " + ", ".join(

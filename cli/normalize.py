@@ -8,7 +8,8 @@ from typing import Annotated
 import typer
 
 from kgdata.config import NormalizeConfig
-from kgdata.mesh.normalize import normalize_dataset
+from kgdata.mesh.stage import run_normalize
+from kgdata.pipeline.executors import LocalExecutor
 from kgdata_cli.progress import config_fields, console, make_config, report_table, run_with_progress
 
 #: options of NormalizeConfig fields: help and default from the field
@@ -46,8 +47,8 @@ def normalize(
     """
     config = make_config(NormalizeConfig, category=category, units=units, orient=orient, up=up,
                          front=front, points=points, mesh_glob=mesh_glob, seed=seed)
-    report = run_with_progress("normalize", lambda on_start, on_result: normalize_dataset(
-        src, out, config, workers=workers, strict=strict, on_start=on_start,
+    report = run_with_progress("normalize", lambda on_start, on_result: run_normalize(
+        config, src, out, LocalExecutor(workers), strict=strict, on_start=on_start,
         on_result=on_result, figure=figure), out=out)
     console.print(report_table(report, f"normalize → {out}"))
     console.print(f"report: {out / 'report.json'}")

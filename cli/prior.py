@@ -14,7 +14,8 @@ import typer
 from typer.core import TyperGroup
 
 from kgdata.config import PriorConfig
-from kgdata.prior.stage import build_priors, update_priors
+from kgdata.pipeline.executors import LocalExecutor
+from kgdata.prior.stage import run_prior, run_prior_update
 from kgdata_cli.progress import config_fields, console, make_config, report_table, run_with_progress
 
 #: options of PriorConfig fields: help and default from the field
@@ -63,8 +64,8 @@ def build(
                          dimensionless=dimensionless, seed=seed,
                          categories=tuple(categories) if categories else None,
                          reference=str(reference) if reference else None)
-    _run(lambda on_start, on_result: build_priors(
-        models_dir, out, config, workers=workers, strict=strict, on_start=on_start,
+    _run(lambda on_start, on_result: run_prior(
+        config, models_dir, out, LocalExecutor(workers), strict=strict, on_start=on_start,
         on_result=on_result), f"prior → {out}", out)
 
 
@@ -78,8 +79,8 @@ def update(
     strict: Strict = False,
 ) -> None:
     """Add new instances to the DPMs (models unchanged; equals a rebuild with the same model)."""
-    _run(lambda on_start, on_result: update_priors(
-        priors_dir, models_dir, workers=workers, strict=strict, on_start=on_start,
+    _run(lambda on_start, on_result: run_prior_update(
+        models_dir, priors_dir, LocalExecutor(workers), strict=strict, on_start=on_start,
         on_result=on_result), f"prior update → {priors_dir}", priors_dir)
 
 

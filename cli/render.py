@@ -8,9 +8,9 @@ from typing import Annotated
 import typer
 from pydantic import ValidationError
 
-from kgdata.config import RenderConfig, validation_message
+from kgdata.config import validation_message
 from kgdata.errors import KgdataError
-from kgdata.pipeline.recipe import load_recipe
+from kgdata.pipeline.recipe import load_recipe, stage_config
 from kgdata_cli.progress import console, report_table, run_with_progress
 
 
@@ -54,7 +54,7 @@ def render(
                  "distractors": distractors, "width": width, "height": height,
                  "min_visible_px": min_visible_px, "depth_noise": depth_noise, "seed": seed}
     try:
-        config = RenderConfig.from_recipe(recipe, **overrides)
+        config = stage_config(recipe, "render", **overrides)
     except ValidationError as exc:
         raise typer.BadParameter(validation_message(exc)) from None
     except KgdataError as exc:
@@ -88,7 +88,7 @@ def _pipeline_models(recipe: Path) -> list[Path] | None:
         return None
     folders = list(loaded.settings["render"].models)
     if folders != [loaded.output("normalize")]:
-        return None  # the recipe names its models: RenderConfig.from_recipe reads them
+        return None  # the recipe names its models: stage_config reads them
     missing = [f for f in folders if not f.is_dir()]
     if missing:
         raise typer.BadParameter(

@@ -49,11 +49,12 @@ def shard(
     config = make_config(ShardConfig, per_shard=per_shard, crop=crop, points=points,
                          model_points=model_points, val_fraction=val_fraction,
                          compression=compression, seed=seed)
-    from kgdata.shard.stage import build_shards
+    from kgdata.pipeline.executors import LocalExecutor
+    from kgdata.shard.stage import run_shard
 
-    report = run_with_progress("write shards", lambda on_start, on_result: build_shards(
-        scenes_dir, priors, out, config, grasps_dir=grasps, workers=workers, strict=strict,
-        on_start=on_start, on_result=on_result))
+    report = run_with_progress("write shards", lambda on_start, on_result: run_shard(
+        config, scenes_dir, priors, out, LocalExecutor(workers), strict=strict,
+        on_start=on_start, on_result=on_result, grasps_dir=grasps))
     console.print(report_table(report, f"shard → {out}"))
     counts = report["samples"]
     console.print(f"samples: {counts['train']} train, {counts['val']} val, "

@@ -9,8 +9,9 @@ import typer
 from rich.table import Table
 
 from kgdata.config import VerifyConfig
-from kgdata.verify import Tolerances, verify_dataset
-from kgdata_cli.progress import config_fields, console, exit_codes, make_config
+from kgdata.pipeline.executors import LocalExecutor
+from kgdata.verify.stage import run_verify
+from kgdata_cli.progress import config_fields, console, make_config, run_with_progress
 
 #: options of VerifyConfig fields: help and default from the field
 option, default = config_fields(VerifyConfig)
@@ -24,17 +25,17 @@ def verify(
     max_translation: Annotated[float, option("max_translation")] = default("max_translation"),
     max_scale: Annotated[float, option("max_scale")] = default("max_scale"),
     min_iou: Annotated[float, option("min_iou")] = default("min_iou"),
-    intrinsics: Annotated[str | None, typer.Option(
-        help="camera or real: NOCS intrinsics for scenes without scene_camera.json.")] = None,
+    intrinsics: Annotated[str | None, option("intrinsics")] = default("intrinsics"),
+    workers: Annotated[int | None, typer.Option(
+        help="Worker processes (default: all CPUs).")] = None,
 ) -> None:
     """Check files, encodings, mask/meta/label consistency and the poses recovered from the
     NOCS map and depth (Umeyama); exit code 1 on any failure."""
     config = make_config(VerifyConfig, min_pixels=min_pixels, max_rotation=max_rotation,
-                         max_translation=max_translation, max_scale=max_scale, min_iou=min_iou)
-    tolerances = Tolerances(config.min_pixels, config.max_rotation, config.max_translation,
-                            config.max_scale, config.min_iou)
-    with exit_codes(), console.status("verifying…"):
-        report = verify_dataset(root, tolerances, intrinsics)
+                         max_translation=max_translation, max_scale=max_scale, min_iou=min_iou,
+                         intrinsics=intrinsics)
+    report = run_with_progress("verify", lambda on_start, on_result: run_verify(
+        config, root, LocalExecutor(workers), on_start=on_start, on_result=on_result))
     table = Table(title=f"verify {root}")
     table.add_column("check")
     table.add_column("value", justify="right")

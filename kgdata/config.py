@@ -324,32 +324,6 @@ class RenderConfig(StageConfig):
             raise ValueError("backgrounds: give at least one folder")
         return self
 
-    @classmethod
-    def from_recipe(cls, path: Path | None, **overrides) -> RenderConfig:
-        """The ``[render]`` table of a TOML recipe, with ``overrides`` (``None`` = not given).
-
-        Relative paths in the recipe are relative to the recipe's folder; a top-level ``seed``
-        applies when the table has none.
-        """
-        import tomllib
-
-        table: dict = {}
-        if path is not None:
-            path = Path(path)
-            try:
-                recipe = tomllib.loads(path.read_text("utf-8"))
-            except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-                raise ConfigError(f"{path}: cannot read the recipe ({exc})") from None
-            table = dict(recipe.get("render", {}))
-            if "seed" in recipe and "seed" not in table:
-                table["seed"] = recipe["seed"]
-            for key in ("models", "backgrounds"):
-                if key in table:
-                    table[key] = [p if Path(p).is_absolute() else path.parent / p
-                                  for p in table[key]]
-        table.update({k: v for k, v in overrides.items() if v is not None})
-        return cls(**table)
-
     def fingerprint(self) -> dict:
         """The options that change the frames (what the resume check compares)."""
         return self.model_dump(mode="json", exclude={"frames", "contact_sheet"})
@@ -496,6 +470,8 @@ class VerifyConfig(StageConfig):
         Relative scale tolerance.
     min_iou
         Smallest 3D IoU.
+    intrinsics
+        camera or real: the NOCS intrinsics for scenes without scene_camera.json.
     """
 
     min_pixels: int = Field(500, ge=0)
@@ -503,6 +479,7 @@ class VerifyConfig(StageConfig):
     max_translation: float = Field(1.0, gt=0.0)
     max_scale: float = Field(0.02, gt=0.0)
     min_iou: float = Field(0.9, ge=0.0, le=1.0)
+    intrinsics: Literal["camera", "real"] | None = None
 
 
 # --- shard stage --------------------------------------------------------------------------

@@ -20,9 +20,11 @@ from typer.testing import CliRunner
 
 from kgdata.config import PriorConfig, RenderConfig
 from kgdata.errors import KgdataError
-from kgdata.export.nocs import NocsExportConfig, export_nocs
+from kgdata.export.nocs import NocsExportConfig
+from kgdata.export.stage import run_export_graspnet, run_export_nocs
 from kgdata.geometry import backproject_pixels, umeyama
 from kgdata.io.priors import CategoryPrior, write_category
+from kgdata.pipeline.executors import LocalExecutor
 from kgdata.prior.stage import write_aggregates
 from kgdata.render.stage import render_dataset
 from tests.conftest import link_sample_meshes
@@ -83,7 +85,7 @@ def run(tmp_path_factory) -> tuple[Path, dict]:
 @pytest.fixture(scope="module")
 def exported(run, tmp_path_factory) -> tuple[Path, dict]:
     out = tmp_path_factory.mktemp("export") / "data"
-    return out, export_nocs(run[0], out, OPTIONS)
+    return out, run_export_nocs(OPTIONS, run[0], out)
 
 
 # --- the released loaders' conventions, as their code reads the files --------------------
@@ -302,7 +304,7 @@ def _copy_scenes(run_root: Path, tmp_path: Path) -> Path:
 
 def _refused(run_root: Path, out: Path, config: NocsExportConfig, words: str) -> None:
     with pytest.raises(KgdataError, match=words):
-        export_nocs(run_root, out, config)
+        run_export_nocs(config, run_root, out)
     assert not out.exists() and not list(out.parent.glob(f".{out.name}*"))
 
 
@@ -325,13 +327,13 @@ def test_bad_runs_are_refused_before_anything_is_written(run, tmp_path):
     label.write_text(json.dumps(data))
     _refused(copy, out, OPTIONS, "teapot")
     teapot = OPTIONS.model_copy(update={"synsets": {"teapot": "04398044"}})
-    record = export_nocs(copy, out, teapot)
+    record = run_export_nocs(teapot, copy, out)
     assert (out / "export.json").is_file() and record["frames"]
     _refused(copy, tmp_path / "fresh", teapot.model_copy(update={"remainder": "error"}), "drop")
     with pytest.raises(KgdataError, match="exists"):
-        export_nocs(copy, out, teapot)
+        run_export_nocs(teapot, copy, out)
     before = (out / "export.json").read_bytes()
-    export_nocs(copy, out, teapot.model_copy(update={"force": True}))
+    run_export_nocs(teapot.model_copy(update={"force": True}), copy, out)
     assert (out / "export.json").read_bytes() != before  # replaced (its timings differ)
     (copy / "scenes" / "00003" / "0001_label.json").unlink()
     _refused(copy, tmp_path / "other", teapot, "incomplete")
@@ -385,8 +387,8 @@ def quat_wxyz_to_matrix(q) -> np.ndarray:
 def grasp_run(tmp_path_factory) -> Path:
     """Ray-cast frames of labelled objects on a table, with kgdata's grasp stages run."""
     from kgdata.config import GraspObjectsConfig, GraspScenesConfig
-    from kgdata.grasp.objects import grasp_objects
     from kgdata.grasp.scenes import grasp_scenes
+    from kgdata.grasp.stage import run_grasp_objects
     from tests.grasp_fixtures import make_model, on_table, write_scene
 
     root = tmp_path_factory.mktemp("grasp_run")
@@ -394,7 +396,8 @@ def grasp_run(tmp_path_factory) -> Path:
     can = make_model(models, "can", "can_a", trimesh.creation.cylinder(0.03, 0.09, sections=40))
     box = make_model(models, "box", "box_a", trimesh.creation.box((0.06, 0.05, 0.05)))
     small = GraspObjectsConfig(views=24, angles=6, voxel_size=0.012, collision_spacing=0.004)
-    assert grasp_objects(models, root / "grasps", small, workers=1)["counts"]["failed"] == 0
+    report = run_grasp_objects(small, models, root / "grasps", LocalExecutor(1))
+    assert report["counts"]["failed"] == 0
     scenes = root / "scenes"
     write_scene(scenes, [(can, on_table(can, -0.05, 0.0)), (box, on_table(box, 0.06, 0.02, 0.4))],
                 scene=0, frame=0)
@@ -409,10 +412,10 @@ def grasp_run(tmp_path_factory) -> Path:
 
 
 def test_graspnet_export_decodes_to_grasps_on_the_scene(grasp_run, tmp_path):
-    from kgdata.export.graspnet import export_graspnet
+    from kgdata.export.graspnet import GraspNetExportConfig
 
     out = tmp_path / "graspnet"
-    record = export_graspnet(grasp_run, out)
+    record = run_export_graspnet(GraspNetExportConfig(), grasp_run, out)
     assert len(record["scenes"]) == 3 and len(record["objects"]) == 3  # box twice in scene 2
     checked, crossing, surface = 0, 0, []
     for scene in sorted(record["scenes"]):
@@ -482,20 +485,20 @@ def test_graspnet_export_decodes_to_grasps_on_the_scene(grasp_run, tmp_path):
 
 
 def test_graspnet_export_refuses_missing_stages_and_unlabelled_objects(grasp_run, tmp_path):
-    from kgdata.export.graspnet import GraspNetExportConfig, export_graspnet
+    from kgdata.export.graspnet import GraspNetExportConfig
 
     copy = tmp_path / "run"
     shutil.copytree(grasp_run, copy, symlinks=True)
     shutil.rmtree(copy / "graspness")
     with pytest.raises(KgdataError, match="grasp scenes"):
-        export_graspnet(copy, tmp_path / "a")
+        run_export_graspnet(GraspNetExportConfig(), copy, tmp_path / "a")
     shutil.copytree(grasp_run / "graspness", copy / "graspness")
     (copy / "grasps" / "can" / "can_a.json").unlink()
     with pytest.raises(KgdataError, match="no grasp labels"):
-        export_graspnet(copy, tmp_path / "a")
+        run_export_graspnet(GraspNetExportConfig(), copy, tmp_path / "a")
     assert not (tmp_path / "a").exists() and not list(tmp_path.glob(".a*"))
-    record = export_graspnet(copy, tmp_path / "a", GraspNetExportConfig(
-        unlabelled="background", annotations=3))
+    record = run_export_graspnet(GraspNetExportConfig(unlabelled="background", annotations=3),
+                                 copy, tmp_path / "a")
     assert record["background_instances"] and list(record["objects"].values()) == \
         ["box/box_a", "box/box_a"]
     cam = tmp_path / "a" / "scenes" / "scene_0000" / "realsense"

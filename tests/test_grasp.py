@@ -22,8 +22,10 @@ from kgdata.grasp.collision import _merged, box_point_counts
 from kgdata.grasp.contacts import SurfaceRays, closing_contacts, grasp_widths
 from kgdata.grasp.force_closure import FRICTION_LEVELS, friction_label, min_friction
 from kgdata.grasp.gripper import PRESETS, gripper_from_dict, gripper_geometry, load_gripper
-from kgdata.grasp.objects import friction_labels, grasp_objects, label_points, prepare_object
+from kgdata.grasp.objects import friction_labels, label_points, prepare_object
+from kgdata.grasp.stage import run_grasp_objects
 from kgdata.io.grasps import iter_label_blocks, read_grasp_labels
+from kgdata.pipeline.executors import LocalExecutor
 from kgdata_cli.grasp import app as grasp_app
 from tests.grasp_fixtures import make_model
 
@@ -228,7 +230,7 @@ def test_grasp_objects_stage(tmp_path):
     make_model(models, "box", "flat", trimesh.Trimesh(
         np.vstack([flat.vertices, [[0, 1e-9, 0]]]), [[0, 1, 2], [0, 1, 3]], process=False))
     out = tmp_path / "labels"
-    report = grasp_objects(models, out, SMALL, workers=1)
+    report = run_grasp_objects(SMALL, models, out, LocalExecutor(1))
     assert report["counts"] == {"done": 2, "skipped": 0, "failed": 1}
     assert report["failed"][0]["key"] == "box/flat"
     assert "no surface area" in report["failed"][0]["reason"]
@@ -255,7 +257,7 @@ def test_grasp_objects_stage(tmp_path):
     orphan = out / "can" / ".can_a.parts"  # as a run killed after writing the record leaves
     orphan.mkdir()
     (orphan / "0000000-abc.npz").write_bytes(b"")
-    again = grasp_objects(models, out, SMALL, workers=1)
+    again = run_grasp_objects(SMALL, models, out, LocalExecutor(1))
     assert not orphan.exists()
     assert again["counts"] == {"done": 0, "skipped": 2, "failed": 1}
     assert (out / "can" / "can_a.npz").read_bytes() == first
@@ -265,7 +267,7 @@ def test_grasp_objects_cli_parallel_blocks_are_identical(tmp_path):
     models = tmp_path / "models"
     make_model(models, "can", "can_a", trimesh.creation.cylinder(0.03, 0.08, sections=32))
     one, two = tmp_path / "one", tmp_path / "two"
-    grasp_objects(models, one, SMALL, workers=1)
+    run_grasp_objects(SMALL, models, one, LocalExecutor(1))
     result = runner.invoke(grasp_app, ["objects", str(models), "--out", str(two), "--views",
                                        "24", "--angles", "6", "--voxel-size", "0.02",
                                        "--block-points", "5", "--workers", "2"])

@@ -24,15 +24,15 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from kgdata.config import ShardConfig
+from kgdata.config import ShardConfig, VerifyConfig
 from kgdata.errors import ConfigError, InputError
 from kgdata.io import nocs
 from kgdata.io.shards import ShardReader
 from kgdata.pipeline.executors import LocalExecutor, use_executor
 from kgdata.pipeline.recipe import load_recipe
 from kgdata.pipeline.run import RunLocked, run_recipe
-from kgdata.shard.stage import build_shards
-from kgdata.verify import verify_dataset
+from kgdata.shard.stage import run_shard
+from kgdata.verify.stage import run_verify
 from kgdata_cli.main import app
 from tests.run_fixtures import RECIPE, data_files, make_project
 
@@ -87,10 +87,10 @@ def test_shard_removes_only_its_own_shards_and_its_temp_files(project, reference
     (shards / "train-00042.h5").write_bytes(b"named like a shard, but not kgdata's")
     (shards / ".train-00000.abcd1234.tmp.h5").write_bytes(b"left by a killed write")
     small = SHARD.model_copy(update={"per_shard": 2})
-    first = build_shards(out / "scenes", out / "priors", shards, small, workers=1)
+    first = run_shard(small, out / "scenes", out / "priors", shards, LocalExecutor(1))
     many = {s["name"] for s in json.loads((shards / "index.json").read_text())["shards"]}
     assert first["counts"]["failed"] == 0 and len(many) > 1
-    build_shards(out / "scenes", out / "priors", shards, SHARD, workers=1)
+    run_shard(SHARD, out / "scenes", out / "priors", shards, LocalExecutor(1))
     index = json.loads((shards / "index.json").read_text())
     assert len(index["shards"]) < len(many)
     kept = {p.name for p in shards.iterdir()}
@@ -108,7 +108,7 @@ def test_shards_of_an_interrupted_run_are_still_known(project, reference, tmp_pa
     (shards / "val-00003.h5").write_bytes(b"an old shard")
     (shards / ".kgdata-shards.json").write_text(json.dumps({"shards": ["val-00003.h5"]}))
     (shards / "val-00004.h5").write_bytes(b"not listed anywhere: not ours")
-    build_shards(out / "scenes", out / "priors", shards, SHARD, workers=1)
+    run_shard(SHARD, out / "scenes", out / "priors", shards, LocalExecutor(1))
     names = {p.name for p in shards.iterdir()}
     assert "val-00003.h5" not in names and "val-00004.h5" in names
     assert ".kgdata-shards.json" not in names
@@ -241,11 +241,11 @@ def _damage(scene: Path, kind: str) -> str:
 def test_verify_reports_and_shard_refuses_a_broken_frame(project, reference, tmp_path, kind):
     out = copy_tree(project, tmp_path)
     words = _damage(out / "scenes" / "00000", kind)
-    report = verify_dataset(out / "scenes")
+    report = run_verify(VerifyConfig(), out / "scenes", LocalExecutor(1))
     assert report["frames"] == 4
     problems = {f["frame"]: "; ".join(f["problems"]) for f in report["failed"]}
     assert list(problems) == ["00000/0001"] and words in problems["00000/0001"], problems
-    shards = build_shards(out / "scenes", out / "priors", out / "shards", SHARD, workers=1)
+    shards = run_shard(SHARD, out / "scenes", out / "priors", out / "shards", LocalExecutor(1))
     refused = [f for f in shards["failed"] if f["key"] == "00000/0001"]
     assert len(refused) == 1 and refused[0]["path"], shards["failed"]
     keys = {s["key"] for s in ShardReader(out / "shards", split=None)}
@@ -308,7 +308,7 @@ def test_a_stage_without_its_input_is_refused_before_any_work(project, tmp_path)
 
 def test_bad_meshes_are_named(tmp_path):
     from kgdata.config import NormalizeConfig
-    from kgdata.mesh.normalize import normalize_dataset
+    from kgdata.mesh.stage import run_normalize
 
     raw = tmp_path / "raw"
     obj = (REPO / "samples" / "meshes" / "bowl" / "bowl_001" / "model.obj").read_bytes()
@@ -320,7 +320,7 @@ def test_bad_meshes_are_named(tmp_path):
     (raw / "bowl" / "fine").mkdir()
     (raw / "bowl" / "fine" / "model.obj").write_bytes(obj)
     config = NormalizeConfig(points=256)
-    report = normalize_dataset(raw, tmp_path / "models", config, workers=1, figure=False)
+    report = run_normalize(config, raw, tmp_path / "models", LocalExecutor(1), figure=False)
     reasons = {f["key"]: (f["path"], f["reason"]) for f in report["failed"]}
     assert set(reasons) == {"bowl/cut", "bowl/flat"} and report["done"] == ["bowl/fine"]
     assert reasons["bowl/cut"][0].endswith("cut/model.obj")
@@ -331,10 +331,10 @@ def test_bad_meshes_are_named(tmp_path):
     for name in ("fine copy", "fine_copy"):
         (raw / "bowl" / name / "model.obj").write_bytes(obj)
     with pytest.raises(InputError, match="one model id 'fine_copy'"):
-        normalize_dataset(raw, tmp_path / "models2", config, workers=1, figure=False)
+        run_normalize(config, raw, tmp_path / "models2", LocalExecutor(1), figure=False)
     shutil.rmtree(raw / "bowl" / "fine copy")
     with pytest.raises(InputError, match="inside the source folder"):
-        normalize_dataset(raw, raw / "models", config, workers=1, figure=False)
+        run_normalize(config, raw, raw / "models", LocalExecutor(1), figure=False)
     assert not (raw / "models").exists()
 
 
@@ -416,7 +416,7 @@ def test_a_class_without_its_prior_is_an_error_not_another_categorys_prior(
 
 
 def test_prior_update_names_nan_and_malformed_models(project, reference, tmp_path):
-    from kgdata.prior.stage import update_priors
+    from kgdata.prior.stage import run_prior_update
 
     out = copy_tree(project, tmp_path, ("models", "priors"))
     for name, damage in (("mug_nan", "nan"), ("mug_bad", "meta")):
@@ -429,7 +429,7 @@ def test_prior_update_names_nan_and_malformed_models(project, reference, tmp_pat
             meta = json.loads((out / "models" / "mug" / name / "meta.json").read_text())
             meta["metric_diagonal"] = "large"
             (out / "models" / "mug" / name / "meta.json").write_text(json.dumps(meta))
-    report = update_priors(out / "priors", out / "models", workers=1)
+    report = run_prior_update(out / "models", out / "priors", LocalExecutor(1))
     assert report["counts"]["failed"] == 1
     failure = report["failed"][0]
     assert failure["key"] == "mug" and "mug_" in failure["path"]
@@ -437,7 +437,7 @@ def test_prior_update_names_nan_and_malformed_models(project, reference, tmp_pat
     shutil.rmtree(out / "models" / "mug" / "mug_bad")
     np.save(out / "priors" / "mug" / "model.npy",
             np.full_like(np.load(out / "priors" / "mug" / "model.npy"), np.nan))
-    report = update_priors(out / "priors", out / "models", workers=1)
+    report = run_prior_update(out / "models", out / "priors", LocalExecutor(1))
     assert any(f["path"].endswith("mug/model.npy") and "NaN" in f["reason"]
                for f in report["failed"]), report["failed"]
 
@@ -464,10 +464,10 @@ def test_stage_commands_are_refused_inside_a_running_run(project, reference, tmp
                                      str(out / "models")])
         assert result.exit_code == 2 and LOCKED in " ".join(result.output.split())
         from kgdata.config import PriorConfig
-        from kgdata.prior.stage import build_priors
+        from kgdata.prior.stage import run_prior
 
         with pytest.raises(RunLocked):
-            build_priors(out / "models", out / "priors", PriorConfig(points=64), workers=1)
+            run_prior(PriorConfig(points=64), out / "models", out / "priors", LocalExecutor(1))
         second = runner.invoke(app, ["run", str(project / "recipes" / "small.toml"), "--out",
                                      str(out / "nested")])
         assert second.exit_code == 2 and LOCKED in " ".join(second.output.split())

@@ -23,10 +23,10 @@ ROOT = Path(__file__).resolve().parents[1]
 LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("interface", ("kgdata_cli", "kgdata_cli.*", "kgdata.__main__")),
     ("orchestration", ("kgdata.pipeline.recipe", "kgdata.pipeline.run")),
-    ("stages", ("kgdata.*.stage", "kgdata.mesh.normalize", "kgdata.grasp.objects",
-                "kgdata.grasp.scenes", "kgdata.render.scene", "kgdata.render.report",
-                "kgdata.verify",
-                "kgdata.export", "kgdata.export.*")),
+    ("stages", ("kgdata.*.stage", "kgdata.mesh.normalize", "kgdata.prior.category",
+                "kgdata.grasp.objects", "kgdata.grasp.scenes", "kgdata.render.scene",
+                "kgdata.render.report", "kgdata.shard.writer", "kgdata.verify",
+                "kgdata.verify.*", "kgdata.export", "kgdata.export.*")),
     ("execution", ("kgdata.pipeline", "kgdata.pipeline.*")),
     ("synth", ("kgdata.synth", "kgdata.synth.*")),
     ("domain", ("kgdata.prior", "kgdata.prior.*", "kgdata.grasp", "kgdata.grasp.*",
@@ -43,9 +43,10 @@ RANK = {name: rank for rank, (name, _) in enumerate(reversed(LAYERS))}
 ALLOWED_CLIMBS: set[tuple[str, str]] = set()
 #: Import cycles that remain (as the sorted modules of the cycle):
 ALLOWED_CYCLES: set[tuple[str, ...]] = {
-    # run_batch picks the current executor; the executors run batch's run_unit: the executor
-    # protocol and run_unit belong in one module (or the executor is passed in)
-    ("kgdata.pipeline.batch", "kgdata.pipeline.executors"),
+    # the former entry points normalize_dataset and grasp_objects forward to run_normalize and
+    # run_grasp_objects for the render and grasp-scenes files that still call them
+    ("kgdata.grasp.objects", "kgdata.grasp.stage"),
+    ("kgdata.mesh.normalize", "kgdata.mesh.stage"),
 }
 
 

@@ -25,7 +25,8 @@ from kgdata.geometry import (
     rotation_from_up_front,
 )
 from kgdata.io.models import read_model
-from kgdata.mesh.normalize import normalize_dataset
+from kgdata.mesh.stage import run_normalize
+from kgdata.pipeline.executors import LocalExecutor
 from kgdata.seeding import unit_rng
 from kgdata.synth.shapes import generate_instance
 from kgdata_cli.main import app
@@ -64,7 +65,7 @@ def mug_tree(tmp_path):
 
 def test_nocs_frame_units_and_transform(mug_tree, tmp_path):
     out = tmp_path / "out"
-    report = normalize_dataset(mug_tree, out, NormalizeConfig(), workers=1)
+    report = run_normalize(NormalizeConfig(), mug_tree, out, LocalExecutor(1))
     assert report["counts"] == {"done": 4, "skipped": 0, "failed": 0}
     for k, units in enumerate(["m", "cm", "mm"]):
         model = read_model(out / "mug" / f"mug_{k}")
@@ -98,7 +99,7 @@ def test_auto_orientation_recovers_any_rotation_and_yaw(category, tmp_path):
         applied[k] = rotations[int(rng.integers(len(rotations)))] @ yaw  # canonical -> file
         export(mesh.copy().apply_transform(_homogeneous(applied[k])), src / category / f"i{k}.stl")
     out = tmp_path / "out"
-    normalize_dataset(src, out, NormalizeConfig(), workers=1)
+    run_normalize(NormalizeConfig(), src, out, LocalExecutor(1))
     for k in range(4):
         model = read_model(out / category / f"i{k}")
         error = np.asarray(model.meta["orientation"]["rotation"]) @ applied[k]  # ~ identity
@@ -121,8 +122,8 @@ def test_given_axes_and_units(tmp_path):
     box = trimesh.creation.box([40.0, 60.0, 200.0])  # mm, z up, x front
     export(box, tmp_path / "src" / "bottle" / "tall" / "tall.stl")
     out = tmp_path / "out"
-    normalize_dataset(tmp_path / "src", out,
-                      NormalizeConfig(units="mm", up="+z", front="+x"), workers=1)
+    run_normalize(NormalizeConfig(units="mm", up="+z", front="+x"), tmp_path / "src", out,
+                  LocalExecutor(1))
     model = read_model(out / "bottle" / "tall")
     np.testing.assert_allclose(model.meta["metric_extents"], [0.04, 0.2, 0.06], atol=1e-9)
     assert model.meta["units"] == {"units": "mm", "scale_to_m": 0.001, "source": "given"}
@@ -199,14 +200,14 @@ def test_bad_option_names_the_key(tmp_path):
 
 def test_reruns_are_byte_identical_and_skip_unchanged(mug_tree, tmp_path):
     first, second = tmp_path / "a", tmp_path / "b"
-    normalize_dataset(mug_tree, first, NormalizeConfig(), workers=2)
-    normalize_dataset(mug_tree, second, NormalizeConfig(), workers=1)
+    run_normalize(NormalizeConfig(), mug_tree, first, LocalExecutor(2))
+    run_normalize(NormalizeConfig(), mug_tree, second, LocalExecutor(1))
     assert tree_digest(first) == tree_digest(second) and tree_digest(first)
     stamps = {p: p.stat().st_mtime_ns for p in first.rglob("meta.json")}
-    report = normalize_dataset(mug_tree, first, NormalizeConfig(), workers=1)
+    report = run_normalize(NormalizeConfig(), mug_tree, first, LocalExecutor(1))
     assert report["counts"]["skipped"] == 4 and report["counts"]["done"] == 0
     assert stamps == {p: p.stat().st_mtime_ns for p in first.rglob("meta.json")}
-    report = normalize_dataset(mug_tree, first, NormalizeConfig(points=256), workers=1)
+    report = run_normalize(NormalizeConfig(points=256), mug_tree, first, LocalExecutor(1))
     assert report["counts"]["done"] == 4, "changed options redo the work"
 
 
@@ -228,12 +229,12 @@ def test_killed_run_resumes_without_redoing(tmp_path):
     assert 2 <= len(finished) < 8, "the kill landed mid-batch"
     assert not [p for p in out.rglob("*") if p.is_file() and p.name.startswith(".")
                 and p.parent.name in finished], "no temporary files inside finished instances"
-    report = normalize_dataset(src, out, NormalizeConfig(), workers=1)
+    report = run_normalize(NormalizeConfig(), src, out, LocalExecutor(1))
     assert set(report["skipped"]) == {f"bowl/{name}" for name in finished}
     assert len(report["done"]) == 8 - len(finished)
     assert finished == {n: (out / "bowl" / n / "meta.json").stat().st_mtime_ns for n in finished}
     reference = tmp_path / "reference"
-    normalize_dataset(src, reference, NormalizeConfig(), workers=2)
+    run_normalize(NormalizeConfig(), src, reference, LocalExecutor(2))
     assert tree_digest(out) == tree_digest(reference)
 
 
@@ -254,7 +255,7 @@ def test_every_format_loads_to_the_same_model(suffix, tmp_path):
     mesh = generate_instance("bowl", unit_rng(5, "formats", 0))
     export(mesh, tmp_path / "src" / "bowl" / "b" / f"bowl{suffix}")
     out = tmp_path / "out"
-    report = normalize_dataset(tmp_path / "src", out, NormalizeConfig(), workers=1)
+    report = run_normalize(NormalizeConfig(), tmp_path / "src", out, LocalExecutor(1))
     assert report["done"] == ["bowl/b"], report["failed"]
     model = read_model(out / "bowl" / "b")
     assert model.meta["faces"] == len(mesh.faces)
@@ -272,6 +273,6 @@ def test_scene_nodes_are_merged_with_their_transforms(tmp_path):
     path.parent.mkdir(parents=True)
     scene.export(path)
     out = tmp_path / "out"
-    normalize_dataset(tmp_path / "src", out, NormalizeConfig(up="+z"), workers=1)
+    run_normalize(NormalizeConfig(up="+z"), tmp_path / "src", out, LocalExecutor(1))
     meta = read_model(out / "bottle" / "two_nodes").meta
     assert meta["metric_extents"][1] == pytest.approx(0.12, abs=1e-6)  # 0.1 body + cap on top

@@ -15,11 +15,13 @@ from kgdata.categories import SPD_ORDER
 from kgdata.config import NormalizeConfig, PriorConfig
 from kgdata.geometry import rotation_about_y
 from kgdata.io.priors import read_category, read_priors_h5
-from kgdata.mesh.normalize import normalize_dataset
+from kgdata.mesh.stage import run_normalize
+from kgdata.pipeline.executors import LocalExecutor
+from kgdata.prior.category import load_instances
 from kgdata.prior.dpm import DeltaStatistics, instance_deltas
 from kgdata.prior.kgm import KnowledgeGuidedModel, lloyd_kmeans
 from kgdata.prior.registration import Similarity, fit_similarity
-from kgdata.prior.stage import build_priors, category_folders, load_instances, update_priors
+from kgdata.prior.stage import category_folders, run_prior, run_prior_update
 from kgdata.seeding import unit_rng
 from kgdata.synth.shapes import generate_instance
 from kgdata_cli.prior import app
@@ -38,7 +40,7 @@ def write_meshes(root: Path, category: str, count: int, seed: int = 0) -> None:
 
 
 def normalized(root: Path, src: Path, points: int = 2 * NP) -> Path:
-    normalize_dataset(src, root, NormalizeConfig(orient="none", points=points), workers=1)
+    run_normalize(NormalizeConfig(orient="none", points=points), src, root, LocalExecutor(1))
     return root
 
 
@@ -76,7 +78,7 @@ def test_welford_batches_equal_one_pass():
 
 def test_build_writes_every_format(models, tmp_path):
     out = tmp_path / "priors"
-    report = build_priors(models, out, CONFIG, workers=1)
+    report = run_prior(CONFIG, models, out, LocalExecutor(1))
     assert report["counts"] == {"done": 2, "skipped": 0, "failed": 0}
     for category, n in (("mug", 6), ("can", 4)):
         prior = read_category(out / category)
@@ -99,8 +101,8 @@ def test_build_writes_every_format(models, tmp_path):
 
 
 def test_same_seed_gives_identical_bytes(models, tmp_path):
-    build_priors(models, tmp_path / "a", CONFIG, workers=1)
-    build_priors(models, tmp_path / "b", CONFIG, workers=2)
+    run_prior(CONFIG, models, tmp_path / "a", LocalExecutor(1))
+    run_prior(CONFIG, models, tmp_path / "b", LocalExecutor(2))
     first, second = digests(tmp_path / "a"), digests(tmp_path / "b")
     assert first == second and len(first) > 10
 
@@ -110,9 +112,9 @@ def test_update_equals_rebuild_with_the_same_model(models, tmp_path):
     for folder in category_folders(models)["mug"][:4]:
         shutil.copytree(folder, partial / "mug" / folder.name)
     out = tmp_path / "priors"
-    build_priors(partial, out, CONFIG, workers=1)
+    run_prior(CONFIG, partial, out, LocalExecutor(1))
     model = read_category(out / "mug").model
-    report = update_priors(out, models, workers=1)
+    report = run_prior_update(models, out, LocalExecutor(1))
     assert report["done"] == ["mug"]
     updated = read_category(out / "mug")
     np.testing.assert_array_equal(updated.model, model)
@@ -121,7 +123,7 @@ def test_update_equals_rebuild_with_the_same_model(models, tmp_path):
     np.testing.assert_allclose(updated.stats_mean, rebuilt.mean, atol=1e-6)
     np.testing.assert_allclose(updated.dpm, rebuilt.matrix(), atol=1e-6)
     assert [r["key"] for r in updated.instances] == [r["key"] for r in records]
-    assert update_priors(out, models, workers=1)["skipped"] == ["mug"]
+    assert run_prior_update(models, out, LocalExecutor(1))["skipped"] == ["mug"]
 
 
 def test_dpm_is_calibrated_on_held_out_procedural_instances(tmp_path):
@@ -145,7 +147,7 @@ def test_clear_errors(models, tmp_path):
         shutil.copytree(folder, bad / "mug" / folder.name)
     lone = category_folders(models)["can"][0]
     shutil.copytree(lone, bad / "can" / lone.name)
-    report = build_priors(bad, tmp_path / "p1", CONFIG, workers=1)
+    report = run_prior(CONFIG, bad, tmp_path / "p1", LocalExecutor(1))
     (failure,) = report["failed"]
     assert failure["key"] == "can" and "at least 2" in failure["reason"]
 
@@ -156,13 +158,13 @@ def test_clear_errors(models, tmp_path):
     (folders[0] / "points.npy").write_bytes(b"not an array")
     metric = folders[1] / "bbox.txt"
     metric.write_text("0.05 0.1 0.05\n-0.05 0.0 -0.05\n")  # a metric, base-origin frame
-    report = build_priors(bad, tmp_path / "p2", CONFIG.model_copy(update={"categories": ("mug",)}),
-                          workers=1)
+    report = run_prior(CONFIG.model_copy(update={"categories": ("mug",)}), bad, tmp_path / "p2",
+                       LocalExecutor(1))
     (failure,) = report["failed"]
     assert failure["path"].endswith("points.npy")
     (folders[0] / "points.npy").unlink()
     shutil.copy(folders[2] / "points.npy", folders[0] / "points.npy")
-    (failure,) = build_priors(bad, tmp_path / "p3", CONFIG, workers=1)["failed"][-1:]
+    (failure,) = run_prior(CONFIG, bad, tmp_path / "p3", LocalExecutor(1))["failed"][-1:]
     assert "mixed frames" in failure["reason"] and failure["path"].endswith(folders[1].name)
 
 

@@ -20,9 +20,10 @@ from kgdata.io.grasps import write_graspness
 from kgdata.io.hashing import sha256_file
 from kgdata.io.priors import CategoryPrior, write_category
 from kgdata.io.shards import ShardReader, read_index
+from kgdata.pipeline.executors import LocalExecutor
 from kgdata.render.stage import render_dataset
 from kgdata.shard.samples import crop_window, resize_choose, select_points
-from kgdata.shard.stage import build_shards
+from kgdata.shard.stage import run_shard
 from tests.conftest import link_sample_meshes
 
 REPO = Path(__file__).resolve().parents[1]
@@ -84,7 +85,7 @@ def grasps(scenes, tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def sharded(scenes, priors, grasps, tmp_path_factory) -> tuple[Path, dict]:
     out = tmp_path_factory.mktemp("shards")
-    report = build_shards(scenes, priors, out, CONFIG, grasps_dir=grasps, workers=2)
+    report = run_shard(CONFIG, scenes, priors, out, LocalExecutor(2), grasps_dir=grasps)
     return out, report
 
 
@@ -232,12 +233,12 @@ def test_same_bytes_whatever_the_workers_and_same_samples_whatever_the_shard_siz
         sharded, scenes, priors, grasps, tmp_path):
     out, _ = sharded
     again = tmp_path / "again"
-    build_shards(scenes, priors, again, CONFIG, grasps_dir=grasps, workers=1)
+    run_shard(CONFIG, scenes, priors, again, LocalExecutor(1), grasps_dir=grasps)
     first, second = read_index(out), read_index(again)
     assert [s["sha256"] for s in first["shards"]] == [s["sha256"] for s in second["shards"]]
     bigger = tmp_path / "bigger"
-    build_shards(scenes, priors, bigger, CONFIG.model_copy(update={"per_shard": 1000}),
-                 grasps_dir=grasps, workers=1)
+    run_shard(CONFIG.model_copy(update={"per_shard": 1000}), scenes, priors, bigger,
+              LocalExecutor(1), grasps_dir=grasps)
     small, large = ShardReader(out, None), ShardReader(bigger, None)
     assert len(large.shards) == 2 and len(small) == len(large)
     by_key = {s["key"]: s for s in large}
@@ -295,14 +296,14 @@ def test_samples_left_out_and_bad_frames_are_reported(sharded, scenes, priors, t
     shutil.copytree(scenes, copy, ignore=shutil.ignore_patterns("models"))
     (copy / "models").symlink_to(scenes / "models")
     (copy / "00001" / "0000_color.png").write_bytes(b"not a png")
-    report = build_shards(copy, priors, tmp_path / "out", CONFIG, workers=1)
+    report = run_shard(CONFIG, copy, priors, tmp_path / "out", LocalExecutor(1))
     assert [f["key"] for f in report["failed"]] == ["00001/0000"]
     assert report["failed"][0]["path"].endswith("0000_color.png")
     broken = {k for k in eligible(copy, CONFIG.min_points) if k.startswith("00001/0000/")}
     reader = ShardReader(tmp_path / "out", split=None)
     assert {s["key"] for s in reader} == eligible(copy, CONFIG.min_points) - broken
     strict = CONFIG.model_copy(update={"min_points": 10_000_000})
-    report = build_shards(scenes, priors, tmp_path / "none", strict, workers=1)
+    report = run_shard(strict, scenes, priors, tmp_path / "none", LocalExecutor(1))
     assert report["samples"]["samples"] == 0 and report["samples"]["left_out"] > 0
 
 
@@ -310,10 +311,10 @@ def test_a_category_without_prior_fails_before_any_work(scenes, priors, tmp_path
     partial = tmp_path / "priors"
     shutil.copytree(priors / "bowl", partial / "bowl")
     with pytest.raises(InputError, match="no prior for"):
-        build_shards(scenes, partial, tmp_path / "out", CONFIG, workers=1)
+        run_shard(CONFIG, scenes, partial, tmp_path / "out", LocalExecutor(1))
     assert not (tmp_path / "out").exists()
     with pytest.raises(InputError, match="no scene folders"):
-        build_shards(tmp_path, priors, tmp_path / "out", CONFIG, workers=1)
+        run_shard(CONFIG, tmp_path, priors, tmp_path / "out", LocalExecutor(1))
 
 
 def test_command_line(scenes, priors, tmp_path):

@@ -16,8 +16,9 @@ from kgdata.config import RenderConfig, ShardConfig
 from kgdata.io.grasps import write_graspness
 from kgdata.io.priors import CategoryPrior, write_category
 from kgdata.io.shards import ShardReader
+from kgdata.pipeline.executors import LocalExecutor
 from kgdata.render.stage import render_dataset
-from kgdata.shard.stage import build_shards
+from kgdata.shard.stage import run_shard
 from tests.conftest import link_sample_meshes
 
 REPO = Path(__file__).resolve().parents[1]
@@ -54,7 +55,7 @@ def data(tmp_path_factory) -> dict:
     write_graspness(grasps / scene / f"{frame:04d}_graspness.npz",
                     {"graspness_map": values, "mu_max": np.float32(0.8)})
     shards = tmp_path_factory.mktemp("shards")
-    build_shards(scenes, priors, shards, CONFIG, grasps_dir=grasps, workers=2)
+    run_shard(CONFIG, scenes, priors, shards, LocalExecutor(2), grasps_dir=grasps)
     return {"scenes": scenes, "priors": priors, "shards": shards}
 
 

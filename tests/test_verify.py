@@ -8,7 +8,7 @@ from typer.testing import CliRunner
 
 from kgdata.geometry import rotation_about_y, umeyama
 from kgdata.seeding import unit_rng
-from kgdata.verify import iou_3d, robust_umeyama, rotation_error_deg
+from kgdata.verify.checks import iou_3d, robust_umeyama, rotation_error_deg
 from kgdata_cli.verify import verify
 
 

@@ -55,7 +55,6 @@ check runs before the first file is written; the export is renamed into place at
 
 from __future__ import annotations
 
-import time
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
@@ -67,15 +66,15 @@ import trimesh
 from pydantic import Field
 from scipy.spatial.transform import Rotation
 
-import kgdata
 from kgdata.config import StageConfig
 from kgdata.errors import InputError
-from kgdata.export.common import ExportError, place_file, scenes_folder, staged_output
+from kgdata.export.common import ExportError, place_file, scenes_folder
 from kgdata.grasp.objects import label_path, read_label_record
 from kgdata.io import nocs
-from kgdata.io.atomic import write_bytes, write_json, write_npy, write_text
+from kgdata.io.atomic import write_bytes, write_npy, write_text
 from kgdata.io.grasps import label_grid, read_graspness, write_npz_streamed
 from kgdata.io.models import read_model
+from kgdata.pipeline.units import UnitResult
 
 EXPORT_FORMAT = "kgdata-export-graspnet/1"
 ANNOTATION = 0
@@ -265,8 +264,38 @@ def _write_mat(path: Path, arrays: dict) -> None:
     write_bytes(path, buffer.getvalue())
 
 
-def _write_frame(plan: FramePlan, number: int, scenes_dir: Path, tmp: Path,
-                 config: GraspNetExportConfig, files: dict[str, int], label_dtype) -> None:
+@dataclass(frozen=True)
+class SceneWrite:
+    """One kgdata frame written as GraspNet scene ``number`` (a work unit).
+
+    Attributes
+    ----------
+    plan
+        The frame and its objects.
+    number
+        The GraspNet scene number.
+    scenes_dir
+        The run's scenes folder.
+    tmp
+        The export's temporary root.
+    config
+        The export options.
+    label_dtype
+        The segmentation's integer type (uint8 below 255 objects, else uint16).
+    """
+
+    plan: FramePlan
+    number: int
+    scenes_dir: Path
+    tmp: Path
+    config: GraspNetExportConfig
+    label_dtype: type
+
+
+def write_scene(unit: SceneWrite) -> UnitResult:
+    """Write one GraspNet scene; ``info["files"]`` counts the files linked and copied."""
+    plan, number, scenes_dir, tmp = unit.plan, unit.number, unit.scenes_dir, unit.tmp
+    config, label_dtype, files = unit.config, unit.label_dtype, {"link": 0, "copy": 0}
     scene_name = f"scene_{number:04d}"
     root = tmp / "scenes" / scene_name
     cam = root / config.camera
@@ -318,9 +347,10 @@ def _write_frame(plan: FramePlan, number: int, scenes_dir: Path, tmp: Path,
     for annotation in range(1, config.annotations):  # the same frame again: links
         for path in copies:
             place_file(path, path.with_name(f"{annotation:04d}{path.suffix}"), "hardlink")
+    return UnitResult(f"scene_{number:04d}", "done", info={"files": files})
 
 
-def _write_objects(objects: dict, tmp: Path, link: str, files: dict[str, int]) -> None:
+def write_objects(objects: dict, tmp: Path, link: str, files: dict[str, int]) -> None:
     for obj_id, (_key, labels, model_dir) in sorted(objects.items()):
         model = read_model(model_dir)
         nocs_mesh = model.mesh()
@@ -334,37 +364,4 @@ def _write_objects(objects: dict, tmp: Path, link: str, files: dict[str, int]) -
         files[place_file(labels, tmp / "grasp_label" / f"{obj_id:03d}_labels.npz", link)] += 1
 
 
-def export_graspnet(run: Path, out: Path, config: GraspNetExportConfig | None = None,
-                    labels_dir: Path | None = None, graspness_dir: Path | None = None) -> dict:
-    """Export a run to GraspNet-1Billion's layout at ``out`` (module docstring); returns the
-    ``export.json`` record. Nothing is written when a check fails."""
-    start = time.perf_counter()
-    config = GraspNetExportConfig() if config is None else config
-    run, out = Path(run), Path(out)
-    frames, objects, grid = plan_export(run, config, labels_dir, graspness_dir)
-    scenes_dir = scenes_folder(run)
-    files = {"link": 0, "copy": 0}
-    label_dtype = np.uint8 if len(objects) < 255 else np.uint16
-    with staged_output(out, config.force) as tmp:
-        _write_objects(objects, tmp, config.link, files)
-        for number, plan in enumerate(frames):
-            _write_frame(plan, number, scenes_dir, tmp, config, files, label_dtype)
-        record = {
-            "format": EXPORT_FORMAT, "kgdata_version": kgdata.__version__,
-            "source": {"run": str(run), "scenes": str(scenes_dir),
-                       "labels": str(labels_dir or run / "grasps"),
-                       "graspness": str(graspness_dir or run / "graspness")},
-            "options": config.model_dump(mode="json", exclude={"force"}),
-            "camera": config.camera, "annotations": config.annotations,
-            "scenes": {f"scene_{n:04d}": f.key for n, f in enumerate(frames)},
-            "objects": {f"{i:03d}": key for i, (key, _, _) in sorted(objects.items())},
-            "background_instances": {f.key: f.background_ids for f in frames
-                                     if f.background_ids},
-            "grid": grid, "files": files, "warnings": [],
-            "seconds": round(time.perf_counter() - start, 3),
-        }
-        write_json(tmp / "export.json", record)
-    return record
-
-
-__all__ = ["GraspNetExportConfig", "export_graspnet", "plan_export", "ExportError"]
+__all__ = ["GraspNetExportConfig", "plan_export", "ExportError"]

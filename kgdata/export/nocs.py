@@ -44,7 +44,6 @@ split. The whole export is written to a temporary folder and renamed at the end
 from __future__ import annotations
 
 import json
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -52,7 +51,6 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
-import kgdata
 from kgdata.categories import SPD_ORDER
 from kgdata.config import ShardConfig, StageConfig
 from kgdata.errors import InputError
@@ -61,11 +59,11 @@ from kgdata.export.common import (
     place_file,
     scenes_folder,
     stage_folder,
-    staged_output,
 )
 from kgdata.io import nocs
-from kgdata.io.atomic import write_json, write_npy, write_text
+from kgdata.io.atomic import write_npy, write_text
 from kgdata.io.models import format_bbox, read_meta
+from kgdata.pipeline.units import UnitResult
 
 EXPORT_FORMAT = "kgdata-export-nocs/1"
 #: Frames per scene folder that the released loaders list (NOCS ``load_camera_scenes``,
@@ -296,26 +294,63 @@ def _synset_of(plan: ExportPlan, inst: nocs.NocsInstance) -> str | None:
     return synset
 
 
-def _write_frames(plan: ExportPlan, tmp: Path, link: str, files: dict[str, int]) -> None:
+@dataclass(frozen=True)
+class FrameCopy:
+    """One source frame placed in the CAMERA layout (a work unit).
+
+    Attributes
+    ----------
+    source
+        The frame and where it goes.
+    scenes_dir
+        The run's scenes folder.
+    tmp
+        The export's temporary root.
+    link
+        ``hardlink`` or ``copy``.
+    meta
+        The frame's ``_meta.txt`` with ShapeNet synsets.
+    """
+
+    source: SourceFrame
+    scenes_dir: Path
+    tmp: Path
+    link: str
+    meta: str
+
+
+def frame_copies(plan: ExportPlan, tmp: Path, link: str) -> list[tuple[str, FrameCopy]]:
+    """The ``(key, unit)`` of every frame of ``plan``."""
+    units = []
     for source in plan.frames:
-        scene_dir = plan.scenes_dir / source.scene
-        folder, frame = source.target
-        target_dir = tmp / "CAMERA" / source.split / f"{folder:05d}"
-        for suffix in FRAME_FILES:
-            kind = place_file(nocs.frame_path(scene_dir, source.frame, suffix),
-                              nocs.frame_path(target_dir, frame, suffix), link)
-            files[kind] += 1
-        kind = place_file(nocs.frame_path(scene_dir, source.frame, "composed"),
-                          nocs.frame_path(tmp / "camera_full_depths" / source.split /
-                                          f"{folder:05d}", frame, "composed"), link)
-        files[kind] += 1
         rows = [nocs.NocsInstance(i.inst_id, i.class_id, i.category,
                                   _synset_of(plan, i) or nocs.UNKNOWN_SYNSET, i.model_id,
                                   i.sRT, i.size) for i in source.instances]
-        write_text(nocs.frame_path(target_dir, frame, "meta"), nocs.format_meta(rows))
+        units.append((source.key, FrameCopy(source, plan.scenes_dir, tmp, link,
+                                            nocs.format_meta(rows))))
+    return units
 
 
-def _write_models(plan: ExportPlan, tmp: Path, link: str) -> dict[str, list[str]]:
+def write_frame(unit: FrameCopy) -> UnitResult:
+    """Place one frame's images and write its ``_meta.txt``; ``info["files"]`` counts the
+    files linked and copied."""
+    source, files = unit.source, {"link": 0, "copy": 0}
+    scene_dir = unit.scenes_dir / source.scene
+    folder, frame = source.target
+    target_dir = unit.tmp / "CAMERA" / source.split / f"{folder:05d}"
+    for suffix in FRAME_FILES:
+        kind = place_file(nocs.frame_path(scene_dir, source.frame, suffix),
+                          nocs.frame_path(target_dir, frame, suffix), unit.link)
+        files[kind] += 1
+    kind = place_file(nocs.frame_path(scene_dir, source.frame, "composed"),
+                      nocs.frame_path(unit.tmp / "camera_full_depths" / source.split /
+                                      f"{folder:05d}", frame, "composed"), unit.link)
+    files[kind] += 1
+    write_text(nocs.frame_path(target_dir, frame, "meta"), unit.meta)
+    return UnitResult(source.key, "done", info={"files": files})
+
+
+def write_models(plan: ExportPlan, tmp: Path, link: str) -> dict[str, list[str]]:
     used: dict[str, set[tuple[str, str]]] = {split: set() for split in SPLITS}
     for source in plan.frames:
         for inst in source.instances:
@@ -342,7 +377,7 @@ def _write_models(plan: ExportPlan, tmp: Path, link: str) -> dict[str, list[str]
     return written
 
 
-def _write_lists(plan: ExportPlan, tmp: Path) -> None:
+def write_lists(plan: ExportPlan, tmp: Path) -> None:
     for split in SPLITS:
         members = sorted((f for f in plan.frames if f.split == split), key=lambda f: f.target)
         (tmp / "CAMERA" / split).mkdir(parents=True, exist_ok=True)  # listed even when empty
@@ -353,7 +388,7 @@ def _write_lists(plan: ExportPlan, tmp: Path) -> None:
         write_text(tmp / "CAMERA" / f"{split}_list.txt", "".join(n + "\n" for n in labelled))
 
 
-def _write_priors(run: Path, tmp: Path, warnings: list[str]) -> str | None:
+def write_priors(run: Path, tmp: Path, warnings: list[str]) -> str | None:
     from kgdata.io.priors import list_categories, read_category, spd_mean_points_emb
 
     priors_dir = stage_folder(run, "priors")
@@ -373,42 +408,3 @@ def _write_priors(run: Path, tmp: Path, warnings: list[str]) -> str | None:
         warnings.append(f"assets/mean_points_emb.npy: no prior for {', '.join(missing)} "
                         "(zeros in those rows)")
     return str(priors_dir)
-
-
-def export_nocs(run: Path, out: Path, config: NocsExportConfig | None = None) -> dict:
-    """Export a run (or a render output folder) to the released CAMERA layout at ``out``
-    (module docstring). Returns the ``export.json`` record.
-
-    Raises
-    ------
-    InputError, ExportError
-        See :func:`plan_export`; also when ``out`` exists without ``force``. Nothing is written
-        then.
-    """
-    start = time.perf_counter()
-    config = NocsExportConfig() if config is None else config
-    run, out = Path(run), Path(out)
-    plan = plan_export(run, config)
-    files = {"link": 0, "copy": 0}
-    with staged_output(out, config.force) as tmp:
-        _write_frames(plan, tmp, config.link, files)
-        models = _write_models(plan, tmp, config.link)
-        _write_lists(plan, tmp)
-        priors = _write_priors(run, tmp, plan.warnings)
-        splits = {}
-        for split in SPLITS:
-            members = [f for f in plan.frames if f.split == split]
-            splits[split] = {"folders": len({f.target[0] for f in members}),
-                             "frames": len(members), "models": models.get(split, [])}
-        record = {
-            "format": EXPORT_FORMAT, "kgdata_version": kgdata.__version__,
-            "source": {"run": str(run), "scenes": str(plan.scenes_dir), "priors": priors},
-            "options": config.model_dump(mode="json", exclude={"force"}),
-            "intrinsics": plan.intrinsics, "frames_per_folder": CAMERA_FRAMES,
-            "splits": splits,
-            "frames": {target_name(f.split, f.target): f.key for f in plan.frames},
-            "dropped": plan.dropped, "files": files, "warnings": plan.warnings,
-            "seconds": round(time.perf_counter() - start, 3),
-        }
-        write_json(tmp / "export.json", record)
-    return record

@@ -1,4 +1,4 @@
-"""The ``grasp objects`` stage: GraspNet-style labels of normalised object models.
+"""The work of the ``grasp objects`` stage: GraspNet-style labels of normalised object models.
 
 Per instance, at metric size (NOCS mesh times ``metric_diagonal``): grasp points (surface
 samples thinned to one per voxel), candidates on GraspNet's grid, contacts on each candidate's
@@ -43,9 +43,9 @@ from kgdata.grasp.gripper import (
 )
 from kgdata.io.atomic import write_json
 from kgdata.io.grasps import LABEL_FORMAT, LabelGrid, write_grasp_labels, write_label_part
-from kgdata.io.models import list_models, read_model
+from kgdata.io.models import read_model
 from kgdata.mesh.sample import sample_surface
-from kgdata.pipeline.batch import UnitResult, batch_report, run_batch
+from kgdata.pipeline.units import UnitResult
 from kgdata.seeding import unit_rng
 
 STAGE = "grasp-objects"
@@ -228,7 +228,7 @@ def label_candidates(obj: ObjectGeometry, points: np.ndarray, frames: np.ndarray
     return {"offsets": offsets, "collision": collision, "scores": mu.astype(np.float32)}
 
 
-# --- the stage --------------------------------------------------------------------------------
+# --- work units ---------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
 class ObjectJob:
@@ -393,76 +393,11 @@ def read_label_record(label_path: Path) -> dict | None:
 
 
 def grasp_objects(models_dir: Path, out_dir: Path, config: GraspObjectsConfig,
-                  workers: int | None = None, strict: bool = False, on_start=None,
-                  on_result=None) -> dict:
-    """Label every normalised model under ``models_dir``; write ``summary.json``.
+                  workers: int | None = None, **options) -> dict:
+    """The former entry point, for callers not yet on
+    :func:`kgdata.grasp.stage.run_grasp_objects` (``workers``: ``LocalExecutor(workers)``)."""
+    from kgdata.grasp.stage import run_grasp_objects
+    from kgdata.pipeline.executors import LocalExecutor
 
-    Instances whose label record has the current input hash are skipped. Returns the report:
-    ``counts`` (done/skipped/failed instances), ``failed``, ``warnings``, ``per_mu`` totals,
-    ``instances`` {key: counts}, ``candidates_per_s``.
-    """
-    models_dir, out_dir = Path(models_dir), Path(out_dir)
-    gripper = resolve_gripper(config).model_dump(mode="json")
-    folders = list_models(models_dir)
-    if not folders:
-        raise InputError(models_dir, "no normalised models (<category>/<instance>/meta.json)")
-    start_clock = time.perf_counter()
-    results: dict[str, UnitResult] = {}
-    jobs, units = {}, []
-    for folder in folders:
-        job = ObjectJob(folder, out_dir, config, gripper)
-        digest = input_hash(folder, config, gripper)
-        record = read_label_record(job.label_path)
-        if record is not None and record.get("input_hash") == digest \
-                and job.label_path.is_file():
-            # parts left by a run killed after its record was written
-            shutil.rmtree(job.parts_dir, ignore_errors=True)
-            results[job.key] = UnitResult(job.key, "skipped", warnings=record["warnings"])
-            continue
-        try:
-            count = len(prepared(job).grasp_points)
-        except InputError as exc:
-            results[job.key] = UnitResult(job.key, "failed", path=exc.path, reason=exc.reason)
-            continue
-        blocks = [BlockUnit(job, s, min(s + config.block_points, count), digest)
-                  for s in range(0, count, config.block_points)]
-        jobs[job.key] = (job, blocks, digest)
-        units += [(f"{job.key}#{b.start:07d}", b) for b in blocks]
-    if on_start is not None:
-        on_start(len(units))
-    block_results = run_batch(label_block, units, workers=workers, strict=strict,
-                              on_result=on_result)
-    by_job: dict[str, list[UnitResult]] = {}
-    for result in block_results:
-        by_job.setdefault(result.key.split("#")[0], []).append(result)
-    records = {}
-    for key, (job, blocks, digest) in jobs.items():
-        outcomes = by_job.get(key, [])
-        failed = [r for r in outcomes if r.status == "failed"]
-        if failed:
-            results[key] = UnitResult(key, "failed", path=failed[0].path, reason=failed[0].reason)
-            continue
-        seconds = sum(r.info.get("label_seconds", 0.0) for r in outcomes)
-        records[key] = finish_object(job, blocks, digest)
-        results[key] = UnitResult(key, "done", warnings=records[key]["warnings"],
-                                  info={"timings": {"label": seconds}})
-    report = batch_report(STAGE, sorted(results.values(), key=lambda r: r.key), models_dir,
-                          config, time.perf_counter() - start_clock)
-    report["gripper"] = gripper
-    for key in report["done"] + report["skipped"]:
-        record = records.get(key) or read_label_record(label_path(out_dir, key))
-        if record:
-            report.setdefault("instances", {})[key] = record["counts"]
-    per_mu = {f"{level:.1f}": 0 for level in FRICTION_LEVELS}
-    for counts in report.get("instances", {}).values():
-        for level, value in counts["per_mu"].items():
-            per_mu[level] += value
-    report["per_mu"] = per_mu
-    label_seconds = sum(r.info.get("label_seconds", 0.0) for r in block_results)
-    candidates = sum(r.info.get("candidates", 0) for r in block_results)
-    report["candidates"] = candidates
-    report["candidates_per_s"] = {
-        "per_worker": round(candidates / label_seconds, 1) if label_seconds else None,
-        "wall": round(candidates / report["seconds"], 1) if candidates else None}
-    write_json(out_dir / "summary.json", report)
-    return report
+    executor = None if workers is None else LocalExecutor(workers)
+    return run_grasp_objects(config, models_dir, out_dir, executor, **options)

@@ -1,4 +1,4 @@
-"""The normalize stage: raw category meshes to canonical NOCS models.
+"""One instance of the normalize stage: a raw category mesh to a canonical NOCS model.
 
 Per instance: load (resolving alternatives, merging parts), validate, repair, decide units,
 orient (given axes, source axes, or template matching), normalise to the NOCS frame (tight
@@ -25,7 +25,6 @@ from kgdata.categories import is_symmetric
 from kgdata.config import NormalizeConfig
 from kgdata.errors import InputError
 from kgdata.geometry import bbox_center_extents, rotation_from_up_front, transform_points
-from kgdata.io.atomic import write_json
 from kgdata.io.hashing import sha256_file
 from kgdata.io.models import MODEL_FORMAT, read_meta, write_model
 from kgdata.mesh.appearance import (
@@ -41,15 +40,13 @@ from kgdata.mesh.load import (
     InstanceSource,
     candidate_files,
     check_obj_complete,
-    discover_instances,
     load_instance,
 )
 from kgdata.mesh.orient import Orientation, orient_to_templates
 from kgdata.mesh.repair import repair_mesh, validate_mesh
 from kgdata.mesh.sample import sample_points_with_normals, sample_surface
 from kgdata.mesh.units import decide_units
-from kgdata.pipeline.batch import UnitResult, batch_report, run_batch
-from kgdata.report import models_overview
+from kgdata.pipeline.units import UnitResult
 from kgdata.seeding import unit_rng
 from kgdata.synth.templates import canonical_templates
 
@@ -287,38 +284,11 @@ def normalize_unit(unit: NormalizeUnit) -> UnitResult:
 
 
 def normalize_dataset(src: Path, out_dir: Path, config: NormalizeConfig,
-                      workers: int | None = None, strict: bool = False,
-                      on_result=None, on_start=None, figure: bool = True) -> dict:
-    """Normalise every instance under ``src`` into ``out_dir`` and write ``report.json``.
+                      workers: int | None = None, **options) -> dict:
+    """The former entry point, for callers not yet on :func:`kgdata.mesh.stage.run_normalize`
+    (``workers``: local processes, as ``LocalExecutor(workers)``)."""
+    from kgdata.mesh.stage import run_normalize
+    from kgdata.pipeline.executors import LocalExecutor
 
-    Parameters
-    ----------
-    src
-        See :func:`kgdata.mesh.load.discover_instances`.
-    on_start
-        Called with the number of instances before work starts (for progress bars).
-    on_result
-        Called with each :class:`UnitResult` as it completes.
-    figure
-        Also write ``overview.png`` (:func:`kgdata.report.models_overview`).
-
-    Returns
-    -------
-    The report: ``done``, ``skipped``, ``failed`` (key, path, reason), ``warnings`` per key,
-    options, timings. ``report["failed"]`` is empty when everything succeeded.
-    """
-    src, out_dir = Path(src), Path(out_dir)
-    sources = discover_instances(src, config.category)
-    check_sources(src, out_dir, sources)
-    units = [(s.key, NormalizeUnit(s, out_dir, config)) for s in sources]
-    if on_start is not None:
-        on_start(len(units))
-    start = time.perf_counter()
-    results = run_batch(normalize_unit, units, workers=workers, strict=strict,
-                        on_result=on_result)
-    report = batch_report(STAGE, results, src, config, time.perf_counter() - start)
-    write_json(out_dir / "report.json", report)
-    if figure:
-        models_overview(out_dir, out_dir / "overview.png")
-    return report
-
+    executor = None if workers is None else LocalExecutor(workers)
+    return run_normalize(config, src, out_dir, executor, **options)

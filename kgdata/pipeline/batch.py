@@ -9,47 +9,12 @@ do not depend on scheduling.
 
 from __future__ import annotations
 
-import os
-import time
-import traceback
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any
 
-from kgdata.errors import KgdataError, PathError
-
-Status = Literal["done", "skipped", "failed"]
-
-
-@dataclass
-class UnitResult:
-    """Outcome of one work unit.
-
-    Attributes
-    ----------
-    key
-        The unit's key (e.g. ``"mug/ycb_025_mug"``).
-    status
-        ``done``, ``skipped`` or ``failed``.
-    seconds
-        Wall time the unit took in its worker.
-    path
-        For failures: the file at fault, when known.
-    reason
-        For failures: what went wrong.
-    warnings
-        Non-fatal problems the unit reported.
-    info
-        Stage-specific figures (timings per step, sizes).
-    """
-
-    key: str
-    status: Status
-    seconds: float = 0.0
-    path: str | None = None
-    reason: str | None = None
-    warnings: list[str] = field(default_factory=list)
-    info: dict[str, Any] = field(default_factory=dict)
+from kgdata.errors import KgdataError
+from kgdata.pipeline.executors import Executor, LocalExecutor, current_executor
+from kgdata.pipeline.units import UnitResult
 
 
 class BatchAborted(KgdataError):
@@ -60,35 +25,11 @@ class BatchAborted(KgdataError):
         super().__init__(f"{result.key}: {result.reason}")
 
 
-def default_workers() -> int:
-    """Worker processes used when none are asked for: the usable CPU count."""
-    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
-               else os.cpu_count() or 1)
-
-
-def run_unit(fn: Callable[[Any], UnitResult], key: str, unit: Any) -> UnitResult:
-    """Run ``fn(unit)``, turning any exception into a failed result (never raises)."""
-    start = time.perf_counter()
-    try:
-        result = fn(unit)
-    except PathError as exc:  # bad input, or an output that cannot be written
-        result = UnitResult(key, "failed", path=exc.path, reason=exc.reason)
-    except KgdataError as exc:
-        result = UnitResult(key, "failed", reason=str(exc))
-    except Exception as exc:  # a bug or an unforeseen input: keep the batch alive, keep the trace
-        result = UnitResult(key, "failed", reason=f"unexpected {type(exc).__name__}: {exc}",
-                            info={"traceback": traceback.format_exc()})
-    result.seconds = time.perf_counter() - start
-    return result
-
-
 def run_batch(fn: Callable[[Any], UnitResult], units: Sequence[tuple[str, Any]],
-              workers: int | None = None, strict: bool = False,
-              on_result: Callable[[UnitResult], None] | None = None) -> list[UnitResult]:
+              executor: Executor | None = None, strict: bool = False,
+              on_result: Callable[[UnitResult], None] | None = None,
+              workers: int | None = None) -> list[UnitResult]:
     """Run ``fn`` on every unit and collect the results.
-
-    The units run on the executor set by :func:`kgdata.pipeline.executors.use_executor` (a Dask
-    cluster under ``kgdata run --dask-local``), else on ``workers`` local processes.
 
     Parameters
     ----------
@@ -96,10 +37,14 @@ def run_batch(fn: Callable[[Any], UnitResult], units: Sequence[tuple[str, Any]],
         A picklable top-level function from a unit to its :class:`UnitResult`.
     units
         ``(key, unit)`` pairs.
-    workers
-        Local processes to use; 1 runs in this process. Default: :func:`default_workers`.
+    executor
+        Where the units run; default: the one set by
+        :func:`kgdata.pipeline.executors.use_executor` (a Dask cluster under ``kgdata run
+        --dask-local``), else local processes on every CPU (``LocalExecutor(1)``: this process).
     strict
         Stop at the first failure and raise :class:`BatchAborted`.
+    workers
+        Without an executor, local processes to use (for stages not yet passing one).
     on_result
         Called in this process with each result as it arrives.
 
@@ -107,9 +52,7 @@ def run_batch(fn: Callable[[Any], UnitResult], units: Sequence[tuple[str, Any]],
     -------
     Results sorted by key.
     """
-    from kgdata.pipeline.executors import LocalExecutor, current_executor
-
-    executor = current_executor() or LocalExecutor(workers)
+    executor = executor or current_executor() or LocalExecutor(workers)
     results: list[UnitResult] = []
     stream = executor.map(fn, units)
     try:

@@ -1,6 +1,6 @@
 """Where work units run: local processes (the default) or a Dask distributed cluster.
 
-Both run the same units through :func:`kgdata.pipeline.batch.run_unit`, so the outputs are the
+Both run the same units through :func:`kgdata.pipeline.units.run_unit`, so the outputs are the
 same byte for byte: every unit seeds its own generator and writes its own files. An executor
 yields results as units finish and keeps a bounded window of units in flight, so memory stays
 flat on long batches. ``use_executor`` makes one executor serve every stage of a pipeline run.
@@ -20,13 +20,19 @@ from typing import Any, Protocol
 
 from pydantic import BaseModel
 
-from kgdata.pipeline.batch import UnitResult, default_workers, run_unit
+from kgdata.pipeline.units import UnitResult, run_unit
 
 _CURRENT: contextvars.ContextVar[Executor | None] = contextvars.ContextVar(
     "kgdata_executor", default=None)
 
 #: Units in flight per worker.
 WINDOW_PER_WORKER = 2
+
+
+def default_workers() -> int:
+    """Worker processes used when none are asked for: the usable CPU count."""
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+               else os.cpu_count() or 1)
 
 
 class Executor(Protocol):

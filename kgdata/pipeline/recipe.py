@@ -83,6 +83,58 @@ def _resolve(base: Path, value: str | Path) -> Path:
     return _absolute(path if path.is_absolute() else base / path)
 
 
+def read_recipe(path: Path) -> dict[str, Any]:
+    """The TOML table of a recipe file (not validated yet).
+
+    Raises
+    ------
+    ConfigError
+        The file cannot be read or is not TOML (the message starts with the path).
+    """
+    try:
+        return tomllib.loads(Path(path).read_text("utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read the recipe ({exc})") from None
+
+
+def stage_config(path: Path | None, name: str, **overrides) -> Any:
+    """The config of one stage from the ``[name]`` table of a recipe, validated as
+    :func:`load_recipe` validates it, with command-line ``overrides`` on top (``None``: not
+    given; their paths relative to the current folder).
+
+    The recipe may be a whole pipeline or hold that table alone; without ``path`` the config
+    is the overrides. Relative paths of the table are relative to the recipe, a top-level
+    ``seed`` applies when the table has none, and a ``[render]`` table without models renders
+    the normalize stage's output under ``out``.
+
+    Raises
+    ------
+    ConfigError
+        Unreadable TOML, unknown keys, wrong types, missing input folders; the message starts
+        with the recipe path and names the key.
+    """
+    from kgdata import config as configs
+
+    given = {k: v for k, v in overrides.items() if v is not None}
+    if path is None:
+        return _stage_settings(name, given, 0, Path.cwd(), None, (name,), configs)
+    path = _absolute(path)
+    table = read_recipe(path)
+    base = path.parent
+    try:
+        if name in table and not isinstance(table[name], dict):
+            raise ConfigError(f"{name}: give a table ([{name}]), not {table[name]!r}")
+        seed = table.get("seed", 0)
+        if not isinstance(seed, int) or seed < 0:
+            raise ConfigError("seed: a non-negative integer")
+        out = _resolve(base, table["out"]) if "out" in table else None
+        stages = tuple(table.get("stages", [s for s in STAGE_ORDER if s in table]))
+        settings = dict(table.get(name, {}))
+        return _stage_settings(name, settings, seed, base, out, stages, configs, given)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+
+
 def load_recipe(path: Path, out: Path | None = None) -> Recipe:
     """Read and validate a recipe; ``out`` overrides its output folder.
 
@@ -95,10 +147,7 @@ def load_recipe(path: Path, out: Path | None = None) -> Recipe:
     from kgdata import config as configs
 
     path = _absolute(path)
-    try:
-        table = tomllib.loads(path.read_text("utf-8"))
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read the recipe ({exc})") from None
+    table = read_recipe(path)
     base = path.parent
     try:
         unknown = sorted(set(table) - _TOP_LEVEL)
@@ -133,10 +182,12 @@ def load_recipe(path: Path, out: Path | None = None) -> Recipe:
     return Recipe(path=path, out=out_dir, seed=seed, stages=stages, settings=settings)
 
 
-def _stage_settings(name: str, table: dict, seed: int, base: Path, out: Path,
-                    stages: tuple[str, ...], configs) -> Any:
-    """Validate one stage table, with the pipeline's defaults for its inputs."""
-    models = out / STAGE_OUTPUT["normalize"]
+def _stage_settings(name: str, table: dict, seed: int, base: Path, out: Path | None,
+                    stages: tuple[str, ...], configs, overrides: dict | None = None) -> Any:
+    """Validate one stage table, with the pipeline's defaults for its inputs (``out``: the
+    recipe's output folder, when it has one) and ``overrides`` on top of the table."""
+    models = out / STAGE_OUTPUT["normalize"] if out is not None else None
+    overrides = overrides or {}
     if name == "normalize":
         if "src" not in table:
             raise ConfigError("normalize.src: the folder of raw meshes is missing")
@@ -144,11 +195,14 @@ def _stage_settings(name: str, table: dict, seed: int, base: Path, out: Path,
         if not src.exists():
             raise ConfigError(f"normalize.src: {src} does not exist")
         table.setdefault("seed", seed)
-        return src, build_config(configs.NormalizeConfig, table, name)
+        return src, build_config(configs.NormalizeConfig, {**table, **overrides}, name)
     if name == "render":
         table.setdefault("seed", seed)
-        table["models"] = [_resolve(base, p) for p in table.get("models", [])] or [models]
+        table["models"] = [_resolve(base, p) for p in table.get("models", [])] or (
+            [models] if models is not None else [])
         table["backgrounds"] = [_resolve(base, p) for p in table.get("backgrounds", [])]
+        table.update({k: [_absolute(p) for p in v] if k in ("models", "backgrounds") else v
+                      for k, v in overrides.items()})
         for key in ("models", "backgrounds"):
             for folder in table[key]:
                 produced = folder == models and "normalize" in stages
@@ -156,7 +210,7 @@ def _stage_settings(name: str, table: dict, seed: int, base: Path, out: Path,
                     raise ConfigError(f"render.{key}: {folder} does not exist")
         return build_config(configs.RenderConfig, table, name)
     if name == "verify":
-        return build_config(configs.VerifyConfig, table, name)
+        return build_config(configs.VerifyConfig, {**table, **overrides}, name)
     model = {"prior": configs.PriorConfig, "grasp_objects": configs.GraspObjectsConfig,
              "grasp_scenes": configs.GraspScenesConfig,
              "shard": getattr(configs, "ShardConfig", None)}[name]
@@ -170,7 +224,7 @@ def _stage_settings(name: str, table: dict, seed: int, base: Path, out: Path,
     gripper = table.get("gripper")
     if isinstance(gripper, str) and (gripper.endswith(".toml") or "/" in gripper):
         table["gripper"] = str(_resolve(base, gripper))
-    return build_config(model, table, name)
+    return build_config(model, {**table, **overrides}, name)
 
 
 #: The outputs each stage reads: (stage that makes it, what it is).

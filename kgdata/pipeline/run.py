@@ -77,24 +77,24 @@ class _QuietFileHandler(logging.FileHandler):
 
 
 def _normalize(recipe: Recipe, callbacks: dict) -> dict:
-    from kgdata.mesh.normalize import normalize_dataset
+    from kgdata.mesh.stage import run_normalize
 
     src, config = recipe.settings["normalize"]
-    return normalize_dataset(src, recipe.output("normalize"), config, **callbacks)
+    return run_normalize(config, src, recipe.output("normalize"), **callbacks)
 
 
 def _prior(recipe: Recipe, callbacks: dict) -> dict:
-    from kgdata.prior.stage import build_priors
+    from kgdata.prior.stage import run_prior
 
-    return build_priors(recipe.output("normalize"), recipe.output("prior"),
-                        recipe.settings["prior"], **callbacks)
+    return run_prior(recipe.settings["prior"], recipe.output("normalize"),
+                     recipe.output("prior"), **callbacks)
 
 
 def _grasp_objects(recipe: Recipe, callbacks: dict) -> dict:
-    from kgdata.grasp.objects import grasp_objects
+    from kgdata.grasp.stage import run_grasp_objects
 
-    return grasp_objects(recipe.output("normalize"), recipe.output("grasp_objects"),
-                         recipe.settings["grasp_objects"], **callbacks)
+    return run_grasp_objects(recipe.settings["grasp_objects"], recipe.output("normalize"),
+                             recipe.output("grasp_objects"), **callbacks)
 
 
 def _render(recipe: Recipe, callbacks: dict) -> dict:
@@ -112,23 +112,19 @@ def _grasp_scenes(recipe: Recipe, callbacks: dict) -> dict:
 
 
 def _shard(recipe: Recipe, callbacks: dict) -> dict:
-    from kgdata.shard.stage import build_shards
+    from kgdata.shard.stage import run_shard
 
     grasps = recipe.output("grasp_scenes") if "grasp_scenes" in recipe.stages else None
-    return build_shards(recipe.output("render"), recipe.output("prior"), recipe.output("shard"),
-                        recipe.settings["shard"], grasps_dir=grasps, **callbacks)
+    return run_shard(recipe.settings["shard"], recipe.output("render"), recipe.output("prior"),
+                     recipe.output("shard"), grasps_dir=grasps, **callbacks)
 
 
 def _verify(recipe: Recipe, callbacks: dict) -> dict:
-    from kgdata.verify import Tolerances, verify_dataset
+    from kgdata.verify.stage import run_verify
 
-    settings = recipe.settings["verify"]
-    report = verify_dataset(recipe.output("render"), Tolerances(
-        settings.min_pixels, settings.max_rotation, settings.max_translation,
-        settings.max_scale, settings.min_iou))
+    report = run_verify(recipe.settings["verify"], recipe.output("render"), **callbacks)
     failed = [{"key": f["frame"], "reason": "; ".join(f["problems"])} for f in report["failed"]]
-    return {**report, "counts": {"done": report["frames"] - len(failed), "skipped": 0,
-                                 "failed": len(failed)}, "failed": failed}
+    return {**report, "failed": failed}
 
 
 STAGES: dict[str, Callable[[Recipe, dict], dict]] = {
@@ -185,12 +181,10 @@ def _run_stages(recipe: Recipe, strict: bool, on_stage, on_stage_done) -> dict:
                                "stages": {}, "failed": 0}
     log.info("run %s -> %s: %s", recipe.path, recipe.out, ", ".join(recipe.stages))
     for name in recipe.stages:
-        callbacks: dict[str, Any] = {}
-        if name != "verify":  # verify checks frames in this process, without units
-            callbacks["strict"] = strict
-            progress = on_stage(name) if on_stage else None
-            if progress:
-                callbacks["on_start"], callbacks["on_result"] = progress
+        callbacks: dict[str, Any] = {"strict": strict}
+        progress = on_stage(name) if on_stage else None
+        if progress:
+            callbacks["on_start"], callbacks["on_result"] = progress
         start = time.perf_counter()
         if name != "verify":  # what a killed or failed write left behind is no output
             for path in clean_temp_files(recipe.output(name)):

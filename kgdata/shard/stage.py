@@ -1,4 +1,5 @@
-"""The shard stage: NOCS frames + priors (+ graspness) -> HDF5 training shards + ``index.json``.
+"""The shard stage's entry point: NOCS frames + priors (+ graspness) -> HDF5 training shards +
+``index.json``; one shard is written by :func:`kgdata.shard.writer.write_one_shard`.
 
 1. **Plan** (this process, labels only): every complete frame (``_label.json`` present) of every
    scene; one sample per labelled instance (class 1..6) with at least ``min_points`` visible
@@ -13,10 +14,10 @@
    point subset comes from ``unit_rng(seed, "shard", key)``: the bytes do not depend on
    workers or shard size.
 4. ``index.json`` (last) and ``report.json``. A frame that cannot be read, or that fails the
-   cheap checks of ``kgdata verify`` (:func:`kgdata.verify.frame_array_problems`: mask ids in
+   cheap checks of ``kgdata verify`` (:func:`kgdata.verify.checks.frame_array_problems`: mask ids in
    the meta, depth under every visible instance, NOCS inside the box and smooth; files that
    are PNGs), is recorded in the report (the shard goes on without it) and the run counts as
-   failed. A frame is any file stem (:func:`kgdata.verify.frame_stems`): one missing any of
+   failed. A frame is any file stem (:func:`kgdata.verify.checks.frame_stems`): one missing any of
    its files is recorded, never dropped silently.
 
 Files: the stage removes only shards it wrote itself, i.e. those listed by the previous
@@ -38,7 +39,7 @@ import json
 import os
 import re
 import time
-from collections.abc import Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -51,46 +52,17 @@ from kgdata.config import ShardConfig
 from kgdata.errors import InputError
 from kgdata.io import nocs
 from kgdata.io.atomic import clean_temp_files, write_json
-from kgdata.io.grasps import read_graspness
-from kgdata.io.hashing import sha256_file
 from kgdata.io.lock import refuse_if_running
-from kgdata.io.models import read_model
 from kgdata.io.priors import list_categories, read_category
-from kgdata.io.shards import INDEX_NAME, ShardPriors, write_index, write_shard
-from kgdata.pipeline.batch import UnitResult, failure_record, run_batch
+from kgdata.io.shards import INDEX_NAME, ShardPriors, write_index
+from kgdata.pipeline.batch import failure_record, run_batch
+from kgdata.pipeline.executors import Executor
+from kgdata.pipeline.units import UnitResult
 from kgdata.seeding import unit_rng
-from kgdata.shard.samples import model_subset, observed_sample, point_graspness
+from kgdata.shard.writer import STAGE, FrameRef, ShardUnit, sample_key, write_one_shard
+from kgdata.verify.checks import frame_stems, missing_files
 
-STAGE = "shard"
 _SHARD_NAME = re.compile(r"^(train|val)-\d{5}\.h5$")
-
-
-@dataclass(frozen=True)
-class FrameRef:
-    """The samples one shard takes from one frame."""
-
-    scene: str
-    frame: int
-    inst_ids: tuple[int, ...]
-
-
-@dataclass
-class ShardUnit:
-    """One shard to write (a work unit)."""
-
-    name: str
-    split: str
-    frames: tuple[FrameRef, ...]
-    scenes_dir: Path
-    grasps_dir: Path
-    out_dir: Path
-    priors: ShardPriors
-    config: ShardConfig
-    strict: bool = False
-
-    @property
-    def capacity(self) -> int:
-        return sum(len(f.inst_ids) for f in self.frames)
 
 
 @dataclass
@@ -115,16 +87,9 @@ class Plan:
     frames: int = 0
 
 
-def sample_key(scene: str, frame: int, inst_id: int) -> str:
-    """``"<scene>/<frame:04d>/<inst_id>"``."""
-    return f"{scene}/{frame:04d}/{inst_id}"
-
-
 def plan_samples(scenes_dir: Path, config: ShardConfig) -> Plan:
     """Every sample of ``scenes_dir`` from the labels alone (step 1 of the module docstring);
     frames missing any of their files go to ``failed``."""
-    from kgdata.verify import frame_stems, missing_files
-
     plan = Plan()
     for scene_dir in nocs.scene_dirs(scenes_dir):
         for frame in frame_stems(scene_dir):
@@ -196,122 +161,6 @@ def shard_units(plan: Plan, scenes_dir: Path, grasps_dir: Path, out_dir: Path,
     return units
 
 
-def read_graspness_map(path: Path, shape: tuple[int, int]) -> np.ndarray | None:
-    """The (H, W) ``graspness_map`` of a frame's ``_graspness.npz``, or ``None`` without one."""
-    if not path.is_file():
-        return None
-    data = read_graspness(path)
-    if "graspness_map" not in data:
-        raise InputError(path, "no graspness_map array")
-    if data["graspness_map"].shape != shape:
-        raise InputError(path, f"graspness_map is {data['graspness_map'].shape}, the frame "
-                         f"is {shape}")
-    return data["graspness_map"]
-
-
-class _Models:
-    """The model points of the instances a unit meets, read once each."""
-
-    def __init__(self, scenes_dir: Path, count: int):
-        self.scenes_dir, self.count, self.cache = scenes_dir, count, {}
-
-    def __call__(self, instance: nocs.NocsInstance) -> np.ndarray:
-        if instance.model_path not in self.cache:
-            folder = nocs.model_folder(self.scenes_dir, instance)
-            points = read_model(folder).points
-            if len(points) < self.count:
-                raise InputError(folder / "points.npy", f"{len(points)} points, fewer than "
-                                 f"model_points = {self.count}")
-            self.cache[instance.model_path] = model_subset(points, self.count)
-        return self.cache[instance.model_path]
-
-
-def frame_samples(unit: ShardUnit, ref: FrameRef, models: _Models,
-                  left_out: list[str]) -> list[dict[str, Any]]:
-    """The samples of one frame (``ref.inst_ids``), as :func:`write_shard` takes them.
-
-    Keys of instances with fewer than ``min_points`` valid pixels in their window go to
-    ``left_out``. Raises :class:`InputError` naming the first file that cannot be used.
-    """
-    config, scene_dir = unit.config, unit.scenes_dir / ref.scene
-
-    def path(suffix: str) -> Path:
-        return nocs.frame_path(scene_dir, ref.frame, suffix)
-
-    from kgdata.verify import frame_array_problems, not_png
-
-    camera = nocs.read_scene_camera(scene_dir)
-    intrinsics = tuple(float(camera[k]) for k in ("fx", "fy", "cx", "cy"))
-    for kind in ("color", "depth", "mask", "coord"):
-        if path(kind).is_file() and not_png(path(kind)):
-            raise InputError(path(kind), "not a PNG file")
-    color, depth = nocs.read_color(path("color")), nocs.read_depth(path("depth"))
-    mask, coord = nocs.read_mask(path("mask")), nocs.read_coord(path("coord"))
-    if not (color.shape[:2] == depth.shape == mask.shape == coord.shape[:2]):
-        raise InputError(path("color"), "colour, depth, mask and coord differ in size")
-    instances = nocs.read_label(path("label"))
-    meta_ids = [row[0] for row in nocs.read_meta(path("meta"))]
-    labels = {i.inst_id: i for i in instances}
-    unlisted = sorted(set(ref.inst_ids) - set(labels))
-    if unlisted:
-        raise InputError(path("label"), f"instances {unlisted} are no longer in the label")
-    problems = frame_array_problems(depth, mask, coord, meta_ids, instances)
-    if problems:
-        raise InputError(scene_dir / f"{ref.frame:04d}_*", "; ".join(problems))
-    graspness = read_graspness_map(unit.grasps_dir / ref.scene / f"{ref.frame:04d}_graspness.npz",
-                                   mask.shape)
-    samples = []
-    for inst_id in ref.inst_ids:
-        inst, key = labels[inst_id], sample_key(ref.scene, ref.frame, inst_id)
-        observed = observed_sample(color, depth, mask, coord, inst_id, inst.bbox, intrinsics,
-                                   unit_rng(config.seed, STAGE, key), config.crop,
-                                   config.points, config.min_points, config.window_step,
-                                   config.max_window)
-        if observed is None:
-            left_out.append(key)
-            continue
-        scale = inst.scale
-        samples.append({
-            **observed, "graspness": point_graspness(graspness, observed["pixels"]),
-            "key": key, "scene": int(ref.scene), "frame": ref.frame, "inst_id": inst_id,
-            "class_id": inst.class_id, "model_id": inst.model_id, "sRT": inst.sRT,
-            "scale": scale, "size": inst.size, "metric_size": inst.size * scale,
-            "bbox": inst.bbox, "intrinsics": intrinsics,
-            "handle_visible": -1 if inst.handle_visible is None else int(inst.handle_visible),
-            "model_key": inst.model_path, "model": models(inst)})
-    return samples
-
-
-def write_one_shard(unit: ShardUnit) -> UnitResult:
-    """Write one shard (a work unit); unreadable frames are left out and listed in ``info``
-    (with ``unit.strict`` the first one fails the unit instead)."""
-    models = _Models(unit.scenes_dir, unit.config.model_points)
-    failed: list[dict[str, str]] = []
-    left_out: list[str] = []
-
-    def stream() -> Iterator[dict[str, Any]]:
-        for ref in unit.frames:
-            try:
-                samples = frame_samples(unit, ref, models, left_out)
-            except InputError as exc:
-                if unit.strict:
-                    raise
-                failed.append({"key": f"{ref.scene}/{ref.frame:04d}", "path": exc.path,
-                               "reason": exc.reason})
-                continue
-            yield from samples
-
-    path = unit.out_dir / unit.name
-    count = write_shard(path, stream(), unit.capacity, unit.config.crop, unit.config.points,
-                        unit.priors, {"split": unit.split, "kgdata_version": kgdata.__version__,
-                                      "options": unit.config.fingerprint()},
-                        unit.config.compression)
-    info = {"split": unit.split, "count": count, "sha256": sha256_file(path),
-            "bytes": path.stat().st_size, "scenes": sorted({f.scene for f in unit.frames}),
-            "failed_frames": failed, "left_out": left_out}
-    return UnitResult(unit.name, "done", info=info)
-
-
 #: Names of the shards of a run in progress (see the module docstring).
 OWNED_NAME = ".kgdata-shards.json"
 
@@ -337,9 +186,11 @@ def _relative(path: Path, start: Path) -> str:
     return Path(os.path.relpath(os.path.abspath(path), os.path.abspath(start))).as_posix()
 
 
-def build_shards(scenes_dir: Path, priors_dir: Path, out_dir: Path, config: ShardConfig,
-                 grasps_dir: Path | None = None, workers: int | None = None,
-                 strict: bool = False, on_start=None, on_result=None) -> dict[str, Any]:
+def run_shard(config: ShardConfig, scenes_dir: Path, priors_dir: Path, out_dir: Path,
+              executor: Executor | None = None, *, strict: bool = False,
+              on_start: Callable[[int], None] | None = None,
+              on_result: Callable[[UnitResult], None] | None = None,
+              grasps_dir: Path | None = None) -> dict[str, Any]:
     """Shard every frame of ``scenes_dir`` into ``out_dir`` (see the module docstring).
 
     Parameters
@@ -385,8 +236,7 @@ def build_shards(scenes_dir: Path, priors_dir: Path, out_dir: Path, config: Shar
     (out_dir / INDEX_NAME).unlink(missing_ok=True)  # the folder is complete when it is back
     if on_start is not None:
         on_start(len(units))
-    results = run_batch(write_one_shard, units, workers=workers, strict=strict,
-                        on_result=on_result)
+    results = run_batch(write_one_shard, units, executor, strict=strict, on_result=on_result)
     written = [r for r in results if r.status == "done" and r.info["count"]]
     shards = [{"name": r.key, **{k: r.info[k] for k in ("split", "count", "sha256", "bytes",
                                                          "scenes")}} for r in written]

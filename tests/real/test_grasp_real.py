@@ -8,10 +8,11 @@ import trimesh
 
 from kgdata.config import GraspObjectsConfig, GraspScenesConfig, NormalizeConfig
 from kgdata.grasp.gripper import gripper_geometry, load_gripper
-from kgdata.grasp.objects import grasp_objects
 from kgdata.grasp.scenes import grasp_scenes
+from kgdata.grasp.stage import run_grasp_objects
 from kgdata.io.grasps import read_grasp_labels, read_graspness
-from kgdata.mesh.normalize import normalize_dataset
+from kgdata.mesh.stage import run_normalize
+from kgdata.pipeline.executors import LocalExecutor
 from tests.grasp_fixtures import FRANKA_TOML, make_model, on_table, write_scene
 
 pytestmark = pytest.mark.real
@@ -39,12 +40,12 @@ def test_franka_mesh_gripper_geometry(franka):
 def test_real_mug_scene_with_franka_end_to_end(test_data, franka, tmp_path):
     src = test_data / "meshes" / "mug" / "objectsim_grab_mug.stl"
     models = tmp_path / "models"
-    report = normalize_dataset(src, models, NormalizeConfig(category="mug", points=512),
-                               workers=1)
+    report = run_normalize(NormalizeConfig(category="mug", points=512), src, models,
+                           LocalExecutor(1))
     assert report["counts"]["done"] == 1
     make_model(models, "can", "obstacle", trimesh.creation.cylinder(0.03, 0.1, sections=32))
     config = GraspObjectsConfig(gripper=str(franka), views=60, angles=6, voxel_size=0.01)
-    labels = grasp_objects(models, tmp_path / "labels", config, workers=2)
+    labels = run_grasp_objects(config, models, tmp_path / "labels", LocalExecutor(2))
     assert labels["counts"]["failed"] == 0
     mug_key = next(k for k in labels["instances"] if k.startswith("mug/"))
     mug = models / mug_key

@@ -13,7 +13,8 @@ from kgdata.config import NormalizeConfig
 from kgdata.geometry import axis_aligned_rotations, chamfer_distance, nocs_normalize_points
 from kgdata.io.models import read_model
 from kgdata.mesh.load import InstanceSource, load_instance
-from kgdata.mesh.normalize import normalize_dataset
+from kgdata.mesh.stage import run_normalize
+from kgdata.pipeline.executors import LocalExecutor
 
 pytestmark = pytest.mark.real
 
@@ -23,8 +24,8 @@ UNIT_SCALE = {"m": 1.0, "cm": 0.01}
 @pytest.fixture(scope="module")
 def normalized(test_data, tmp_path_factory):
     out = tmp_path_factory.mktemp("models")
-    report = normalize_dataset(test_data / "meshes", out, NormalizeConfig(orient="auto"),
-                               workers=2)
+    report = run_normalize(NormalizeConfig(orient="auto"), test_data / "meshes", out,
+                           LocalExecutor(2))
     catalog = json.loads((test_data / "catalog.json").read_text())
     return out, report, {f"{i['category']}/{i['instance']}": i for i in catalog["instances"]}
 

@@ -14,11 +14,13 @@ from kgdata.categories import SPD_ORDER, is_symmetric
 from kgdata.config import NormalizeConfig, PriorConfig
 from kgdata.geometry import bbox_center_extents, chamfer_distance, nocs_normalize_points
 from kgdata.io.priors import read_category
-from kgdata.mesh.normalize import normalize_dataset
 from kgdata.mesh.sample import farthest_point_indices
+from kgdata.mesh.stage import run_normalize
+from kgdata.pipeline.executors import LocalExecutor
+from kgdata.prior.category import load_instances
 from kgdata.prior.dpm import DeltaStatistics, instance_deltas
 from kgdata.prior.kgm import KnowledgeGuidedModel
-from kgdata.prior.stage import build_priors, category_folders, load_instances
+from kgdata.prior.stage import category_folders, run_prior
 from kgdata.seeding import unit_rng
 
 pytestmark = pytest.mark.real
@@ -31,10 +33,10 @@ HELD_OUT = 4
 @pytest.fixture(scope="module")
 def built(test_data, tmp_path_factory):
     models = tmp_path_factory.mktemp("models")
-    normalize_dataset(test_data / "meshes", models, NormalizeConfig(), workers=2)
+    run_normalize(NormalizeConfig(), test_data / "meshes", models, LocalExecutor(2))
     out = tmp_path_factory.mktemp("priors")
     config = PriorConfig(reference=str(test_data / SPD_PRIOR))
-    report = build_priors(models, out, config, workers=2)
+    report = run_prior(config, models, out, LocalExecutor(2))
     assert not report["failed"], report["failed"]
     clouds = {c: load_instances(c, f, config.points)[0]
               for c, f in category_folders(models).items() if c in SPD_ORDER}

@@ -1,4 +1,5 @@
-"""Checks of a NOCS-format dataset (``kgdata verify``), frame by frame.
+"""The checks of one frame of a NOCS-format dataset (``kgdata verify``; the stage that runs them
+over a dataset: :mod:`kgdata.verify.stage`).
 
 Per frame: every file present and decodable with the documented encodings
 (:mod:`kgdata.io.nocs`), all images of one size, mask ids listed in ``_meta.txt``, the label
@@ -28,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from kgdata.categories import is_symmetric
+from kgdata.config import VerifyConfig
 from kgdata.errors import InputError
 from kgdata.geometry import rotation_about_y, transform_points, umeyama
 from kgdata.io import nocs
@@ -139,17 +141,6 @@ def frame_array_problems(depth: np.ndarray, mask: np.ndarray, coord: np.ndarray,
     return problems
 
 
-@dataclass(frozen=True)
-class Tolerances:
-    """Thresholds of the pose check."""
-
-    min_pixels: int = 500
-    rotation_deg: float = 2.0
-    translation_cm: float = 1.0
-    scale: float = 0.02
-    iou: float = 0.9
-
-
 @dataclass
 class FrameCheck:
     """The outcome of one frame: ``problems`` is empty when it passed."""
@@ -206,7 +197,7 @@ def iou_3d(srt_true: np.ndarray, srt_est: np.ndarray, size: np.ndarray, symmetri
 
 
 def check_pose(instance: nocs.NocsInstance, coord: np.ndarray, points: np.ndarray,
-               where: np.ndarray, tolerances: Tolerances) -> dict:
+               where: np.ndarray, config: VerifyConfig) -> dict:
     """Recover the pose of one instance and compare it with the stored sRT.
 
     coord, points: (H, W, 3) NOCS map and back-projected depth; where: (H, W) bool pixels of
@@ -228,15 +219,15 @@ def check_pose(instance: nocs.NocsInstance, coord: np.ndarray, points: np.ndarra
         "iou": iou_3d(instance.sRT, estimate, instance.size, symmetric),
         "symmetric": symmetric,
     }
-    result["ok"] = bool(result["rotation_deg"] <= tolerances.rotation_deg
-                        and result["translation_cm"] <= tolerances.translation_cm
-                        and result["scale_error"] <= tolerances.scale
-                        and result["iou"] >= tolerances.iou)
+    result["ok"] = bool(result["rotation_deg"] <= config.max_rotation
+                        and result["translation_cm"] <= config.max_translation
+                        and result["scale_error"] <= config.max_scale
+                        and result["iou"] >= config.min_iou)
     return result
 
 
-def verify_frame(scene_dir: Path, frame: int, intrinsics: Intrinsics,
-                 tolerances: Tolerances, labelled: bool | None = None) -> FrameCheck:
+def verify_frame(scene_dir: Path, frame: int, intrinsics: Intrinsics, config: VerifyConfig,
+                 labelled: bool | None = None) -> FrameCheck:
     """All checks of one frame (never raises for bad files: they become problems)."""
     check = FrameCheck(f"{Path(scene_dir).name}/{frame:04d}")
     if labelled is None:
@@ -312,9 +303,9 @@ def verify_frame(scene_dir: Path, frame: int, intrinsics: Intrinsics,
             check.problems.append(f"instance {instance.inst_id}: bbox {instance.bbox} != mask "
                                   f"bbox {nocs.mask_bbox(where)}")
         with_depth = where & (images["depth"] > 0)
-        if with_depth.sum() < tolerances.min_pixels:
+        if with_depth.sum() < config.min_pixels:
             continue
-        result = check_pose(instance, images["coord"], points, with_depth, tolerances)
+        result = check_pose(instance, images["coord"], points, with_depth, config)
         check.instances.append(result)
         if not result["ok"]:
             check.problems.append(
@@ -330,48 +321,3 @@ def scene_intrinsics(scene_dir: Path, fallback: str | None) -> Intrinsics:
         return Intrinsics.from_json(nocs.read_scene_camera(scene_dir),
                                     Path(scene_dir) / "scene_camera.json")
     return NOCS_INTRINSICS[fallback]
-
-
-def verify_dataset(root: Path, tolerances: Tolerances = Tolerances(),
-                   intrinsics: str | None = None, on_frame=None) -> dict:
-    """Check every frame of every scene folder under ``root``.
-
-    Parameters
-    ----------
-    intrinsics
-        ``camera`` or ``real``: the NOCS intrinsics for scene folders without
-        ``scene_camera.json``.
-    on_frame
-        Called with each :class:`FrameCheck` (for progress).
-
-    Returns
-    -------
-    ``frames`` (checked), ``failed`` [{frame, problems}], ``instances`` (every pose check),
-    ``worst`` (largest errors, smallest IoU), ``ok``.
-    """
-    root = Path(root)
-    if not root.is_dir():
-        raise InputError(root, "dataset folder not found")
-    checks = []
-    for scene_dir in nocs.scene_dirs(root):
-        try:
-            camera = scene_intrinsics(scene_dir, intrinsics)
-        except InputError as exc:
-            checks.append(FrameCheck(scene_dir.name, [exc.reason]))
-            continue
-        labelled = scene_has_labels(scene_dir)
-        for frame in frame_stems(scene_dir):
-            check = verify_frame(scene_dir, frame, camera, tolerances, labelled)
-            checks.append(check)
-            if on_frame is not None:
-                on_frame(check)
-    instances = [dict(i, frame=c.frame) for c in checks for i in c.instances]
-    worst = {}
-    if instances:
-        worst = {"rotation_deg": max(i["rotation_deg"] for i in instances),
-                 "translation_cm": max(i["translation_cm"] for i in instances),
-                 "scale_error": max(i["scale_error"] for i in instances),
-                 "iou": min(i["iou"] for i in instances)}
-    failed = [{"frame": c.frame, "problems": c.problems} for c in checks if c.problems]
-    return {"root": str(root), "frames": len(checks), "failed": failed, "instances": instances,
-            "worst": worst, "ok": bool(checks) and not failed}

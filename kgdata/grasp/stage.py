@@ -1,0 +1,111 @@
+"""The grasp stages' entry points: ``grasp objects`` (labels of normalised models, from
+:mod:`kgdata.grasp.objects`) and ``grasp scenes`` (graspness of rendered frames).
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from kgdata.config import GraspObjectsConfig
+from kgdata.errors import InputError
+from kgdata.grasp.force_closure import FRICTION_LEVELS
+from kgdata.grasp.objects import (
+    STAGE,
+    BlockUnit,
+    ObjectJob,
+    finish_object,
+    input_hash,
+    label_block,
+    label_path,
+    prepared,
+    read_label_record,
+    resolve_gripper,
+)
+from kgdata.io.atomic import write_json
+from kgdata.io.models import list_models
+from kgdata.pipeline.batch import batch_report, run_batch
+from kgdata.pipeline.executors import Executor
+from kgdata.pipeline.units import UnitResult
+
+
+def run_grasp_objects(config: GraspObjectsConfig, models_dir: Path, out_dir: Path,
+                      executor: Executor | None = None, *, strict: bool = False,
+                      on_start: Callable[[int], None] | None = None,
+                      on_result: Callable[[UnitResult], None] | None = None) -> dict[str, Any]:
+    """Label every normalised model under ``models_dir``; write ``summary.json``.
+
+    The units are blocks of grasp points (``on_start`` gets their number); the report counts
+    instances.
+
+    Instances whose label record has the current input hash are skipped. Returns the report:
+    ``counts`` (done/skipped/failed instances), ``failed``, ``warnings``, ``per_mu`` totals,
+    ``instances`` {key: counts}, ``candidates_per_s``.
+    """
+    models_dir, out_dir = Path(models_dir), Path(out_dir)
+    gripper = resolve_gripper(config).model_dump(mode="json")
+    folders = list_models(models_dir)
+    if not folders:
+        raise InputError(models_dir, "no normalised models (<category>/<instance>/meta.json)")
+    start_clock = time.perf_counter()
+    results: dict[str, UnitResult] = {}
+    jobs, units = {}, []
+    for folder in folders:
+        job = ObjectJob(folder, out_dir, config, gripper)
+        digest = input_hash(folder, config, gripper)
+        record = read_label_record(job.label_path)
+        if record is not None and record.get("input_hash") == digest \
+                and job.label_path.is_file():
+            # parts left by a run killed after its record was written
+            shutil.rmtree(job.parts_dir, ignore_errors=True)
+            results[job.key] = UnitResult(job.key, "skipped", warnings=record["warnings"])
+            continue
+        try:
+            count = len(prepared(job).grasp_points)
+        except InputError as exc:
+            results[job.key] = UnitResult(job.key, "failed", path=exc.path, reason=exc.reason)
+            continue
+        blocks = [BlockUnit(job, s, min(s + config.block_points, count), digest)
+                  for s in range(0, count, config.block_points)]
+        jobs[job.key] = (job, blocks, digest)
+        units += [(f"{job.key}#{b.start:07d}", b) for b in blocks]
+    if on_start is not None:
+        on_start(len(units))
+    block_results = run_batch(label_block, units, executor, strict=strict, on_result=on_result)
+    by_job: dict[str, list[UnitResult]] = {}
+    for result in block_results:
+        by_job.setdefault(result.key.split("#")[0], []).append(result)
+    records = {}
+    for key, (job, blocks, digest) in jobs.items():
+        outcomes = by_job.get(key, [])
+        failed = [r for r in outcomes if r.status == "failed"]
+        if failed:
+            results[key] = UnitResult(key, "failed", path=failed[0].path, reason=failed[0].reason)
+            continue
+        seconds = sum(r.info.get("label_seconds", 0.0) for r in outcomes)
+        records[key] = finish_object(job, blocks, digest)
+        results[key] = UnitResult(key, "done", warnings=records[key]["warnings"],
+                                  info={"timings": {"label": seconds}})
+    report = batch_report(STAGE, sorted(results.values(), key=lambda r: r.key), models_dir,
+                          config, time.perf_counter() - start_clock)
+    report["gripper"] = gripper
+    for key in report["done"] + report["skipped"]:
+        record = records.get(key) or read_label_record(label_path(out_dir, key))
+        if record:
+            report.setdefault("instances", {})[key] = record["counts"]
+    per_mu = {f"{level:.1f}": 0 for level in FRICTION_LEVELS}
+    for counts in report.get("instances", {}).values():
+        for level, value in counts["per_mu"].items():
+            per_mu[level] += value
+    report["per_mu"] = per_mu
+    label_seconds = sum(r.info.get("label_seconds", 0.0) for r in block_results)
+    candidates = sum(r.info.get("candidates", 0) for r in block_results)
+    report["candidates"] = candidates
+    report["candidates_per_s"] = {
+        "per_worker": round(candidates / label_seconds, 1) if label_seconds else None,
+        "wall": round(candidates / report["seconds"], 1) if candidates else None}
+    write_json(out_dir / "summary.json", report)
+    return report

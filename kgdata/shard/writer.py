@@ -1,0 +1,174 @@
+"""One shard of the shard stage: its frames read one at a time and their samples streamed into
+``<split>-<n:05d>.h5`` (:func:`kgdata.io.shards.write_shard`); see :mod:`kgdata.shard.stage`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import kgdata
+from kgdata.config import ShardConfig
+from kgdata.errors import InputError
+from kgdata.io import nocs
+from kgdata.io.grasps import read_graspness
+from kgdata.io.hashing import sha256_file
+from kgdata.io.models import read_model
+from kgdata.io.shards import ShardPriors, write_shard
+from kgdata.pipeline.units import UnitResult
+from kgdata.seeding import unit_rng
+from kgdata.shard.samples import model_subset, observed_sample, point_graspness
+from kgdata.verify.checks import frame_array_problems, not_png
+
+STAGE = "shard"
+
+
+@dataclass(frozen=True)
+class FrameRef:
+    """The samples one shard takes from one frame."""
+
+    scene: str
+    frame: int
+    inst_ids: tuple[int, ...]
+
+
+@dataclass
+class ShardUnit:
+    """One shard to write (a work unit)."""
+
+    name: str
+    split: str
+    frames: tuple[FrameRef, ...]
+    scenes_dir: Path
+    grasps_dir: Path
+    out_dir: Path
+    priors: ShardPriors
+    config: ShardConfig
+    strict: bool = False
+
+    @property
+    def capacity(self) -> int:
+        return sum(len(f.inst_ids) for f in self.frames)
+
+
+def sample_key(scene: str, frame: int, inst_id: int) -> str:
+    """``"<scene>/<frame:04d>/<inst_id>"``."""
+    return f"{scene}/{frame:04d}/{inst_id}"
+
+
+def read_graspness_map(path: Path, shape: tuple[int, int]) -> np.ndarray | None:
+    """The (H, W) ``graspness_map`` of a frame's ``_graspness.npz``, or ``None`` without one."""
+    if not path.is_file():
+        return None
+    data = read_graspness(path)
+    if "graspness_map" not in data:
+        raise InputError(path, "no graspness_map array")
+    if data["graspness_map"].shape != shape:
+        raise InputError(path, f"graspness_map is {data['graspness_map'].shape}, the frame "
+                         f"is {shape}")
+    return data["graspness_map"]
+
+
+class _Models:
+    """The model points of the instances a unit meets, read once each."""
+
+    def __init__(self, scenes_dir: Path, count: int):
+        self.scenes_dir, self.count, self.cache = scenes_dir, count, {}
+
+    def __call__(self, instance: nocs.NocsInstance) -> np.ndarray:
+        if instance.model_path not in self.cache:
+            folder = nocs.model_folder(self.scenes_dir, instance)
+            points = read_model(folder).points
+            if len(points) < self.count:
+                raise InputError(folder / "points.npy", f"{len(points)} points, fewer than "
+                                 f"model_points = {self.count}")
+            self.cache[instance.model_path] = model_subset(points, self.count)
+        return self.cache[instance.model_path]
+
+
+def frame_samples(unit: ShardUnit, ref: FrameRef, models: _Models,
+                  left_out: list[str]) -> list[dict[str, Any]]:
+    """The samples of one frame (``ref.inst_ids``), as :func:`write_shard` takes them.
+
+    Keys of instances with fewer than ``min_points`` valid pixels in their window go to
+    ``left_out``. Raises :class:`InputError` naming the first file that cannot be used.
+    """
+    config, scene_dir = unit.config, unit.scenes_dir / ref.scene
+
+    def path(suffix: str) -> Path:
+        return nocs.frame_path(scene_dir, ref.frame, suffix)
+
+    camera = nocs.read_scene_camera(scene_dir)
+    intrinsics = tuple(float(camera[k]) for k in ("fx", "fy", "cx", "cy"))
+    for kind in ("color", "depth", "mask", "coord"):
+        if path(kind).is_file() and not_png(path(kind)):
+            raise InputError(path(kind), "not a PNG file")
+    color, depth = nocs.read_color(path("color")), nocs.read_depth(path("depth"))
+    mask, coord = nocs.read_mask(path("mask")), nocs.read_coord(path("coord"))
+    if not (color.shape[:2] == depth.shape == mask.shape == coord.shape[:2]):
+        raise InputError(path("color"), "colour, depth, mask and coord differ in size")
+    instances = nocs.read_label(path("label"))
+    meta_ids = [row[0] for row in nocs.read_meta(path("meta"))]
+    labels = {i.inst_id: i for i in instances}
+    unlisted = sorted(set(ref.inst_ids) - set(labels))
+    if unlisted:
+        raise InputError(path("label"), f"instances {unlisted} are no longer in the label")
+    problems = frame_array_problems(depth, mask, coord, meta_ids, instances)
+    if problems:
+        raise InputError(scene_dir / f"{ref.frame:04d}_*", "; ".join(problems))
+    graspness = read_graspness_map(unit.grasps_dir / ref.scene / f"{ref.frame:04d}_graspness.npz",
+                                   mask.shape)
+    samples = []
+    for inst_id in ref.inst_ids:
+        inst, key = labels[inst_id], sample_key(ref.scene, ref.frame, inst_id)
+        observed = observed_sample(color, depth, mask, coord, inst_id, inst.bbox, intrinsics,
+                                   unit_rng(config.seed, STAGE, key), config.crop,
+                                   config.points, config.min_points, config.window_step,
+                                   config.max_window)
+        if observed is None:
+            left_out.append(key)
+            continue
+        scale = inst.scale
+        samples.append({
+            **observed, "graspness": point_graspness(graspness, observed["pixels"]),
+            "key": key, "scene": int(ref.scene), "frame": ref.frame, "inst_id": inst_id,
+            "class_id": inst.class_id, "model_id": inst.model_id, "sRT": inst.sRT,
+            "scale": scale, "size": inst.size, "metric_size": inst.size * scale,
+            "bbox": inst.bbox, "intrinsics": intrinsics,
+            "handle_visible": -1 if inst.handle_visible is None else int(inst.handle_visible),
+            "model_key": inst.model_path, "model": models(inst)})
+    return samples
+
+
+def write_one_shard(unit: ShardUnit) -> UnitResult:
+    """Write one shard (a work unit); unreadable frames are left out and listed in ``info``
+    (with ``unit.strict`` the first one fails the unit instead)."""
+    models = _Models(unit.scenes_dir, unit.config.model_points)
+    failed: list[dict[str, str]] = []
+    left_out: list[str] = []
+
+    def stream() -> Iterator[dict[str, Any]]:
+        for ref in unit.frames:
+            try:
+                samples = frame_samples(unit, ref, models, left_out)
+            except InputError as exc:
+                if unit.strict:
+                    raise
+                failed.append({"key": f"{ref.scene}/{ref.frame:04d}", "path": exc.path,
+                               "reason": exc.reason})
+                continue
+            yield from samples
+
+    path = unit.out_dir / unit.name
+    count = write_shard(path, stream(), unit.capacity, unit.config.crop, unit.config.points,
+                        unit.priors, {"split": unit.split, "kgdata_version": kgdata.__version__,
+                                      "options": unit.config.fingerprint()},
+                        unit.config.compression)
+    info = {"split": unit.split, "count": count, "sha256": sha256_file(path),
+            "bytes": path.stat().st_size, "scenes": sorted({f.scene for f in unit.frames}),
+            "failed_frames": failed, "left_out": left_out}
+    return UnitResult(unit.name, "done", info=info)
