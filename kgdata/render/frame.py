@@ -42,7 +42,13 @@ from kgdata.render.shading import (
     table_irradiance,
     table_statistics,
 )
-from kgdata.render.shadows import shadow_map, visibility
+from kgdata.render.shadows import (
+    Receivers,
+    receiver_visibility,
+    shadow_map,
+    tile_receivers,
+    visibility,
+)
 
 #: Times the objects under ``min_visible_px`` are moved before they are dropped.
 VISIBILITY_ROUNDS = 3
@@ -100,8 +106,7 @@ class BackgroundLook:
 
     table: tuple[float, np.ndarray]  # table luminance and white balance
     noise: float  # sensor noise sigma (8-bit levels)
-    pixels: np.ndarray | None = None  # (N,) flat indices of the pixels with depth
-    points: np.ndarray | None = None  # (N, 3) float32 their camera-frame points (m)
+    receivers: Receivers | None = None  # the pixels with depth as shadow receivers
 
 
 def background_look(background: Background, support: Support) -> BackgroundLook:
@@ -111,7 +116,8 @@ def background_look(background: Background, support: Support) -> BackgroundLook:
     points = (pixel_rays(background.intrinsics).reshape(-1, 3)[pixels]
               * background.depth.ravel()[pixels][:, None]).astype(np.float32)
     return BackgroundLook(table_statistics(background.color, support.mask),
-                          noise_level(background.color, support.mask), pixels, points)
+                          noise_level(background.color, support.mask),
+                          tile_receivers(pixels, points, background.depth.shape))
 
 
 def shade_and_composite(renderer: SceneRenderer, background: Background, support: Support,
@@ -128,9 +134,9 @@ def shade_and_composite(renderer: SceneRenderer, background: Background, support
     shown = [i for i, pose in enumerate(poses) if pose is not None]
     shadow = None
     if config.shadows and shown:
-        centers = np.stack([poses[i][:3, :3] @ objects[i].spec.mesh.bounding_sphere.center
-                            + poses[i][:3, 3] for i in shown])
-        radii = np.array([objects[i].spec.mesh.bounding_sphere.primitive.radius for i in shown])
+        centers = np.stack([poses[i][:3, :3] @ objects[i].spec.sphere_center + poses[i][:3, 3]
+                            for i in shown])
+        radii = np.array([objects[i].spec.sphere_radius for i in shown])
         shadow = shadow_map(renderer, lighting.sun[0], centers, radii)
     timings["passes"] += time.perf_counter() - clock
     clock = time.perf_counter()
@@ -151,8 +157,8 @@ def shade_and_composite(renderer: SceneRenderer, background: Background, support
         sun_seen[on_object] = visibility(
             pixel_rays(k)[on_object] * fill_depth[on_object][:, None], shadow, radius)
         lit = np.ones(ids.size, np.float32)
-        if look.points is not None:
-            lit[look.pixels] = visibility(look.points, shadow, radius)
+        if look.receivers is not None:
+            lit[look.receivers.pixels] = receiver_visibility(look.receivers, shadow, radius)
             lit = lit.reshape(ids.shape)
             lit[visible] = 1.0  # object pixels: not the table's
         else:

@@ -49,6 +49,8 @@ class ObjectSpec:
         (8, 3) object-frame corners of the metric bounding box.
     geometry
         FCL BVH model of ``mesh`` (built once, posed per check).
+    sphere_center, sphere_radius
+        (3,) object-frame centre and radius (m) of the mesh's bounding sphere.
     """
 
     mesh: trimesh.Trimesh
@@ -58,6 +60,8 @@ class ObjectSpec:
     footprint: np.ndarray
     corners: np.ndarray
     geometry: fcl.BVHModel
+    sphere_center: np.ndarray
+    sphere_radius: float
 
 
 def object_spec(nocs_mesh: trimesh.Trimesh, scale: float) -> ObjectSpec:
@@ -79,8 +83,10 @@ def object_spec(nocs_mesh: trimesh.Trimesh, scale: float) -> ObjectSpec:
     geometry.beginModel(len(vertices), len(faces))
     geometry.addSubModel(vertices, faces)
     geometry.endModel()
+    sphere = mesh.bounding_sphere
     return ObjectSpec(mesh, float(scale), bottom, float(np.linalg.norm(xz, axis=1).max()),
-                      footprint, corners, geometry)
+                      footprint, corners, geometry, np.asarray(sphere.center, float),
+                      float(sphere.primitive.radius))
 
 
 def upright_pose(support: Support, position: np.ndarray, yaw: float, bottom: float) -> np.ndarray:

@@ -91,57 +91,151 @@ def shadow_map(renderer, direction: np.ndarray, centers: np.ndarray,
     return ShadowMap(depth, transform, half)
 
 
-def visibility(points: np.ndarray, shadow: ShadowMap, radius_rad: float,
-               bias: float | None = None) -> np.ndarray:
-    """Fraction (N,) float32 in [0, 1] of the sun's disk that camera-frame ``points`` (N, 3) see.
-
-    ``radius_rad``: the sun's angular radius (0 = hard shadows).
-    """
-    out = np.ones(len(points), np.float32)
-    if len(points) == 0 or not (shadow.depth > 0).any():
-        return out
+def light_texels(points: np.ndarray, shadow: ShadowMap) -> tuple[np.ndarray, np.ndarray]:
+    """Shadow-map (row, column) coordinates (N,) float32 of camera-frame ``points`` (N, 3)
+    (texel centres at integers)."""
     h, w = shadow.depth.shape
     # column by column: an (N, 3) @ (3, 3) matmul goes through BLAS, slow here for large N
     p = np.asarray(points, np.float32)
     m = shadow.transform.astype(np.float32)
-    local = np.stack([p[:, 0] * m[i, 0] + p[:, 1] * m[i, 1] + p[:, 2] * m[i, 2] + m[i, 3]
-                      for i in range(3)], axis=1)
-    col = (local[:, 0] + np.float32(shadow.half[0])) * np.float32(w / (2 * shadow.half[0])) - 0.5
-    row = (local[:, 1] + np.float32(shadow.half[1])) * np.float32(h / (2 * shadow.half[1])) - 0.5
+    x = p[:, 0] * m[0, 0] + p[:, 1] * m[0, 1] + p[:, 2] * m[0, 2] + m[0, 3]
+    y = p[:, 0] * m[1, 0] + p[:, 1] * m[1, 1] + p[:, 2] * m[1, 2] + m[1, 3]
+    col = (x + np.float32(shadow.half[0])) * np.float32(w / (2 * shadow.half[0])) - 0.5
+    row = (y + np.float32(shadow.half[1])) * np.float32(h / (2 * shadow.half[1])) - 0.5
+    return row, col
+
+
+def shadow_window(shadow: ShadowMap, radius_rad: float) -> tuple[int, int, int, int, int] | None:
+    """The texels a receiver must fall in to be shadowed: ``(r_lo, r_hi, c_lo, c_hi,
+    reach_px)``, the objects' part of the map grown by the largest penumbra ``reach_px``
+    (texels); ``None`` when the map is empty."""
+    occupied = shadow.depth > 0
+    rows = np.flatnonzero(occupied.any(axis=1))
+    if len(rows) == 0:
+        return None
+    cols = np.flatnonzero(occupied.any(axis=0))
+    h, w = shadow.depth.shape
+    reach_px = int(np.clip(np.ceil(0.5 * np.tan(radius_rad) / shadow.texel), 1, 24))
+    return (max(rows[0] - reach_px, 0), min(rows[-1] + reach_px + 1, h),
+            max(cols[0] - reach_px, 0), min(cols[-1] + reach_px + 1, w), reach_px)
+
+
+def visibility(points: np.ndarray, shadow: ShadowMap, radius_rad: float,
+               bias: float | None = None) -> np.ndarray:
+    """Fraction (N,) float32 in [0, 1] of the sun's disk that camera-frame ``points`` (N, 3) see.
+
+    ``radius_rad``: the sun's angular radius (0 = hard shadows). Each point's value depends
+    on that point and the map only.
+    """
+    out = np.ones(len(points), np.float32)
+    window = shadow_window(shadow, radius_rad)
+    if len(points) == 0 or window is None:
+        return out
+    r_lo, r_hi, c_lo, c_hi, reach_px = window
+    row, col = light_texels(points, shadow)
     texel = shadow.texel
     bias = 2.0 * texel + 0.003 if bias is None else bias
-    reach_px = int(np.clip(np.ceil(0.5 * np.tan(radius_rad) / texel), 1, 24))
     # work on the part of the map the objects cover, grown by the largest penumbra
-    rows = np.flatnonzero((shadow.depth > 0).any(axis=1))
-    cols = np.flatnonzero((shadow.depth > 0).any(axis=0))
-    r_lo, r_hi = max(rows[0] - reach_px, 0), min(rows[-1] + reach_px + 1, h)
-    c_lo, c_hi = max(cols[0] - reach_px, 0), min(cols[-1] + reach_px + 1, w)
     inside = (row >= r_lo - 0.5) & (row < r_hi - 0.5) & (col >= c_lo - 0.5) & (col < c_hi - 0.5)
     index = np.flatnonzero(inside)
     if len(index) == 0:
         return out
-    r0 = np.zeros(len(points), np.int64)
-    c0 = np.zeros(len(points), np.int64)
-    r0[index] = np.round(row[index]).clip(r_lo, r_hi - 1)
-    c0[index] = np.round(col[index]).clip(c_lo, c_hi - 1)
+    row, col = row[index], col[index]
+    r0 = np.round(row).clip(r_lo, r_hi - 1).astype(np.int64)
+    c0 = np.round(col).clip(c_lo, c_hi - 1).astype(np.int64)
     crop = shadow.depth[r_lo:r_hi, c_lo:c_hi]
     occupied = np.where(crop > 0, crop, np.inf).astype(np.float32)
     # nearest blocker within the largest penumbra (in texels) around each receiver
     nearest = cv2.erode(occupied, np.ones((2 * reach_px + 1,) * 2, np.uint8))
-    row, col = row - r_lo, col - c_lo
     h, w = occupied.shape
-    blocker = nearest[r0[index] - r_lo, c0[index] - c_lo]
-    t = local[index, 2]
+    blocker = nearest[r0 - r_lo, c0 - c_lo]
+    p = np.asarray(points, np.float32)[index]
+    m = shadow.transform.astype(np.float32)
+    t = p[:, 0] * m[2, 0] + p[:, 1] * m[2, 1] + p[:, 2] * m[2, 2] + m[2, 3]
     candidate = np.isfinite(blocker) & (blocker < t - bias)
     index, t, blocker = index[candidate], t[candidate], blocker[candidate]
     if len(index) == 0:
         return out
+    row, col = row[candidate] - r_lo, col[candidate] - c_lo
     radius = np.maximum((t - blocker) * np.tan(radius_rad), 0.5 * texel) / texel  # texels
     offsets = disk_pattern()
-    rr = np.round(row[index, None] + radius[:, None] * offsets[None, :, 1]).astype(int)
-    cc = np.round(col[index, None] + radius[:, None] * offsets[None, :, 0]).astype(int)
+    rr = np.round(row[:, None] + radius[:, None] * offsets[None, :, 1]).astype(int)
+    cc = np.round(col[:, None] + radius[:, None] * offsets[None, :, 0]).astype(int)
     valid = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
     first = occupied[rr.clip(0, h - 1), cc.clip(0, w - 1)]
     blocked = valid & (first < t[:, None] - bias)
     out[index] = 1.0 - blocked.mean(axis=1)
+    return out
+
+
+@dataclass
+class Receivers:
+    """Fixed shadow receivers (a background's points) grouped in square image tiles, so that
+    a frame tests only the tiles its shadow map can reach.
+
+    Attributes
+    ----------
+    pixels
+        (N,) flat image indices of the receivers, tile by tile.
+    points
+        (N, 3) float32 their camera-frame points (m).
+    tiles
+        (N,) int32 the tile of each receiver.
+    corners
+        (T, 8, 3) float32 corners of each tile's camera-frame bounding box.
+    """
+
+    pixels: np.ndarray
+    points: np.ndarray
+    tiles: np.ndarray
+    corners: np.ndarray
+
+
+def tile_receivers(pixels: np.ndarray, points: np.ndarray, shape: tuple[int, int],
+                   tile: int = 16) -> Receivers:
+    """Group receivers at flat image indices ``pixels`` (N,) of an image of ``shape`` (H, W),
+    camera-frame ``points`` (N, 3), into ``tile`` x ``tile`` px tiles."""
+    h, w = shape
+    th, tw = -(-h // tile), -(-w // tile)
+    grid = np.full((th * tile, tw * tile, 3), np.nan, np.float32)
+    rows, cols = np.divmod(pixels, w)
+    grid[rows, cols] = points
+    blocks = grid.reshape(th, tile, tw, tile, 3)
+    seen = ~np.isnan(blocks[..., 0]).all(axis=(1, 3))
+    lo = np.where(np.isnan(blocks), np.inf, blocks).min(axis=(1, 3))[seen]
+    hi = np.where(np.isnan(blocks), -np.inf, blocks).max(axis=(1, 3))[seen]
+    number = np.full(th * tw, -1, np.int32)
+    number[np.flatnonzero(seen.ravel())] = np.arange(int(seen.sum()), dtype=np.int32)
+    tiles = number[(rows // tile) * tw + cols // tile]
+    corners = np.stack([np.stack([(hi if i & 4 else lo)[:, 0], (hi if i & 2 else lo)[:, 1],
+                                  (hi if i & 1 else lo)[:, 2]], axis=1) for i in range(8)],
+                       axis=1)
+    return Receivers(pixels, np.asarray(points, np.float32), tiles, corners)
+
+
+def receiver_visibility(receivers: Receivers, shadow: ShadowMap, radius_rad: float,
+                        ) -> np.ndarray:
+    """:func:`visibility` of every receiver (N,) float32, the same values as testing every
+    point, computed only on the tiles that can be shadowed: those whose bounding box (its
+    corners bound where its points fall, the light transform being affine) covers a texel
+    with an object within the largest penumbra; the others see the whole sun."""
+    out = np.ones(len(receivers.points), np.float32)
+    window = shadow_window(shadow, radius_rad)
+    if window is None or len(out) == 0:
+        return out
+    reach_px = window[4]
+    near = cv2.dilate((shadow.depth > 0).astype(np.uint8),
+                      np.ones((2 * reach_px + 1,) * 2, np.uint8))
+    counts = cv2.integral(near)  # (H + 1, W + 1) sums of the texels above and left
+    h, w = near.shape
+    row, col = light_texels(receivers.corners.reshape(-1, 3), shadow)
+    row, col = row.reshape(-1, 8), col.reshape(-1, 8)
+    # texels a receiver of the tile can round to, a texel of margin for float rounding
+    r0 = np.clip(np.floor(row.min(axis=1)) - 1, 0, h).astype(np.int64)
+    r1 = np.clip(np.ceil(row.max(axis=1)) + 2, 0, h).astype(np.int64)
+    c0 = np.clip(np.floor(col.min(axis=1)) - 1, 0, w).astype(np.int64)
+    c1 = np.clip(np.ceil(col.max(axis=1)) + 2, 0, w).astype(np.int64)
+    blocked = counts[r1, c1] - counts[r0, c1] - counts[r1, c0] + counts[r0, c0]
+    chosen = np.flatnonzero((blocked > 0)[receivers.tiles])
+    out[chosen] = visibility(receivers.points[chosen], shadow, radius_rad)
     return out
