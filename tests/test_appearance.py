@@ -207,9 +207,9 @@ def test_bad_textures_warn_name_the_file_and_fall_back(tmp_path):
 def test_cube_shadow_matches_the_analytic_polygon():
     from kgdata.geometry import transform_points
     from kgdata.mesh.appearance import Appearance, Material
-    from kgdata.render.frame import SceneObject, background_look, shade_and_composite
+    from kgdata.render.frame import SceneObject, shade_and_composite
     from kgdata.render.placement import object_spec, upright_pose
-    from kgdata.render.pool import ModelEntry, worker_renderer
+    from kgdata.render.pool import ModelEntry, background_look, worker_renderer
     from kgdata.render.shading import Lighting
 
     k = Intrinsics(577.5, 577.5, 319.5, 239.5, 640, 480)

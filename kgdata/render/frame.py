@@ -32,23 +32,11 @@ from kgdata.render.camera import pixel_rays
 from kgdata.render.composite import composite, nocs_map, visible_ids
 from kgdata.render.noise import kinect_noise
 from kgdata.render.placement import ObjectSpec, PlacementError, Placer
-from kgdata.render.pool import ModelEntry
+from kgdata.render.pool import BackgroundLook, ModelEntry, background_look
 from kgdata.render.renderer import SceneRenderer
-from kgdata.render.sensor import apply_sensor, noise_level
-from kgdata.render.shading import (
-    coverage_fill,
-    random_lighting,
-    shade,
-    table_irradiance,
-    table_statistics,
-)
-from kgdata.render.shadows import (
-    Receivers,
-    receiver_visibility,
-    shadow_map,
-    tile_receivers,
-    visibility,
-)
+from kgdata.render.sensor import apply_sensor
+from kgdata.render.shading import coverage_fill, random_lighting, shade, table_irradiance
+from kgdata.render.shadows import receiver_visibility, shadow_map, visibility
 
 #: Times the objects under ``min_visible_px`` are moved before they are dropped.
 VISIBILITY_ROUNDS = 3
@@ -98,26 +86,6 @@ def settle_visibility(renderer: SceneRenderer, placer: Placer, poses: list, name
             renderer.set_pose(i, poses[i])
         timings["place"] += time.perf_counter() - clock
     raise AssertionError("unreachable")
-
-
-@dataclass
-class BackgroundLook:
-    """What the colour pipeline measures of a background once per scene."""
-
-    table: tuple[float, np.ndarray]  # table luminance and white balance
-    noise: float  # sensor noise sigma (8-bit levels)
-    receivers: Receivers | None = None  # the pixels with depth as shadow receivers
-
-
-def background_look(background: Background, support: Support) -> BackgroundLook:
-    """Table statistics, noise level and back-projected points of a background
-    (:mod:`kgdata.render.shading`, :mod:`kgdata.render.sensor`, shadow receivers)."""
-    pixels = np.flatnonzero(background.depth.ravel() > 0)
-    points = (pixel_rays(background.intrinsics).reshape(-1, 3)[pixels]
-              * background.depth.ravel()[pixels][:, None]).astype(np.float32)
-    return BackgroundLook(table_statistics(background.color, support.mask),
-                          noise_level(background.color, support.mask),
-                          tile_receivers(pixels, points, background.depth.shape))
 
 
 def shade_and_composite(renderer: SceneRenderer, background: Background, support: Support,

@@ -16,12 +16,24 @@ import numpy as np
 import trimesh
 
 from kgdata.categories import NOCS_CATEGORIES
-from kgdata.config import RenderConfig
+from kgdata.config import PlaneConfig, RenderConfig
 from kgdata.errors import ConfigError, InputError
 from kgdata.io.models import read_model
 from kgdata.mesh.appearance import Appearance
-from kgdata.render.background import BackgroundSource, Plane
+from kgdata.render.background import (
+    Background,
+    BackgroundSource,
+    Plane,
+    Support,
+    load_background,
+    support_region,
+)
+from kgdata.render.camera import pixel_rays
+from kgdata.render.placement import ObjectSpec, object_spec
 from kgdata.render.renderer import SceneRenderer
+from kgdata.render.sensor import noise_level
+from kgdata.render.shading import table_statistics
+from kgdata.render.shadows import Receivers, tile_receivers
 
 
 @dataclass(frozen=True)
@@ -40,6 +52,26 @@ class BackgroundEntry:
 
     source: BackgroundSource
     plane: Plane
+
+
+@dataclass
+class BackgroundLook:
+    """What the colour pipeline measures of a background once per scene."""
+
+    table: tuple[float, np.ndarray]  # table luminance and white balance
+    noise: float  # sensor noise sigma (8-bit levels)
+    receivers: Receivers | None = None  # the pixels with depth as shadow receivers
+
+
+def background_look(background: Background, support: Support) -> BackgroundLook:
+    """Table statistics, noise level and back-projected points of a background
+    (:mod:`kgdata.render.shading`, :mod:`kgdata.render.sensor`, shadow receivers)."""
+    pixels = np.flatnonzero(background.depth.ravel() > 0)
+    points = (pixel_rays(background.intrinsics).reshape(-1, 3)[pixels]
+              * background.depth.ravel()[pixels][:, None]).astype(np.float32)
+    return BackgroundLook(table_statistics(background.color, support.mask),
+                          noise_level(background.color, support.mask),
+                          tile_receivers(pixels, points, background.depth.shape))
 
 
 def model_pool(folders: list[Path], config: RenderConfig,
@@ -83,3 +115,18 @@ def cached_model(path: str) -> tuple[trimesh.Trimesh, np.ndarray, float]:
 def cached_appearance(path: str) -> Appearance:
     """The appearance of a model folder (textures decoded once per worker)."""
     return read_model(Path(path)).appearance()
+
+
+@functools.lru_cache(maxsize=64)
+def cached_spec(path: str, scale: float) -> ObjectSpec:
+    """Placement data of a model folder's mesh at metric ``scale`` (:func:`object_spec`)."""
+    return object_spec(cached_model(path)[0], scale)
+
+
+@functools.lru_cache(maxsize=8)
+def prepared_background(entry: BackgroundEntry, width: int, height: int, plane: PlaneConfig,
+                        ) -> tuple[Background, Support, BackgroundLook]:
+    """A background at the output size, its support region and look (loaded once per worker)."""
+    background = load_background(entry.source, width, height)
+    support = support_region(background, entry.plane, plane)
+    return background, support, background_look(background, support)

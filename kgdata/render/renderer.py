@@ -19,7 +19,8 @@ and, when objects have appearances, a third:
   (textures trilinearly mipmapped), 4x multisampled, premultiplied RGBA;
 
 and, for shadows, a depth-only pass from an orthographic camera looking along the sun
-(:meth:`SceneRenderer.render_light_depth`).
+(:meth:`SceneRenderer.render_light_depth`, at its own resolution: the viewport is resized for
+it and back).
 
 Shading with randomised lights and materials is computed from the normal and albedo passes
 (:mod:`kgdata.render.shading`); the NOCS map exactly from the instance pass
@@ -186,7 +187,8 @@ class SceneRenderer:
         return color
 
     def render_light_depth(self, light_from_camera: np.ndarray, half_width: float,
-                           half_height: float, near: float, far: float) -> np.ndarray:
+                           half_height: float, near: float, far: float,
+                           size: tuple[int, int] | None = None) -> np.ndarray:
         """Depth of the objects seen along a directional light (orthographic).
 
         Parameters
@@ -198,6 +200,8 @@ class SceneRenderer:
             Half extents (m) of the light's view along its x and y.
         near, far
             Depth range (m) along +z.
+        size
+            (W, H) of the depth map in texels; default: the renderer's output size.
 
         Returns
         -------
@@ -210,11 +214,15 @@ class SceneRenderer:
                              opengl_camera_pose(np.linalg.inv(light_from_camera)))
         self._scene.main_camera_node = self._light_node
         restore = self._showing(self._objects, self._albedo)
+        if size is not None:
+            self._renderer.viewport_width, self._renderer.viewport_height = size
         try:
             depth = self._renderer.render(self._scene, flags=_DEPTH)
         finally:
             restore()
             self._scene.main_camera_node = self._camera_node
+            self._renderer.viewport_width, self._renderer.viewport_height = (self.width,
+                                                                             self.height)
         # pyrender linearises depth as for a perspective camera; undo it for the orthographic
         hit = depth > 0
         ndc = (far + near - 2.0 * near * far / np.where(hit, depth, 1.0)) / (far - near)

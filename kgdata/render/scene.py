@@ -48,15 +48,17 @@ from kgdata.io.nocs import (
 from kgdata.mesh.appearance import Appearance, Material
 from kgdata.pipeline.batch import UnitResult
 from kgdata.render import STAGE
-from kgdata.render.background import Background, load_background, support_region
-from kgdata.render.frame import SceneObject, background_look, render_frame
+from kgdata.render.background import Background
+from kgdata.render.frame import SceneObject, render_frame
 from kgdata.render.materials import surface_finish
-from kgdata.render.placement import PlacementError, Placer, object_spec
+from kgdata.render.placement import PlacementError, Placer
 from kgdata.render.pool import (
     BackgroundEntry,
     ModelEntry,
     cached_appearance,
     cached_model,
+    cached_spec,
+    prepared_background,
     worker_renderer,
 )
 from kgdata.render.sheet import annotate, contact_sheet, frame_panel
@@ -109,8 +111,9 @@ def scene_object(entry: ModelEntry, config: RenderConfig, rng: np.random.Generat
     if entry.category == "mug":  # the handle points to +x, beyond the body's radius (|z| max)
         handle_x = float(np.abs(np.asarray(mesh.vertices)[:, 2]).max()) + 0.02
     appearance, roughness, metallic = object_appearance(entry, mesh, config, rng)
-    return SceneObject(entry, object_spec(mesh, scale), bbox[0] - bbox[1], handle_x,
-                       appearance, roughness, metallic, os.path.relpath(entry.path, out_dir))
+    return SceneObject(entry, cached_spec(str(entry.path), float(scale)), bbox[0] - bbox[1],
+                       handle_x, appearance, roughness, metallic,
+                       os.path.relpath(entry.path, out_dir))
 
 
 def choose(pool: tuple[ModelEntry, ...], count: int, rng: np.random.Generator,
@@ -188,8 +191,8 @@ def render_scene(unit: SceneUnit) -> UnitResult:
     clock = time.perf_counter()
     rng = unit_rng(config.seed, STAGE, f"scene/{unit.index}")
     chosen = unit.backgrounds[int(rng.integers(len(unit.backgrounds)))]
-    background = load_background(chosen.source, config.width, config.height)
-    support = support_region(background, chosen.plane, config.plane)
+    background, support, look = prepared_background(chosen, config.width, config.height,
+                                                     config.plane)
     timings["background"] = time.perf_counter() - clock
 
     clock = time.perf_counter()
@@ -200,7 +203,6 @@ def render_scene(unit: SceneUnit) -> UnitResult:
     renderer = worker_renderer(config.width, config.height)
     renderer.set_intrinsics(background.intrinsics)
     renderer.set_objects([o.spec.mesh for o in objects], [o.appearance for o in objects])
-    look = background_look(background, support)
     placer = Placer([o.spec for o in objects], support, background.intrinsics,
                     config.placement_tries)
     write_scene_camera(scene_dir, {**background.intrinsics.to_json(),

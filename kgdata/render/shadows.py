@@ -26,6 +26,9 @@ import numpy as np
 SAMPLES = 12
 #: Margin (m) around the objects' bounding spheres covered by the light's view.
 _MARGIN = 0.02
+#: Shadow-map size relative to the output image: at 0.5 a texel spans about two image pixels
+#: of the table (the view covers the objects only), finer than the penumbra's softening.
+MAP_SCALE = 0.5
 
 
 def disk_pattern(count: int = SAMPLES) -> np.ndarray:
@@ -85,9 +88,10 @@ def shadow_map(renderer, direction: np.ndarray, centers: np.ndarray,
     center = centers.mean(axis=0)
     reach = float((np.linalg.norm(centers - center, axis=1) + radii).max()) + _MARGIN
     transform = light_from_camera(direction, center, reach + 0.05)
-    h, w = renderer.height, renderer.width
+    w, h = max(round(renderer.width * MAP_SCALE), 1), max(round(renderer.height * MAP_SCALE), 1)
     half = np.array([reach * max(1.0, w / h), reach * max(1.0, h / w)])
-    depth = renderer.render_light_depth(transform, half[0], half[1], 0.01, 2 * reach + 0.1)
+    depth = renderer.render_light_depth(transform, half[0], half[1], 0.01, 2 * reach + 0.1,
+                                        size=(w, h))
     return ShadowMap(depth, transform, half)
 
 
