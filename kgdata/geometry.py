@@ -1,4 +1,5 @@
-"""Small geometric helpers shared by the stages: rotations, transforms, point-set distances."""
+"""Small geometric helpers shared by the stages: rotations, transforms, point-set distances,
+plane fits and collision BVHs."""
 
 from __future__ import annotations
 
@@ -158,3 +159,31 @@ def umeyama(source: np.ndarray, target: np.ndarray,
         rotation = u @ fix @ vt
     scale = float(np.sum(cross * rotation)) / variance
     return scale, rotation, mu_t - scale * rotation @ mu_s
+
+
+def fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Least-squares plane ``normal . X + offset = 0`` of (N, 3) points, N >= 3.
+
+    Returns
+    -------
+    normal, offset
+        (3,) float64 unit normal facing the origin (the camera: ``offset >= 0``) and the
+        origin's distance from the plane (same unit as the points).
+    """
+    centre = points.mean(axis=0)
+    normal = np.linalg.svd(points - centre, full_matrices=False)[2][2]
+    offset = -float(normal @ centre)
+    if offset < 0:
+        normal, offset = -normal, -offset
+    return normal, offset
+
+
+def bvh_model(vertices: np.ndarray, faces: np.ndarray):
+    """An FCL triangle BVH (``fcl.BVHModel``) of a mesh: (V, 3) vertices, (F, 3) faces."""
+    import fcl
+
+    model = fcl.BVHModel()
+    model.beginModel(len(vertices), len(faces))
+    model.addSubModel(np.asarray(vertices, np.float64), np.asarray(faces, np.int32))
+    model.endModel()
+    return model

@@ -69,10 +69,10 @@ from scipy.spatial.transform import Rotation
 from kgdata.config import StageConfig
 from kgdata.errors import InputError
 from kgdata.export.common import ExportError, place_file, scenes_folder
-from kgdata.grasp.objects import label_path, read_label_record
+from kgdata.grasp.objects import label_path
 from kgdata.io import nocs
 from kgdata.io.atomic import write_bytes, write_npy, write_text
-from kgdata.io.grasps import label_grid, read_graspness, write_npz_streamed
+from kgdata.io.grasps import label_grid, read_graspness, read_label_record, write_npz_streamed
 from kgdata.io.models import read_model
 from kgdata.pipeline.units import UnitResult
 

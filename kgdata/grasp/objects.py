@@ -15,8 +15,6 @@ action), so contacts, width and mu are computed for every depth.
 from __future__ import annotations
 
 import functools
-import hashlib
-import json
 import os
 import shutil
 import time
@@ -41,8 +39,15 @@ from kgdata.grasp.gripper import (
     gripper_geometry,
     load_gripper,
 )
+from kgdata.io import hashing
 from kgdata.io.atomic import write_json
-from kgdata.io.grasps import LABEL_FORMAT, LabelGrid, write_grasp_labels, write_label_part
+from kgdata.io.grasps import (
+    LABEL_FORMAT,
+    LabelGrid,
+    read_label_record,  # noqa: F401 (kgdata.grasp.scenes imports it from here)
+    write_grasp_labels,
+    write_label_part,
+)
 from kgdata.io.models import read_model
 from kgdata.mesh.sample import sample_surface
 from kgdata.pipeline.units import UnitResult
@@ -279,13 +284,9 @@ def resolve_gripper(config: GraspObjectsConfig) -> GripperConfig:
 
 def input_hash(model_dir: Path, config: GraspObjectsConfig, gripper: dict) -> str:
     """Hash of the model files, options, gripper and format (the resume check)."""
-    digest = hashlib.sha256()
-    payload = {"format": LABEL_FORMAT, "kgdata_version": kgdata.__version__,
-               "options": config.fingerprint(), "gripper": gripper}
-    digest.update(json.dumps(payload, sort_keys=True).encode())
-    for name in ("model.obj", "meta.json"):
-        digest.update((model_dir / name).read_bytes())
-    return digest.hexdigest()
+    return hashing.input_hash({"format": LABEL_FORMAT, "kgdata_version": kgdata.__version__,
+                               "options": config.fingerprint(), "gripper": gripper},
+                              [model_dir / "model.obj", model_dir / "meta.json"])
 
 
 @functools.lru_cache(maxsize=2)
@@ -382,14 +383,6 @@ def finish_object(job: ObjectJob, blocks: list[BlockUnit], digest: str,
     write_json(job.label_path.with_suffix(".json"), record)
     shutil.rmtree(job.parts_dir, ignore_errors=True)
     return record
-
-
-def read_label_record(label_path: Path) -> dict | None:
-    """The ``<instance>.json`` of a complete label, or ``None``."""
-    try:
-        return json.loads(Path(label_path).with_suffix(".json").read_text("utf-8"))
-    except (OSError, json.JSONDecodeError):
-        return None
 
 
 def grasp_objects(models_dir: Path, out_dir: Path, config: GraspObjectsConfig,

@@ -22,10 +22,10 @@ from kgdata.grasp.objects import (
     label_block,
     label_path,
     prepared,
-    read_label_record,
     resolve_gripper,
 )
 from kgdata.io.atomic import write_json
+from kgdata.io.grasps import read_label_record
 from kgdata.io.models import list_models
 from kgdata.pipeline.batch import batch_report, run_batch
 from kgdata.pipeline.executors import Executor

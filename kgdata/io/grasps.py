@@ -78,9 +78,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
 
 from kgdata.errors import InputError
 from kgdata.io.atomic import atomic_path
+from kgdata.io.records import read_json, validated
 
 LABEL_FORMAT = "kgdata-grasp-label/2"
 LABEL_ARRAYS = ("offsets", "collision", "scores")
@@ -88,6 +90,49 @@ GRID_ARRAYS = ("views", "angles", "depths", "friction_levels")
 _DTYPES = {"points": np.float32, "offsets": np.float32, "collision": np.bool_,
            "scores": np.float32}
 _ZIP_TIME = (1980, 1, 1, 0, 0, 0)
+
+
+class LabelCounts(BaseModel):
+    """``counts`` of an object label record."""
+
+    points: int = Field(ge=0)
+    candidates: int = Field(ge=0)
+    collision_free: int = Field(ge=0)
+    per_mu: dict[str, int]
+
+
+class ObjectLabelRecord(BaseModel):
+    """``<instance>.json`` of an object label, as read (the module docstring)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    format: str
+    model: str
+    metric_diagonal: float = Field(gt=0)
+    gripper: dict
+    grid: dict
+    counts: LabelCounts
+    warnings: list[str]
+    input_hash: str
+
+
+def read_label_record(path: Path) -> dict | None:
+    """The ``<instance>.json`` record beside the label ``path`` (any suffix), checked against
+    :class:`ObjectLabelRecord`; the keys as written. ``None`` when it is missing or cut short
+    (not JSON): the label is then not complete.
+
+    Raises
+    ------
+    InputError
+        A complete record with a field that does not match (named).
+    """
+    record = Path(path).with_suffix(".json")
+    try:
+        data = read_json(record)
+    except InputError:
+        return None
+    validated(record, ObjectLabelRecord, data)
+    return data
 
 
 @dataclass

@@ -52,7 +52,6 @@ number of frames per folder, models in the NOCS frame): ``kgdata export nocs``
 
 from __future__ import annotations
 
-import json
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -60,9 +59,11 @@ from typing import Any
 
 import cv2
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from kgdata.errors import InputError
 from kgdata.io.atomic import write_bytes, write_json
+from kgdata.io.records import read_json, validated
 
 LABEL_FORMAT = "kgdata-nocs-label/1"
 BACKGROUND_ID = 255
@@ -108,13 +109,68 @@ class NocsInstance:
                 "metric_size": (self.size * s).tolist(), "bbox": list(self.bbox),
                 "visible_px": self.visible_px, "handle_visible": self.handle_visible}
 
+
+class LabelEntry(BaseModel):
+    """One instance of a ``_label.json`` as read (the module docstring; ``R``, ``t``,
+    ``scale`` and ``metric_size`` follow from ``sRT`` and ``size`` and are not read)."""
+
+    inst_id: int
+    class_id: int
+    category: str
+    synset: str
+    model_id: str
+    model_path: str = ""
+    sRT: list[list[float]]
+    size: list[float] = Field(min_length=3, max_length=3)
+    visible_px: int
+    bbox: list[int] = Field(min_length=4, max_length=4)
+    handle_visible: bool | None = None
+
+    @field_validator("sRT")
     @classmethod
-    def from_json(cls, data: dict[str, Any]) -> NocsInstance:
-        return cls(int(data["inst_id"]), int(data["class_id"]), str(data["category"]),
-                   str(data["synset"]), str(data["model_id"]), np.asarray(data["sRT"], float),
-                   np.asarray(data["size"], float), int(data["visible_px"]),
-                   [int(v) for v in data["bbox"]], data.get("handle_visible"),
-                   str(data.get("model_path", "")))
+    def _four_by_four(cls, value: list[list[float]]) -> list[list[float]]:
+        if len(value) != 4 or any(len(row) != 4 for row in value):
+            raise ValueError("a 4x4 matrix (rows of 4 numbers)")
+        return value
+
+    def instance(self) -> NocsInstance:
+        return NocsInstance(self.inst_id, self.class_id, self.category, self.synset,
+                            self.model_id, np.asarray(self.sRT, float),
+                            np.asarray(self.size, float), self.visible_px, list(self.bbox),
+                            self.handle_visible, self.model_path)
+
+
+class LabelRecord(BaseModel):
+    """A ``_label.json`` as read: ``format``, ``frame`` and the instances."""
+
+    format: str | None = None
+    frame: str | None = None
+    instances: list[LabelEntry]
+
+
+class ScenePlane(BaseModel):
+    """The table plane of ``scene_camera.json``: ``normal . X + offset = 0`` (camera frame, m)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    normal: list[float] = Field(min_length=3, max_length=3)
+    offset: float
+
+
+class SceneCamera(BaseModel):
+    """``scene_camera.json`` as read (the module docstring); other keys are kept."""
+
+    model_config = ConfigDict(extra="allow")
+
+    fx: float = Field(gt=0)
+    fy: float = Field(gt=0)
+    cx: float
+    cy: float
+    width: int = Field(gt=0)
+    height: int = Field(gt=0)
+    K: list[list[float]] | None = None
+    depth_unit_m: float = Field(0.001, gt=0)
+    plane: ScenePlane | None = None
 
 
 @dataclass
@@ -299,23 +355,23 @@ def read_meta(path: Path) -> list[tuple[int, int, str, str]]:
 
 
 def read_label(path: Path) -> list[NocsInstance]:
-    """The instances of a ``_label.json``."""
-    if not path.is_file():
-        raise InputError(path, "missing")
-    try:
-        data = json.loads(path.read_text("utf-8"))
-        return [NocsInstance.from_json(item) for item in data["instances"]]
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
-        raise InputError(path, f"not a kgdata label ({exc!r})") from None
+    """The instances of a ``_label.json``, read through :class:`LabelRecord`.
+
+    Raises
+    ------
+    InputError
+        Missing, not JSON, or a field that does not match (named, e.g. ``instances.0.sRT``).
+    """
+    record = validated(path, LabelRecord, read_json(path))
+    return [entry.instance() for entry in record.instances]
 
 
 def read_scene_camera(scene_dir: Path) -> dict[str, Any]:
-    """The parsed ``scene_camera.json``."""
+    """The parsed ``scene_camera.json``, checked against :class:`SceneCamera` (an error names
+    the file and the field); the keys as written.
+    """
     path = Path(scene_dir) / "scene_camera.json"
-    try:
-        return json.loads(path.read_text("utf-8"))
-    except FileNotFoundError:
-        raise InputError(path, "missing") from None
-    except (OSError, json.JSONDecodeError) as exc:
-        raise InputError(path, f"cannot be read ({exc})") from None
+    data = read_json(path)
+    validated(path, SceneCamera, data)
+    return data
 

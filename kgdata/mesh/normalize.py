@@ -10,8 +10,6 @@ metric mesh and ``d`` its bbox diagonal (the metric NOCS scale).
 
 from __future__ import annotations
 
-import hashlib
-import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +23,7 @@ from kgdata.categories import is_symmetric
 from kgdata.config import NormalizeConfig
 from kgdata.errors import InputError
 from kgdata.geometry import bbox_center_extents, rotation_from_up_front, transform_points
+from kgdata.io import hashing
 from kgdata.io.hashing import sha256_file
 from kgdata.io.models import MODEL_FORMAT, read_meta, write_model
 from kgdata.mesh.appearance import (
@@ -68,8 +67,7 @@ def input_hash(source: InstanceSource, config: NormalizeConfig) -> str:
     """Hash of everything the instance's outputs depend on: source bytes, options, format."""
     files, _ = candidate_files(source, config.mesh_glob)
     base = source.root if source.root.is_dir() else source.root.parent
-    digest = hashlib.sha256()
-    payload = {
+    return hashing.input_hash({
         "format": MODEL_FORMAT,
         "kgdata_version": kgdata.__version__,  # templates and methods change with releases
         "category": source.category,
@@ -78,9 +76,7 @@ def input_hash(source: InstanceSource, config: NormalizeConfig) -> str:
         # Material and texture files change the appearance written with the model.
         "appearance_files": [[str(p.relative_to(base)), sha256_file(p)]
                              for p in appearance_inputs(source, files)],
-    }
-    digest.update(json.dumps(payload, sort_keys=True).encode())
-    return digest.hexdigest()
+    })
 
 
 def appearance_inputs(source: InstanceSource, files: list[Path]) -> list[Path]:
