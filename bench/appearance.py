@@ -44,7 +44,8 @@ from kgdata.config import (  # noqa: E402
     RenderConfig,
     SensorConfig,  # noqa: E402
 )
-from kgdata.mesh.normalize import normalize_dataset  # noqa: E402
+from kgdata.mesh.stage import run_normalize  # noqa: E402
+from kgdata.pipeline.executors import LocalExecutor  # noqa: E402
 from kgdata.render.background import (  # noqa: E402
     find_backgrounds,
     find_plane,
@@ -52,7 +53,7 @@ from kgdata.render.background import (  # noqa: E402
     support_region,
 )
 from kgdata.render.camera import backproject  # noqa: E402
-from kgdata.render.stage import render_dataset  # noqa: E402
+from kgdata.render.stage import run_render  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = Path(os.environ.get("KGDATA_TEST_DATA", REPO.parent / "shared" / "data"))
@@ -182,8 +183,8 @@ def main() -> None:
     print(f"real crops: {len(real)} from {', '.join(TABLETOPS)}")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        normalize_dataset(REPO / "samples" / "meshes", tmp / "models", NormalizeConfig(),
-                          workers=2, figure=False)
+        run_normalize(NormalizeConfig(), REPO / "samples" / "meshes", tmp / "models",
+                      LocalExecutor(2), figure=False)
         backgrounds = [DATA / "rgbd" / t for t in TABLETOPS]
         results, fakes = {}, {}
         for step, options in STEPS.items():
@@ -192,7 +193,7 @@ def main() -> None:
                                   min_visible_px=MIN_PX, placement_tries=400, seed=5,
                                   contact_sheet=False, **options)
             start = time.perf_counter()
-            render_dataset(config, tmp / step, workers=2)
+            run_render(config, tmp / step, LocalExecutor(2))
             fakes[step] = rendered_crops(tmp / step)
             results[step] = discriminate(real, fakes[step])
             print(f"{step:9s}: {len(fakes[step]):4d} rendered crops, discriminator balanced "

@@ -25,7 +25,8 @@ import trimesh  # noqa: E402
 
 from kgdata.config import NormalizeConfig, RenderConfig  # noqa: E402
 from kgdata.io.nocs import NocsFrame, NocsInstance, depth_to_mm, write_frame  # noqa: E402
-from kgdata.mesh.normalize import normalize_dataset  # noqa: E402
+from kgdata.mesh.stage import run_normalize  # noqa: E402
+from kgdata.pipeline.executors import LocalExecutor  # noqa: E402
 from kgdata.render.background import (  # noqa: E402
     find_backgrounds,
     find_plane,
@@ -37,7 +38,7 @@ from kgdata.render.placement import Placer  # noqa: E402
 from kgdata.render.pool import model_pool  # noqa: E402
 from kgdata.render.renderer import opengl_camera_pose  # noqa: E402
 from kgdata.render.scene import scene_object  # noqa: E402
-from kgdata.render.stage import render_dataset  # noqa: E402
+from kgdata.render.stage import run_render  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -102,8 +103,8 @@ def main() -> None:
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        normalize_dataset(REPO / "samples" / "meshes", tmp / "models", NormalizeConfig(),
-                          workers=2)
+        run_normalize(NormalizeConfig(), REPO / "samples" / "meshes", tmp / "models",
+                      LocalExecutor(2))
         config = RenderConfig(models=[tmp / "models"],
                               backgrounds=[REPO / "samples" / "backgrounds" / "table_000"],
                               frames=args.frames, frames_per_scene=10, objects=5)
@@ -111,7 +112,7 @@ def main() -> None:
         cpu = {}
         for workers in (1, 2):
             start, cpu_start = time.perf_counter(), time.process_time()
-            report = render_dataset(config, tmp / f"out{workers}", workers=workers)
+            report = run_render(config, tmp / f"out{workers}", LocalExecutor(workers))
             seconds = time.perf_counter() - start
             if workers == 1:  # in this process: CPU time of all its threads (llvmpipe's too)
                 cpu["kgdata"] = (time.process_time() - cpu_start) / report["frames_written"]
@@ -120,7 +121,7 @@ def main() -> None:
                   f"{seconds:6.2f} s = {results[workers]:5.1f} frames/s (incl. start-up; "
                   f"{len(report['frames_skipped'])} frames skipped)")
             if workers == 1:
-                timings = report["timings"]
+                timings = report["step_seconds"]
                 total = sum(timings.values())
                 split = ", ".join(f"{step} {100 * value / total:.0f}% "
                                   f"({1000 * value / report['frames_written']:.1f} ms)"

@@ -105,11 +105,11 @@ def make_inputs(work: Path) -> tuple[Path, Path]:
     """Render the demo recipe and build small priors into ``work``."""
     from kgdata.pipeline.recipe import stage_config
     from kgdata.prior.stage import run_prior
-    from kgdata.render.stage import render_dataset
+    from kgdata.render.stage import run_render
 
     scenes = work / "scenes"
-    render_dataset(stage_config(REPO / "recipes" / "demo_render.toml", "render",
-                                contact_sheet=False), scenes, workers=2)
+    run_render(stage_config(REPO / "recipes" / "demo_render.toml", "render",
+                            contact_sheet=False), scenes, LocalExecutor(2))
     run_prior(PriorConfig(points=1024, icp_iterations=5, kmeans_iterations=5),
               scenes / "models" / "meshes", work / "priors", LocalExecutor(2))
     return scenes, work / "priors"

@@ -61,11 +61,12 @@ def render(
         raise typer.BadParameter(str(exc)) from None
     for warning in config.layout_warnings():
         console.print(f"[yellow]warning:[/] {warning}")
-    from kgdata.render.stage import render_dataset  # pyrender/EGL only when rendering
+    from kgdata.pipeline.executors import LocalExecutor
+    from kgdata.render.stage import run_render  # pyrender/EGL only when rendering
 
-    report = run_with_progress("render scenes", lambda on_start, on_result: render_dataset(
-        config, out, workers=workers, strict=strict, on_start=on_start, on_result=on_result),
-        out=out)
+    report = run_with_progress("render scenes", lambda on_start, on_result: run_render(
+        config, out, LocalExecutor(workers), strict=strict, on_start=on_start,
+        on_result=on_result), out=out)
     console.print(report_table(report, f"render → {out}"))
     console.print(f"frames written: {report['frames_written']}, skipped: "
                   f"{len(report['frames_skipped'])}; {report['seconds']:.1f} s")

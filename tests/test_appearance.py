@@ -17,9 +17,10 @@ from PIL import Image
 from kgdata.config import LightConfig, NormalizeConfig, PlaneConfig, RenderConfig, SensorConfig
 from kgdata.io.models import read_model
 from kgdata.mesh.normalize import normalize_dataset
+from kgdata.pipeline.executors import LocalExecutor
 from kgdata.render.background import Background, Plane, support_region
 from kgdata.render.camera import Intrinsics
-from kgdata.render.stage import render_dataset
+from kgdata.render.stage import run_render
 from tests.test_render import frames_of, load_frame, similarity
 
 REPO = Path(__file__).resolve().parents[1]
@@ -79,7 +80,7 @@ def flat_render(models: Path, out: Path, **options) -> dict:
     config = RenderConfig(models=[models], backgrounds=[TABLE], frames=2, frames_per_scene=2,
                           objects=1, min_visible_px=300, seed=3, lights=FLAT, shadows=False,
                           sensor=QUIET, categories=["can"], **options)
-    return render_dataset(config, out, workers=1)
+    return run_render(config, out, LocalExecutor(1))
 
 
 @pytest.fixture(scope="module")
@@ -295,7 +296,7 @@ def test_antialiasing_touches_only_silhouettes_and_labels_stay_exact(tmp_path):
                               objects=4, min_visible_px=300, seed=11, antialias=aa,
                               sensor=QUIET)
         outs[aa] = tmp_path / f"aa_{aa}"
-        render_dataset(config, outs[aa], workers=1)
+        run_render(config, outs[aa], LocalExecutor(1))
     camera = json.loads((outs[True] / "00000" / "scene_camera.json").read_text())
     k = np.array(camera["K"])
     errors, changed_total = [], 0

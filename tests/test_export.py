@@ -26,7 +26,7 @@ from kgdata.geometry import backproject_pixels, umeyama
 from kgdata.io.priors import CategoryPrior, write_category
 from kgdata.pipeline.executors import LocalExecutor
 from kgdata.prior.stage import write_aggregates
-from kgdata.render.stage import render_dataset
+from kgdata.render.stage import run_render
 from tests.conftest import link_sample_meshes
 
 REPO = Path(__file__).resolve().parents[1]
@@ -73,7 +73,7 @@ def run(tmp_path_factory) -> tuple[Path, dict]:
     root = tmp_path_factory.mktemp("run")
     config = RenderConfig(models=[raw], backgrounds=[TABLE], frames=24, frames_per_scene=6,
                           objects=4, min_visible_px=150, seed=4, contact_sheet=False)
-    report = render_dataset(config, root / "scenes", workers=2)
+    report = run_render(config, root / "scenes", LocalExecutor(2))
     assert report["frames_written"] == 24
     rng = np.random.default_rng(1)
     for name in SHAPENET:

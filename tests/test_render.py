@@ -16,9 +16,10 @@ import trimesh
 from kgdata.config import LightConfig, RenderConfig
 from kgdata.errors import ConfigError, InputError
 from kgdata.io.models import read_model
+from kgdata.pipeline.executors import LocalExecutor
 from kgdata.render.background import find_backgrounds, load_background
 from kgdata.render.camera import Intrinsics
-from kgdata.render.stage import render_dataset
+from kgdata.render.stage import run_render
 from kgdata.verify import iou_3d, verify_dataset
 from tests.conftest import link_sample_meshes
 
@@ -45,7 +46,7 @@ def make_config(models: Path, **options) -> RenderConfig:
 def rendered(raw_models, tmp_path_factory) -> tuple[Path, RenderConfig, dict]:
     out = tmp_path_factory.mktemp("scenes")
     config = make_config(raw_models)
-    report = render_dataset(config, out, workers=1)
+    report = run_render(config, out, LocalExecutor(1))
     return out, config, report
 
 
@@ -229,7 +230,7 @@ def test_depth_of_a_plane_at_known_distance():
 def test_nocs_map_unchanged_by_lighting(raw_models, rendered, tmp_path):
     out, _, _ = rendered
     dark = LightConfig(ambient=(0.02, 0.05), sun=(0.05, 0.1), point=(0.0, 0.01), tint=0.5)
-    render_dataset(make_config(raw_models, frames=2, lights=dark), tmp_path, workers=1)
+    run_render(make_config(raw_models, frames=2, lights=dark), tmp_path, LocalExecutor(1))
     for name in ("0000", "0001"):
         for suffix in ("coord.png", "mask.png", "depth.png"):
             assert (tmp_path / "00000" / f"{name}_{suffix}").read_bytes() == (
@@ -242,9 +243,9 @@ def test_same_seed_same_bytes_any_workers_and_resume(raw_models, rendered, tmp_p
     out, config, _ = rendered
     config = make_config(raw_models, frames=6, frames_per_scene=2)
     first = tmp_path / "a"
-    render_dataset(config, first, workers=1)
+    run_render(config, first, LocalExecutor(1))
     second = tmp_path / "b"
-    report = render_dataset(config, second, workers=2)
+    report = run_render(config, second, LocalExecutor(2))
     assert report["counts"]["done"] == 3
     files = sorted(p.relative_to(first) for p in first.glob("0*/*") if p.name != "scene.json")
     assert len(files) > 20
@@ -253,15 +254,15 @@ def test_same_seed_same_bytes_any_workers_and_resume(raw_models, rendered, tmp_p
     # resume: everything is skipped, a scene without its record is redone identically
     before = (first / "00001" / "0001_color.png").read_bytes()
     (first / "00001" / "scene.json").unlink()
-    report = render_dataset(config, first, workers=1)
+    report = run_render(config, first, LocalExecutor(1))
     assert report["counts"] == {"done": 1, "skipped": 2, "failed": 0}
     assert (first / "00001" / "0001_color.png").read_bytes() == before
 
 
 def test_depth_noise_is_deterministic_and_small(raw_models, tmp_path):
     config = make_config(raw_models, frames=1, depth_noise="kinect")
-    render_dataset(config, tmp_path / "a", workers=1)
-    render_dataset(config, tmp_path / "b", workers=1)
+    run_render(config, tmp_path / "a", LocalExecutor(1))
+    run_render(config, tmp_path / "b", LocalExecutor(1))
     a = cv2.imread(str(tmp_path / "a" / "00000" / "0000_depth.png"), -1).astype(int)
     b = cv2.imread(str(tmp_path / "b" / "00000" / "0000_depth.png"), -1)
     assert np.array_equal(a, b)
@@ -289,27 +290,27 @@ def test_bad_backgrounds_are_reported(raw_models, tmp_path):
     rng = np.random.default_rng(0)
     cv2.imwrite(str(no_plane / "depth.png"), rng.integers(300, 5000, (480, 640), np.uint16))
     with pytest.raises(InputError) as error:
-        render_dataset(make_config(raw_models, backgrounds=[no_depth, wrong_size, no_plane]),
-                       tmp_path / "out", workers=1)
+        run_render(make_config(raw_models, backgrounds=[no_depth, wrong_size, no_plane]),
+                   tmp_path / "out", LocalExecutor(1))
     text = str(error.value)
     assert "no depth image" in text
     assert "depth is 320x240 but the colour image is 640x480" in text
     assert "no usable table plane" in text
     # a usable background among them: the others are skipped with their reasons
-    report = render_dataset(make_config(raw_models, frames=1, backgrounds=[no_depth, TABLE]),
-                            tmp_path / "out2", workers=1)
+    report = run_render(make_config(raw_models, frames=1, backgrounds=[no_depth, TABLE]),
+                        tmp_path / "out2", LocalExecutor(1))
     assert report["frames_written"] == 1
     assert "no depth image" in report["backgrounds_skipped"]["no_depth"]
 
 
 def test_missing_models_and_impossible_placement(raw_models, tmp_path):
     with pytest.raises(InputError, match="model folder not found"):
-        render_dataset(make_config(tmp_path / "nowhere"), tmp_path / "out", workers=1)
+        run_render(make_config(tmp_path / "nowhere"), tmp_path / "out", LocalExecutor(1))
     with pytest.raises(ConfigError, match="no distractor model"):
-        render_dataset(make_config(raw_models, distractors=2), tmp_path / "out", workers=1)
+        run_render(make_config(raw_models, distractors=2), tmp_path / "out", LocalExecutor(1))
     crowded = make_config(raw_models, frames=1, objects=19, size="category",
                           size_jitter=0.0, placement_tries=20)
-    report = render_dataset(crowded, tmp_path / "out", workers=1)
+    report = run_render(crowded, tmp_path / "out", LocalExecutor(1))
     assert report["counts"]["failed"] == 1 and report["frames_written"] == 0
     assert "could not place" in report["failed"][0]["reason"]
 

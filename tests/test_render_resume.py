@@ -16,8 +16,9 @@ import pytest
 
 from kgdata.config import RenderConfig
 from kgdata.io.nocs import FRAME_SUFFIXES, frame_path
+from kgdata.pipeline.executors import LocalExecutor
 from kgdata.render.scene import FRAME_RECORD, SCENE_RECORD
-from kgdata.render.stage import render_dataset, resolve_models
+from kgdata.render.stage import resolve_models, run_render
 from tests.conftest import link_sample_meshes
 
 REPO = Path(__file__).resolve().parents[1]
@@ -36,7 +37,7 @@ def models(tmp_path_factory) -> Path:
     raw = link_sample_meshes(root / "meshes", ("bottle/bottle_001", "bowl/bowl_000",
                                                "can/can_001", "mug/mug_000"))
     config = RenderConfig(models=[raw], backgrounds=[TABLE], **OPTIONS)
-    folders, failed = resolve_models(config, root / "prep", workers=1)
+    folders, failed = resolve_models(config, root / "prep", LocalExecutor(1))
     assert folders and not failed
     return root / "prep" / "models" / "meshes"
 
@@ -56,8 +57,8 @@ def without_timings(path: Path) -> dict:
 
 def test_a_scene_killed_after_its_third_frame_resumes_there_to_the_same_bytes(models, tmp_path):
     reference = tmp_path / "reference"
-    render_dataset(RenderConfig(models=[models], backgrounds=[TABLE], **OPTIONS), reference,
-                   workers=1)
+    run_render(RenderConfig(models=[models], backgrounds=[TABLE], **OPTIONS), reference,
+               LocalExecutor(1))
     out = tmp_path / "killed"
     command = [str(BIN / "kgdata"), "render", "--out", str(out), "--models", str(models),
                "--backgrounds", str(TABLE), "--workers", "1",
@@ -82,8 +83,8 @@ def test_a_scene_killed_after_its_third_frame_resumes_there_to_the_same_bytes(mo
     stamps = {p.name: p.stat().st_mtime_ns for f in range(first_missing)
               for p in (frame_path(scene, f, s) for s in FRAME_SUFFIXES)}
 
-    report = render_dataset(RenderConfig(models=[models], backgrounds=[TABLE], **OPTIONS), out,
-                            workers=1)
+    report = run_render(RenderConfig(models=[models], backgrounds=[TABLE], **OPTIONS), out,
+                        LocalExecutor(1))
 
     assert report["counts"]["done"] == 1 and report["frames_written"] == FRAMES
     assert report["frames_resumed"] == {"00000": kept}
@@ -102,7 +103,7 @@ def test_a_frame_missing_a_file_or_recorded_under_other_settings_is_rendered_aga
         models, tmp_path):
     config = RenderConfig(models=[models], backgrounds=[TABLE],
                           **{**OPTIONS, "frames": 2, "frames_per_scene": 2})
-    render_dataset(config, tmp_path, workers=1)
+    run_render(config, tmp_path, LocalExecutor(1))
     scene = tmp_path / "00000"
     reference = {p.name: p.read_bytes() for p in scene.iterdir() if p.name != SCENE_RECORD}
     outcomes = {f"{f:04d}": {"warnings": [], "instances": len(json.loads(
@@ -116,7 +117,7 @@ def test_a_frame_missing_a_file_or_recorded_under_other_settings_is_rendered_aga
                                                       "frames": outcomes}))
         if damaged:
             frame_path(scene, 1, damaged).unlink()
-        report = render_dataset(config, tmp_path, workers=1)
+        report = run_render(config, tmp_path, LocalExecutor(1))
         assert report["frames_resumed"] == ({"00000": resumed} if resumed else {})
         assert {p.name: p.read_bytes() for p in scene.iterdir()
                 if p.name != SCENE_RECORD} == reference

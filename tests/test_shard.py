@@ -21,7 +21,7 @@ from kgdata.io.hashing import sha256_file
 from kgdata.io.priors import CategoryPrior, write_category
 from kgdata.io.shards import ShardReader, read_index
 from kgdata.pipeline.executors import LocalExecutor
-from kgdata.render.stage import render_dataset
+from kgdata.render.stage import run_render
 from kgdata.shard.samples import crop_window, resize_choose, select_points
 from kgdata.shard.stage import run_shard
 from tests.conftest import link_sample_meshes
@@ -42,7 +42,7 @@ def scenes(tmp_path_factory) -> Path:
     config = RenderConfig(models=[raw], backgrounds=[SAMPLES / "backgrounds" / "table_000"],
                           frames=6, frames_per_scene=2, objects=4, min_visible_px=150, seed=11,
                           contact_sheet=False)
-    report = render_dataset(config, out, workers=1)
+    report = run_render(config, out, LocalExecutor(1))
     assert report["frames_written"] >= 5
     return out
 

@@ -17,7 +17,7 @@ from kgdata.io.grasps import write_graspness
 from kgdata.io.priors import CategoryPrior, write_category
 from kgdata.io.shards import ShardReader
 from kgdata.pipeline.executors import LocalExecutor
-from kgdata.render.stage import render_dataset
+from kgdata.render.stage import run_render
 from kgdata.shard.stage import run_shard
 from tests.conftest import link_sample_meshes
 
@@ -34,9 +34,9 @@ GRASP_FRAME = ("00000", 2)
 def data(tmp_path_factory) -> dict:
     raw = link_sample_meshes(tmp_path_factory.mktemp("raw") / "meshes", SUBSET)
     scenes = tmp_path_factory.mktemp("scenes")
-    render_dataset(RenderConfig(models=[raw], backgrounds=[TABLE], frames=5, frames_per_scene=5,
-                                objects=5, min_visible_px=150, seed=21, contact_sheet=False),
-                   scenes, workers=2)
+    run_render(RenderConfig(models=[raw], backgrounds=[TABLE], frames=5, frames_per_scene=5,
+                            objects=5, min_visible_px=150, seed=21, contact_sheet=False),
+               scenes, LocalExecutor(2))
     priors = tmp_path_factory.mktemp("priors")
     rng = np.random.default_rng(0)
     for name in NAMES:

@@ -98,9 +98,9 @@ def _grasp_objects(recipe: Recipe, callbacks: dict) -> dict:
 
 
 def _render(recipe: Recipe, callbacks: dict) -> dict:
-    from kgdata.render.stage import render_dataset
+    from kgdata.render.stage import run_render
 
-    return render_dataset(recipe.settings["render"], recipe.output("render"), **callbacks)
+    return run_render(recipe.settings["render"], recipe.output("render"), **callbacks)
 
 
 def _grasp_scenes(recipe: Recipe, callbacks: dict) -> dict:

@@ -2,43 +2,41 @@
 
 from __future__ import annotations
 
-import kgdata
 from kgdata.config import RenderConfig
-from kgdata.pipeline.batch import UnitResult
+from kgdata.pipeline.batch import batch_report
+from kgdata.pipeline.units import UnitResult
 from kgdata.render import STAGE
 
 
-def build_report(results: list[UnitResult], config: RenderConfig, seconds: float,
-                 backgrounds_skipped: dict, models_failed: list, objects: int,
-                 distractors: int) -> dict:
-    """The ``report.json`` content of a render run.
+def render_report(results: list[UnitResult], config: RenderConfig, seconds: float,
+                  backgrounds_skipped: dict, models_failed: list, objects: int,
+                  distractors: int) -> dict:
+    """The ``report.json`` content of a render run: :func:`~kgdata.pipeline.batch.batch_report`
+    (``timings`` per scene) and
 
-    ``frames_resumed`` names, per scene finished by this run, the frames a killed run had
-    completed (kept, not rendered again).
+    - ``frames_written``, ``frames_skipped`` (frame -> reason), ``frames_resumed`` (per scene
+      finished by this run, the frames a killed run had completed: kept, not rendered again);
+    - ``step_seconds``: seconds per step summed over the scenes rendered;
+    - ``backgrounds_skipped`` (key -> reason), ``models`` (counts, failures to normalise);
+    - ``warnings["layout"]``: what the released loaders would read wrongly in these options.
     """
+    report = batch_report(STAGE, results, ", ".join(str(m) for m in config.models), config,
+                          seconds)
     totals: dict[str, float] = {}
+    skipped: dict[str, str] = {}
     for r in results:
         for step, value in r.info.get("timings", {}).items():
             totals[step] = totals.get(step, 0.0) + value
-    skipped_frames = {}
-    for r in results:
-        skipped_frames.update(r.info.get("skipped", {}))
+        skipped.update(r.info.get("skipped", {}))
+    if config.layout_warnings():
+        report["warnings"]["layout"] = config.layout_warnings()
     return {
-        "stage": STAGE,
-        "options": config.model_dump(mode="json"),
-        "kgdata_version": kgdata.__version__,
-        "counts": {s: sum(r.status == s for r in results) for s in ("done", "skipped", "failed")},
+        **report,
         "frames_written": sum(r.info.get("frames", 0) for r in results),
-        "frames_skipped": skipped_frames,
+        "frames_skipped": skipped,
         "frames_resumed": {r.key: r.info["resumed"] for r in results if r.info.get("resumed")},
-        "done": [r.key for r in results if r.status == "done"],
-        "skipped": [r.key for r in results if r.status == "skipped"],
-        "failed": [{"key": r.key, "path": r.path, "reason": r.reason} for r in results
-                   if r.status == "failed"],
-        "warnings": {r.key: r.warnings for r in results if r.warnings},
+        "step_seconds": {k: round(v, 4) for k, v in totals.items()},
         "backgrounds_skipped": backgrounds_skipped,
         "models": {"objects": objects, "distractors": distractors,
                    "failed_to_normalise": models_failed},
-        "seconds": round(seconds, 3),
-        "timings": {k: round(v, 4) for k, v in totals.items()},
     }

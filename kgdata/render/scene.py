@@ -46,7 +46,7 @@ from kgdata.io.nocs import (
     write_scene_camera,
 )
 from kgdata.mesh.appearance import Appearance, Material
-from kgdata.pipeline.batch import UnitResult
+from kgdata.pipeline.units import UnitResult
 from kgdata.render import STAGE
 from kgdata.render.background import Background
 from kgdata.render.frame import SceneObject, render_frame

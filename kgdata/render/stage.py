@@ -13,7 +13,9 @@ import hashlib
 import json
 import math
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import kgdata
 from kgdata.config import NormalizeConfig, RenderConfig
@@ -21,17 +23,19 @@ from kgdata.errors import InputError
 from kgdata.io.atomic import write_json
 from kgdata.io.hashing import sha256_file
 from kgdata.io.models import list_models
-from kgdata.mesh.normalize import normalize_dataset
+from kgdata.mesh.stage import run_normalize
 from kgdata.pipeline.batch import run_batch
+from kgdata.pipeline.executors import Executor
+from kgdata.pipeline.units import UnitResult
 from kgdata.render import STAGE
 from kgdata.render.background import find_backgrounds, find_plane, load_background
 from kgdata.render.pool import BackgroundEntry, model_pool
-from kgdata.render.report import build_report
+from kgdata.render.report import render_report
 from kgdata.render.scene import SceneUnit, render_scene
 from kgdata.seeding import unit_rng
 
 
-def resolve_models(config: RenderConfig, out_dir: Path, workers: int | None,
+def resolve_models(config: RenderConfig, out_dir: Path, executor: Executor | None = None,
                    ) -> tuple[list[Path], list[dict]]:
     """Normalised model folders of the recipe, normalising raw mesh folders into
     ``<out>/models/<folder name>`` first (unchanged instances are skipped on rerun).
@@ -46,8 +50,7 @@ def resolve_models(config: RenderConfig, out_dir: Path, workers: int | None,
         found = list_models(folder)
         if not found:
             cache = out_dir / "models" / folder.name
-            report = normalize_dataset(folder, cache, NormalizeConfig(seed=config.seed),
-                                       workers=workers)
+            report = run_normalize(NormalizeConfig(seed=config.seed), folder, cache, executor)
             failed += report["failed"]
             found = list_models(cache)
         if not found:
@@ -96,25 +99,38 @@ def base_hash(config: RenderConfig, objects, distractors, backgrounds) -> hashli
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode())
 
 
-def render_dataset(config: RenderConfig, out_dir: Path, workers: int | None = None,
-                   strict: bool = False, on_start=None, on_result=None) -> dict:
+def run_render(config: RenderConfig, out_dir: Path, executor: Executor | None = None, *,
+               strict: bool = False, on_start: Callable[[int], None] | None = None,
+               on_result: Callable[[UnitResult], None] | None = None) -> dict[str, Any]:
     """Render ``config.frames`` frames into ``out_dir`` and write ``report.json``.
+
+    The models and backgrounds are the config's (raw mesh folders are normalised first into
+    ``<out_dir>/models``).
 
     Parameters
     ----------
+    executor
+        Where the scenes run (:mod:`kgdata.pipeline.executors`); default: the current one,
+        else local processes on every CPU.
+    strict
+        Stop at the first failed scene (:class:`~kgdata.pipeline.batch.BatchAborted`).
     on_start
         Called with the number of scenes before they start (for progress bars).
     on_result
-        Called with each scene's :class:`~kgdata.pipeline.batch.UnitResult`.
+        Called with each scene's :class:`~kgdata.pipeline.units.UnitResult`.
 
     Returns
     -------
-    The report: counts of scenes, frames written and skipped (with reasons), backgrounds
-    skipped (with reasons), models that failed to normalise, timings.
+    The report (:func:`kgdata.render.report.render_report`).
+
+    Raises
+    ------
+    InputError
+        A model folder is missing or holds no usable model, or no background is usable.
     """
     out_dir = Path(out_dir)
     start = time.perf_counter()
-    folders, models_failed = resolve_models(config, out_dir, workers)
+    folders, models_failed = resolve_models(config, out_dir, executor)
     objects, distractors = model_pool(folders, config)
     backgrounds, backgrounds_skipped = prepare_backgrounds(config)
     digest = base_hash(config, objects, distractors, backgrounds)
@@ -130,10 +146,8 @@ def render_dataset(config: RenderConfig, out_dir: Path, workers: int | None = No
                                                 scene_digest.hexdigest())))
     if on_start is not None:
         on_start(len(units))
-    results = run_batch(render_scene, units, workers=workers, strict=strict, on_result=on_result)
-    report = build_report(results, config, time.perf_counter() - start, backgrounds_skipped,
-                          models_failed, len(objects), len(distractors))
-    if config.layout_warnings():
-        report["warnings"]["layout"] = config.layout_warnings()
+    results = run_batch(render_scene, units, executor, strict=strict, on_result=on_result)
+    report = render_report(results, config, time.perf_counter() - start, backgrounds_skipped,
+                           models_failed, len(objects), len(distractors))
     write_json(out_dir / "report.json", report)
     return report

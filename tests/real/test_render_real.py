@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 from kgdata.config import PlaneConfig, RenderConfig
+from kgdata.pipeline.executors import LocalExecutor
 from kgdata.render.background import find_backgrounds, find_plane, load_background, support_region
 from kgdata.render.camera import backproject
-from kgdata.render.stage import render_dataset
+from kgdata.render.stage import run_render
 from kgdata.verify import verify_dataset
 
 pytestmark = pytest.mark.real
@@ -40,7 +41,7 @@ def test_render_on_real_tables(test_data, tmp_path):
     config = RenderConfig(models=[SAMPLE_MESHES], backgrounds=[
         test_data / "rgbd" / "uoc_tabletop_demo"], frames=3, frames_per_scene=3, objects=3,
         min_visible_px=300, placement_tries=400, seed=3)
-    report = render_dataset(config, tmp_path, workers=1)
+    report = run_render(config, tmp_path, LocalExecutor(1))
     assert report["frames_written"] >= 2, report["frames_skipped"]
     check = verify_dataset(tmp_path)
     assert check["ok"], check["failed"]
