@@ -88,7 +88,7 @@ def real_crops() -> list[np.ndarray]:
     for folder in TABLETOPS:
         for source in find_backgrounds(DATA / "rgbd" / folder):
             background = load_background(source, 640, 480)
-            plane = find_plane(background, PlaneConfig(), seed=0)
+            plane = find_plane(background, PlaneConfig(), np.random.default_rng(0))
             support = support_region(background, plane, PlaneConfig())
             height = plane.signed_distance(backproject(background.depth, background.intrinsics))
             above = (background.depth > 0) & (height > 0.01) & (height < 0.3)

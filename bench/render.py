@@ -50,7 +50,8 @@ def baseline(config: RenderConfig, out: Path, frames: int) -> float:
     objects, _ = model_pool(list_models(config.models[0]), config)
     source = find_backgrounds(config.backgrounds[0])[0]
     background = load_background(source, config.width, config.height)
-    support = support_region(background, find_plane(background, config.plane, 0), config.plane)
+    support = support_region(background, find_plane(
+        background, config.plane, np.random.default_rng(0)), config.plane)
     k = background.intrinsics
     rng = np.random.default_rng(0)
     renderer = pyrender.OffscreenRenderer(config.width, config.height)

@@ -172,7 +172,8 @@ class PlaneConfig(StageConfig):
     distance_m
         RANSAC inlier distance to the plane (m); also the support-region tolerance.
     iterations
-        RANSAC iterations (open3d ``segment_plane``).
+        Most RANSAC hypotheses per candidate plane (fewer once the best plane's inlier share
+        makes a better one unlikely).
     stride
         Pixel stride of the point cloud given to RANSAC (the support region is full resolution).
     min_inliers

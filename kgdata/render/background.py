@@ -6,9 +6,10 @@ invalid)) and colour/depth pairs named ``color.<ext>`` + ``depth.png``, or
 ``<stem>-color.<ext>`` + ``<stem>-depth.png``, or ``<stem>.color.<ext>`` + ``<stem>.depth.png``.
 Depth is a single-channel uint16 PNG registered to the colour image.
 
-Candidate planes are the ``candidates`` largest RANSAC planes (open3d ``segment_plane``,
-refined by least squares on their inliers) with a connected support region of ``min_inliers``
-pixels, not seen more obliquely than ``max_view_deg``; the table is the one nearest the camera
+Candidate planes are the ``candidates`` largest RANSAC planes (:func:`ransac_plane`, drawn
+from the caller's generator, refined by least squares on their inliers) with a connected
+support region of ``min_inliers`` pixels, not seen more obliquely than ``max_view_deg``; the
+table is the one nearest the camera
 among those parallel to the largest with a quarter of its support (a table top above the
 floor, not the flat top of a box on the table; parallel planes within 3 cm are slices of one
 surface and ignored). A camera frame has no
@@ -29,6 +30,7 @@ import numpy as np
 
 from kgdata.config import PlaneConfig
 from kgdata.errors import InputError
+from kgdata.geometry import fit_plane
 from kgdata.render.camera import Intrinsics, backproject
 
 #: Parallel planes nearer than this (m) are slices of one surface (a warped or noisy table).
@@ -36,6 +38,10 @@ _SLICE_M = 0.03
 #: A plane above the largest one is the table only with this share of its support (not the
 #: flat top of an object standing on it).
 _TABLE_SHARE = 0.25
+#: RANSAC hypotheses scored together (bounds the (points, batch) distance matrix).
+_RANSAC_BATCH = 64
+#: RANSAC stops once missing a plane with more inliers than the best one is this unlikely.
+_RANSAC_CONFIDENCE = 0.9999
 _COLOR_NAME = re.compile(r"^(?P<stem>.*?)(?P<sep>^|[-_.])?color\.(png|jpg|jpeg)$", re.IGNORECASE)
 
 
@@ -235,14 +241,52 @@ def fit_to_size(color: np.ndarray, depth: np.ndarray, intrinsics: Intrinsics, wi
     return color, depth, fitted
 
 
-def fit_plane(points: np.ndarray) -> Plane:
-    """Least-squares plane of (N, 3) points, its normal facing the origin (the camera)."""
-    centre = points.mean(axis=0)
-    normal = np.linalg.svd(points - centre, full_matrices=False)[2][2]
-    offset = -float(normal @ centre)
-    if offset < 0:
-        normal, offset = -normal, -offset
-    return Plane(tuple(float(v) for v in normal), offset)
+def ransac_plane(points: np.ndarray, distance: float, iterations: int,
+                 rng: np.random.Generator) -> np.ndarray:
+    """Inliers of the plane through three of ``points`` with most points within ``distance``.
+
+    Parameters
+    ----------
+    points
+        (N, 3) float64 camera-frame points (m).
+    distance
+        Inlier distance (m).
+    iterations
+        Most hypotheses (planes through three points drawn from ``rng``); drawing stops
+        earlier once the best plane's inlier share ``w`` makes a better one unlikely
+        (``1 − (1 − w³)^k ≥ _RANSAC_CONFIDENCE`` after ``k`` hypotheses).
+
+    Returns
+    -------
+    (K,) int64 indices of the best plane's inliers (empty when no three points span a plane).
+    """
+    n = len(points)
+    best_count, best = 0, None
+    drawn, needed = 0, iterations
+    while drawn < needed:
+        batch = min(_RANSAC_BATCH, needed - drawn)
+        picks = rng.integers(0, n, (batch, 3))
+        a, b, c = points[picks[:, 0]], points[picks[:, 1]], points[picks[:, 2]]
+        normal = np.cross(b - a, c - a)
+        length = np.linalg.norm(normal, axis=1)
+        spans = length > 1e-12
+        normal = normal / np.where(spans, length, 1.0)[:, None]
+        offset = -(normal * a).sum(axis=1)
+        counts = (np.abs(points @ normal.T + offset) < distance).sum(axis=0)
+        counts[~spans] = 0
+        top = int(np.argmax(counts))
+        if counts[top] > best_count:
+            best_count, best = int(counts[top]), (normal[top], offset[top])
+        drawn += batch
+        share = best_count / n
+        if 0 < share < 1:
+            enough = np.log(1.0 - _RANSAC_CONFIDENCE) / np.log1p(-share**3)
+            needed = min(iterations, max(drawn, int(np.ceil(enough))))
+        elif share == 1:
+            break
+    if best is None:
+        return np.zeros(0, np.int64)
+    return np.flatnonzero(np.abs(points @ best[0] + best[1]) < distance)
 
 
 def support_pixels(points: np.ndarray, plane: Plane, distance: float) -> np.ndarray:
@@ -267,21 +311,21 @@ def _parallel(a: Plane, b: Plane) -> bool:
     return float(np.asarray(a.normal) @ np.asarray(b.normal)) > np.cos(np.radians(15.0))
 
 
-def find_plane(background: Background, config: PlaneConfig, seed: int) -> Plane:
+def find_plane(background: Background, config: PlaneConfig,
+               rng: np.random.Generator) -> Plane:
     """The table plane of a background.
 
     Parameters
     ----------
-    seed
-        Seeds open3d's RANSAC (its generator is process-global, so it is set right here).
+    rng
+        Draws the RANSAC hypotheses (the caller's per-unit generator: the same plane for the
+        same seed in any process, nothing process-wide is touched).
 
     Raises
     ------
     InputError
         No candidate plane is usable; the reason lists why each was rejected.
     """
-    import open3d as o3d
-
     points = backproject(background.depth, background.intrinsics)
     sparse = points[:: config.stride, :: config.stride].reshape(-1, 3)
     sparse = sparse[sparse[:, 2] > 0]
@@ -289,13 +333,11 @@ def find_plane(background: Background, config: PlaneConfig, seed: int) -> Plane:
     for attempt in range(config.candidates):
         if len(sparse) < 3:
             break
-        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(sparse))
-        o3d.utility.random.seed(int(seed) + attempt)
-        _, inliers = cloud.segment_plane(config.distance_m, 3, config.iterations)
-        inliers = np.asarray(inliers, dtype=np.int64)
+        inliers = ransac_plane(sparse, config.distance_m, config.iterations, rng)
         if len(inliers) < 3:
             break
-        plane = fit_plane(sparse[inliers])
+        normal, offset = fit_plane(sparse[inliers])
+        plane = Plane(tuple(float(v) for v in normal), offset)
         region = support_pixels(points, plane, config.distance_m)
         if region.sum() < config.min_inliers:
             reasons.append(f"plane {attempt + 1} supports {int(region.sum())} px "

@@ -17,7 +17,7 @@ import trimesh
 from scipy.spatial import ConvexHull, QhullError
 
 from kgdata.errors import KgdataError
-from kgdata.geometry import rotation_about_y, transform_points
+from kgdata.geometry import bvh_model, rotation_about_y, transform_points
 from kgdata.render.background import Support
 from kgdata.render.camera import Intrinsics, project
 
@@ -79,10 +79,7 @@ def object_spec(nocs_mesh: trimesh.Trimesh, scale: float) -> ObjectSpec:
     lo, hi = vertices.min(axis=0), vertices.max(axis=0)
     corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
                         for z in (lo[2], hi[2])])
-    geometry = fcl.BVHModel()
-    geometry.beginModel(len(vertices), len(faces))
-    geometry.addSubModel(vertices, faces)
-    geometry.endModel()
+    geometry = bvh_model(vertices, faces)
     sphere = mesh.bounding_sphere
     return ObjectSpec(mesh, float(scale), bottom, float(np.linalg.norm(xz, axis=1).max()),
                       footprint, corners, geometry, np.asarray(sphere.center, float),

@@ -9,8 +9,6 @@ check of :func:`kgdata.render.scene.render_scene`.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
 import time
 from collections.abc import Callable
@@ -21,7 +19,7 @@ import kgdata
 from kgdata.config import NormalizeConfig, RenderConfig
 from kgdata.errors import InputError
 from kgdata.io.atomic import write_json
-from kgdata.io.hashing import sha256_file
+from kgdata.io.hashing import input_hash
 from kgdata.io.models import list_models
 from kgdata.mesh.stage import run_normalize
 from kgdata.pipeline.batch import run_batch
@@ -29,7 +27,7 @@ from kgdata.pipeline.executors import Executor
 from kgdata.pipeline.units import UnitResult
 from kgdata.render import STAGE
 from kgdata.render.background import find_backgrounds, find_plane, load_background
-from kgdata.render.pool import BackgroundEntry, model_pool
+from kgdata.render.pool import BackgroundEntry, ModelEntry, model_pool
 from kgdata.render.report import render_report
 from kgdata.render.scene import SceneUnit, render_scene
 from kgdata.seeding import unit_rng
@@ -72,8 +70,8 @@ def prepare_backgrounds(config: RenderConfig) -> tuple[list[BackgroundEntry], di
         for source in sources:
             try:
                 background = load_background(source, config.width, config.height)
-                seed = int(unit_rng(config.seed, STAGE, f"plane/{source.key}").integers(2**31))
-                usable.append(BackgroundEntry(source, find_plane(background, config.plane, seed)))
+                rng = unit_rng(config.seed, STAGE, f"plane/{source.key}")
+                usable.append(BackgroundEntry(source, find_plane(background, config.plane, rng)))
             except InputError as exc:
                 skipped[source.key] = str(exc)
     if not usable:
@@ -82,21 +80,19 @@ def prepare_backgrounds(config: RenderConfig) -> tuple[list[BackgroundEntry], di
     return usable, skipped
 
 
-def _file_digest(path: Path) -> str:
-    return sha256_file(path) if path.is_file() else "missing"
-
-
-def base_hash(config: RenderConfig, objects, distractors, backgrounds) -> hashlib._Hash:
-    """Digest of everything every scene depends on (options, model and background bytes)."""
+def base_hash(config: RenderConfig, objects: tuple[ModelEntry, ...],
+              distractors: tuple[ModelEntry, ...], backgrounds: list[BackgroundEntry]) -> str:
+    """Input hash of everything every scene depends on: options, version, the models'
+    ``meta.json`` and the backgrounds' colour and depth bytes, the table planes."""
     payload = {
         "version": kgdata.__version__,
         "options": config.fingerprint(),
-        "models": [[str(e.path), e.class_id, _file_digest(e.path / "meta.json")]
-                   for e in (*objects, *distractors)],
-        "backgrounds": [[b.source.key, _file_digest(b.source.color),
-                         _file_digest(b.source.depth), b.plane.to_json()] for b in backgrounds],
+        "models": [[str(e.path), e.class_id] for e in (*objects, *distractors)],
+        "backgrounds": [[b.source.key, b.plane.to_json()] for b in backgrounds],
     }
-    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode())
+    files = [e.path / "meta.json" for e in (*objects, *distractors)]
+    files += [path for b in backgrounds for path in (b.source.color, b.source.depth)]
+    return input_hash(payload, files)
 
 
 def run_render(config: RenderConfig, out_dir: Path, executor: Executor | None = None, *,
@@ -139,11 +135,9 @@ def run_render(config: RenderConfig, out_dir: Path, executor: Executor | None = 
     for index in range(count):
         frames = tuple(range(min(config.frames_per_scene,
                                  config.frames - index * config.frames_per_scene)))
-        scene_digest = digest.copy()
-        scene_digest.update(json.dumps([index, frames]).encode())
+        scene_hash = input_hash({"inputs": digest, "scene": index, "frames": list(frames)})
         units.append((f"{index:05d}", SceneUnit(index, frames, tuple(backgrounds), objects,
-                                                distractors, out_dir, config,
-                                                scene_digest.hexdigest())))
+                                                distractors, out_dir, config, scene_hash)))
     if on_start is not None:
         on_start(len(units))
     results = run_batch(render_scene, units, executor, strict=strict, on_result=on_result)

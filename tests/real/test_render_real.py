@@ -26,7 +26,7 @@ def test_planes_found_on_real_tabletops(test_data, folder):
     for source in find_backgrounds(test_data / "rgbd" / folder)[:4]:
         background = load_background(source, 640, 480)
         assert background.color.shape == (480, 640, 3)  # the 1280x720 frame is fitted
-        plane = find_plane(background, PlaneConfig(), seed=0)
+        plane = find_plane(background, PlaneConfig(), np.random.default_rng(0))
         support = support_region(background, plane, PlaneConfig())
         points = backproject(background.depth, background.intrinsics)[support.mask]
         heights = np.abs(plane.signed_distance(points))
