@@ -48,3 +48,15 @@ def test_input_hash_is_the_payload_then_the_file_bytes(tmp_path):
     model.write_bytes(b"v 0 0 1\n")
     assert input_hash(payload, [model]) != expected.hexdigest()
     assert input_hash({**payload, "format": "x/2"}) != input_hash(payload)
+
+
+def test_array_digest_sees_values_dtype_and_shape():
+    from kgdata.io.hashing import array_digest
+
+    a = np.arange(6, dtype=np.float32)
+    assert array_digest(a) == array_digest(a.copy())
+    assert array_digest(a) != array_digest(a.astype(np.float64))
+    assert array_digest(a) != array_digest(a.reshape(2, 3))
+    b = a.copy()
+    b[3] += 1e-3
+    assert array_digest(a) != array_digest(b)

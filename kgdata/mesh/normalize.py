@@ -76,6 +76,10 @@ def input_hash(source: InstanceSource, config: NormalizeConfig) -> str:
         # Material and texture files change the appearance written with the model.
         "appearance_files": [[str(p.relative_to(base)), sha256_file(p)]
                              for p in appearance_inputs(source, files)],
+        # the templates an automatic orientation matches (they change with their generators)
+        "templates": [hashing.array_digest(t)
+                      for t in canonical_templates(source.category, ORIENTATION_POINTS)]
+        if config.orient == "auto" and config.up is None else [],
     })
 
 

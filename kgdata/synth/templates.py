@@ -2,8 +2,9 @@
 
 The normalize stage orients a raw mesh by matching its surface points against these (Chamfer
 over the 24 axis-aligned rotations, then a yaw search). Each family is ``TEMPLATES_PER_CATEGORY``
-instances from fixed generators, so the templates never change between runs or machines with
-the same numpy and trimesh.
+instances drawn, shape and surface samples alike, from one generator per template
+(``unit_rng(0, "templates", "<category>/<k>")``), so the templates never change between runs
+or machines with the same numpy and trimesh.
 """
 
 from __future__ import annotations
@@ -11,9 +12,9 @@ from __future__ import annotations
 import functools
 
 import numpy as np
-import trimesh
 
 from kgdata.geometry import nocs_normalize_points
+from kgdata.mesh.sample import sample_surface
 from kgdata.seeding import unit_rng
 from kgdata.synth.shapes import CATEGORIES, generate_instance
 
@@ -35,9 +36,9 @@ def _templates(category: str, n_points: int) -> tuple[np.ndarray, ...]:
     out = []
     for k in range(TEMPLATES_PER_CATEGORY):
         variants = _FAMILY_VARIANTS.get(category)
-        mesh = generate_instance(category, unit_rng(0, "templates", f"{category}/{k}"),
-                                 variants[k] if variants else None)
-        points, _ = trimesh.sample.sample_surface(mesh, n_points, seed=k)
+        rng = unit_rng(0, "templates", f"{category}/{k}")
+        mesh = generate_instance(category, rng, variants[k] if variants else None)
+        points, _ = sample_surface(mesh, n_points, rng)  # the template's own stream
         # normalised from the samples' own bbox (not the mesh's) so every template is exactly
         # centred with diagonal 1, the frame of a normalised point set
         template = nocs_normalize_points(np.asarray(points, dtype=np.float64)).astype(np.float32)
