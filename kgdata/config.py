@@ -223,7 +223,9 @@ class LightConfig(StageConfig):
 class SensorConfig(StageConfig):
     """The background camera's look on the inserted objects (``[render.sensor]``).
 
-    ``blur_px``: range of the defocus blur (Gaussian sigma, px) of the object layer; ``noise``:
+    ``blur``: ``measure`` blurs the object layer so that its edges read the background table's
+    edge blur (:func:`kgdata.render.sensor.blur_level`), ``draw`` draws the Gaussian sigma (px)
+    from ``blur_px``; ``noise``:
     ``measure`` adds the background's own noise level (robust estimate on the table) to the
     object pixels, ``none`` adds none; ``gain``: range of the per-channel colour gain of the
     objects; ``jpeg_quality``: range of the JPEG quality the object region is passed through
@@ -231,6 +233,7 @@ class SensorConfig(StageConfig):
     """
 
     enabled: bool = True
+    blur: Literal["measure", "draw"] = "measure"
     blur_px: tuple[float, float] = (0.0, 0.7)
     noise: Literal["measure", "none"] = "measure"
     gain: tuple[float, float] = (0.96, 1.04)
@@ -447,6 +450,17 @@ class GraspScenesConfig(StageConfig):
     graspable_threshold
         A point is graspable when its per-frame normalised graspness exceeds this (GSNet's
         graspness threshold: 0.1).
+    collision
+        ``"fast"``: decide from the obstacles' distance fields where the bounds allow and test
+        the rest with FCL (same flags); ``"exact"``: FCL for every pair (the reference).
+    collision_scope
+        ``"all"``: every candidate; ``"observed"``: only those of label points that some
+        observed point takes its graspness from (observed graspness unchanged; the other
+        candidates stay flagged in the collision grids and their ``label_graspness`` is NaN).
+    chunk_candidates
+        Candidates tested at a time (bounds memory).
+    cache_models
+        Models whose candidate tables and distance fields a worker keeps in memory.
     """
 
     mu_max: float = Field(0.8, gt=0.0, le=1.0)
@@ -454,6 +468,10 @@ class GraspScenesConfig(StageConfig):
     gripper: str | None = None
     block_points: int = Field(256, ge=1, le=1_000_000)
     figure: bool = True
+    collision: Literal["fast", "exact"] = "fast"
+    collision_scope: Literal["all", "observed"] = "all"
+    chunk_candidates: int = Field(200_000, ge=1, le=100_000_000)
+    cache_models: int = Field(16, ge=1, le=10_000)
 
 
 class VerifyConfig(StageConfig):

@@ -18,7 +18,7 @@ from kgdata.grasp.candidates import (
     inplane_angles,
     view_frames,
 )
-from kgdata.grasp.collision import _merged, box_point_counts
+from kgdata.grasp.collision import box_point_counts, merged_boxes
 from kgdata.grasp.contacts import SurfaceRays, closing_contacts, grasp_widths
 from kgdata.grasp.force_closure import FRICTION_LEVELS, friction_label, min_friction
 from kgdata.grasp.gripper import PRESETS, gripper_from_dict, gripper_geometry, load_gripper
@@ -38,7 +38,7 @@ SMALL = GraspObjectsConfig(views=24, angles=6, voxel_size=0.02, collision_spacin
 def object_collisions(points, frames, n_angles, depths, widths, valid, geometry):
     """Solid hits and points between the fingers, as the object stage tests them."""
     solid = box_point_counts(points, frames, n_angles, depths, widths, valid,
-                             _merged(geometry.solids)) > 0
+                             merged_boxes(geometry.solids)) > 0
     inner = box_point_counts(points, frames, n_angles, depths, widths, valid, [geometry.inner])
     return solid, inner
 

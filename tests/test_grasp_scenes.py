@@ -11,7 +11,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from kgdata.config import GraspObjectsConfig, GraspScenesConfig
-from kgdata.grasp.collision import SceneCollider, _merged
+from kgdata.grasp.collision import SceneCollider, merged_boxes
 from kgdata.grasp.gripper import PRESETS, gripper_geometry
 from kgdata.grasp.objects import grasp_objects
 from kgdata.grasp.scenes import grasp_scenes
@@ -36,7 +36,7 @@ def dense_check(points: np.ndarray, rotations, origins, widths, depths, geometry
     centre, radius = geometry.bounding_sphere(float(depths.max()))
     centres = origins + rotations @ centre
     out = np.zeros((len(margins), len(origins)), bool)
-    boxes = _merged(geometry.solids)
+    boxes = merged_boxes(geometry.solids)
     for c, near in enumerate(tree.query_ball_point(centres, radius + max(margins))):
         q = (points[near] - origins[c]) @ rotations[c]
         half, depth = widths[c] / 2, depths[c]
@@ -139,7 +139,8 @@ def test_scene_graspness_outputs(table_scene):
         assert list(collision["inst_ids"]) == [1, 2]
         assert collision["arr_0"].shape[1:] == (24, 6, 4)
     assert (out / "00000" / "0000_graspness.png").stat().st_size > 1000
-    assert report["frames"]["00000/0000"]["checks"] > 0
+    frame = report["frames"]["00000/0000"]
+    assert frame["checks"] + frame["certified"] > 0
 
 
 def test_boxed_in_object_has_zero_graspness(table_scene):

@@ -20,13 +20,18 @@ gripper's hull vertices, vectorised.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 import trimesh
 
+from kgdata.geometry import bvh_model
+from kgdata.grasp.certificates import HIT, UNKNOWN, scene_status
 from kgdata.grasp.gripper import Box, GripperGeometry, bounding_sphere
 
 #: Opening step of the cached gripper BVHs in the scene stage (m).
 WIDTH_STEP = 0.001
+#: Per process: the gripper's FCL objects per (opening, depth) step, per geometry.
+_GRIPPER_BVHS: dict = {}
 
 
 def _x_range(box: Box, depth: float) -> tuple[float, float]:
@@ -50,7 +55,7 @@ def _reach(boxes: list[Box], half_widths: np.ndarray,
     return x_lo, x_hi, y, z
 
 
-def _merged(boxes: tuple[Box, ...]) -> list[Box]:
+def merged_boxes(boxes: tuple[Box, ...]) -> list[Box]:
     """Boxes with equal y, z and depth factors whose x ranges touch, merged (palm + corridor)."""
     merged: list[Box] = []
     for box in sorted(boxes, key=lambda b: (b.y, b.alpha, b.z, b.beta, b.x)):
@@ -199,14 +204,23 @@ def plane_collisions(geometry: GripperGeometry, plane: tuple[np.ndarray, float] 
     return heights.min(axis=1) + origins @ normal + offset < 0.0
 
 
-def _bvh(mesh: trimesh.Trimesh):
-    import fcl
-
-    model = fcl.BVHModel()
-    model.beginModel(len(mesh.vertices), len(mesh.faces))
-    model.addSubModel(np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int32))
-    model.endModel()
-    return model
+def _kernel_inputs(geometry: GripperGeometry, plane, poses: np.ndarray, centres: np.ndarray,
+                   radii: np.ndarray, fields: list) -> tuple:
+    """The arrays :func:`~kgdata.grasp.certificates.scene_status` takes after the poses."""
+    boxes = np.asarray([(*b.x, *b.beta, *b.y, *b.alpha, *b.z) for b in geometry.solids],
+                       np.float64).reshape(-1, 10)
+    hull = np.column_stack([geometry.hull_vertices, geometry.hull_alpha, geometry.hull_beta])
+    plane_row = np.zeros(4) if plane is None else np.append(plane[0], plane[1])
+    spheres = np.column_stack([centres, radii]).reshape(-1, 4)
+    values = numba.typed.List()
+    for field in fields:
+        values.append(field.values)
+    return (boxes, np.ascontiguousarray(hull, np.float64), plane_row, poses, spheres, values,
+            np.asarray([f.origin for f in fields], np.float64).reshape(-1, 3),
+            np.asarray([f.spacing for f in fields], np.float64),
+            np.asarray([(f.slack_low, f.slack_high) for f in fields], np.float64).reshape(-1, 2),
+            np.asarray([f.surface_bounds for f in fields], np.float64).reshape(-1, 2, 3),
+            np.asarray([f.value_scale for f in fields], np.float64))
 
 
 class SceneCollider:
@@ -231,35 +245,60 @@ class SceneCollider:
 
     def __init__(self, geometry: GripperGeometry,
                  obstacles: list[tuple[trimesh.Trimesh, np.ndarray]],
-                 plane: tuple[np.ndarray, float] | None = None):
+                 plane: tuple[np.ndarray, float] | None = None, fields: list | None = None,
+                 levels: int = 12, bvhs: dict | None = None):
         import fcl
 
+        bvhs = {} if bvhs is None else bvhs
         self._fcl = fcl
         self.geometry = geometry
+        self.fields = fields
+        self.levels = levels
+        self.poses = np.reshape([np.asarray(pose, np.float64) for _, pose in obstacles],
+                                (-1, 4, 4))
         self.plane = None if plane is None else (np.asarray(plane[0], float), float(plane[1]))
         self.objects = []
         centres, radii = [], []
         for mesh, pose in obstacles:
             pose = np.asarray(pose, np.float64)
+            if id(mesh) not in bvhs:  # the mesh kept beside its BVH: its id stays unique
+                bvhs[id(mesh)] = (bvh_model(mesh.vertices, mesh.faces), mesh)
             self.objects.append(fcl.CollisionObject(
-                _bvh(mesh), fcl.Transform(pose[:3, :3], pose[:3, 3])))
+                bvhs[id(mesh)][0], fcl.Transform(pose[:3, :3], pose[:3, 3])))
             centre, radius = bounding_sphere(np.asarray(mesh.vertices))
             centres.append(pose[:3, :3] @ centre + pose[:3, 3])
             radii.append(radius)
         self.centres = np.reshape(centres, (-1, 3))
         self.radii = np.asarray(radii, float)
-        self._grippers: dict[tuple[int, int], object] = {}
+        if fields is not None:
+            self._kernel_inputs = _kernel_inputs(geometry, self.plane, self.poses,
+                                                 self.centres, self.radii, fields)
+        # keyed by identity (geometries are cached per config), the geometry kept alive
+        self._grippers = _GRIPPER_BVHS.setdefault(id(geometry), (geometry, {}))[1]
         self._request = fcl.CollisionRequest()
         self.checks = 0
+        self.certified = 0
 
-    def _gripper(self, width: float, depth: float):
-        """The gripper's FCL object at an opening rounded up to ``WIDTH_STEP`` (conservative)
-        and the depth to 0.1 mm, built once per process."""
-        key = (int(np.ceil(width / WIDTH_STEP - 1e-6)), int(round(depth * 1e4)))
+    def rounded(self, widths: np.ndarray, depths: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Openings rounded up to ``WIDTH_STEP`` (conservative; at most ``max_width`` + 1 mm)
+        and depths to 0.1 mm, as integer steps (C,), (C,): the tested gripper is exactly the
+        one at these steps."""
+        return (np.ceil(np.asarray(widths, np.float64) / WIDTH_STEP - 1e-6).astype(np.int64),
+                np.rint(np.asarray(depths, np.float64) * 1e4).astype(np.int64))
+
+    def _step_sizes(self, width_steps: np.ndarray,
+                    depth_steps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return (np.minimum(width_steps * WIDTH_STEP, self.geometry.max_width + 1e-3),
+                depth_steps * 1e-4)
+
+    def _gripper(self, width_step: int, depth_step: int):
+        """The gripper's FCL object at an opening and depth in steps, built once per process."""
+        key = (int(width_step), int(depth_step))
         if key not in self._grippers:
-            mesh = self.geometry.surface(min(key[0] * WIDTH_STEP, self.geometry.max_width + 1e-3),
-                                         key[1] * 1e-4)
-            self._grippers[key] = self._fcl.CollisionObject(_bvh(mesh), self._fcl.Transform())
+            width, depth = self._step_sizes(np.asarray(key[0]), np.asarray(key[1]))
+            mesh = self.geometry.surface(float(width), float(depth))
+            self._grippers[key] = self._fcl.CollisionObject(bvh_model(mesh.vertices, mesh.faces),
+                                                             self._fcl.Transform())
         return self._grippers[key]
 
     def plane_collisions(self, rotations: np.ndarray, origins: np.ndarray, widths: np.ndarray,
@@ -295,16 +334,28 @@ class SceneCollider:
         (C,) bool.
         """
         depths = np.asarray(depths, np.float64)
-        hit = self.plane_collisions(rotations, origins, widths, depths)
+        width_steps, depth_steps = self.rounded(widths, depths)
+        if self.fields is not None:
+            status, pair = scene_status(
+                np.ascontiguousarray(rotations, np.float64),
+                np.ascontiguousarray(origins, np.float64),
+                *self._step_sizes(width_steps, depth_steps), *self._kernel_inputs, self.levels,
+                self.geometry.collision == "boxes")
+            hit = status == HIT
+            self.certified += int(np.count_nonzero(status != UNKNOWN))
+            pairs = np.argwhere((pair == UNKNOWN) & (status == UNKNOWN)[:, None])
+        else:
+            hit = self.plane_collisions(rotations, origins,
+                                        *self._step_sizes(width_steps, depth_steps))
+            near = np.flatnonzero(~hit)
+            max_depth = float(depths.max()) if len(depths) else 0.0
+            pairs = self.candidate_pairs(rotations[near], origins[near], max_depth)
+            pairs[:, 0] = near[pairs[:, 0]]
         fcl = self._fcl
-        near = np.flatnonzero(~hit)
-        max_depth = float(depths.max()) if len(depths) else 0.0
-        pairs = self.candidate_pairs(rotations[near], origins[near], max_depth)
-        pairs[:, 0] = near[pairs[:, 0]]
         for pose, obstacle in pairs:
             if hit[pose]:
                 continue
-            gripper = self._gripper(float(widths[pose]), float(depths[pose]))
+            gripper = self._gripper(width_steps[pose], depth_steps[pose])
             gripper.setTransform(fcl.Transform(rotations[pose], origins[pose]))
             self.checks += 1
             if fcl.collide(gripper, self.objects[obstacle], self._request,

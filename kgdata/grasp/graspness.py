@@ -33,6 +33,18 @@ def point_graspness(scores: np.ndarray, collision: np.ndarray, mu_max: float) ->
     return good.reshape(len(scores), -1).mean(axis=1).astype(np.float32)
 
 
+def table_graspness(table, hit: np.ndarray, mu_max: float) -> np.ndarray:
+    """Graspness of a :class:`~kgdata.grasp.model_cache.CandidateTable`'s label points, as
+    :func:`point_graspness` of the full grids (candidates outside the table never count).
+
+    hit: (C,) bool scene collision per candidate. Returns (Np,) float32 in [0, 1].
+    """
+    good = (table.score <= mu_max + _MU_SLACK) & ~hit
+    per_point = int(np.prod(table.shape[1:]))
+    counts = np.bincount(table.point[good], minlength=table.shape[0])
+    return (counts / per_point).astype(np.float32)
+
+
 def carry_to_observed(label_points: np.ndarray, label_values: np.ndarray,
                       observed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Values of the nearest label point: (K, 3), (K,), (M, 3) -> (M,) values, (M,) distances."""

@@ -29,7 +29,7 @@ import kgdata
 from kgdata.config import GraspObjectsConfig
 from kgdata.errors import InputError
 from kgdata.grasp.candidates import fibonacci_views, inplane_angles, turned_frames, view_frames
-from kgdata.grasp.collision import SceneCollider, _merged, box_point_counts
+from kgdata.grasp.collision import SceneCollider, box_point_counts, merged_boxes
 from kgdata.grasp.contacts import SurfaceRays, closing_contacts, grasp_widths
 from kgdata.grasp.force_closure import FRICTION_LEVELS, friction_label
 from kgdata.grasp.gripper import (
@@ -206,7 +206,7 @@ def label_candidates(obj: ObjectGeometry, points: np.ndarray, frames: np.ndarray
                                  geometry.max_width, width_margin)
     graspable = mu > 0
     collision = ~graspable
-    solids = [box.grown(clearance) for box in _merged(geometry.solids)] \
+    solids = [box.grown(clearance) for box in merged_boxes(geometry.solids)] \
         if geometry.collision == "boxes" else []
     # small matrix products: BLAS threads cost far more than they bring (units run in parallel)
     with threadpool_limits(limits=1, user_api="blas"):

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
+from scipy.spatial import cKDTree
 
 import kgdata
 from kgdata.config import GraspScenesConfig
@@ -31,18 +32,13 @@ from kgdata.errors import InputError
 from kgdata.geometry import backproject_pixels
 from kgdata.grasp.candidates import grasp_rotations
 from kgdata.grasp.collision import SceneCollider
-from kgdata.grasp.graspness import carry_to_observed, point_graspness
+from kgdata.grasp.graspness import carry_to_observed, table_graspness
 from kgdata.grasp.gripper import gripper_from_dict, gripper_geometry, load_gripper
+from kgdata.grasp.model_cache import CandidateTable, ModelCache
 from kgdata.grasp.objects import label_path, read_label_record
 from kgdata.io import nocs
 from kgdata.io.atomic import write_json
-from kgdata.io.grasps import (
-    iter_label_blocks,
-    label_grid,
-    read_graspness,
-    read_label_grid,
-    write_graspness,
-)
+from kgdata.io.grasps import read_graspness, read_label_grid, write_graspness
 from kgdata.io.grasps import write_npz_streamed as write_npz
 from kgdata.io.models import read_model
 from kgdata.pipeline.batch import UnitResult, batch_report, run_batch
@@ -77,6 +73,9 @@ class SceneInstance:
     label_scale: float = 1.0
     key: str = ""
     warnings: list[str] = field(default_factory=list)
+    scale: float = 1.0
+    nocs_mesh: trimesh.Trimesh | None = None
+    model_hash: str | None = None
 
 
 def _model_key(instance: nocs.NocsInstance) -> str:
@@ -102,7 +101,9 @@ def load_instances(label_file: Path, labels_dir: Path) -> list[SceneInstance]:
         key = _model_key(entry)
         path = label_path(labels_dir, key)
         record = read_label_record(path) if path.is_file() else None
-        item = SceneInstance(entry.inst_id, pose, mesh, path if record else None, record, key=key)
+        item = SceneInstance(entry.inst_id, pose, mesh, path if record else None, record, key=key,
+                             scale=scale, nocs_mesh=nocs_mesh,
+                             model_hash=model.meta.get("input_hash"))
         if record is not None:
             item.label_scale = scale / float(record["metric_diagonal"])
             if abs(item.label_scale - 1.0) > SCALE_TOLERANCE:
@@ -112,29 +113,52 @@ def load_instances(label_file: Path, labels_dir: Path) -> list[SceneInstance]:
     return instances
 
 
-def instance_blocks(item: SceneInstance, collider: SceneCollider,
-                    config: GraspScenesConfig, graspness: list[np.ndarray],
-                    points: list[np.ndarray], stats: dict) -> Iterator[np.ndarray]:
-    """Scene collision labels of one instance, block by block of label points.
+def instance_collisions(item: SceneInstance, table: CandidateTable, collider: SceneCollider,
+                        chunk: int) -> np.ndarray:
+    """(C,) bool: the table's candidates of ``item`` that hit another object or the table.
 
-    Appends each block's graspness (n,) and camera-frame label points (n, 3) to the lists, and
-    counts candidates checked in ``stats``.
+    Candidates are put in the camera frame with the instance's pose (label points scaled by
+    ``label_scale``) and tested ``chunk`` at a time (bounded memory).
     """
     grid = read_label_grid(item.labels)
-    rotations = grasp_rotations(grid.views, grid.angles)
-    depths = grid.depths
+    rotations = grasp_rotations(grid.views, grid.angles).reshape(-1, 3, 3)
     rotation, translation = item.pose[:3, :3], item.pose[:3, 3]
-    for block in iter_label_blocks(item.labels, config.block_points):
-        camera_points = (block.points * item.label_scale) @ rotation.T + translation
-        collision = block.collision.copy()
-        i, v, a, d = np.nonzero((block.scores > 0) & ~block.collision)
-        grasp_r = rotation @ rotations[v, a]
-        widths = block.offsets[i, v, a, d, 2].astype(np.float64)
-        collision[i, v, a, d] = collider.collide(grasp_r, camera_points[i], widths, depths[d])
-        stats["candidates"] += len(i)
-        graspness.append(point_graspness(block.scores, collision, config.mu_max))
-        points.append(camera_points.astype(np.float32))
-        yield collision
+    camera_points = (table.points.astype(np.float64) * item.label_scale) @ rotation.T \
+        + translation
+    hit = np.zeros(len(table.point), bool)
+    for start in range(0, len(hit), chunk):
+        part = slice(start, start + chunk)
+        hit[part] = collider.collide(rotation @ rotations[table.rotation[part]],
+                                     camera_points[table.point[part]],
+                                     table.width[part].astype(np.float64),
+                                     grid.depths[table.depth[part]])
+    return hit
+
+
+def collision_blocks(table: CandidateTable, hit: np.ndarray,
+                     block_points: int) -> Iterator[np.ndarray]:
+    """GraspNet's per-object collision grid, block by block of points: True everywhere but
+    at the candidates with force closure that are free of the object and the scene."""
+    n_points, *rest = table.shape
+    per_point = int(np.prod(rest))
+    free = table.flat_index[~hit]
+    for start in range(0, n_points, block_points):
+        count = min(block_points, n_points - start)
+        block = np.ones(count * per_point, bool)
+        lo, hi = np.searchsorted(free, [start * per_point, (start + count) * per_point])
+        block[free[lo:hi] - start * per_point] = False
+        yield block.reshape(count, *rest)
+
+
+_CACHES: dict[tuple[str, int], ModelCache] = {}
+
+
+def worker_cache(out_dir: Path, max_models: int) -> ModelCache:
+    """This process's model cache for an output folder (files under ``<out>/cache``)."""
+    key = (str(out_dir), max_models)
+    if key not in _CACHES:
+        _CACHES[key] = ModelCache(Path(out_dir) / "cache", max_models)
+    return _CACHES[key]
 
 
 def frame_hash(label_file: Path, instances: list[SceneInstance], config: GraspScenesConfig,
@@ -195,30 +219,48 @@ def label_frame(unit: FrameUnit) -> UnitResult:
     plane = None if plane is None else (np.asarray(plane["normal"], float), float(plane["offset"]))
     graspness: dict[int, list[np.ndarray]] = {}
     label_points: dict[int, list[np.ndarray]] = {}
-    stats = {"candidates": 0, "checks": 0}
+    stats = {"candidates": 0, "checks": 0, "certified": 0}
+    fast = unit.config.collision == "fast"
+    cache = worker_cache(unit.out_dir, unit.config.cache_models)
+    data = {item.key: cache.get(item.key, lambda item=item: item.nocs_mesh, item.labels,
+                                item.record.get("input_hash") if item.record else None,
+                                item.model_hash, fast) for item in instances}
+    fields = {id(item): data[item.key][1].scaled(item.scale) for item in instances} \
+        if fast else None
     arrays = [("inst_ids", np.int32, (len(labelled),),
                iter([np.asarray([i.inst_id for i in labelled], np.int32)]))]
-    colliders = []
+    depth, mask = frame_depth_mask(unit.scene_dir, unit.frame, camera)
+    bvhs: dict = {}  # each obstacle's FCL model built once per frame
     for k, item in enumerate(labelled):
+        table = data[item.key][0]
+        camera_points = ((table.points * item.label_scale) @ item.pose[:3, :3].T
+                         + item.pose[:3, 3]).astype(np.float32)
+        used = None
+        if unit.config.collision_scope == "observed":
+            used = nearest_label_points(camera_points, observed_points(depth, mask, camera,
+                                                                       item.inst_id)[2])
+            table = table.subset(np.isin(table.point, used))
         spec = unit.gripper or item.record["gripper"]
         geometry = gripper_geometry(gripper_from_dict(spec))
-        collider = SceneCollider(geometry, [(o.mesh, o.pose) for o in instances
-                                            if o is not item], plane)
-        colliders.append(collider)
-        graspness[item.inst_id], label_points[item.inst_id] = [], []
-        arrays.append((f"arr_{k}", np.bool_, label_grid(item.labels),
-                       instance_blocks(item, collider, unit.config, graspness[item.inst_id],
-                                       label_points[item.inst_id], stats)))
+        others = [o for o in instances if o is not item]
+        collider = SceneCollider(geometry, [(o.mesh, o.pose) for o in others], plane,
+                                 fields=[fields[id(o)] for o in others] if fast else None,
+                                 bvhs=bvhs)
+        hit = instance_collisions(item, table, collider, unit.config.chunk_candidates)
+        stats["candidates"] += len(hit)
+        stats["checks"] += collider.checks
+        stats["certified"] += collider.certified
+        values = table_graspness(table, hit, unit.config.mu_max)
+        if used is not None:  # points no observed point takes its value from: not tested
+            values[np.setdiff1d(np.arange(len(values)), used)] = np.nan
+        graspness[item.inst_id] = [values]
+        label_points[item.inst_id] = [camera_points]
+        arrays.append((f"arr_{k}", np.bool_, table.shape,
+                       collision_blocks(table, hit, unit.config.block_points)))
     write_npz(collision_path, arrays)
-    stats["checks"] = sum(c.checks for c in colliders)
     seconds_collision = time.perf_counter() - clock
 
     color = nocs.read_color(nocs.frame_path(unit.scene_dir, unit.frame, "color"))
-    depth_file = nocs.frame_path(unit.scene_dir, unit.frame, "composed")
-    if not depth_file.is_file():
-        depth_file = nocs.frame_path(unit.scene_dir, unit.frame, "depth")
-    depth = nocs.read_depth(depth_file).astype(np.float64) * camera.get("depth_unit_m", 0.001)
-    mask = nocs.read_mask(nocs.frame_path(unit.scene_dir, unit.frame, "mask"))
     out = observed_graspness(depth, mask, camera, graspness, label_points,
                              unit.config.graspable_threshold)
     out["mu_max"] = np.float32(unit.config.mu_max)
@@ -229,8 +271,35 @@ def label_frame(unit: FrameUnit) -> UnitResult:
     write_graspness(graspness_path, out)
     return UnitResult(key, "done", warnings=warnings,
                       info={"candidates": stats["candidates"], "checks": stats["checks"],
+                            "certified": stats["certified"],
                             "timings": {"collision": seconds_collision,
                                         "total": time.perf_counter() - clock}})
+
+
+def frame_depth_mask(scene_dir: Path, frame: int, camera: dict) -> tuple[np.ndarray, np.ndarray]:
+    """The frame's depth (H, W) in metres (the composed depth where there is one) and mask."""
+    depth_file = nocs.frame_path(scene_dir, frame, "composed")
+    if not depth_file.is_file():
+        depth_file = nocs.frame_path(scene_dir, frame, "depth")
+    depth = nocs.read_depth(depth_file).astype(np.float64) * camera.get("depth_unit_m", 0.001)
+    return depth, nocs.read_mask(nocs.frame_path(scene_dir, frame, "mask"))
+
+
+def observed_points(depth: np.ndarray, mask: np.ndarray, camera: dict,
+                    inst_id: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(M,) rows, (M,) columns and (M, 3) camera-frame points of an instance's pixels with
+    depth."""
+    rows, cols = np.nonzero((mask == inst_id) & (depth > 0))
+    return rows, cols, backproject_pixels(rows, cols, depth[rows, cols], camera["fx"],
+                                          camera["fy"], camera["cx"], camera["cy"])
+
+
+def nearest_label_points(label_points: np.ndarray, observed: np.ndarray) -> np.ndarray:
+    """Sorted unique indices of the label points some observed point is nearest to (the only
+    ones whose graspness reaches the observed points)."""
+    if not len(observed) or not len(label_points):
+        return np.zeros(0, np.int64)
+    return np.unique(cKDTree(label_points).query(observed)[1])
 
 
 def observed_graspness(depth: np.ndarray, mask: np.ndarray, camera: dict,
@@ -251,11 +320,9 @@ def observed_graspness(depth: np.ndarray, mask: np.ndarray, camera: dict,
         l_points.append(points)
         l_values.append(values)
         l_ids.append(np.full(len(values), inst_id, np.int32))
-        rows, cols = np.nonzero((mask == inst_id) & (depth > 0))
+        rows, cols, observed = observed_points(depth, mask, camera, inst_id)
         if not len(points) or not len(rows):
             continue
-        observed = backproject_pixels(rows, cols, depth[rows, cols], camera["fx"], camera["fy"],
-                                      camera["cx"], camera["cy"])
         value, distance = carry_to_observed(points, values, observed)
         graspness_map[rows, cols] = value
         rows_all.append(np.stack([rows, cols], axis=1))
@@ -320,6 +387,7 @@ def grasp_scenes(scenes_dir: Path, labels_dir: Path, out_dir: Path, config: Gras
     report = batch_report(STAGE, results, scenes_dir, config, time.perf_counter() - clock)
     report.update(labels=str(labels_dir), frames={
         r.key: {"candidates": r.info.get("candidates"), "checks": r.info.get("checks"),
+                "certified": r.info.get("certified"),
                 "seconds": round(r.seconds, 3)} for r in results if r.status == "done"})
     write_json(out_dir / "report.json", report)
     return report

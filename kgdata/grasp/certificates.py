@@ -1,0 +1,208 @@
+"""Scene collision of gripper poses decided from distance bounds (the fast path's kernels).
+
+For every pose, in compiled loops (numba):
+
+1. **Support plane**: the lowest convex-hull vertex of the gripper at the pose's opening and
+   depth below the plane is a collision (exact, as :func:`~kgdata.grasp.collision.
+   plane_collisions`).
+2. **Broad phase**: an obstacle whose bounding sphere misses the sphere around the gripper's
+   boxes is not touched.
+3. **Certificates** from the obstacle's :class:`~kgdata.mesh.distance_field.DistanceField`,
+   whose bounds are rigorous: a box whose circumscribed sphere is farther from the obstacle's
+   surface than its radius holds none of the surface; for a box gripper (the boxes are the
+   solid) a box whose inscribed sphere reaches the surface holds the nearest surface point, and
+   a box whose centre lies inside the obstacle (an enclosed node of the field with no surface
+   in between) crosses its surface, as the rest of the gripper is outside: both collisions.
+   Boxes that neither clear nor hit are halved along their longest side, depth
+   first, down to ``levels`` halvings; a pair with a box still open then is left to the exact
+   FCL test (:class:`~kgdata.grasp.collision.SceneCollider`). Mesh grippers' boxes only outline
+   the parts, so for them only freedom is certified.
+
+Every decision is implied by the geometry, so the flags equal the exact test's: the surface
+of the gripper meets the obstacle's surface exactly when the solid boxes do, unless a whole
+obstacle lies inside a finger.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+FREE, HIT, UNKNOWN = 0, 1, -1
+
+
+@numba.njit(cache=True, inline="always")
+def _field_bounds(values, origin, spacing, slack_low, slack_high, low, high, scale,
+                  px, py, pz):
+    nx, ny, nz = values.shape
+    # any node gives valid bounds (the distance is 1-Lipschitz): the nearest, clipped
+    ix = min(max(int(np.floor((px - origin[0]) / spacing + 0.5)), 0), nx - 1)
+    iy = min(max(int(np.floor((py - origin[1]) / spacing + 0.5)), 0), ny - 1)
+    iz = min(max(int(np.floor((pz - origin[2]) / spacing + 0.5)), 0), nz - 1)
+    dx = px - (origin[0] + ix * spacing)
+    dy = py - (origin[1] + iy * spacing)
+    dz = pz - (origin[2] + iz * spacing)
+    away = np.sqrt(dx * dx + dy * dy + dz * dz)
+    signed = values[ix, iy, iz]
+    value = abs(signed) * scale
+    ox = max(max(low[0] - px, px - high[0]), 0.0)
+    oy = max(max(low[1] - py, py - high[1]), 0.0)
+    oz = max(max(low[2] - pz, pz - high[2]), 0.0)
+    lower = max(value - slack_low - away, np.sqrt(ox * ox + oy * oy + oz * oz)) - 1e-6 * scale
+    # inside: the node is enclosed and no surface lies between it and the point
+    inside = signed < 0 and value - slack_low - away - 1e-6 * scale > 0.0
+    return lower, value + slack_high + away + 1e-6 * scale, inside
+
+
+@numba.njit(cache=True)
+def _pair_status(values, origin, spacing, slack_low, slack_high, low, high, scale,
+                 turn, shift, centres, halves, levels, solid, stack):
+    """FREE/HIT/UNKNOWN of one pose against one obstacle (boxes in the grasp frame)."""
+    top = 0
+    for b in range(centres.shape[0]):
+        for k in range(3):
+            stack[top, k] = centres[b, k]
+            stack[top, 3 + k] = halves[b, k]
+        stack[top, 6] = 0
+        top += 1
+    unknown = False
+    while top > 0:
+        top -= 1
+        cx, cy, cz = stack[top, 0], stack[top, 1], stack[top, 2]
+        hx, hy, hz = stack[top, 3], stack[top, 4], stack[top, 5]
+        level = stack[top, 6]
+        px = shift[0] + turn[0, 0] * cx + turn[0, 1] * cy + turn[0, 2] * cz
+        py = shift[1] + turn[1, 0] * cx + turn[1, 1] * cy + turn[1, 2] * cz
+        pz = shift[2] + turn[2, 0] * cx + turn[2, 1] * cy + turn[2, 2] * cz
+        lower, upper, inside = _field_bounds(values, origin, spacing, slack_low, slack_high, low,
+                                             high, scale, px, py, pz)
+        if solid and (inside or upper <= min(hx, min(hy, hz))):
+            return HIT
+        if lower > np.sqrt(hx * hx + hy * hy + hz * hz):
+            continue
+        if level >= levels:
+            unknown = True
+            continue
+        axis = 0 if hx >= hy and hx >= hz else (1 if hy >= hz else 2)
+        for sign in (-1.0, 1.0):
+            stack[top, 0], stack[top, 1], stack[top, 2] = cx, cy, cz
+            stack[top, 3], stack[top, 4], stack[top, 5] = hx, hy, hz
+            stack[top, 3 + axis] /= 2.0
+            stack[top, axis] += sign * stack[top, 3 + axis]
+            stack[top, 6] = level + 1
+            top += 1
+    return UNKNOWN if unknown else FREE
+
+
+@numba.njit(cache=True)
+def scene_status(rotations, origins, widths, depths, boxes, hull, plane, obstacle_poses,
+                 obstacle_spheres, field_values, field_origin, field_spacing, field_slack,
+                 field_bounds, field_scale, levels, solid):
+    """Collision status of C poses against a plane and M obstacles.
+
+    Parameters
+    ----------
+    rotations, origins, widths, depths
+        (C, 3, 3), (C, 3), (C,), (C,) poses (scene frame, m); widths and depths already as
+        tested (the exact path's rounding).
+    boxes
+        (B, 10) per box: x0, x1, beta0, beta1, y0, y1, alpha0, alpha1, z0, z1
+        (:class:`~kgdata.grasp.gripper.Box`).
+    hull
+        (H, 5): x, y, z, alpha, beta of the gripper's convex-hull vertices.
+    plane
+        (4,) normal and offset; a zero normal means no plane.
+    obstacle_poses, obstacle_spheres
+        (M, 4, 4) obstacle -> scene; (M, 4) bounding sphere centre (scene) and radius.
+    field_values, field_origin, field_spacing, field_slack, field_bounds, field_scale
+        Each obstacle's field: a typed list of (X, Y, Z) float32 values, (M, 3) origins,
+        (M,) spacings, (M, 2) slack low/high, (M, 2, 3) surface bounds, (M,) value scales.
+
+    Returns
+    -------
+    (C,) int8 status per pose and (C, M) int8 status per pose and obstacle (``UNKNOWN``
+    where the exact test must decide; the pose is not a collision yet).
+    """
+    n_poses, n_obstacles = len(origins), len(obstacle_poses)
+    status = np.zeros(n_poses, np.int8)
+    pair = np.zeros((n_poses, n_obstacles), np.int8)
+    n_boxes = boxes.shape[0]
+    stack = np.empty((n_boxes + 2 * levels + 2, 7))
+    centres = np.empty((n_boxes, 3))
+    halves = np.empty((n_boxes, 3))
+    has_plane = plane[0] != 0.0 or plane[1] != 0.0 or plane[2] != 0.0
+    ln, lo, hi, mid, world = np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    turn, shift = np.empty((3, 3)), np.empty(3)
+    for c in range(n_poses):
+        rot, org, w, d = rotations[c], origins[c], widths[c], depths[c]
+        if has_plane:
+            for k in range(3):
+                ln[k] = rot[0, k] * plane[0] + rot[1, k] * plane[1] + rot[2, k] * plane[2]
+            lowest = np.inf
+            for v in range(hull.shape[0]):
+                x = hull[v, 0] + hull[v, 4] * d
+                y = hull[v, 1] + hull[v, 3] * w / 2.0
+                lowest = min(lowest, ln[0] * x + ln[1] * y + ln[2] * hull[v, 2])
+            if lowest + org[0] * plane[0] + org[1] * plane[1] + org[2] * plane[2] \
+                    + plane[3] < 0.0:
+                status[c] = HIT
+                continue
+        lo[:] = np.inf
+        hi[:] = -np.inf
+        for b in range(n_boxes):
+            x0, x1 = boxes[b, 0] + boxes[b, 2] * d, boxes[b, 1] + boxes[b, 3] * d
+            y0, y1 = boxes[b, 6] * w / 2.0 + boxes[b, 4], boxes[b, 7] * w / 2.0 + boxes[b, 5]
+            z0, z1 = boxes[b, 8], boxes[b, 9]
+            centres[b, 0], halves[b, 0] = (x0 + x1) / 2.0, (x1 - x0) / 2.0
+            centres[b, 1], halves[b, 1] = (y0 + y1) / 2.0, (y1 - y0) / 2.0
+            centres[b, 2], halves[b, 2] = (z0 + z1) / 2.0, (z1 - z0) / 2.0
+            lo[0], hi[0] = min(lo[0], x0), max(hi[0], x1)
+            lo[1], hi[1] = min(lo[1], y0), max(hi[1], y1)
+            lo[2], hi[2] = min(lo[2], z0), max(hi[2], z1)
+        radius = 0.0
+        for k in range(3):
+            mid[k] = (lo[k] + hi[k]) / 2.0
+            radius += ((hi[k] - lo[k]) / 2.0) ** 2
+        radius = np.sqrt(radius)
+        for k in range(3):
+            world[k] = org[k] + rot[k, 0] * mid[0] + rot[k, 1] * mid[1] + rot[k, 2] * mid[2]
+        unknown = False
+        for m in range(n_obstacles):
+            gap = 0.0
+            for k in range(3):
+                gap += (world[k] - obstacle_spheres[m, k]) ** 2
+            if np.sqrt(gap) >= radius + obstacle_spheres[m, 3]:
+                continue
+            pose = obstacle_poses[m]
+            for i in range(3):
+                shift[i] = 0.0
+                for j in range(3):
+                    shift[i] += pose[j, i] * (org[j] - pose[j, 3])
+                    acc = 0.0
+                    for k in range(3):
+                        acc += pose[k, i] * rot[k, j]
+                    turn[i, j] = acc
+            f = m
+            values = field_values[m]
+            # the sphere around all boxes first: most far pairs end here
+            sx = shift[0] + turn[0, 0] * mid[0] + turn[0, 1] * mid[1] + turn[0, 2] * mid[2]
+            sy = shift[1] + turn[1, 0] * mid[0] + turn[1, 1] * mid[1] + turn[1, 2] * mid[2]
+            sz = shift[2] + turn[2, 0] * mid[0] + turn[2, 1] * mid[1] + turn[2, 2] * mid[2]
+            lower, _, _ = _field_bounds(values, field_origin[f], field_spacing[f],
+                                     field_slack[f, 0], field_slack[f, 1], field_bounds[f, 0],
+                                     field_bounds[f, 1], field_scale[f], sx, sy, sz)
+            if lower > radius:
+                continue
+            result = _pair_status(values, field_origin[f], field_spacing[f], field_slack[f, 0],
+                                  field_slack[f, 1], field_bounds[f, 0], field_bounds[f, 1],
+                                  field_scale[f], turn, shift, centres, halves, levels, solid,
+                                  stack)
+            pair[c, m] = result
+            if result == HIT:
+                status[c] = HIT
+                break
+            if result == UNKNOWN:
+                unknown = True
+        if status[c] != HIT and unknown:
+            status[c] = UNKNOWN
+    return status, pair

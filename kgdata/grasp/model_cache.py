@@ -1,0 +1,201 @@
+"""What the ``grasp scenes`` stage needs of a model that does not depend on the frame.
+
+- :class:`CandidateTable`: the testable candidates of a label file (force closure at some mu
+  level and free of the object itself), a few bytes each instead of the full (Np, V, A, D)
+  grids, so a frame reads megabytes, not the labels' gigabytes.
+- The model's :class:`~kgdata.mesh.distance_field.DistanceField` in its NOCS frame (scaled per
+  instance), for the fast collision path.
+
+Both are made once per model: kept in a per-process LRU (bounded count) and on disk under the
+stage's ``<out>/cache/<category>/<instance>.npz``, keyed by the label's and the model's input
+hashes, so workers on other machines share them through the output folder. Format of the
+cache file (uncompressed ``.npz``, written atomically)::
+
+    key        () str            what it was made from (stale keys are rebuilt)
+    points     (Np, 3) float32   label points (metric at the labelled size)
+    shape      (4,) int64        (Np, V, A, D) of the label grid
+    point      (C,) int32        candidate's label point
+    rotation   (C,) int32        v * A + a
+    depth      (C,) int8         depth index
+    width      (C,) float32      opening (m)
+    score      (C,) float32      mu label
+    field_values (X, Y, Z) float32, field_origin (3,), field_spacing (), field_slack (2,),
+    field_bounds (2, 3)          the NOCS-frame distance field (absent for exact-only caches)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+import kgdata
+from kgdata.errors import InputError
+from kgdata.io.atomic import atomic_path
+from kgdata.io.grasps import iter_label_blocks, read_label_grid
+from kgdata.mesh.distance_field import DistanceField, distance_field
+
+#: NOCS-frame spacing and margin of the models' distance fields (a 0.2 m object: 0.8 mm).
+FIELD_SPACING = 0.004
+FIELD_MARGIN = 0.02
+
+
+@dataclass(frozen=True)
+class CandidateTable:
+    """The testable candidates of one label file, in the order of their flat grid index."""
+
+    points: np.ndarray
+    shape: tuple[int, int, int, int]
+    point: np.ndarray
+    rotation: np.ndarray
+    depth: np.ndarray
+    width: np.ndarray
+    score: np.ndarray
+
+    @property
+    def flat_index(self) -> np.ndarray:
+        """(C,) int64 index into the flattened (Np, V, A, D) grid."""
+        per_point = self.shape[1] * self.shape[2]
+        return ((self.point.astype(np.int64) * per_point + self.rotation) * self.shape[3]
+                + self.depth)
+
+    def subset(self, rows: np.ndarray) -> CandidateTable:
+        """The candidates at ``rows`` (a boolean mask or sorted indices), same points."""
+        return CandidateTable(self.points, self.shape, self.point[rows], self.rotation[rows],
+                              self.depth[rows], self.width[rows], self.score[rows])
+
+    @property
+    def nbytes(self) -> int:
+        return sum(a.nbytes for a in (self.points, self.point, self.rotation, self.depth,
+                                      self.width, self.score))
+
+
+def candidate_table(path: Path, block_points: int = 256) -> CandidateTable:
+    """The candidates with force closure and no self-collision of a label file (streamed)."""
+    parts: dict[str, list[np.ndarray]] = {k: [] for k in ("points", "point", "rotation",
+                                                          "depth", "width", "score")}
+    grid = read_label_grid(path)
+    n_angles = len(grid.angles)
+    start = 0
+    shape = None
+    for block in iter_label_blocks(path, block_points):
+        shape = block.scores.shape
+        i, v, a, d = np.nonzero((block.scores > 0) & ~block.collision)
+        parts["points"].append(block.points)
+        parts["point"].append((i + start).astype(np.int32))
+        parts["rotation"].append((v * n_angles + a).astype(np.int32))
+        parts["depth"].append(d.astype(np.int8))
+        parts["width"].append(block.offsets[i, v, a, d, 2].astype(np.float32))
+        parts["score"].append(block.scores[i, v, a, d].astype(np.float32))
+        start += len(block.points)
+    if shape is None:
+        raise InputError(path, "points: the label file has no grasp points")
+    arrays = {k: np.concatenate(v) for k, v in parts.items()}
+    return CandidateTable(shape=(start, *shape[1:]), **arrays)
+
+
+def model_field(mesh: trimesh.Trimesh) -> DistanceField:
+    """The NOCS-frame distance field of a model's mesh."""
+    return distance_field(mesh, FIELD_SPACING, FIELD_MARGIN)
+
+
+def _key(label: Path | None, label_hash: str | None, model_hash: str | None,
+         with_field: bool) -> str:
+    payload = {"kgdata_version": kgdata.__version__, "label": label_hash, "model": model_hash,
+               "field": [FIELD_SPACING, FIELD_MARGIN] if with_field else None,
+               "has_label": label is not None}
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+
+
+def _save(path: Path, key: str, table: CandidateTable | None,
+          field: DistanceField | None) -> None:
+    arrays: dict[str, np.ndarray] = {"key": np.asarray(key)}
+    if table is not None:
+        arrays.update(points=table.points, shape=np.asarray(table.shape, np.int64),
+                      point=table.point, rotation=table.rotation, depth=table.depth,
+                      width=table.width, score=table.score)
+    if field is not None:
+        arrays.update(field_values=field.values, field_origin=field.origin,
+                      field_spacing=np.asarray(field.spacing),
+                      field_slack=np.asarray([field.slack_low, field.slack_high]),
+                      field_bounds=field.surface_bounds)
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(buffer.getvalue())
+
+
+def _load(path: Path, key: str, with_table: bool,
+          with_field: bool) -> tuple[CandidateTable | None, DistanceField | None] | None:
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            if str(data["key"]) != key:
+                return None
+            table = field = None
+            if with_table:
+                table = CandidateTable(data["points"], tuple(int(s) for s in data["shape"]),
+                                       data["point"], data["rotation"], data["depth"],
+                                       data["width"], data["score"])
+            if with_field:
+                slack = data["field_slack"]
+                field = DistanceField(data["field_origin"], float(data["field_spacing"]),
+                                      data["field_values"], float(slack[0]), float(slack[1]),
+                                      data["field_bounds"])
+            return table, field
+    except (OSError, KeyError, ValueError):
+        return None  # missing, partial or from another layout: rebuilt
+
+
+class ModelCache:
+    """Per-process LRU of candidate tables and NOCS distance fields, backed by files.
+
+    Parameters
+    ----------
+    folder
+        Where the cache files live (``<out>/cache``); ``None``: memory only.
+    max_models
+        Models kept in memory (bounds a worker's memory: see :attr:`nbytes`).
+    """
+
+    def __init__(self, folder: Path | None, max_models: int = 16):
+        self.folder = None if folder is None else Path(folder)
+        self.max_models = max_models
+        self._items: OrderedDict[str, tuple] = OrderedDict()
+        self.built = 0
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held in memory now."""
+        return sum((t.nbytes if t is not None else 0) + (f.values.nbytes if f is not None
+                                                         else 0)
+                   for t, f, _ in self._items.values())
+
+    def get(self, name: str, mesh_loader, label: Path | None, label_hash: str | None,
+            model_hash: str | None, with_field: bool):
+        """``(table or None, field or None)`` of model ``name`` (``<category>/<instance>``);
+        ``mesh_loader()`` gives its NOCS mesh when the field must be built."""
+        key = _key(label, label_hash, model_hash, with_field)
+        cached = self._items.get(name)
+        if cached is not None and cached[2] == key:
+            self._items.move_to_end(name)
+            return cached[0], cached[1]
+        path = None if self.folder is None else self.folder / f"{name}.npz"
+        loaded = None if path is None else _load(path, key, label is not None, with_field)
+        if loaded is None:
+            table = candidate_table(label) if label is not None else None
+            field = model_field(mesh_loader()) if with_field else None
+            self.built += 1
+            if path is not None:
+                _save(path, key, table, field)
+        else:
+            table, field = loaded
+        self._items[name] = (table, field, key)
+        while len(self._items) > self.max_models:
+            self._items.popitem(last=False)
+        return table, field

@@ -1,0 +1,189 @@
+"""The fast scene-collision path against the exact one (FCL for every pair) and against
+geometry: distance-field bounds against trimesh's closest points, flags on 20 cluttered frames
+(objects touching, objects in mugs' and bowls' openings, on the table), near-contact cases a
+millimetre either side, and the stage's graspness and collision grids with both paths."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from kgdata.config import GraspScenesConfig
+from kgdata.grasp.collision import SceneCollider
+from kgdata.grasp.gripper import PRESETS, gripper_geometry
+from kgdata.grasp.model_cache import model_field
+from kgdata.grasp.objects import grasp_objects
+from kgdata.grasp.scenes import grasp_scenes
+from kgdata.io.grasps import read_graspness
+from kgdata.mesh.distance_field import distance_field, surface_lattice
+from kgdata.synth.shapes import generate_instance
+from tests.grasp_fixtures import make_model, on_table, write_scene
+from tests.test_grasp_scenes import SMALL, random_rotations
+
+GRASPNET = gripper_geometry(PRESETS["graspnet"])
+TABLE = (np.array([0.0, 0.0, 1.0]), 0.0)
+
+
+def test_surface_lattice_covers_every_triangle():
+    rng = np.random.default_rng(0)
+    mesh = trimesh.creation.icosphere(1, 0.1)
+    cover = 0.004
+    lattice = surface_lattice(mesh.vertices, mesh.faces, cover)
+    probes, _ = trimesh.sample.sample_surface(mesh, 5000, seed=rng.integers(1 << 31))
+    nearest = np.min(np.linalg.norm(probes[:, None] - lattice[None], axis=2), axis=1)
+    assert nearest.max() <= cover
+
+
+@pytest.mark.parametrize("category", ["mug", "bowl", "bottle"])
+def test_distance_bounds_hold_against_trimesh(category):
+    rng = np.random.default_rng(1)
+    mesh = generate_instance(category, rng)
+    mesh.apply_scale(0.15 / np.linalg.norm(np.ptp(mesh.vertices, axis=0)))
+    field = distance_field(mesh, 0.002, 0.01).scaled(1.3)
+    scaled = mesh.copy()
+    scaled.apply_scale(1.3)
+    low, high = scaled.bounds
+    points = rng.uniform(low - 0.03, high + 0.03, (3000, 3))
+    surface = trimesh.sample.sample_surface(scaled, 1000, seed=2)[0]
+    points = np.vstack([points, surface + rng.normal(0, 0.002, surface.shape)])
+    _, exact, _ = trimesh.proximity.closest_point(scaled, points)
+    lower, upper = field.bounds(points)
+    assert (lower <= exact + 1e-9).all() and (exact <= upper + 1e-9).all()
+    assert np.median(upper - lower) < 0.01  # bounds tight enough to decide
+
+
+def _frame(rng: np.random.Generator, kind: str) -> list[tuple[trimesh.Trimesh, np.ndarray]]:
+    """Metric meshes and poses on the table z = 0: a ring of touching objects, something in a
+    mug's or bowl's opening, or a pile near the table."""
+    def shape(category, diagonal):
+        mesh = generate_instance(category, rng)
+        mesh.apply_scale(diagonal / np.linalg.norm(np.ptp(mesh.vertices, axis=0)))
+        return mesh
+
+    def upright(mesh, x, y, z=None, yaw=0.0):
+        # the generators' up axis is y (NOCS): turn it to z and stand on the table
+        pose = trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0])
+        pose = trimesh.transformations.rotation_matrix(yaw, [0, 0, 1]) @ pose
+        placed = mesh.copy()
+        placed.apply_transform(pose)
+        pose[:3, 3] = [x, y, -placed.bounds[0][2] if z is None else z]
+        return mesh, pose
+
+    if kind == "ring":
+        objects = []
+        for k, (category, size) in enumerate([("bottle", 0.2), ("can", 0.14), ("mug", 0.13),
+                                              ("bowl", 0.18)]):
+            angle = 2 * np.pi * k / 4 + rng.uniform(-0.2, 0.2)
+            objects.append(upright(shape(category, size), 0.07 * np.cos(angle),
+                                   0.07 * np.sin(angle), yaw=rng.uniform(0, 6.28)))
+        return objects
+    container = shape(kind, 0.16 if kind == "mug" else 0.2)
+    inner = shape("can", 0.07)
+    base, pose = upright(container, 0.0, 0.0)
+    top = (base.copy().apply_transform(pose)).bounds[1][2]
+    # a small can resting in the opening, sunk a little, off-centre
+    return [(base, pose), upright(inner, rng.uniform(-0.01, 0.01), rng.uniform(-0.01, 0.01),
+                                  z=top - 0.03)]
+
+
+def _poses(rng, target: trimesh.Trimesh, pose: np.ndarray, count: int):
+    """Gripper poses at points of ``target``'s surface, approaching from all sides."""
+    points = trimesh.sample.sample_surface(target, count, seed=rng.integers(1 << 31))[0]
+    points = points @ pose[:3, :3].T + pose[:3, 3]
+    return (random_rotations(rng, count), points, rng.uniform(0.01, 0.1, count),
+            rng.choice([0.01, 0.02, 0.03, 0.04], count))
+
+
+def test_fast_flags_equal_exact_on_twenty_cluttered_frames():
+    rng = np.random.default_rng(3)
+    total = agree = 0
+    for frame in range(20):
+        objects = _frame(rng, ["ring", "mug", "bowl"][frame % 3])
+        fields = [distance_field(mesh, 0.001, 0.02) for mesh, _ in objects]
+        for k, (target, pose) in enumerate(objects):
+            others = [o for j, o in enumerate(objects) if j != k]
+            metric = [(m, p) for m, p in others]
+            exact = SceneCollider(GRASPNET, metric, TABLE)
+            fast = SceneCollider(GRASPNET, metric, TABLE,
+                                 fields=[f for j, f in enumerate(fields) if j != k])
+            rotations, origins, widths, depths = _poses(rng, target, pose, 400)
+            expected = exact.collide(rotations, origins, widths, depths)
+            got = fast.collide(rotations, origins, widths, depths)
+            total += len(got)
+            agree += int((got == expected).sum())
+            # never a colliding grasp labelled free
+            assert not (expected & ~got).any(), f"frame {frame}: a collision missed"
+            assert fast.certified > 0
+    assert total >= 20 * 2 * 400 and agree / total >= 0.995, agree / total
+
+
+@pytest.mark.parametrize("gap", [0.001, -0.001])
+def test_near_contact_millimetre_either_side(gap):
+    """A finger 1 mm short of, or 1 mm into, a box's face: the flag follows the geometry."""
+    block = trimesh.creation.box((0.1, 0.1, 0.1))
+    pose = np.eye(4)
+    pose[:3, 3] = [0.0, 0.0, 0.5]  # well above the table
+    fast = SceneCollider(GRASPNET, [(block, pose)], TABLE,
+                         fields=[distance_field(block, 0.001, 0.02)])
+    exact = SceneCollider(GRASPNET, [(block, pose)], TABLE)
+    # approach along -z onto the top face from above: the fingertips at the depth reach
+    # (origin - depth) along z; the top face is z = 0.55
+    rotation = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])  # x = -z
+    assert np.isclose(np.linalg.det(rotation), 1.0) and np.allclose(rotation[:, 0], [0, 0, -1])
+    depth, width = 0.02, 0.04
+    origin = np.array([[0.0, 0.0, 0.55 + depth + gap]])
+    args = (rotation[None], origin, np.array([width]), np.array([depth]))
+    expected = exact.collide(*args)
+    assert bool(expected[0]) == (gap < 0)
+    assert np.array_equal(fast.collide(*args), expected)
+
+
+@pytest.fixture(scope="module")
+def touching_scene(tmp_path_factory):
+    """A mug, a can and a bowl touching on the table, labelled at a small density."""
+    root = tmp_path_factory.mktemp("touching")
+    rng = np.random.default_rng(5)
+    folders = []
+    for name, size in (("mug", 0.13), ("can", 0.12), ("bowl", 0.16)):
+        mesh = generate_instance(name, rng)
+        mesh.apply_scale(size / np.linalg.norm(np.ptp(mesh.vertices, axis=0)))
+        folders.append(make_model(root / "models", name, f"{name}_a", mesh))
+    report = grasp_objects(root / "models", root / "labels", SMALL, workers=1)
+    assert report["counts"]["failed"] == 0
+    write_scene(root / "scenes", [(folders[0], on_table(folders[0], -0.045, 0.0)),
+                                  (folders[1], on_table(folders[1], 0.03, 0.01)),
+                                  (folders[2], on_table(folders[2], 0.0, 0.1))], scene=0)
+    return root / "scenes", root / "labels"
+
+
+def test_stage_fast_equals_exact_and_observed_scope(touching_scene, tmp_path):
+    scenes, labels = touching_scene
+    outputs = {}
+    for name, options in {"exact": {"collision": "exact"}, "fast": {"collision": "fast"},
+                          "observed": {"collision": "fast", "collision_scope": "observed"}
+                          }.items():
+        report = grasp_scenes(scenes, labels, tmp_path / name,
+                              GraspScenesConfig(figure=False, **options), workers=1)
+        assert not report["failed"]
+        outputs[name] = (read_graspness(tmp_path / name / "00000" / "0000_graspness.npz"),
+                         dict(np.load(tmp_path / name / "00000" / "0000_collision.npz")))
+    (exact, exact_grid), (fast, fast_grid), (seen, seen_grid) = (outputs[k] for k in
+                                                                 ("exact", "fast", "observed"))
+    assert np.array_equal(exact["graspness"], fast["graspness"])
+    for key in exact_grid:
+        assert np.array_equal(exact_grid[key], fast_grid[key])
+    # the observed scope changes nothing an observed point sees
+    assert np.abs(seen["graspness"] - exact["graspness"]).max() <= 0.01
+    tested = ~np.isnan(seen["label_graspness"])
+    assert 0 < tested.sum() < len(tested)
+    assert np.array_equal(seen["label_graspness"][tested], exact["label_graspness"][tested])
+    for key in exact_grid:  # untested candidates stay flagged, tested ones match
+        assert (seen_grid[key] >= exact_grid[key]).all()
+
+
+def test_model_field_is_built_in_the_nocs_frame():
+    mesh = trimesh.creation.box((0.5, 0.4, 0.3))
+    field = model_field(mesh)
+    lower, upper = field.scaled(0.2).bounds(np.array([[0.0, 0.0, 0.2 * 0.15 + 0.01]]))
+    assert lower[0] <= 0.01 <= upper[0] and upper[0] - lower[0] < 0.005
