@@ -441,3 +441,41 @@ def test_multi_material_parts_keep_their_materials(tmp_path):
     centres = mesh.triangles_center
     cap = appearance.face_material == cap_index
     assert cap.sum() > 0 and centres[cap, 1].min() > centres[~cap, 1].mean()
+
+
+def _rectangles(rng: np.random.Generator, shape=(240, 320), count=30) -> np.ndarray:
+    """(H, W, 3) uint8 grey random rectangles: sharp edges of many contrasts."""
+    image = np.full(shape, 128.0, np.float32)
+    for _ in range(count):
+        y, x = rng.integers(0, shape[0] - 20), rng.integers(0, shape[1] - 20)
+        h, w = rng.integers(15, 80, 2)
+        image[y:y + h, x:x + w] = rng.uniform(30, 220)
+    return np.dstack([image] * 3)
+
+
+def test_blur_is_measured_on_the_background_and_matched_on_the_inserts():
+    from kgdata.render.sensor import apply_sensor, blur_level
+
+    rng = np.random.default_rng(4)
+    table = np.ones((240, 320), bool)
+    region = np.zeros((240, 320), bool)
+    region[70:170, 100:220] = True
+    insert = _rectangles(np.random.default_rng(5))  # the rendered layer: sharp edges
+    readings, inserts = [], []
+    for sigma in (0.0, 1.0, 2.0):
+        scene = _rectangles(rng)
+        if sigma:
+            scene = cv2.GaussianBlur(scene, (0, 0), sigma)
+        background = np.clip(np.round(scene + rng.normal(0, 1.5, scene.shape)), 0, 255
+                             ).astype(np.uint8)
+        readings.append(blur_level(background, table))
+        frame = background.copy()
+        frame[region] = insert.astype(np.uint8)[region]
+        config = SensorConfig(gain=(1.0, 1.0), noise="none")
+        out = apply_sensor(frame, region, config, 0.0, np.random.default_rng(0), readings[-1])
+        inserts.append(blur_level(out, region))
+    print(f"\nbackground blur read {readings}, inserts after matching {inserts}")
+    assert readings[0] < readings[1] - 0.2 < readings[2] - 0.6  # the estimator sees the blur
+    for background, inserted in zip(readings, inserts, strict=True):
+        assert abs(inserted - background) < 0.25
+    assert inserts[2] > inserts[0] + 0.8  # a blurred background gives blurred inserts

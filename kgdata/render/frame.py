@@ -149,7 +149,8 @@ def shade_and_composite(renderer: SceneRenderer, background: Background, support
                       fill_ids if config.antialias else None,
                       fill_depth if config.antialias else None)
     if config.sensor.enabled:
-        frame.color = apply_sensor(frame.color, alpha > 0, config.sensor, look.noise, rng)
+        frame.color = apply_sensor(frame.color, alpha > 0, config.sensor, look.noise, rng,
+                                   look.blur)
     timings["composite"] += time.perf_counter() - clock
     return frame
 

@@ -31,7 +31,7 @@ from kgdata.render.background import (
 from kgdata.render.camera import pixel_rays
 from kgdata.render.placement import ObjectSpec, object_spec
 from kgdata.render.renderer import SceneRenderer
-from kgdata.render.sensor import noise_level
+from kgdata.render.sensor import blur_level, noise_level
 from kgdata.render.shading import table_statistics
 from kgdata.render.shadows import Receivers, tile_receivers
 
@@ -60,6 +60,7 @@ class BackgroundLook:
 
     table: tuple[float, np.ndarray]  # table luminance and white balance
     noise: float  # sensor noise sigma (8-bit levels)
+    blur: float | None = None  # edge blur of the table (px, sensor.blur_level)
     receivers: Receivers | None = None  # the pixels with depth as shadow receivers
 
 
@@ -71,6 +72,7 @@ def background_look(background: Background, support: Support) -> BackgroundLook:
               * background.depth.ravel()[pixels][:, None]).astype(np.float32)
     return BackgroundLook(table_statistics(background.color, support.mask),
                           noise_level(background.color, support.mask),
+                          blur_level(background.color, support.mask),
                           tile_receivers(pixels, points, background.depth.shape))
 
 

@@ -5,8 +5,10 @@ with coverage, grown by 2 px for the blur and the compression blocks), so the ba
 its own pixels and labels are untouched:
 
 1. colour gain: a per-channel factor drawn from ``gain``;
-2. defocus: Gaussian blur of sigma drawn from ``blur_px`` (the objects' edges soften against
-   the background as a lens would blur them);
+2. defocus: Gaussian blur, its sigma measured (``blur = "measure"``): the background's edge
+   width (:func:`blur_level` on the table) less the rendered layer's own, in quadrature, so
+   that the same estimator reads the same blur on the inserted objects as on the table; or
+   drawn from ``blur_px`` (``blur = "draw"``);
 3. noise: luminance-heavy, spatially correlated Gaussian noise (:func:`sensor_noise`) scaled
    so that the background's own estimator (:func:`noise_level`, the spread of the residual of
    a 3x3 median filter on the table) reads the same level on it as on the table;
@@ -38,6 +40,45 @@ def noise_level(color: np.ndarray, mask: np.ndarray) -> float:
     return float(np.sqrt(np.pi / 2) * values.mean()) if len(values) else 0.0
 
 
+#: Re-blur sigma (px) of :func:`blur_level`.
+REBLUR_PX = 1.5
+#: Fewest edge pixels :func:`blur_level` reads a blur from.
+MIN_EDGE_PX = 50
+
+
+def blur_level(color: np.ndarray, mask: np.ndarray) -> float | None:
+    """Edge blur (Gaussian sigma, px) of (H, W, 3) uint8 ``color`` on the (H, W) bool ``mask``,
+    or ``None`` with fewer than ``MIN_EDGE_PX`` edge pixels there.
+
+    The re-blur gradient ratio (Zhuo & Sim, "Defocus map estimation from a single image",
+    2011): at an edge blurred by ``σ``, the gradient magnitude falls by ``R =
+    sqrt(σ² + σ₀²) / σ`` when the image is blurred again by ``σ₀``, so ``σ = σ₀ / sqrt(R² −
+    1)``; the median over the Canny edges inside the mask (eroded by 3 px). A step edge of the
+    pixel grid reads about 0.8 (the sampling's own width); readings add about in quadrature.
+    """
+    grey = cv2.cvtColor(color, cv2.COLOR_RGB2GRAY)
+    inner = cv2.erode(mask.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
+    edges = (cv2.Canny(grey, 30, 90) > 0) & inner
+    if edges.sum() < MIN_EDGE_PX:
+        return None
+    level = grey.astype(np.float32)
+    sharp = np.hypot(*np.gradient(level))
+    soft = np.hypot(*np.gradient(cv2.GaussianBlur(level, (0, 0), REBLUR_PX)))
+    ratio = sharp[edges] / np.maximum(soft[edges], 1e-6)
+    ratio = ratio[(soft[edges] > 5.0) & (ratio > 1.0 + 1e-3)]
+    if len(ratio) < MIN_EDGE_PX:
+        return None
+    return float(np.median(REBLUR_PX / np.sqrt(ratio**2 - 1.0)))
+
+
+def matched_blur(background: float | None, rendered: float | None) -> float:
+    """Blur sigma (px) to add to a rendered layer whose edges read ``rendered`` so that they
+    read ``background`` (:func:`blur_level` readings; 0 when either is unknown)."""
+    if background is None or rendered is None:
+        return 0.0
+    return float(np.sqrt(max(background**2 - rendered**2, 0.0)))
+
+
 #: Spatial correlation (Gaussian sigma, px) of the sensor noise: demosaicing spreads it.
 NOISE_CORRELATION_PX = 0.7
 #: Share of the noise that differs between channels (the rest is luminance noise).
@@ -62,8 +103,11 @@ def _unit_noise_level() -> float:
 
 
 def apply_sensor(color: np.ndarray, region: np.ndarray, config: SensorConfig, noise: float,
-                 rng: np.random.Generator) -> np.ndarray:
+                 rng: np.random.Generator, blur: float | None = None) -> np.ndarray:
     """(H, W, 3) uint8 ``color`` with the sensor look applied inside ``region`` (H, W) bool.
+
+    ``noise``: the background's :func:`noise_level`; ``blur``: its :func:`blur_level` (used
+    when ``config.blur`` is ``measure``).
 
     Works on the region's bounding box grown by 16 px (its corner on the 8 px JPEG grid of
     the frame), so the cost follows the objects' size, not the frame's.
@@ -81,7 +125,10 @@ def apply_sensor(color: np.ndarray, region: np.ndarray, config: SensorConfig, no
     out = part.astype(np.float32)
     gain = rng.uniform(*config.gain, 3).astype(np.float32)
     out[inside] *= gain
-    sigma = float(rng.uniform(*config.blur_px))
+    if config.blur == "measure":
+        sigma = matched_blur(blur, blur_level(part, grown))
+    else:
+        sigma = float(rng.uniform(*config.blur_px))
     if sigma > 0.05:
         blurred = cv2.GaussianBlur(out, (0, 0), sigma)
         out[grown] = blurred[grown]
