@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shutil
@@ -23,52 +22,16 @@ from kgdata.pipeline.executors import DaskExecutor, use_executor
 from kgdata.pipeline.recipe import load_recipe
 from kgdata.pipeline.run import RunLocked, run_lock, run_recipe
 from kgdata_cli.main import app
+from tests.run_fixtures import data_files, make_project
 
 REPO = Path(__file__).resolve().parents[1]
 runner = CliRunner()
-#: Files that record a run (timings, paths) rather than its data.
-RECORDS = {"report.json", "run.json", "run.log", "index.html", "scene.json", "summary.json",
-           ".kgdata.lock"}
-
-
-def data_digest(root: Path) -> dict[str, str]:
-    """sha256 of every data file; provenance records name the output folder, which is
-    replaced, so that runs into different folders compare equal when their data does."""
-    return {str(p.relative_to(root)): hashlib.sha256(
-                p.read_bytes().replace(str(root).encode(), b"<out>")).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file() and p.name not in RECORDS
-            and not p.name.startswith(".")}
 
 
 @pytest.fixture
 def small_recipe(tmp_path) -> Path:
     """Every stage on four sample meshes: two scenes of two frames, a coarse grasp grid."""
-    src = tmp_path / "meshes"
-    for key in ("mug/mug_000", "mug/mug_001", "bowl/bowl_001", "bowl/bowl_002"):
-        shutil.copytree(REPO / "samples" / "meshes" / key, src / key)
-    recipe = tmp_path / "recipe.toml"
-    recipe.write_text(f"""
-seed = 3
-out = "out"
-[normalize]
-src = "meshes"
-points = 1024
-[prior]
-points = 256
-[grasp_objects]
-views = 12
-angles = 4
-voxel_size = 0.02
-[render]
-backgrounds = ["{REPO / 'samples/backgrounds/table_000'}"]
-frames = 4
-frames_per_scene = 2
-objects = 2
-[grasp_scenes]
-[shard]
-[verify]
-""")
-    return recipe
+    return make_project(tmp_path / "project") / "recipes" / "small.toml"
 
 
 def write(tmp_path: Path, text: str) -> Path:
@@ -111,8 +74,8 @@ def test_local_and_dask_executors_give_identical_outputs(small_recipe, tmp_path)
     with DaskExecutor(n_workers=2) as executor, use_executor(executor):
         distributed = run_recipe(load_recipe(small_recipe, tmp_path / "dask"))
     assert distributed["failed"] == 0
-    assert data_digest(tmp_path / "local") == data_digest(tmp_path / "dask")
-    assert len([k for k in data_digest(tmp_path / "local") if k.endswith("_coord.png")]) == 4
+    assert data_files(tmp_path / "local") == data_files(tmp_path / "dask")
+    assert len([k for k in data_files(tmp_path / "local") if k.endswith("_coord.png")]) == 4
 
 
 def _die_once(unit: str) -> UnitResult:
@@ -151,7 +114,7 @@ def test_killed_runs_resume_to_the_same_bytes(small_recipe, tmp_path):
         process.wait()
     result = subprocess.run(command, cwd=REPO, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
-    assert data_digest(out) == data_digest(reference)
+    assert data_files(out) == data_files(reference)
 
 
 def test_demo_recipe_end_to_end_then_verify(tmp_path):
