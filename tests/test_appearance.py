@@ -65,6 +65,41 @@ def write_obj_with_texture(folder: Path, mesh, uv, image, texture_name="texture.
         Image.fromarray(image).save(folder / texture_name)
 
 
+def write_dae_with_texture(folder: Path, mesh, uv, image) -> None:
+    """A COLLADA file (pycollada, what trimesh reads DAE with) whose phong diffuse samples
+    ``texture.png`` through per-corner UVs."""
+    import collada
+    from collada import geometry, material, scene, source
+
+    folder.mkdir(parents=True)
+    Image.fromarray(image).save(folder / "texture.png")
+    dae = collada.Collada()
+    picture = material.CImage("texture-image", "texture.png")
+    surface = material.Surface("texture-surface", picture)
+    sampler = material.Sampler2D("texture-sampler", surface)
+    effect = material.Effect("effect", [surface, sampler], "phong",
+                             diffuse=material.Map(sampler, "UVSET0"))
+    mat = material.Material("material", "material", effect)
+    dae.images.append(picture)
+    dae.effects.append(effect)
+    dae.materials.append(mat)
+    shape = geometry.Geometry(dae, "geometry", "can", [
+        source.FloatSource("verts", np.asarray(mesh.vertices, np.float32).ravel(), ("X", "Y", "Z")),
+        source.FloatSource("uvs", np.asarray(uv, np.float32).ravel(), ("S", "T"))])
+    inputs = source.InputList()
+    inputs.addInput(0, "VERTEX", "#verts")
+    inputs.addInput(1, "TEXCOORD", "#uvs", set="0")
+    faces = np.asarray(mesh.faces, np.int32)
+    shape.primitives.append(shape.createTriangleSet(np.stack([faces, faces], -1).ravel(),
+                                                    inputs, "materialref"))
+    dae.geometries.append(shape)
+    bound = scene.MaterialNode("materialref", mat, inputs=[("UVSET0", "TEXCOORD", "0")])
+    dae.scenes.append(scene.Scene("scene", [scene.Node("node", children=[
+        scene.GeometryNode(shape, [bound])])]))
+    dae.scene = dae.scenes[0]
+    dae.write(str(folder / "model.dae"))
+
+
 def mean_visible_color(out: Path) -> tuple[np.ndarray, int]:
     """Mean RGB over the eroded masks of every frame, and the pixel count."""
     values = []
@@ -94,6 +129,7 @@ def sources(tmp_path_factory) -> Path:
                                    uv=uv, material=trimesh.visual.material.PBRMaterial(
                                        baseColorTexture=Image.fromarray(checker()),
                                        baseColorFactor=[255, 255, 255, 255])))
+    write_dae_with_texture(root / "dae_texture", mesh, uv, checker())
     (root / "glb_texture").mkdir()
     (root / "glb_texture" / "model.glb").write_bytes(
         trimesh.exchange.gltf.export_glb(trimesh.Scene(textured)))
@@ -122,9 +158,11 @@ def normalised(sources, tmp_path_factory) -> tuple[Path, dict]:
 def test_each_source_keeps_its_appearance(normalised):
     out, _ = normalised
     kinds = {name: read_model(out / "can" / name).meta["appearance"]["kind"]
-             for name in ("obj_texture", "glb_texture", "ply_colors", "stl_plain")}
+             for name in ("obj_texture", "glb_texture", "dae_texture", "ply_colors",
+                          "stl_plain")}
     assert kinds == {"obj_texture": "texture", "glb_texture": "texture",
-                     "ply_colors": "vertex_colors", "stl_plain": "none"}
+                     "dae_texture": "texture", "ply_colors": "vertex_colors",
+                     "stl_plain": "none"}
     folder = out / "can" / "obj_texture"
     assert (folder / "model.mtl").is_file() and (folder / "texture_0.png").is_file()
     assert "map_Kd texture_0.png" in (folder / "model.mtl").read_text()
@@ -137,7 +175,7 @@ def test_each_source_keeps_its_appearance(normalised):
         assert np.linalg.norm(hi - lo) == pytest.approx(1.0, abs=1e-6)
 
 
-@pytest.mark.parametrize("name", ["obj_texture", "glb_texture", "ply_colors"])
+@pytest.mark.parametrize("name", ["obj_texture", "glb_texture", "dae_texture", "ply_colors"])
 def test_rendered_colour_is_the_source_albedo(normalised, tmp_path, name):
     out, _ = normalised
     models = tmp_path / "models"
