@@ -9,13 +9,22 @@ from typing import Annotated
 import typer
 
 from kgdata.config import GraspObjectsConfig, GraspScenesConfig
-from kgdata_cli.progress import console, exit_codes, make_config, report_table, run_with_progress
+from kgdata_cli.progress import (
+    config_fields,
+    console,
+    exit_codes,
+    make_config,
+    report_table,
+    run_with_progress,
+)
 
 app = typer.Typer(help="GraspNet-style grasp labels and point-wise graspness.",
                   no_args_is_help=True)
 gripper_app = typer.Typer(help="Gripper configs (presets or TOML files).", no_args_is_help=True)
 app.add_typer(gripper_app, name="gripper")
 
+#: options of GraspObjectsConfig fields: help and default from the field
+option, default = config_fields(GraspObjectsConfig)
 _WORKERS = typer.Option(help="Worker processes (default: all CPUs).")
 _STRICT = typer.Option("--strict/--keep-going", help="Stop at the first failure instead of going "
                        "on.")
@@ -34,18 +43,18 @@ def objects(
                                                show_default=False)],
     out: Annotated[Path, typer.Option("--out", "-o", help="Output folder of <category>/"
                                       "<instance>.npz labels.", show_default=False)],
-    gripper: Annotated[str, typer.Option(
-        help="Preset (graspnet: GraspNet-1Billion's evaluation gripper; graspnet-detector: "
-             "graspnet-baseline's collision box) or a gripper TOML file.")] = "graspnet",
-    views: Annotated[int, typer.Option(help="Approach views (Fibonacci sphere).")] = 300,
-    angles: Annotated[int, typer.Option(help="In-plane angles k*pi/angles.")] = 12,
-    depths: Annotated[str, typer.Option(
-        help="Comma-separated depths (m).")] = "0.01,0.02,0.03,0.04",
-    voxel_size: Annotated[float, typer.Option(help="Grasp point voxel size (m).")] = 0.005,
-    collision_spacing: Annotated[float, typer.Option(
-        help="Spacing of the object points tested against the gripper (m).")] = 0.004,
-    block_points: Annotated[int, typer.Option(help="Grasp points per work unit.")] = 64,
-    seed: Annotated[int, typer.Option(help="Seed of the surface sampling.")] = 0,
+    gripper: Annotated[str, option("gripper", extra=" Presets: graspnet (GraspNet-1Billion's "
+                                   "evaluation gripper), graspnet-detector (graspnet-baseline's "
+                                   "collision box).")] = default("gripper"),
+    views: Annotated[int, option("views")] = default("views"),
+    angles: Annotated[int, option("angles")] = default("angles"),
+    depths: Annotated[str, option("depths", extra=" Comma-separated.")] = ",".join(
+        str(d) for d in default("depths")),
+    voxel_size: Annotated[float, option("voxel_size")] = default("voxel_size"),
+    collision_spacing: Annotated[float, option("collision_spacing")] = default(
+        "collision_spacing"),
+    block_points: Annotated[int, option("block_points")] = default("block_points"),
+    seed: Annotated[int, option("seed")] = default("seed"),
     workers: Annotated[int | None, _WORKERS] = None,
     strict: Annotated[bool, _STRICT] = False,
 ) -> None:

@@ -107,7 +107,7 @@ def make_config(model: type[Config], **options) -> Config:
 @functools.cache
 def field_docs(model: type[Config]) -> dict[str, str]:
     """The ``Attributes`` section of a config model's docstring: field name -> its text (one
-    line, RST literals unquoted). ``up, front`` entries give the text to each name."""
+    line, RST literals and roles unquoted). ``up, front`` entries give the text to each name."""
     lines = (inspect.getdoc(model) or "").splitlines()
     try:
         start = lines.index("Attributes") + 2  # the header and its ---- rule
@@ -125,7 +125,8 @@ def field_docs(model: type[Config]) -> dict[str, str]:
         elif line.strip():
             for name in names:
                 docs[name].append(line.strip())
-    return {name: re.sub(r"``([^`]*)``", r"\1", " ".join(text)) for name, text in docs.items()}
+    return {name: re.sub(r"(?::\w+:)?`{1,2}([^`]*)`{1,2}", r"\1", " ".join(text))
+            for name, text in docs.items()}
 
 
 def field_default(model: type[Config], name: str) -> Any:

@@ -8,7 +8,10 @@ from typing import Annotated
 import typer
 
 from kgdata.config import ShardConfig
-from kgdata_cli.progress import console, make_config, report_table, run_with_progress
+from kgdata_cli.progress import config_fields, console, make_config, report_table, run_with_progress
+
+#: options of ShardConfig fields: help and default from the field
+option, default = config_fields(ShardConfig)
 
 
 def shard(
@@ -21,20 +24,13 @@ def shard(
     grasps: Annotated[Path | None, typer.Option(
         "--grasps", help="Folder of <scene>/<frame>_graspness.npz (default: SCENES_DIR).")
         ] = None,
-    per_shard: Annotated[int | None, typer.Option(
-        help="Samples per shard file [default: 1000].")] = None,
-    crop: Annotated[int | None, typer.Option(
-        help="Side (px) of the colour crop [default: 192].")] = None,
-    points: Annotated[int | None, typer.Option(
-        help="Observed points per sample [default: 1024].")] = None,
-    model_points: Annotated[int | None, typer.Option(
-        help="Model points per sample [default: 1024].")] = None,
-    val_fraction: Annotated[float | None, typer.Option(
-        help="Share of scenes in the val split [default: 0.1].")] = None,
-    compression: Annotated[str | None, typer.Option(
-        help="Filter of the numeric arrays: gzip (deterministic bytes), lzf (bytes vary between "
-             "processes) or none [default: gzip].")] = None,
-    seed: Annotated[int | None, typer.Option(help="Recipe seed [default: 0].")] = None,
+    per_shard: Annotated[int, option("per_shard")] = default("per_shard"),
+    crop: Annotated[int, option("crop")] = default("crop"),
+    points: Annotated[int, option("points")] = default("points"),
+    model_points: Annotated[int, option("model_points")] = default("model_points"),
+    val_fraction: Annotated[float, option("val_fraction")] = default("val_fraction"),
+    compression: Annotated[str, option("compression")] = default("compression"),
+    seed: Annotated[int, option("seed")] = default("seed"),
     workers: Annotated[int | None, typer.Option(
         help="Worker processes (default: all CPUs).")] = None,
     strict: Annotated[bool, typer.Option(

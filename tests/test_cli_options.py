@@ -5,10 +5,18 @@ from __future__ import annotations
 import pytest
 import typer
 
-from kgdata.config import NormalizeConfig, PriorConfig, VerifyConfig
+from kgdata.config import (
+    GraspObjectsConfig,
+    NormalizeConfig,
+    PriorConfig,
+    ShardConfig,
+    VerifyConfig,
+)
+from kgdata_cli.grasp import objects
 from kgdata_cli.normalize import normalize
 from kgdata_cli.prior import build
 from kgdata_cli.progress import field_docs
+from kgdata_cli.shard import shard
 from kgdata_cli.verify import verify
 
 
@@ -18,14 +26,17 @@ def options(function) -> dict:
     return {p.name: p for p in typer.main.get_command(app).params}
 
 
-@pytest.mark.parametrize(("function", "model"), [(normalize, NormalizeConfig),
-                                                 (build, PriorConfig), (verify, VerifyConfig)])
+@pytest.mark.parametrize(("function", "model"), [
+    (normalize, NormalizeConfig), (build, PriorConfig), (verify, VerifyConfig),
+    (shard, ShardConfig), (objects, GraspObjectsConfig)])
 def test_options_of_config_fields_repeat_the_field(function, model):
     shared = {name: param for name, param in options(function).items()
               if name in model.model_fields}
     assert len(shared) >= 5
     for name, param in shared.items():
         default = model.model_fields[name].default
+        if isinstance(default, tuple) and isinstance(param.default, str):  # comma-separated
+            default = ",".join(str(v) for v in default)
         assert param.default == default or (param.default is None and default is None), name
         assert param.help.startswith(field_docs(model)[name]), name
 
