@@ -200,7 +200,7 @@ def trainer_bench(scenes: Path, priors: Path, work: Path, order, keys: list[str]
     except ImportError:
         print("torch is not installed: trainer-ready benchmark skipped (pip install kgdata[torch])")
         return
-    from kgdata.export.nocs import NocsExportConfig
+    from kgdata.config import NocsExportConfig
     from kgdata.export.stage import run_export_nocs
 
     # one intra-op thread, as DataLoader workers have: on a loaded 2-core machine torch's

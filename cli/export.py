@@ -8,17 +8,17 @@ from typing import Annotated
 
 import typer
 
-from kgdata_cli.progress import console, exit_codes, make_config
+from kgdata.config import GraspNetExportConfig, NocsExportConfig
+from kgdata_cli.progress import config_fields, console, exit_codes, make_config
 
 app = typer.Typer(help="Write a run in the field's released layouts (CAMERA, GraspNet-1Billion).",
                   no_args_is_help=True)
 
 _RUN = typer.Argument(help="A kgdata run folder (scenes/, models/, priors/ ...) or a render "
                       "output folder.", show_default=False)
-_FORCE = typer.Option("--force", help="Replace OUT when it exists (once the new export is "
-                      "complete).")
-_LINK = typer.Option(help="hardlink the frame files where the file system allows (else copy), "
-                     "or copy them.")
+#: options of the export configs' fields: help and default from the field
+nocs_option, nocs_default = config_fields(NocsExportConfig)
+graspnet_option, graspnet_default = config_fields(GraspNetExportConfig)
 
 
 def _synsets(values: list[str] | None) -> dict[str, str]:
@@ -50,25 +50,21 @@ def nocs(
     out: Annotated[Path, typer.Option("--out", "-o", help="Data root to write (CAMERA/, "
                                       "camera_full_depths/, obj_models/ ...).",
                                       show_default=False)],
-    repack: Annotated[bool, typer.Option(
-        "--repack/--no-repack", help="Re-pack frames into folders of exactly 10 (without it, "
-        "every scene must hold 10).")] = True,
-    remainder: Annotated[str, typer.Option(
-        help="A split whose frames are not a multiple of 10: error, or drop the last ones.")
-        ] = "error",
-    val_fraction: Annotated[float | None, typer.Option(
-        help="Share of scenes in val (default: the run's shard split, else 0.1).")] = None,
-    seed: Annotated[int | None, typer.Option(help="Seed of the scene split (default: the "
-                                             "run's shard seed, else 0).")] = None,
-    link: Annotated[str, _LINK] = "hardlink",
-    synset: Annotated[list[str] | None, typer.Option(
-        help="CATEGORY=SYNSET for a category outside the six NOCS ones; repeatable.")] = None,
-    force: Annotated[bool, _FORCE] = False,
+    repack: Annotated[bool, nocs_option("repack", "--repack/--no-repack")] = nocs_default(
+        "repack"),
+    remainder: Annotated[str, nocs_option("remainder")] = nocs_default("remainder"),
+    val_fraction: Annotated[float | None, nocs_option("val_fraction")] = nocs_default(
+        "val_fraction"),
+    seed: Annotated[int | None, nocs_option("seed")] = nocs_default("seed"),
+    link: Annotated[str, nocs_option("link")] = nocs_default("link"),
+    synset: Annotated[list[str] | None, nocs_option(
+        "synsets", "--synset", extra=" Give CATEGORY=SYNSET; repeatable.")] = None,
+    force: Annotated[bool, nocs_option("force", "--force")] = nocs_default("force"),
 ) -> None:
     """Write the released CAMERA layout that NOCS, SPD, SGPA and DualPoseNet code reads:
     10 frames per folder, composed depth in camera_full_depths/, z-mirrored obj_models/,
     split lists, SPD-frame priors. Nothing is written when a check fails (exit code 2)."""
-    config = make_config(_nocs_config(), repack=repack, remainder=remainder,
+    config = make_config(NocsExportConfig, repack=repack, remainder=remainder,
                          val_fraction=val_fraction, seed=seed, link=link,
                          synsets=_synsets(synset), force=force)
     from kgdata.export.stage import run_export_nocs
@@ -85,12 +81,6 @@ def nocs(
     console.print(f"record: {out / 'export.json'}")
 
 
-def _nocs_config():
-    from kgdata.export.nocs import NocsExportConfig
-
-    return NocsExportConfig
-
-
 @app.command("graspnet")
 def graspnet(
     run: Annotated[Path, _RUN],
@@ -101,24 +91,22 @@ def graspnet(
         help="Object labels of kgdata grasp objects (default: RUN/grasps).")] = None,
     graspness: Annotated[Path | None, typer.Option(
         help="Output of kgdata grasp scenes (default: RUN/graspness).")] = None,
-    camera: Annotated[str, typer.Option(help="GraspNet camera folder: realsense or kinect.")
-                      ] = "realsense",
-    unlabelled: Annotated[str, typer.Option(
-        help="An instance without grasp labels: error, or background (label 0).")] = "error",
-    annotations: Annotated[int, typer.Option(
-        help="Annotations per scene (the frame linked again; 256 for loaders that read "
-             "GraspNet's 256 unchanged).")] = 1,
-    link: Annotated[str, _LINK] = "hardlink",
-    force: Annotated[bool, _FORCE] = False,
+    camera: Annotated[str, graspnet_option("camera")] = graspnet_default("camera"),
+    unlabelled: Annotated[str, graspnet_option("unlabelled")] = graspnet_default("unlabelled"),
+    annotations: Annotated[int, graspnet_option("annotations")] = graspnet_default(
+        "annotations"),
+    scale_tolerance: Annotated[float, graspnet_option("scale_tolerance")] = graspnet_default(
+        "scale_tolerance"),
+    link: Annotated[str, graspnet_option("link")] = graspnet_default("link"),
+    force: Annotated[bool, graspnet_option("force", "--force")] = graspnet_default("force"),
 ) -> None:
     """Write GraspNet-1Billion's layout that graspnetAPI and GraspNet-style trainers read:
     one scene per frame (annotation 0000), models, grasp_label, collision_label, graspness.
     Nothing is written when a check fails (exit code 2)."""
-    from kgdata.export.graspnet import GraspNetExportConfig
     from kgdata.export.stage import run_export_graspnet
 
     config = make_config(GraspNetExportConfig, camera=camera, unlabelled=unlabelled, link=link,
-                         annotations=annotations, force=force)
+                         annotations=annotations, scale_tolerance=scale_tolerance, force=force)
     with exit_codes():
         _refuse_while_running(run, out)
         record = run_export_graspnet(config, run, out, labels_dir=labels,

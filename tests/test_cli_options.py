@@ -6,12 +6,15 @@ import pytest
 import typer
 
 from kgdata.config import (
+    GraspNetExportConfig,
     GraspObjectsConfig,
+    NocsExportConfig,
     NormalizeConfig,
     PriorConfig,
     ShardConfig,
     VerifyConfig,
 )
+from kgdata_cli.export import graspnet, nocs
 from kgdata_cli.grasp import objects
 from kgdata_cli.normalize import normalize
 from kgdata_cli.prior import build
@@ -28,7 +31,8 @@ def options(function) -> dict:
 
 @pytest.mark.parametrize(("function", "model"), [
     (normalize, NormalizeConfig), (build, PriorConfig), (verify, VerifyConfig),
-    (shard, ShardConfig), (objects, GraspObjectsConfig)])
+    (shard, ShardConfig), (objects, GraspObjectsConfig), (nocs, NocsExportConfig),
+    (graspnet, GraspNetExportConfig)])
 def test_options_of_config_fields_repeat_the_field(function, model):
     shared = {name: param for name, param in options(function).items()
               if name in model.model_fields}

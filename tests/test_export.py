@@ -18,9 +18,8 @@ import trimesh
 from scipy.spatial import cKDTree
 from typer.testing import CliRunner
 
-from kgdata.config import PriorConfig, RenderConfig
+from kgdata.config import GraspNetExportConfig, NocsExportConfig, PriorConfig, RenderConfig
 from kgdata.errors import KgdataError
-from kgdata.export.nocs import NocsExportConfig
 from kgdata.export.stage import run_export_graspnet, run_export_nocs
 from kgdata.geometry import backproject_pixels, umeyama
 from kgdata.io.priors import CategoryPrior, write_category
@@ -412,8 +411,6 @@ def grasp_run(tmp_path_factory) -> Path:
 
 
 def test_graspnet_export_decodes_to_grasps_on_the_scene(grasp_run, tmp_path):
-    from kgdata.export.graspnet import GraspNetExportConfig
-
     out = tmp_path / "graspnet"
     record = run_export_graspnet(GraspNetExportConfig(), grasp_run, out)
     assert len(record["scenes"]) == 3 and len(record["objects"]) == 3  # box twice in scene 2
@@ -485,8 +482,6 @@ def test_graspnet_export_decodes_to_grasps_on_the_scene(grasp_run, tmp_path):
 
 
 def test_graspnet_export_refuses_missing_stages_and_unlabelled_objects(grasp_run, tmp_path):
-    from kgdata.export.graspnet import GraspNetExportConfig
-
     copy = tmp_path / "run"
     shutil.copytree(grasp_run, copy, symlinks=True)
     shutil.rmtree(copy / "graspness")

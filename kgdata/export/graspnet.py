@@ -58,15 +58,13 @@ from __future__ import annotations
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
 import scipy.io
 import trimesh
-from pydantic import Field
 from scipy.spatial.transform import Rotation
 
-from kgdata.config import StageConfig
+from kgdata.config import GraspNetExportConfig
 from kgdata.errors import InputError
 from kgdata.export.common import ExportError, place_file, scenes_folder
 from kgdata.grasp.objects import label_path
@@ -78,36 +76,6 @@ from kgdata.pipeline.units import UnitResult
 
 EXPORT_FORMAT = "kgdata-export-graspnet/1"
 ANNOTATION = 0
-
-
-class GraspNetExportConfig(StageConfig):
-    """Options of ``kgdata export graspnet``.
-
-    Attributes
-    ----------
-    camera
-        GraspNet camera folder name the frames go to.
-    link
-        ``hardlink`` colour, depth and label files where the file system allows, or ``copy``.
-    unlabelled
-        An instance without grasp labels: ``error`` (default), or ``background`` (left out of
-        the scene: label 0, no pose).
-    annotations
-        Annotations per scene: the frame as annotation 0000, linked again as 0001.. (256 for
-        loaders that read GraspNet's 256 per scene unchanged; the same frame each time).
-    scale_tolerance
-        Largest relative difference between an instance's rendered scale and the metric size
-        its labels were made at.
-    force
-        Replace an existing output folder (once the new export is complete).
-    """
-
-    camera: Literal["realsense", "kinect"] = "realsense"
-    link: Literal["hardlink", "copy"] = "hardlink"
-    unlabelled: Literal["error", "background"] = "error"
-    scale_tolerance: float = Field(0.005, gt=0.0, le=0.5)
-    annotations: int = Field(1, ge=1, le=256)
-    force: bool = False
 
 
 @dataclass
@@ -364,4 +332,4 @@ def write_objects(objects: dict, tmp: Path, link: str, files: dict[str, int]) ->
         files[place_file(labels, tmp / "grasp_label" / f"{obj_id:03d}_labels.npz", link)] += 1
 
 
-__all__ = ["GraspNetExportConfig", "plan_export", "ExportError"]
+__all__ = ["plan_export", "ExportError"]

@@ -46,13 +46,11 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
-from pydantic import Field
 
 from kgdata.categories import SPD_ORDER
-from kgdata.config import ShardConfig, StageConfig
+from kgdata.config import NocsExportConfig, ShardConfig
 from kgdata.errors import InputError
 from kgdata.export.common import (
     ExportError,
@@ -73,36 +71,6 @@ CAMERA_FRAMES = 10
 CAMERA_INTRINSICS = (577.5, 577.5, 319.5, 239.5)
 SPLITS = ("train", "val")
 FRAME_FILES = ("color", "coord", "depth", "mask")
-
-
-class NocsExportConfig(StageConfig):
-    """Options of ``kgdata export nocs``.
-
-    Attributes
-    ----------
-    repack
-        Re-pack frames into folders of exactly 10; without it every source scene must hold
-        exactly 10 frames.
-    remainder
-        A split whose frame count is not a multiple of 10: ``error`` (default) or ``drop`` the
-        last frames (listed in ``export.json``).
-    val_fraction, seed
-        The scene split (default: the run's shard options, else 0.1 and 0).
-    link
-        ``hardlink`` frame files where the file system allows (else copy), or ``copy``.
-    synsets
-        Synset ids of categories outside the six NOCS ones (``{category: synset}``).
-    force
-        Replace an existing output folder (once the new export is complete).
-    """
-
-    repack: bool = True
-    remainder: Literal["error", "drop"] = "error"
-    val_fraction: float | None = Field(None, ge=0.0, le=1.0)
-    seed: int | None = Field(None, ge=0)
-    link: Literal["hardlink", "copy"] = "hardlink"
-    synsets: dict[str, str] = {}
-    force: bool = False
 
 
 @dataclass

@@ -18,11 +18,11 @@ from typing import Any
 import numpy as np
 
 import kgdata
+from kgdata.config import GraspNetExportConfig, NocsExportConfig
 from kgdata.errors import InputError
 from kgdata.export.common import ExportError, scenes_folder, staged_output
 from kgdata.export.graspnet import EXPORT_FORMAT as GRASPNET_FORMAT
 from kgdata.export.graspnet import (
-    GraspNetExportConfig,
     SceneWrite,
     write_objects,
     write_scene,
@@ -31,7 +31,6 @@ from kgdata.export.graspnet import plan_export as plan_graspnet
 from kgdata.export.nocs import (
     CAMERA_FRAMES,
     SPLITS,
-    NocsExportConfig,
     frame_copies,
     target_name,
     write_frame,
