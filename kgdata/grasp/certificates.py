@@ -13,14 +13,17 @@ For every pose, in compiled loops (numba):
    solid) a box whose inscribed sphere reaches the surface holds the nearest surface point, and
    a box whose centre lies inside the obstacle (an enclosed node of the field with no surface
    in between) crosses its surface, as the rest of the gripper is outside: both collisions.
-   Boxes that neither clear nor hit are halved along their longest side, depth
-   first, down to ``levels`` halvings; a pair with a box still open then is left to the exact
-   FCL test (:class:`~kgdata.grasp.collision.SceneCollider`). Mesh grippers' boxes only outline
-   the parts, so for them only freedom is certified.
+   Boxes that neither clear nor hit are halved along their longest side, depth first, down to
+   ``levels`` halvings.
+4. **Exact test** of the boxes still open then (a millimetre or two across, by the surface)
+   against the obstacle's triangles in their cells of a
+   :class:`~kgdata.mesh.triangle_grid.TriangleGrid` (separating axes, Akenine-Moeller 2001).
+   Mesh grippers' boxes only outline the parts, so for them only freedom is certified and the
+   open pairs are left to FCL (:class:`~kgdata.grasp.collision.SceneCollider`).
 
-Every decision is implied by the geometry, so the flags equal the exact test's: the surface
-of the gripper meets the obstacle's surface exactly when the solid boxes do, unless a whole
-obstacle lies inside a finger.
+Every decision is implied by the geometry, so the flags equal the exact FCL test's: the
+gripper's surface meets the obstacle's surface exactly when the solid boxes meet it, unless a
+whole obstacle lies inside a finger (then only the fast path reports the collision).
 """
 
 from __future__ import annotations
@@ -54,10 +57,98 @@ def _field_bounds(values, origin, spacing, slack_low, slack_high, low, high, sca
     return lower, value + slack_high + away + 1e-6 * scale, inside
 
 
+@numba.njit(cache=True, inline="always")
+def _separated(lo, hi, r):
+    return lo > r or hi < -r
+
+
+@numba.njit(cache=True)
+def _triangle_box_overlap(hx, hy, hz, v0, v1, v2):
+    """Does a triangle (3 vertices, box frame) meet the box |x| <= hx, |y| <= hy, |z| <= hz?
+
+    The separating-axis test of Akenine-Moeller (2001): the box's three axes, the triangle's
+    normal and the nine products of a box axis with an edge; touching counts as meeting.
+    """
+    for k, h in ((0, hx), (1, hy), (2, hz)):
+        if min(v0[k], min(v1[k], v2[k])) > h or max(v0[k], max(v1[k], v2[k])) < -h:
+            return False
+    for e in range(3):
+        a = v0 if e == 0 else (v1 if e == 1 else v2)
+        b = v1 if e == 0 else (v2 if e == 1 else v0)
+        ex, ey, ez = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+        # x cross e = (0, -ez, ey)
+        p0, p1, p2 = (-ez * v0[1] + ey * v0[2], -ez * v1[1] + ey * v1[2],
+                      -ez * v2[1] + ey * v2[2])
+        if _separated(min(p0, min(p1, p2)), max(p0, max(p1, p2)),
+                      hy * abs(ez) + hz * abs(ey)):
+            return False
+        # y cross e = (ez, 0, -ex)
+        p0, p1, p2 = (ez * v0[0] - ex * v0[2], ez * v1[0] - ex * v1[2],
+                      ez * v2[0] - ex * v2[2])
+        if _separated(min(p0, min(p1, p2)), max(p0, max(p1, p2)),
+                      hx * abs(ez) + hz * abs(ex)):
+            return False
+        # z cross e = (-ey, ex, 0)
+        p0, p1, p2 = (-ey * v0[0] + ex * v0[1], -ey * v1[0] + ex * v1[1],
+                      -ey * v2[0] + ex * v2[1])
+        if _separated(min(p0, min(p1, p2)), max(p0, max(p1, p2)),
+                      hx * abs(ey) + hy * abs(ex)):
+            return False
+    ax, ay, az = v1[0] - v0[0], v1[1] - v0[1], v1[2] - v0[2]
+    bx, by, bz = v2[0] - v1[0], v2[1] - v1[1], v2[2] - v1[2]
+    nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+    offset = nx * v0[0] + ny * v0[1] + nz * v0[2]
+    return abs(offset) <= hx * abs(nx) + hy * abs(ny) + hz * abs(nz)
+
+
+@numba.njit(cache=True)
+def _box_meets_mesh(px, py, pz, hx, hy, hz, turn, vertices, faces, bounds, grid_origin,
+                    grid_spacing, grid_shape, grid_start, grid_items, triangle):
+    """Exact: does the box (centre p, half extents h, axes the columns of ``turn``; obstacle
+    frame) meet a triangle of the obstacle?"""
+    lo = np.empty(3, np.int64)
+    hi = np.empty(3, np.int64)
+    box_lo = np.empty(3)
+    box_hi = np.empty(3)
+    centre = (px, py, pz)
+    for k in range(3):
+        reach = abs(turn[k, 0]) * hx + abs(turn[k, 1]) * hy + abs(turn[k, 2]) * hz
+        box_lo[k], box_hi[k] = centre[k] - reach, centre[k] + reach
+        lo[k] = int(np.floor((box_lo[k] - grid_origin[k]) / grid_spacing))
+        hi[k] = int(np.floor((box_hi[k] - grid_origin[k]) / grid_spacing))
+        if hi[k] < 0 or lo[k] >= grid_shape[k]:
+            return False
+        lo[k] = max(lo[k], 0)
+        hi[k] = min(hi[k], grid_shape[k] - 1)
+    for i in range(lo[0], hi[0] + 1):
+        for j in range(lo[1], hi[1] + 1):
+            for k in range(lo[2], hi[2] + 1):
+                cell = (i * grid_shape[1] + j) * grid_shape[2] + k
+                for n in range(grid_start[cell], grid_start[cell + 1]):
+                    t = grid_items[n]
+                    if (bounds[t, 0] > box_hi[0] or bounds[t, 3] < box_lo[0]
+                            or bounds[t, 1] > box_hi[1] or bounds[t, 4] < box_lo[1]
+                            or bounds[t, 2] > box_hi[2] or bounds[t, 5] < box_lo[2]):
+                        continue  # the triangle's bounds miss the box's: no test needed
+                    face = faces[t]
+                    for corner in range(3):
+                        w = vertices[face[corner]]
+                        dx, dy, dz = w[0] - px, w[1] - py, w[2] - pz
+                        for axis in range(3):  # into the box frame: turn^T (w - p)
+                            triangle[corner, axis] = (turn[0, axis] * dx + turn[1, axis] * dy
+                                                      + turn[2, axis] * dz)
+                    if _triangle_box_overlap(hx, hy, hz, triangle[0], triangle[1],
+                                             triangle[2]):
+                        return True
+    return False
+
+
 @numba.njit(cache=True)
 def _pair_status(values, origin, spacing, slack_low, slack_high, low, high, scale,
-                 turn, shift, centres, halves, levels, solid, stack):
-    """FREE/HIT/UNKNOWN of one pose against one obstacle (boxes in the grasp frame)."""
+                 turn, shift, centres, halves, levels, solid, stack, exact, vertices, faces,
+                 bounds, grid_origin, grid_spacing, grid_shape, grid_start, grid_items, corners):
+    """FREE/HIT/UNKNOWN of one pose against one obstacle (boxes in the grasp frame); with
+    ``exact``, boxes still open at the last level are tested against the triangles."""
     top = 0
     for b in range(centres.shape[0]):
         for k in range(3):
@@ -81,7 +172,13 @@ def _pair_status(values, origin, spacing, slack_low, slack_high, low, high, scal
         if lower > np.sqrt(hx * hx + hy * hy + hz * hz):
             continue
         if level >= levels:
-            unknown = True
+            if exact:
+                if _box_meets_mesh(px, py, pz, hx, hy, hz, turn, vertices, faces, bounds,
+                                   grid_origin, grid_spacing, grid_shape, grid_start, grid_items,
+                                   corners):
+                    return HIT
+            else:
+                unknown = True
             continue
         axis = 0 if hx >= hy and hx >= hz else (1 if hy >= hz else 2)
         for sign in (-1.0, 1.0):
@@ -97,7 +194,8 @@ def _pair_status(values, origin, spacing, slack_low, slack_high, low, high, scal
 @numba.njit(cache=True)
 def scene_status(rotations, origins, widths, depths, boxes, hull, plane, obstacle_poses,
                  obstacle_spheres, field_values, field_origin, field_spacing, field_slack,
-                 field_bounds, field_scale, levels, solid):
+                 field_bounds, field_scale, mesh_vertices, mesh_faces, mesh_bounds, grid_origin,
+                 grid_spacing, grid_shape, grid_start, grid_items, levels, solid):
     """Collision status of C poses against a plane and M obstacles.
 
     Parameters
@@ -117,6 +215,11 @@ def scene_status(rotations, origins, widths, depths, boxes, hull, plane, obstacl
     field_values, field_origin, field_spacing, field_slack, field_bounds, field_scale
         Each obstacle's field: a typed list of (X, Y, Z) float32 values, (M, 3) origins,
         (M,) spacings, (M, 2) slack low/high, (M, 2, 3) surface bounds, (M,) value scales.
+    mesh_vertices, mesh_faces, mesh_bounds, grid_origin, grid_spacing, grid_shape, grid_start,
+    grid_items
+        Each obstacle's :class:`~kgdata.mesh.triangle_grid.TriangleGrid` (typed lists of its
+        arrays, (M, 3), (M,), (M, 3)), for the exact test of the boxes left open by the
+        bounds; empty lists: those pairs are left ``UNKNOWN`` instead.
 
     Returns
     -------
@@ -128,6 +231,8 @@ def scene_status(rotations, origins, widths, depths, boxes, hull, plane, obstacl
     pair = np.zeros((n_poses, n_obstacles), np.int8)
     n_boxes = boxes.shape[0]
     stack = np.empty((n_boxes + 2 * levels + 2, 7))
+    corners = np.empty((3, 3))
+    exact = solid and len(mesh_vertices) == n_obstacles
     centres = np.empty((n_boxes, 3))
     halves = np.empty((n_boxes, 3))
     has_plane = plane[0] != 0.0 or plane[1] != 0.0 or plane[2] != 0.0
@@ -193,10 +298,14 @@ def scene_status(rotations, origins, widths, depths, boxes, hull, plane, obstacl
                                      field_bounds[f, 1], field_scale[f], sx, sy, sz)
             if lower > radius:
                 continue
+            g = m if exact else 0
             result = _pair_status(values, field_origin[f], field_spacing[f], field_slack[f, 0],
                                   field_slack[f, 1], field_bounds[f, 0], field_bounds[f, 1],
                                   field_scale[f], turn, shift, centres, halves, levels, solid,
-                                  stack)
+                                  stack, exact, mesh_vertices[g], mesh_faces[g],
+                                  mesh_bounds[g], grid_origin[g],
+                                  grid_spacing[g], grid_shape[g], grid_start[g],
+                                  grid_items[g], corners)
             pair[c, m] = result
             if result == HIT:
                 status[c] = HIT

@@ -27,9 +27,12 @@ import trimesh
 from kgdata.geometry import bvh_model
 from kgdata.grasp.certificates import HIT, UNKNOWN, scene_status
 from kgdata.grasp.gripper import Box, GripperGeometry, bounding_sphere
+from kgdata.mesh.triangle_grid import triangle_grid
 
 #: Opening step of the cached gripper BVHs in the scene stage (m).
 WIDTH_STEP = 0.001
+#: Cell size (m) of the obstacles' triangle grids a collider builds itself.
+GRID_SPACING = 0.005
 #: Per process: the gripper's FCL objects per (opening, depth) step, per geometry.
 _GRIPPER_BVHS: dict = {}
 
@@ -204,23 +207,46 @@ def plane_collisions(geometry: GripperGeometry, plane: tuple[np.ndarray, float] 
     return heights.min(axis=1) + origins @ normal + offset < 0.0
 
 
+def _typed_list(arrays) -> numba.typed.List:
+    out = numba.typed.List()
+    for array in arrays:
+        out.append(array)
+    return out
+
+
 def _kernel_inputs(geometry: GripperGeometry, plane, poses: np.ndarray, centres: np.ndarray,
-                   radii: np.ndarray, fields: list) -> tuple:
+                   radii: np.ndarray, fields: list, grids: list) -> tuple:
     """The arrays :func:`~kgdata.grasp.certificates.scene_status` takes after the poses."""
     boxes = np.asarray([(*b.x, *b.beta, *b.y, *b.alpha, *b.z) for b in geometry.solids],
                        np.float64).reshape(-1, 10)
     hull = np.column_stack([geometry.hull_vertices, geometry.hull_alpha, geometry.hull_beta])
     plane_row = np.zeros(4) if plane is None else np.append(plane[0], plane[1])
     spheres = np.column_stack([centres, radii]).reshape(-1, 4)
-    values = numba.typed.List()
-    for field in fields:
-        values.append(field.values)
-    return (boxes, np.ascontiguousarray(hull, np.float64), plane_row, poses, spheres, values,
+    if not fields:  # numba needs a typed element even for an empty scene
+        fields = grids = []
+        empty = np.zeros((1, 1, 1), np.float32)
+        field_values = _typed_list([empty])
+        grid_lists = [_typed_list([np.zeros((1, 3))]), _typed_list([np.zeros((1, 3), np.int32)]),
+                      _typed_list([np.zeros((1, 6))]), _typed_list([np.zeros(2, np.int64)]),
+                      _typed_list([np.zeros(1, np.int32)])]
+    else:
+        field_values = _typed_list([f.values for f in fields])
+        grid_lists = [_typed_list([np.ascontiguousarray(g.vertices, np.float64) for g in grids]),
+                      _typed_list([np.ascontiguousarray(g.faces, np.int32) for g in grids]),
+                      _typed_list([np.ascontiguousarray(g.bounds, np.float64) for g in grids]),
+                      _typed_list([g.start for g in grids]), _typed_list([g.items for g in grids])]
+    vertices, faces, bounds, starts, items = grid_lists
+    return (boxes, np.ascontiguousarray(hull, np.float64), plane_row, poses, spheres,
+            field_values,
             np.asarray([f.origin for f in fields], np.float64).reshape(-1, 3),
             np.asarray([f.spacing for f in fields], np.float64),
             np.asarray([(f.slack_low, f.slack_high) for f in fields], np.float64).reshape(-1, 2),
             np.asarray([f.surface_bounds for f in fields], np.float64).reshape(-1, 2, 3),
-            np.asarray([f.value_scale for f in fields], np.float64))
+            np.asarray([f.value_scale for f in fields], np.float64),
+            vertices, faces, bounds,
+            np.asarray([g.origin for g in grids], np.float64).reshape(-1, 3),
+            np.asarray([g.spacing for g in grids], np.float64),
+            np.asarray([g.shape for g in grids], np.int64).reshape(-1, 3), starts, items)
 
 
 class SceneCollider:
@@ -246,7 +272,7 @@ class SceneCollider:
     def __init__(self, geometry: GripperGeometry,
                  obstacles: list[tuple[trimesh.Trimesh, np.ndarray]],
                  plane: tuple[np.ndarray, float] | None = None, fields: list | None = None,
-                 levels: int = 12, bvhs: dict | None = None):
+                 grids: list | None = None, levels: int = 7, bvhs: dict | None = None):
         import fcl
 
         bvhs = {} if bvhs is None else bvhs
@@ -271,8 +297,11 @@ class SceneCollider:
         self.centres = np.reshape(centres, (-1, 3))
         self.radii = np.asarray(radii, float)
         if fields is not None:
+            if grids is None:
+                grids = [triangle_grid(mesh.vertices, mesh.faces, GRID_SPACING)
+                         for mesh, _ in obstacles]
             self._kernel_inputs = _kernel_inputs(geometry, self.plane, self.poses,
-                                                 self.centres, self.radii, fields)
+                                                 self.centres, self.radii, fields, grids)
         # keyed by identity (geometries are cached per config), the geometry kept alive
         self._grippers = _GRIPPER_BVHS.setdefault(id(geometry), (geometry, {}))[1]
         self._request = fcl.CollisionRequest()
