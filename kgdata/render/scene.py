@@ -143,13 +143,18 @@ def completed_frames(scene_dir: Path, input_hash: str) -> dict[int, dict]:
         record = json.loads((scene_dir / FRAME_RECORD).read_text("utf-8"))
     except (OSError, json.JSONDecodeError):
         return {}
-    if not isinstance(record, dict) or record.get("input_hash") != input_hash:
+    if not isinstance(record, dict) or record.get("input_hash") != input_hash \
+            or not isinstance(record.get("frames"), dict):
         return {}
     done = {}
-    for name, outcome in record.get("frames", {}).items():
+    for name, outcome in record["frames"].items():
+        written = isinstance(outcome, dict) and {"warnings", "instances"} <= outcome.keys()
+        if not (name.isdigit() and (written or isinstance(outcome, dict)
+                                    and "skipped" in outcome)):
+            continue  # not a record this module wrote: the frame is rendered again
         frame = int(name)
-        if "skipped" in outcome or all(frame_path(scene_dir, frame, s).is_file()
-                                       for s in FRAME_SUFFIXES):
+        if not written or all(frame_path(scene_dir, frame, s).is_file()
+                              for s in FRAME_SUFFIXES):
             done[frame] = outcome
     return done
 
