@@ -1,12 +1,21 @@
-"""``grasp scenes`` per 5-object frame at the default label density: where the time goes.
+"""``grasp scenes`` per 5-object frame at the default label density and the full grid: the
+exact path against the fast one, same frames, same labels, one run.
 
 Five procedural objects (bottle, bowl, can, two mugs) labelled once at the default density and
-GraspNet's full grid (300 views x 12 angles x 4 depths, grasp points every 5 mm; cached in
-``--cache``), placed touching in a ring on a table, several frames, one process. Prints seconds
-per frame, candidates and FCL checks per frame, the share of the FCL loop, and the camera25
-recipe's cost from the measured rate. (Issue 14's fast path is not built yet: this is its
-baseline. A distance-grid prune before FCL was tried and removed: in this clutter 62 % of the
-candidates are within 2.6 cm of another object, and the prune cost what it saved, 0.9x.)
+GraspNet's full grid (300 views x 12 angles x 4 depths; cached in ``--cache``), placed touching
+in a ring on a table, several frames, one process (1 core).
+
+- **Baseline** (``collision = "exact"``): what a practitioner writes with python-fcl: one BVH
+  per obstacle and per gripper opening built once, a bounding-sphere broad phase, then
+  ``fcl.collide`` for every (pose, obstacle) pair left; the table as an exact half-space test.
+- **kgdata** (``collision = "fast"``, the default): distance-field certificates and exact
+  triangle tests in compiled loops (``kgdata/grasp/certificates.py``); and with
+  ``collision_scope = "observed"`` only the candidates whose graspness reaches an observed
+  point.
+
+Both read the same per-model candidate tables (built once per model, timed apart and reported);
+the flags and graspness are compared. Also printed: the peak memory of the process (a
+grasp-scenes worker) and the camera25 recipe's graspness cost from the measured rate.
 
 Run: ``.venv/bin/python bench/grasp_scenes.py [--frames 3] [--cache DIR]``.
 """
@@ -14,6 +23,8 @@ Run: ``.venv/bin/python bench/grasp_scenes.py [--frames 3] [--cache DIR]``.
 from __future__ import annotations
 
 import argparse
+import resource
+import shutil
 import sys
 import tempfile
 import time
@@ -25,8 +36,10 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from kgdata.config import GraspObjectsConfig, GraspScenesConfig  # noqa: E402
-from kgdata.grasp.objects import grasp_objects  # noqa: E402
 from kgdata.grasp.scenes import grasp_scenes  # noqa: E402
+from kgdata.grasp.stage import run_grasp_objects  # noqa: E402
+from kgdata.io.grasps import read_graspness  # noqa: E402
+from kgdata.pipeline.executors import LocalExecutor  # noqa: E402
 from kgdata.synth.shapes import generate_instance  # noqa: E402
 from tests.grasp_fixtures import make_model, on_table, write_scene  # noqa: E402
 
@@ -46,7 +59,7 @@ def labelled_models(cache: Path) -> list[Path]:
             mesh.apply_scale(diagonal / np.linalg.norm(np.ptp(mesh.vertices, axis=0)))
             make_model(models, category, f"bench_{k}", mesh)
         folders.append(folder)
-    report = grasp_objects(models, cache / "labels", GraspObjectsConfig(), workers=2)
+    report = run_grasp_objects(GraspObjectsConfig(), models, cache / "labels", LocalExecutor(2))
     assert not report["failed"], report["failed"]
     return folders
 
@@ -64,6 +77,26 @@ def cluttered_frames(root: Path, folders: list[Path], count: int) -> Path:
     return root
 
 
+def timed(scenes: Path, labels: Path, out: Path, frames: int, **options) -> tuple[float, dict]:
+    """Seconds per frame of one pass (frame outputs cleared first; the model cache kept)."""
+    for scene in out.glob("0*"):
+        shutil.rmtree(scene)
+    clock = time.perf_counter()
+    report = grasp_scenes(scenes, labels, out, GraspScenesConfig(figure=False, **options),
+                          workers=1)
+    assert not report["failed"], report["failed"]
+    return (time.perf_counter() - clock) / frames, report
+
+
+def outputs(out: Path, frames: int) -> list[tuple[dict, dict]]:
+    result = []
+    for frame in range(frames):
+        with np.load(out / "00000" / f"{frame:04d}_collision.npz") as grids:
+            result.append((read_graspness(out / "00000" / f"{frame:04d}_graspness.npz"),
+                           {k: grids[k] for k in grids.files}))
+    return result
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=3)
@@ -75,20 +108,47 @@ def main() -> None:
     print(f"labels ready ({time.perf_counter() - clock:.0f} s)")
     with tempfile.TemporaryDirectory() as tmp:
         scenes = cluttered_frames(Path(tmp) / "scenes", folders, args.frames)
+        out = Path(tmp) / "out"
         clock = time.perf_counter()
-        report = grasp_scenes(scenes, args.cache / "labels", Path(tmp) / "out",
-                              GraspScenesConfig(figure=False), workers=1)
-        seconds = (time.perf_counter() - clock) / args.frames
-        assert not report["failed"], report["failed"]
-    frames = report["frames"].values()
+        grasp_scenes(scenes, args.cache / "labels", out, GraspScenesConfig(figure=False),
+                     workers=1)  # builds each model's table and field once, compiles
+        first = time.perf_counter() - clock
+        exact_s, exact_report = timed(scenes, args.cache / "labels", out, args.frames,
+                                      collision="exact")
+        exact = outputs(out, args.frames)
+        fast_s, fast_report = timed(scenes, args.cache / "labels", out, args.frames)
+        fast = outputs(out, args.frames)
+        seen_s, _ = timed(scenes, args.cache / "labels", out, args.frames,
+                          collision_scope="observed")
+        seen = outputs(out, args.frames)
+    cells = same = 0
+    for (_, e_c), (_, f_c) in zip(exact, fast, strict=True):
+        for key in e_c:
+            cells += e_c[key].size
+            same += int((e_c[key] == f_c[key]).sum())
+    graspness_gap = max(float(np.abs(e[0]["graspness"] - f[0]["graspness"]).max())
+                        for e, f in zip(exact, fast, strict=True))
+    seen_gap = max(float(np.abs(e[0]["graspness"] - s[0]["graspness"]).max())
+                   for e, s in zip(exact, seen, strict=True))
+    frames = list(exact_report["frames"].values())
     candidates = sum(f["candidates"] for f in frames) / args.frames
     checks = sum(f["checks"] for f in frames) / args.frames
-    print(f"5-object frame, default density, full grid, 1 core ({args.frames} frames): "
-          f"{seconds:.2f} s/frame, {candidates:,.0f} candidates tested, {checks:,.0f} FCL "
-          f"checks ({checks / seconds:,.0f}/s)")
-    hours = CAMERA25_FRAMES * seconds / 3600
-    print(f"camera25 graspness at this rate: {hours:,.0f} core-hours "
-          f"({hours / 64:.1f} h on 64 cores; issue 14's goal: <= 100 core-hours)")
+    fast_checks = sum(f["checks"] for f in fast_report["frames"].values()) / args.frames
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"5-object frame, default density, full grid, 1 core, {args.frames} frames, "
+          f"{candidates:,.0f} candidates per frame")
+    print(f"  first pass (tables, fields, compile; once per model): {first:.1f} s")
+    print(f"  baseline, exact FCL:           {exact_s:6.2f} s/frame ({checks:,.0f} FCL checks)")
+    print(f"  kgdata, fast:                  {fast_s:6.2f} s/frame ({fast_checks:,.0f} FCL "
+          f"checks)  {exact_s / fast_s:5.1f}x")
+    print(f"  kgdata, fast, observed scope:  {seen_s:6.2f} s/frame  {exact_s / seen_s:5.1f}x")
+    print(f"  flags equal on {same / cells:.6%} of {cells:,} grid cells; graspness gap "
+          f"{graspness_gap:.4f} (fast), {seen_gap:.4f} (observed scope)")
+    print(f"  peak memory of this worker: {peak:,.0f} MiB")
+    for name, seconds in (("exact", exact_s), ("fast", fast_s), ("fast, observed", seen_s)):
+        hours = CAMERA25_FRAMES * seconds / 3600
+        print(f"  camera25 graspness, {name}: {hours:,.0f} core-hours ({hours / 64:.1f} h on "
+              "64 cores; goal <= 100 core-hours in all)")
 
 
 if __name__ == "__main__":

@@ -45,6 +45,9 @@ from kgdata.pipeline.batch import UnitResult, batch_report, run_batch
 
 STAGE = "grasp-scenes"
 SCALE_TOLERANCE = 0.02
+#: Documented peak memory (MiB) of one worker labelling frames of five objects with full-grid
+#: labels of 3,000 points each (tests/test_grasp_scenes_memory.py measures it).
+WORKER_MEMORY_BOUND_MIB = 1024
 
 
 @dataclass
