@@ -36,8 +36,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from kgdata.config import GraspObjectsConfig, GraspScenesConfig  # noqa: E402
-from kgdata.grasp.scenes import grasp_scenes  # noqa: E402
-from kgdata.grasp.stage import run_grasp_objects  # noqa: E402
+from kgdata.grasp.stage import run_grasp_objects, run_grasp_scenes  # noqa: E402
 from kgdata.io.grasps import read_graspness  # noqa: E402
 from kgdata.pipeline.executors import LocalExecutor  # noqa: E402
 from kgdata.synth.shapes import generate_instance  # noqa: E402
@@ -82,8 +81,7 @@ def timed(scenes: Path, labels: Path, out: Path, frames: int, **options) -> tupl
     for scene in out.glob("0*"):
         shutil.rmtree(scene)
     clock = time.perf_counter()
-    report = grasp_scenes(scenes, labels, out, GraspScenesConfig(figure=False, **options),
-                          workers=1)
+    report = run_grasp_scenes(GraspScenesConfig(figure=False, **options), scenes, labels, out)
     assert not report["failed"], report["failed"]
     return (time.perf_counter() - clock) / frames, report
 
@@ -110,8 +108,8 @@ def main() -> None:
         scenes = cluttered_frames(Path(tmp) / "scenes", folders, args.frames)
         out = Path(tmp) / "out"
         clock = time.perf_counter()
-        grasp_scenes(scenes, args.cache / "labels", out, GraspScenesConfig(figure=False),
-                     workers=1)  # builds each model's table and field once, compiles
+        run_grasp_scenes(GraspScenesConfig(figure=False), scenes, args.cache / "labels",
+                         out)  # builds each model's table and field once, compiles
         first = time.perf_counter() - clock
         exact_s, exact_report = timed(scenes, args.cache / "labels", out, args.frames,
                                       collision="exact")

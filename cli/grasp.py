@@ -23,8 +23,9 @@ app = typer.Typer(help="GraspNet-style grasp labels and point-wise graspness.",
 gripper_app = typer.Typer(help="Gripper configs (presets or TOML files).", no_args_is_help=True)
 app.add_typer(gripper_app, name="gripper")
 
-#: options of GraspObjectsConfig fields: help and default from the field
+#: options of GraspObjectsConfig and GraspScenesConfig fields: help and default from the field
 option, default = config_fields(GraspObjectsConfig)
+scene_option, scene_default = config_fields(GraspScenesConfig)
 _WORKERS = typer.Option(help="Worker processes (default: all CPUs).")
 _STRICT = typer.Option("--strict/--keep-going", help="Stop at the first failure instead of going "
                        "on.")
@@ -96,24 +97,29 @@ def scenes(
                                          "objects).", show_default=False)],
     out: Annotated[Path, typer.Option("--out", "-o", help="Output folder (<scene>/<frame>_"
                                       "graspness.npz, _collision.npz).", show_default=False)],
-    mu_max: Annotated[float, typer.Option(help="Largest mu of a good grasp.")] = 0.8,
-    graspable_threshold: Annotated[float, typer.Option(
-        help="Graspable: normalised graspness above this (GSNet: 0.1).")] = 0.1,
-    gripper: Annotated[str | None, typer.Option(
-        help="Override the gripper the labels were made with.")] = None,
-    figure: Annotated[bool, typer.Option(help="Write a graspness heat map per frame.")] = True,
+    mu_max: Annotated[float, scene_option("mu_max")] = scene_default("mu_max"),
+    graspable_threshold: Annotated[float, scene_option("graspable_threshold")] = scene_default(
+        "graspable_threshold"),
+    gripper: Annotated[str | None, scene_option("gripper")] = scene_default("gripper"),
+    collision: Annotated[str, scene_option("collision")] = scene_default("collision"),
+    collision_scope: Annotated[str, scene_option("collision_scope")] = scene_default(
+        "collision_scope"),
+    figure: Annotated[bool, scene_option("figure")] = scene_default("figure"),
     workers: Annotated[int | None, _WORKERS] = None,
     strict: Annotated[bool, _STRICT] = False,
 ) -> None:
-    """Scene collision labels (python-fcl, other objects and the table) and point-wise
-    graspness, carried onto the observed points of each instance."""
-    from kgdata.grasp.scenes import grasp_scenes
+    """Scene collision labels (the gripper against the other objects and the table) and
+    point-wise graspness, carried onto the observed points of each instance; one unit per
+    frame, finished frames are skipped. Exit code 1 when any failed."""
+    from kgdata.grasp.stage import run_grasp_scenes
+    from kgdata.pipeline.executors import LocalExecutor
 
     config = make_config(GraspScenesConfig, mu_max=mu_max, gripper=gripper, figure=figure,
-                         graspable_threshold=graspable_threshold)
-    report = _run("grasp scenes", out, lambda start, result: grasp_scenes(
-        scenes_dir, labels, out, config, workers=workers, strict=strict, on_start=start,
-        on_result=result))
+                         graspable_threshold=graspable_threshold, collision=collision,
+                         collision_scope=collision_scope)
+    report = _run("grasp scenes", out, lambda start, result: run_grasp_scenes(
+        config, scenes_dir, labels, out, LocalExecutor(workers), strict=strict,
+        on_start=start, on_result=result))
     console.print(f"report: {out / 'report.json'}")
     if report["failed"]:
         raise typer.Exit(1)

@@ -451,8 +451,9 @@ class GraspScenesConfig(StageConfig):
         A point is graspable when its per-frame normalised graspness exceeds this (GSNet's
         graspness threshold: 0.1).
     collision
-        ``"fast"``: decide from the obstacles' distance fields where the bounds allow and test
-        the rest with FCL (same flags); ``"exact"``: FCL for every pair (the reference).
+        ``"fast"``: distance-field certificates, then exact triangle tests of what they leave
+        open (FCL for mesh grippers); the same flags as ``"exact"``: FCL for every pair (the
+        reference).
     collision_scope
         ``"all"``: every candidate; ``"observed"``: only those of label points that some
         observed point takes its graspness from (observed graspness unchanged; the other

@@ -386,8 +386,7 @@ def quat_wxyz_to_matrix(q) -> np.ndarray:
 def grasp_run(tmp_path_factory) -> Path:
     """Ray-cast frames of labelled objects on a table, with kgdata's grasp stages run."""
     from kgdata.config import GraspObjectsConfig, GraspScenesConfig
-    from kgdata.grasp.scenes import grasp_scenes
-    from kgdata.grasp.stage import run_grasp_objects
+    from kgdata.grasp.stage import run_grasp_objects, run_grasp_scenes
     from tests.grasp_fixtures import make_model, on_table, write_scene
 
     root = tmp_path_factory.mktemp("grasp_run")
@@ -404,8 +403,8 @@ def grasp_run(tmp_path_factory) -> Path:
                          (can, on_table(can, 0.05, 0.03))], scene=0, frame=1)
     write_scene(scenes, [(box, on_table(box, -0.06, 0.0, 0.2)),
                          (box, on_table(box, 0.06, 0.01, 2.0))], scene=1, frame=0)
-    report = grasp_scenes(scenes, root / "grasps", root / "graspness",
-                          GraspScenesConfig(mu_max=0.8, figure=False), workers=1)
+    report = run_grasp_scenes(GraspScenesConfig(mu_max=0.8, figure=False), scenes,
+                              root / "grasps", root / "graspness")
     assert report["counts"]["failed"] == 0
     return root
 

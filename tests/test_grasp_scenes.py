@@ -13,8 +13,7 @@ from scipy.spatial import cKDTree
 from kgdata.config import GraspObjectsConfig, GraspScenesConfig
 from kgdata.grasp.collision import SceneCollider, merged_boxes
 from kgdata.grasp.gripper import PRESETS, gripper_geometry
-from kgdata.grasp.objects import grasp_objects
-from kgdata.grasp.scenes import grasp_scenes
+from kgdata.grasp.stage import run_grasp_objects, run_grasp_scenes
 from kgdata.io.grasps import read_graspness
 from tests.grasp_fixtures import make_model, on_table, write_scene
 
@@ -90,7 +89,7 @@ def table_scene(tmp_path_factory):
     wall_y = make_model(models, "wall", "wall_y", trimesh.creation.box((0.075, 0.08, 0.01)))
     lid = make_model(models, "wall", "lid", trimesh.creation.box((0.075, 0.01, 0.075)))
     labels = root / "labels"
-    report = grasp_objects(models, labels, SMALL, workers=1)
+    report = run_grasp_objects(SMALL, models, labels)
     assert report["counts"]["failed"] == 0
     for category in ("wall",):  # walls are obstacles only
         for path in (labels / category).glob("*.json"):
@@ -109,7 +108,7 @@ def table_scene(tmp_path_factory):
     write_scene(scenes, [(can, on_table(can, 0.0, 0.0))], scene=2)
     (scenes / "00002" / "0000_label.json").unlink()
     out = root / "out"
-    result = grasp_scenes(scenes, labels, out, GraspScenesConfig(mu_max=0.8), workers=1)
+    result = run_grasp_scenes(GraspScenesConfig(mu_max=0.8), scenes, labels, out)
     return out, result
 
 

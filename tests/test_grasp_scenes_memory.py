@@ -77,10 +77,10 @@ def test_worker_memory_on_full_grid_labels_of_five_objects(tmp_path):
         "import resource, sys\n"
         "from pathlib import Path\n"
         "from kgdata.config import GraspScenesConfig\n"
-        "from kgdata.grasp.scenes import grasp_scenes\n"
+        "from kgdata.grasp.stage import run_grasp_scenes\n"
         "root = Path(sys.argv[1])\n"
-        "report = grasp_scenes(root / 'scenes', root / 'labels', root / 'out',\n"
-        "                      GraspScenesConfig(figure=False), workers=1)\n"
+        "report = run_grasp_scenes(GraspScenesConfig(figure=False), root / 'scenes',\n"
+        "                          root / 'labels', root / 'out')\n"
         "assert not report['failed'], report['failed']\n"
         "print(report['frames']['00000/0000']['candidates'])\n"
         "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024)\n")

@@ -43,9 +43,8 @@ RANK = {name: rank for rank, (name, _) in enumerate(reversed(LAYERS))}
 ALLOWED_CLIMBS: set[tuple[str, str]] = set()
 #: Import cycles that remain (as the sorted modules of the cycle):
 ALLOWED_CYCLES: set[tuple[str, ...]] = {
-    # the former entry points normalize_dataset and grasp_objects forward to run_normalize and
-    # run_grasp_objects for the render and grasp-scenes files that still call them
-    ("kgdata.grasp.objects", "kgdata.grasp.stage"),
+    # the former entry point normalize_dataset forwards to run_normalize for the render files
+    # that still call it
     ("kgdata.mesh.normalize", "kgdata.mesh.stage"),
 }
 

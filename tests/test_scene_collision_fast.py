@@ -13,8 +13,7 @@ from kgdata.config import GraspScenesConfig
 from kgdata.grasp.collision import SceneCollider
 from kgdata.grasp.gripper import PRESETS, gripper_geometry
 from kgdata.grasp.model_cache import model_field
-from kgdata.grasp.objects import grasp_objects
-from kgdata.grasp.scenes import grasp_scenes
+from kgdata.grasp.stage import run_grasp_objects, run_grasp_scenes
 from kgdata.io.grasps import read_graspness
 from kgdata.mesh.distance_field import distance_field, surface_lattice
 from kgdata.synth.shapes import generate_instance
@@ -149,7 +148,7 @@ def touching_scene(tmp_path_factory):
         mesh = generate_instance(name, rng)
         mesh.apply_scale(size / np.linalg.norm(np.ptp(mesh.vertices, axis=0)))
         folders.append(make_model(root / "models", name, f"{name}_a", mesh))
-    report = grasp_objects(root / "models", root / "labels", SMALL, workers=1)
+    report = run_grasp_objects(SMALL, root / "models", root / "labels")
     assert report["counts"]["failed"] == 0
     write_scene(root / "scenes", [(folders[0], on_table(folders[0], -0.045, 0.0)),
                                   (folders[1], on_table(folders[1], 0.03, 0.01)),
@@ -163,8 +162,8 @@ def test_stage_fast_equals_exact_and_observed_scope(touching_scene, tmp_path):
     for name, options in {"exact": {"collision": "exact"}, "fast": {"collision": "fast"},
                           "observed": {"collision": "fast", "collision_scope": "observed"}
                           }.items():
-        report = grasp_scenes(scenes, labels, tmp_path / name,
-                              GraspScenesConfig(figure=False, **options), workers=1)
+        report = run_grasp_scenes(GraspScenesConfig(figure=False, **options), scenes, labels,
+                                  tmp_path / name)
         assert not report["failed"]
         outputs[name] = (read_graspness(tmp_path / name / "00000" / "0000_graspness.npz"),
                          dict(np.load(tmp_path / name / "00000" / "0000_collision.npz")))

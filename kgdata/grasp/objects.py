@@ -383,14 +383,3 @@ def finish_object(job: ObjectJob, blocks: list[BlockUnit], digest: str,
     write_json(job.label_path.with_suffix(".json"), record)
     shutil.rmtree(job.parts_dir, ignore_errors=True)
     return record
-
-
-def grasp_objects(models_dir: Path, out_dir: Path, config: GraspObjectsConfig,
-                  workers: int | None = None, **options) -> dict:
-    """The former entry point, for callers not yet on
-    :func:`kgdata.grasp.stage.run_grasp_objects` (``workers``: ``LocalExecutor(workers)``)."""
-    from kgdata.grasp.stage import run_grasp_objects
-    from kgdata.pipeline.executors import LocalExecutor
-
-    executor = None if workers is None else LocalExecutor(workers)
-    return run_grasp_objects(config, models_dir, out_dir, executor, **options)

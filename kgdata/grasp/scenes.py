@@ -33,15 +33,14 @@ from kgdata.geometry import backproject_pixels
 from kgdata.grasp.candidates import grasp_rotations
 from kgdata.grasp.collision import SceneCollider
 from kgdata.grasp.graspness import carry_to_observed, table_graspness
-from kgdata.grasp.gripper import gripper_from_dict, gripper_geometry, load_gripper
+from kgdata.grasp.gripper import gripper_from_dict, gripper_geometry
 from kgdata.grasp.model_cache import CandidateTable, ModelCache
 from kgdata.grasp.objects import label_path, read_label_record
 from kgdata.io import nocs
-from kgdata.io.atomic import write_json
 from kgdata.io.grasps import read_graspness, read_label_grid, write_graspness
 from kgdata.io.grasps import write_npz_streamed as write_npz
 from kgdata.io.models import read_model
-from kgdata.pipeline.batch import UnitResult, batch_report, run_batch
+from kgdata.pipeline.batch import UnitResult
 
 STAGE = "grasp-scenes"
 SCALE_TOLERANCE = 0.02
@@ -367,30 +366,3 @@ def normalise_graspness(values: np.ndarray) -> np.ndarray:
         return values
     low, span = float(values.min()), float(values.max() - values.min())
     return ((values - low) / span if span > 0 else np.zeros_like(values)).astype(np.float32)
-
-
-def grasp_scenes(scenes_dir: Path, labels_dir: Path, out_dir: Path, config: GraspScenesConfig,
-                 workers: int | None = None, strict: bool = False, on_start=None,
-                 on_result=None) -> dict:
-    """Label every frame under ``scenes_dir``; write ``report.json`` into ``out_dir``."""
-    scenes_dir, labels_dir, out_dir = Path(scenes_dir), Path(labels_dir), Path(out_dir)
-    if not scenes_dir.is_dir():
-        raise InputError(scenes_dir, "not a folder of scenes")
-    gripper = None if config.gripper is None else \
-        load_gripper(config.gripper).model_dump(mode="json")
-    units = [(f"{scene.name}/{frame:04d}",
-              FrameUnit(scene, frame, labels_dir, out_dir, config, gripper))
-             for scene in nocs.scene_dirs(scenes_dir) for frame in nocs.frame_indices(scene)]
-    if not units:
-        raise InputError(scenes_dir, "no frames (<scene:05d>/<frame:04d>_meta.txt)")
-    if on_start is not None:
-        on_start(len(units))
-    clock = time.perf_counter()
-    results = run_batch(label_frame, units, workers=workers, strict=strict, on_result=on_result)
-    report = batch_report(STAGE, results, scenes_dir, config, time.perf_counter() - clock)
-    report.update(labels=str(labels_dir), frames={
-        r.key: {"candidates": r.info.get("candidates"), "checks": r.info.get("checks"),
-                "certified": r.info.get("certified"),
-                "seconds": round(r.seconds, 3)} for r in results if r.status == "done"})
-    write_json(out_dir / "report.json", report)
-    return report

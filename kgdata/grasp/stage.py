@@ -10,9 +10,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from kgdata.config import GraspObjectsConfig
+from kgdata.config import GraspObjectsConfig, GraspScenesConfig
 from kgdata.errors import InputError
 from kgdata.grasp.force_closure import FRICTION_LEVELS
+from kgdata.grasp.gripper import load_gripper
 from kgdata.grasp.objects import (
     STAGE,
     BlockUnit,
@@ -24,6 +25,9 @@ from kgdata.grasp.objects import (
     prepared,
     resolve_gripper,
 )
+from kgdata.grasp.scenes import STAGE as SCENES_STAGE
+from kgdata.grasp.scenes import FrameUnit, label_frame
+from kgdata.io import nocs
 from kgdata.io.atomic import write_json
 from kgdata.io.grasps import read_label_record
 from kgdata.io.models import list_models
@@ -108,4 +112,39 @@ def run_grasp_objects(config: GraspObjectsConfig, models_dir: Path, out_dir: Pat
         "per_worker": round(candidates / label_seconds, 1) if label_seconds else None,
         "wall": round(candidates / report["seconds"], 1) if candidates else None}
     write_json(out_dir / "summary.json", report)
+    return report
+
+
+def run_grasp_scenes(config: GraspScenesConfig, scenes_dir: Path, labels_dir: Path,
+                     out_dir: Path, executor: Executor | None = None, *, strict: bool = False,
+                     on_start: Callable[[int], None] | None = None,
+                     on_result: Callable[[UnitResult], None] | None = None) -> dict[str, Any]:
+    """Scene collision labels and graspness of every frame under ``scenes_dir`` (one unit per
+    frame, :func:`kgdata.grasp.scenes.label_frame`); write ``report.json`` into ``out_dir``.
+
+    A frame whose ``_graspness.npz`` has the current input hash is skipped, so a killed run
+    goes on at the first frame it had not finished. Returns the report: the batch's counts,
+    ``failed``, ``warnings`` and ``frames`` {key: candidates, FCL checks, certified, seconds}.
+    """
+    scenes_dir, labels_dir, out_dir = Path(scenes_dir), Path(labels_dir), Path(out_dir)
+    if not scenes_dir.is_dir():
+        raise InputError(scenes_dir, "not a folder of scenes")
+    gripper = None if config.gripper is None else \
+        load_gripper(config.gripper).model_dump(mode="json")
+    units = [(f"{scene.name}/{frame:04d}",
+              FrameUnit(scene, frame, labels_dir, out_dir, config, gripper))
+             for scene in nocs.scene_dirs(scenes_dir) for frame in nocs.frame_indices(scene)]
+    if not units:
+        raise InputError(scenes_dir, "no frames (<scene:05d>/<frame:04d>_meta.txt)")
+    if on_start is not None:
+        on_start(len(units))
+    clock = time.perf_counter()
+    results = run_batch(label_frame, units, executor, strict=strict, on_result=on_result)
+    report = batch_report(SCENES_STAGE, results, scenes_dir, config,
+                          time.perf_counter() - clock)
+    report.update(labels=str(labels_dir), frames={
+        r.key: {"candidates": r.info.get("candidates"), "checks": r.info.get("checks"),
+                "certified": r.info.get("certified"), "seconds": round(r.seconds, 3)}
+        for r in results if r.status == "done"})
+    write_json(out_dir / "report.json", report)
     return report

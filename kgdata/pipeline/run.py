@@ -104,11 +104,11 @@ def _render(recipe: Recipe, callbacks: dict) -> dict:
 
 
 def _grasp_scenes(recipe: Recipe, callbacks: dict) -> dict:
-    from kgdata.grasp.scenes import grasp_scenes
+    from kgdata.grasp.stage import run_grasp_scenes
 
-    return grasp_scenes(recipe.output("render"), recipe.output("grasp_objects"),
-                        recipe.output("grasp_scenes"), recipe.settings["grasp_scenes"],
-                        **callbacks)
+    return run_grasp_scenes(recipe.settings["grasp_scenes"], recipe.output("render"),
+                            recipe.output("grasp_objects"), recipe.output("grasp_scenes"),
+                            **callbacks)
 
 
 def _shard(recipe: Recipe, callbacks: dict) -> dict:

@@ -8,8 +8,7 @@ import trimesh
 
 from kgdata.config import GraspObjectsConfig, GraspScenesConfig, NormalizeConfig
 from kgdata.grasp.gripper import gripper_geometry, load_gripper
-from kgdata.grasp.scenes import grasp_scenes
-from kgdata.grasp.stage import run_grasp_objects
+from kgdata.grasp.stage import run_grasp_objects, run_grasp_scenes
 from kgdata.io.grasps import read_grasp_labels, read_graspness
 from kgdata.mesh.stage import run_normalize
 from kgdata.pipeline.executors import LocalExecutor
@@ -55,8 +54,8 @@ def test_real_mug_scene_with_franka_end_to_end(test_data, franka, tmp_path):
     obstacle = models / "can" / "obstacle"
     write_scene(tmp_path / "scenes", [(mug, on_table(mug, -0.04, 0.0, yaw=0.5)),
                                       (obstacle, on_table(obstacle, 0.06, 0.01))])
-    result = grasp_scenes(tmp_path / "scenes", tmp_path / "labels", tmp_path / "out",
-                          GraspScenesConfig(mu_max=0.8), workers=1)
+    result = run_grasp_scenes(GraspScenesConfig(mu_max=0.8), tmp_path / "scenes",
+                              tmp_path / "labels", tmp_path / "out")
     assert result["counts"]["done"] == 1, result["failed"]
     data = read_graspness(tmp_path / "out" / "00000" / "0000_graspness.npz")
     assert np.all((data["label_graspness"] >= 0) & (data["label_graspness"] <= 1))
