@@ -27,8 +27,7 @@ class BatchAborted(KgdataError):
 
 def run_batch(fn: Callable[[Any], UnitResult], units: Sequence[tuple[str, Any]],
               executor: Executor | None = None, strict: bool = False,
-              on_result: Callable[[UnitResult], None] | None = None,
-              workers: int | None = None) -> list[UnitResult]:
+              on_result: Callable[[UnitResult], None] | None = None) -> list[UnitResult]:
     """Run ``fn`` on every unit and collect the results.
 
     Parameters
@@ -43,8 +42,6 @@ def run_batch(fn: Callable[[Any], UnitResult], units: Sequence[tuple[str, Any]],
         --dask-local``), else local processes on every CPU (``LocalExecutor(1)``: this process).
     strict
         Stop at the first failure and raise :class:`BatchAborted`.
-    workers
-        Without an executor, local processes to use (for stages not yet passing one).
     on_result
         Called in this process with each result as it arrives.
 
@@ -52,7 +49,7 @@ def run_batch(fn: Callable[[Any], UnitResult], units: Sequence[tuple[str, Any]],
     -------
     Results sorted by key.
     """
-    executor = executor or current_executor() or LocalExecutor(workers)
+    executor = executor or current_executor() or LocalExecutor()
     results: list[UnitResult] = []
     stream = executor.map(fn, units)
     try:
