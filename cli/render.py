@@ -44,8 +44,9 @@ def render(
 ) -> None:
     """Render composite RGB-D scenes: objects on the table of real backgrounds, NOCS format.
 
-    Scenes already rendered with the same settings are skipped, so a killed run resumes; the
-    exit code is 1 when any scene failed.
+    Scenes already rendered with the same settings are skipped and a killed scene restarts at
+    its first incomplete frame, so a killed run resumes with the same bytes; the exit code is 1
+    when any scene failed.
     """
     if recipe is not None and not models:
         models = _pipeline_models(recipe)
