@@ -31,6 +31,8 @@ Layout::
         contact_sheet.png         every frame with projected 3D boxes and axes (to look at)
         scene.json                kgdata's record of the scene (input hash for resume, frames
                                   skipped with reasons, timings); written last
+        .frames.json              only while a scene is unfinished: the frames complete so far
+                                  (:mod:`kgdata.render.scene`, frame-level resume)
 
 ``_label.json``: ``{"format": "kgdata-nocs-label/1", "frame": str, "instances": [...]}`` with,
 per instance, ``inst_id``, ``class_id`` (0 = distractor), ``category``, ``synset``,
