@@ -81,7 +81,8 @@ def timed(scenes: Path, labels: Path, out: Path, frames: int, **options) -> tupl
     for scene in out.glob("0*"):
         shutil.rmtree(scene)
     clock = time.perf_counter()
-    report = run_grasp_scenes(GraspScenesConfig(figure=False, **options), scenes, labels, out)
+    report = run_grasp_scenes(GraspScenesConfig(figure=False, **options), scenes, labels, out,
+                              LocalExecutor(1))
     assert not report["failed"], report["failed"]
     return (time.perf_counter() - clock) / frames, report
 
@@ -109,7 +110,7 @@ def main() -> None:
         out = Path(tmp) / "out"
         clock = time.perf_counter()
         run_grasp_scenes(GraspScenesConfig(figure=False), scenes, args.cache / "labels",
-                         out)  # builds each model's table and field once, compiles
+                         out, LocalExecutor(1))  # tables and fields once per model; compiles
         first = time.perf_counter() - clock
         exact_s, exact_report = timed(scenes, args.cache / "labels", out, args.frames,
                                       collision="exact")

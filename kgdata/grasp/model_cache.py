@@ -20,14 +20,12 @@ cache file (uncompressed ``.npz``, written atomically)::
     width      (C,) float32      opening (m)
     score      (C,) float32      mu label
     field_values (X, Y, Z) float32, field_origin (3,), field_spacing (), field_slack (2,),
-    field_bounds (2, 3)          the NOCS-frame distance field (absent for exact-only caches)
+    field_bounds (2, 3)          the NOCS-frame distance field
 """
 
 from __future__ import annotations
 
-import hashlib
 import io
-import json
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +37,7 @@ import kgdata
 from kgdata.errors import InputError
 from kgdata.io.atomic import atomic_path
 from kgdata.io.grasps import iter_label_blocks, read_label_grid
+from kgdata.io.hashing import input_hash
 from kgdata.mesh.distance_field import DistanceField, distance_field
 
 #: NOCS-frame spacing and margin of the models' distance fields (a 0.2 m object: 0.8 mm).
@@ -105,48 +104,43 @@ def model_field(mesh: trimesh.Trimesh) -> DistanceField:
     return distance_field(mesh, FIELD_SPACING, FIELD_MARGIN)
 
 
-def _key(label: Path | None, label_hash: str | None, model_hash: str | None,
-         with_field: bool) -> str:
-    payload = {"kgdata_version": kgdata.__version__, "label": label_hash, "model": model_hash,
-               "field": [FIELD_SPACING, FIELD_MARGIN] if with_field else None,
-               "has_label": label is not None}
-    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+def _key(label: Path | None, label_hash: str | None, model_hash: str | None) -> str:
+    return input_hash({"kgdata_version": kgdata.__version__, "label": label_hash,
+                       "model": model_hash, "field": [FIELD_SPACING, FIELD_MARGIN],
+                       "has_label": label is not None})
 
 
-def _save(path: Path, key: str, table: CandidateTable | None,
-          field: DistanceField | None) -> None:
+def _save(path: Path, key: str, table: CandidateTable | None, field: DistanceField) -> None:
     arrays: dict[str, np.ndarray] = {"key": np.asarray(key)}
     if table is not None:
         arrays.update(points=table.points, shape=np.asarray(table.shape, np.int64),
                       point=table.point, rotation=table.rotation, depth=table.depth,
                       width=table.width, score=table.score)
-    if field is not None:
-        arrays.update(field_values=field.values, field_origin=field.origin,
-                      field_spacing=np.asarray(field.spacing),
-                      field_slack=np.asarray([field.slack_low, field.slack_high]),
-                      field_bounds=field.surface_bounds)
+    arrays.update(field_values=field.values, field_origin=field.origin,
+                  field_spacing=np.asarray(field.spacing),
+                  field_slack=np.asarray([field.slack_low, field.slack_high]),
+                  field_bounds=field.surface_bounds)
     buffer = io.BytesIO()
     np.savez(buffer, **arrays)
     with atomic_path(path) as tmp:
         tmp.write_bytes(buffer.getvalue())
 
 
-def _load(path: Path, key: str, with_table: bool,
-          with_field: bool) -> tuple[CandidateTable | None, DistanceField | None] | None:
+def _load(path: Path, key: str,
+          with_table: bool) -> tuple[CandidateTable | None, DistanceField] | None:
     try:
         with np.load(path, allow_pickle=False) as data:
             if str(data["key"]) != key:
                 return None
-            table = field = None
+            table = None
             if with_table:
                 table = CandidateTable(data["points"], tuple(int(s) for s in data["shape"]),
                                        data["point"], data["rotation"], data["depth"],
                                        data["width"], data["score"])
-            if with_field:
-                slack = data["field_slack"]
-                field = DistanceField(data["field_origin"], float(data["field_spacing"]),
-                                      data["field_values"], float(slack[0]), float(slack[1]),
-                                      data["field_bounds"])
+            slack = data["field_slack"]
+            field = DistanceField(data["field_origin"], float(data["field_spacing"]),
+                                  data["field_values"], float(slack[0]), float(slack[1]),
+                                  data["field_bounds"])
             return table, field
     except (OSError, KeyError, ValueError):
         return None  # missing, partial or from another layout: rebuilt
@@ -172,24 +166,24 @@ class ModelCache:
     @property
     def nbytes(self) -> int:
         """Bytes held in memory now."""
-        return sum((t.nbytes if t is not None else 0) + (f.values.nbytes if f is not None
-                                                         else 0)
+        return sum((t.nbytes if t is not None else 0) + f.values.nbytes
                    for t, f, _ in self._items.values())
 
     def get(self, name: str, mesh_loader, label: Path | None, label_hash: str | None,
-            model_hash: str | None, with_field: bool):
-        """``(table or None, field or None)`` of model ``name`` (``<category>/<instance>``);
-        ``mesh_loader()`` gives its NOCS mesh when the field must be built."""
-        key = _key(label, label_hash, model_hash, with_field)
+            model_hash: str | None) -> tuple[CandidateTable | None, DistanceField]:
+        """``(table or None without labels, field)`` of model ``name``
+        (``<category>/<instance>``); ``mesh_loader()`` gives its NOCS mesh when the field must
+        be built."""
+        key = _key(label, label_hash, model_hash)
         cached = self._items.get(name)
         if cached is not None and cached[2] == key:
             self._items.move_to_end(name)
             return cached[0], cached[1]
         path = None if self.folder is None else self.folder / f"{name}.npz"
-        loaded = None if path is None else _load(path, key, label is not None, with_field)
+        loaded = None if path is None else _load(path, key, label is not None)
         if loaded is None:
             table = candidate_table(label) if label is not None else None
-            field = model_field(mesh_loader()) if with_field else None
+            field = model_field(mesh_loader())
             self.built += 1
             if path is not None:
                 _save(path, key, table, field)

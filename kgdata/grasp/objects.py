@@ -44,7 +44,6 @@ from kgdata.io.atomic import write_json
 from kgdata.io.grasps import (
     LABEL_FORMAT,
     LabelGrid,
-    read_label_record,  # noqa: F401 (kgdata.grasp.scenes imports it from here)
     write_grasp_labels,
     write_label_part,
 )

@@ -15,8 +15,6 @@ widths and collision flags were computed for the labelled size).
 
 from __future__ import annotations
 
-import hashlib
-import json
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -35,10 +33,11 @@ from kgdata.grasp.collision import SceneCollider
 from kgdata.grasp.graspness import carry_to_observed, table_graspness
 from kgdata.grasp.gripper import gripper_from_dict, gripper_geometry
 from kgdata.grasp.model_cache import CandidateTable, ModelCache
-from kgdata.grasp.objects import label_path, read_label_record
+from kgdata.grasp.objects import label_path
 from kgdata.io import nocs
-from kgdata.io.grasps import read_graspness, read_label_grid, write_graspness
+from kgdata.io.grasps import read_graspness, read_label_grid, read_label_record, write_graspness
 from kgdata.io.grasps import write_npz_streamed as write_npz
+from kgdata.io.hashing import input_hash
 from kgdata.io.models import read_model
 from kgdata.pipeline.batch import UnitResult
 
@@ -169,9 +168,7 @@ def frame_hash(label_file: Path, instances: list[SceneInstance], config: GraspSc
     payload = {"kgdata_version": kgdata.__version__, "options": config.model_dump(mode="json"),
                "gripper": gripper, "labels": [i.record.get("input_hash") if i.record else None
                                               for i in instances]}
-    digest = hashlib.sha256(json.dumps(payload, sort_keys=True).encode())
-    digest.update(label_file.read_bytes())
-    return digest.hexdigest()
+    return input_hash(payload, [label_file])
 
 
 @dataclass(frozen=True)
@@ -226,7 +223,7 @@ def label_frame(unit: FrameUnit) -> UnitResult:
     cache = worker_cache(unit.out_dir, unit.config.cache_models)
     data = {item.key: cache.get(item.key, lambda item=item: item.nocs_mesh, item.labels,
                                 item.record.get("input_hash") if item.record else None,
-                                item.model_hash, fast) for item in instances}
+                                item.model_hash) for item in instances}
     fields = {id(item): data[item.key][1].scaled(item.scale) for item in instances} \
         if fast else None
     arrays = [("inst_ids", np.int32, (len(labelled),),
