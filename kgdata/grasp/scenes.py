@@ -1,18 +1,26 @@
-"""The ``grasp scenes`` stage: scene collision labels and point-wise graspness per frame.
+"""The ``grasp scenes`` work unit: scene collision labels and point-wise graspness of a frame.
 
 For each frame of a NOCS-format scene folder (:mod:`kgdata.io.nocs`): every labelled instance's
-candidates with a force-closure label and no self-collision are put in the camera frame with
-the instance's pose and checked against the other instances' meshes and the support plane
-(:class:`~kgdata.grasp.collision.SceneCollider`); graspness follows per label point (eq. 6) and
-is carried to the instance's observed (depth back-projected) points by nearest neighbour.
-Labels are streamed in blocks of points, so memory stays bounded. Outputs:
-:mod:`kgdata.io.grasps`.
+candidates with a force-closure label and no self-collision (its
+:class:`~kgdata.grasp.model_cache.CandidateTable`, made once per model) are put in the camera
+frame with the instance's pose and checked against the other instances' meshes and the support
+plane (:class:`~kgdata.grasp.collision.SceneCollider`: ``collision = "fast"`` decides from the
+obstacles' distance fields and exact triangle tests, ``"exact"`` runs FCL on every pair; the
+flags are the same). Graspness follows per label point (eq. 6) and is carried to the
+instance's observed (depth back-projected) points by nearest neighbour. With
+``collision_scope = "observed"`` only the label points some observed point takes its value from
+are tested: the observed graspness is unchanged, the other candidates stay flagged in the
+collision grids and their ``label_graspness`` is NaN. The entry point is
+:func:`kgdata.grasp.stage.run_grasp_scenes`; outputs: :mod:`kgdata.io.grasps`.
+
+Memory: a frame holds the candidate tables and distance fields of its models (a worker keeps
+``cache_models`` of them), tests ``chunk_candidates`` at a time and streams the collision grids
+out block by block; :data:`WORKER_MEMORY_BOUND_MIB` is the documented peak.
 
 Object labels are metric at the model's ``metric_diagonal``; an instance rendered at another
 scale s gets its label points scaled by s / metric_diagonal (with a warning beyond 2 %: the
 widths and collision flags were computed for the labelled size).
 """
-
 from __future__ import annotations
 
 import time

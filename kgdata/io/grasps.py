@@ -46,10 +46,14 @@ Scene labels, per frame of a NOCS scene folder::
         inst_ids   (K,) int32    instance ids (``_label.json``) of the labelled instances
         arr_<k>    (Np_k, V, A, D) bool  instance k's candidates colliding with the other
                                          objects or the table, or with the object itself
-                                         (GraspNet's ``collision_labels`` per object)
+                                         (GraspNet's ``collision_labels`` per object); with
+                                         ``collision_scope = "observed"`` also those of label
+                                         points no observed point takes its value from
+                                         (not tested)
     <out>/<scene:05d>/<frame:04d>_graspness.npz
         label_points     (L, 3) float32  label points of every instance, camera frame (m)
-        label_graspness  (L,) float32    s_i in [0, 1] (seed paper eq. 6)
+        label_graspness  (L,) float32    s_i in [0, 1] (seed paper eq. 6); NaN at label
+                                         points not tested (``collision_scope = "observed"``)
         label_instance   (L,) int32      instance id of each label point
         pixels           (M, 2) int32    (row, col) of the observed points
         points           (M, 3) float32  observed points, depth back-projected, camera frame
@@ -65,6 +69,8 @@ Scene labels, per frame of a NOCS scene folder::
         graspable_threshold () float32   the threshold used
         mu_max           () float32      the threshold used
     <out>/<scene:05d>/<frame:04d>_graspness.png   heat map over the colour image
+    <out>/cache/<category>/<instance>.npz         per-model candidate table and distance
+                                                  field (:mod:`kgdata.grasp.model_cache`)
     <out>/report.json                             the run report
 """
 
