@@ -16,7 +16,7 @@ from PIL import Image
 
 from kgdata.config import LightConfig, NormalizeConfig, PlaneConfig, RenderConfig, SensorConfig
 from kgdata.io.models import read_model
-from kgdata.mesh.normalize import normalize_dataset
+from kgdata.mesh.stage import run_normalize
 from kgdata.pipeline.executors import LocalExecutor
 from kgdata.render.background import Background, Plane, support_region
 from kgdata.render.camera import Intrinsics
@@ -150,7 +150,7 @@ def sources(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def normalised(sources, tmp_path_factory) -> tuple[Path, dict]:
     out = tmp_path_factory.mktemp("models")
-    report = normalize_dataset(sources, out, NormalizeConfig(), workers=1, figure=False)
+    report = run_normalize(NormalizeConfig(), sources, out, LocalExecutor(1), figure=False)
     assert not report["failed"], report["failed"]
     return out, report
 
@@ -223,7 +223,7 @@ def test_bad_textures_warn_name_the_file_and_fall_back(tmp_path):
     Image.fromarray(np.full((8, 8200, 3), 200, np.uint8)).save(root / "huge" / "texture.png")
     write_obj_with_texture(root / "uv_range", mesh, uv * 3.0 - 1.0, checker())
     out = tmp_path / "models"
-    report = normalize_dataset(tmp_path / "raw", out, NormalizeConfig(), workers=1, figure=False)
+    report = run_normalize(NormalizeConfig(), tmp_path / "raw", out, LocalExecutor(1), figure=False)
     assert not report["failed"], report["failed"]
     warnings = {key.split("/")[1]: " | ".join(w) for key, w in report["warnings"].items()}
     assert "texture.png is missing; the material colour is used instead" in warnings["missing"]
@@ -399,7 +399,7 @@ def test_texture_mapping_matches_pyrender(test_data, tmp_path, instance, file):
     raw = tmp_path / "raw" / category
     raw.mkdir(parents=True)
     os.symlink(test_data / "meshes" / category / name, raw / name)
-    normalize_dataset(tmp_path / "raw", tmp_path / "models", NormalizeConfig(), workers=1,
+    run_normalize(NormalizeConfig(), tmp_path / "raw", tmp_path / "models", LocalExecutor(1),
                       figure=False)
     record = read_model(tmp_path / "models" / category / name)
     assert record.meta["appearance"]["kind"] == "texture"
@@ -460,8 +460,8 @@ def test_multi_material_parts_keep_their_materials(tmp_path):
     raw = tmp_path / "raw" / "bottle"
     raw.mkdir(parents=True)
     os.symlink(REPO / "samples" / "meshes" / "bottle" / "bottle_000", raw / "bottle_000")
-    report = normalize_dataset(tmp_path / "raw", tmp_path / "models", NormalizeConfig(),
-                               workers=1, figure=False)
+    report = run_normalize(NormalizeConfig(), tmp_path / "raw", tmp_path / "models",
+                           LocalExecutor(1), figure=False)
     assert not report["failed"], report["failed"]
     record = read_model(tmp_path / "models" / "bottle" / "bottle_000")
     materials = record.meta["appearance"]["materials"]

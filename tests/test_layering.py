@@ -42,11 +42,7 @@ RANK = {name: rank for rank, (name, _) in enumerate(reversed(LAYERS))}
 #: Climbs that remain, each in a file whose owner moves it (then delete the entry here):
 ALLOWED_CLIMBS: set[tuple[str, str]] = set()
 #: Import cycles that remain (as the sorted modules of the cycle):
-ALLOWED_CYCLES: set[tuple[str, ...]] = {
-    # the former entry point normalize_dataset forwards to run_normalize for the render files
-    # that still call it
-    ("kgdata.mesh.normalize", "kgdata.mesh.stage"),
-}
+ALLOWED_CYCLES: set[tuple[str, ...]] = set()
 
 
 def module_files() -> dict[str, Path]:

@@ -13,14 +13,16 @@ import numpy as np
 import pytest
 import trimesh
 
-from kgdata.config import LightConfig, RenderConfig
+from kgdata.config import LightConfig, RenderConfig, VerifyConfig
 from kgdata.errors import ConfigError, InputError
+from kgdata.geometry import bvh_model
 from kgdata.io.models import read_model
 from kgdata.pipeline.executors import LocalExecutor
 from kgdata.render.background import find_backgrounds, load_background
 from kgdata.render.camera import Intrinsics
 from kgdata.render.stage import run_render
-from kgdata.verify import iou_3d, verify_dataset
+from kgdata.verify import iou_3d
+from kgdata.verify.stage import run_verify
 from tests.conftest import link_sample_meshes
 
 REPO = Path(__file__).resolve().parents[1]
@@ -161,11 +163,7 @@ def posed_meshes(label: dict, root: Path) -> list[trimesh.Trimesh]:
 
 
 def fcl_object(mesh: trimesh.Trimesh) -> fcl.CollisionObject:
-    model = fcl.BVHModel()
-    model.beginModel(len(mesh.vertices), len(mesh.faces))
-    model.addSubModel(mesh.vertices, mesh.faces)
-    model.endModel()
-    return fcl.CollisionObject(model, fcl.Transform())
+    return fcl.CollisionObject(bvh_model(mesh.vertices, mesh.faces), fcl.Transform())
 
 
 def test_objects_rest_on_the_plane_without_intersecting(rendered):
@@ -188,7 +186,7 @@ def test_objects_rest_on_the_plane_without_intersecting(rendered):
 
 def test_verify_passes_and_catches_damage(rendered, tmp_path):
     out, _, _ = rendered
-    report = verify_dataset(out)
+    report = run_verify(VerifyConfig(), out, LocalExecutor(1))
     assert report["ok"], report["failed"]
     damaged = tmp_path / "damaged"
     shutil.copytree(out / "00000", damaged / "00000")
@@ -197,7 +195,7 @@ def test_verify_passes_and_catches_damage(rendered, tmp_path):
     mask[mask == 1] = 17
     cv2.imwrite(str(mask_path), mask)
     (damaged / "00000" / "0001_coord.png").write_bytes(b"not a png")
-    report = verify_dataset(damaged)
+    report = run_verify(VerifyConfig(), damaged, LocalExecutor(1))
     problems = {f["frame"]: " ".join(f["problems"]) for f in report["failed"]}
     assert "mask ids [17]" in problems["00000/0000"]
     assert "0001_coord.png is not a PNG file" in problems["00000/0001"]
@@ -266,7 +264,7 @@ def test_depth_noise_is_deterministic_and_small(raw_models, tmp_path):
     a = cv2.imread(str(tmp_path / "a" / "00000" / "0000_depth.png"), -1).astype(int)
     b = cv2.imread(str(tmp_path / "b" / "00000" / "0000_depth.png"), -1)
     assert np.array_equal(a, b)
-    report = verify_dataset(tmp_path / "a")
+    report = run_verify(VerifyConfig(), tmp_path / "a", LocalExecutor(1))
     assert report["instances"] and report["worst"]["translation_cm"] < 2.0
 
 

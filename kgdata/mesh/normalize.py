@@ -281,14 +281,3 @@ def normalize_unit(unit: NormalizeUnit) -> UnitResult:
                       info={"timings": timings, "faces": meta["faces"],
                             "units": meta["units"]["units"],
                             "metric_diagonal": meta["metric_diagonal"]})
-
-
-def normalize_dataset(src: Path, out_dir: Path, config: NormalizeConfig,
-                      workers: int | None = None, **options) -> dict:
-    """The former entry point, for callers not yet on :func:`kgdata.mesh.stage.run_normalize`
-    (``workers``: local processes, as ``LocalExecutor(workers)``)."""
-    from kgdata.mesh.stage import run_normalize
-    from kgdata.pipeline.executors import LocalExecutor
-
-    executor = None if workers is None else LocalExecutor(workers)
-    return run_normalize(config, src, out_dir, executor, **options)

@@ -9,12 +9,12 @@ import cv2
 import numpy as np
 import pytest
 
-from kgdata.config import PlaneConfig, RenderConfig
+from kgdata.config import PlaneConfig, RenderConfig, VerifyConfig
 from kgdata.pipeline.executors import LocalExecutor
 from kgdata.render.background import find_backgrounds, find_plane, load_background, support_region
 from kgdata.render.camera import backproject
 from kgdata.render.stage import run_render
-from kgdata.verify import verify_dataset
+from kgdata.verify.stage import run_verify
 
 pytestmark = pytest.mark.real
 SAMPLE_MESHES = Path(__file__).resolve().parents[2] / "samples" / "meshes"
@@ -43,7 +43,7 @@ def test_render_on_real_tables(test_data, tmp_path):
         min_visible_px=300, placement_tries=400, seed=3)
     report = run_render(config, tmp_path, LocalExecutor(1))
     assert report["frames_written"] >= 2, report["frames_skipped"]
-    check = verify_dataset(tmp_path)
+    check = run_verify(VerifyConfig(), tmp_path, LocalExecutor(1))
     assert check["ok"], check["failed"]
     assert check["worst"]["rotation_deg"] < 2 and check["worst"]["iou"] >= 0.9
     camera = json.loads((tmp_path / "00000" / "scene_camera.json").read_text())
