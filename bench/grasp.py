@@ -41,7 +41,7 @@ from kgdata.config import GraspObjectsConfig  # noqa: E402
 from kgdata.grasp.candidates import fibonacci_views, grasp_rotations, inplane_angles  # noqa: E402
 from kgdata.grasp.collision import SceneCollider  # noqa: E402
 from kgdata.grasp.gripper import PRESETS, gripper_geometry  # noqa: E402
-from kgdata.grasp.objects import label_points, prepare_object  # noqa: E402
+from kgdata.grasp.labels import label_points, prepare_object  # noqa: E402
 from kgdata.grasp.stage import run_grasp_objects  # noqa: E402
 from kgdata.pipeline.executors import LocalExecutor  # noqa: E402
 from kgdata.synth.shapes import generate_instance  # noqa: E402

@@ -22,7 +22,7 @@ from kgdata.grasp.collision import box_point_counts, merged_boxes
 from kgdata.grasp.contacts import SurfaceRays, closing_contacts, grasp_widths
 from kgdata.grasp.force_closure import FRICTION_LEVELS, friction_label, min_friction
 from kgdata.grasp.gripper import PRESETS, gripper_from_dict, gripper_geometry, load_gripper
-from kgdata.grasp.objects import friction_labels, label_points, prepare_object
+from kgdata.grasp.labels import friction_labels, label_points, prepare_object
 from kgdata.grasp.stage import run_grasp_objects
 from kgdata.io.grasps import iter_label_blocks, read_grasp_labels
 from kgdata.pipeline.executors import LocalExecutor

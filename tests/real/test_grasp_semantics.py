@@ -19,7 +19,7 @@ from scipy.spatial import cKDTree
 from kgdata.config import GraspObjectsConfig
 from kgdata.grasp.candidates import fibonacci_views, grasp_rotations, inplane_angles
 from kgdata.grasp.gripper import PRESETS, gripper_geometry, load_gripper
-from kgdata.grasp.objects import friction_labels, label_candidates, label_points, prepare_object
+from kgdata.grasp.labels import friction_labels, label_candidates, label_points, prepare_object
 from tests.grasp_fixtures import FRANKA_TOML
 
 pytestmark = pytest.mark.real
