@@ -143,36 +143,55 @@ def _box_meets_mesh(px, py, pz, hx, hy, hz, turn, vertices, faces, bounds, grid_
     return False
 
 
+@numba.njit(cache=True, inline="always")
+def _box_state(values, origin, spacing, slack_low, slack_high, low, high, scale, turn, shift,
+               solid, cx, cy, cz, hx, hy, hz):
+    """(state, lower bound) of a box (grasp frame): ``HIT``, ``FREE``, or ``UNKNOWN`` (open)."""
+    px = shift[0] + turn[0, 0] * cx + turn[0, 1] * cy + turn[0, 2] * cz
+    py = shift[1] + turn[1, 0] * cx + turn[1, 1] * cy + turn[1, 2] * cz
+    pz = shift[2] + turn[2, 0] * cx + turn[2, 1] * cy + turn[2, 2] * cz
+    lower, upper, inside = _field_bounds(values, origin, spacing, slack_low, slack_high, low,
+                                         high, scale, px, py, pz)
+    if solid and (inside or upper <= min(hx, min(hy, hz))):
+        return HIT, lower
+    if lower > np.sqrt(hx * hx + hy * hy + hz * hz):
+        return FREE, lower
+    return UNKNOWN, lower
+
+
 @numba.njit(cache=True)
 def _pair_status(values, origin, spacing, slack_low, slack_high, low, high, scale,
                  turn, shift, centres, halves, levels, solid, stack, exact, vertices, faces,
                  bounds, grid_origin, grid_spacing, grid_shape, grid_start, grid_items, corners):
     """FREE/HIT/UNKNOWN of one pose against one obstacle (boxes in the grasp frame); with
-    ``exact``, boxes still open at the last level are tested against the triangles."""
+    ``exact``, boxes still open at the last level are tested against the triangles.
+
+    A box is classified when it is made; of two open halves the one nearer the surface is
+    explored first, so a collision is found early."""
     top = 0
     for b in range(centres.shape[0]):
-        for k in range(3):
-            stack[top, k] = centres[b, k]
-            stack[top, 3 + k] = halves[b, k]
-        stack[top, 6] = 0
-        top += 1
+        state, lower = _box_state(values, origin, spacing, slack_low, slack_high, low, high,
+                                  scale, turn, shift, solid, centres[b, 0], centres[b, 1],
+                                  centres[b, 2], halves[b, 0], halves[b, 1], halves[b, 2])
+        if state == HIT:
+            return HIT
+        if state == UNKNOWN:
+            for k in range(3):
+                stack[top, k] = centres[b, k]
+                stack[top, 3 + k] = halves[b, k]
+            stack[top, 6] = 0
+            top += 1
     unknown = False
     while top > 0:
         top -= 1
         cx, cy, cz = stack[top, 0], stack[top, 1], stack[top, 2]
         hx, hy, hz = stack[top, 3], stack[top, 4], stack[top, 5]
         level = stack[top, 6]
-        px = shift[0] + turn[0, 0] * cx + turn[0, 1] * cy + turn[0, 2] * cz
-        py = shift[1] + turn[1, 0] * cx + turn[1, 1] * cy + turn[1, 2] * cz
-        pz = shift[2] + turn[2, 0] * cx + turn[2, 1] * cy + turn[2, 2] * cz
-        lower, upper, inside = _field_bounds(values, origin, spacing, slack_low, slack_high, low,
-                                             high, scale, px, py, pz)
-        if solid and (inside or upper <= min(hx, min(hy, hz))):
-            return HIT
-        if lower > np.sqrt(hx * hx + hy * hy + hz * hz):
-            continue
         if level >= levels:
             if exact:
+                px = shift[0] + turn[0, 0] * cx + turn[0, 1] * cy + turn[0, 2] * cz
+                py = shift[1] + turn[1, 0] * cx + turn[1, 1] * cy + turn[1, 2] * cz
+                pz = shift[2] + turn[2, 0] * cx + turn[2, 1] * cy + turn[2, 2] * cz
                 if _box_meets_mesh(px, py, pz, hx, hy, hz, turn, vertices, faces, bounds,
                                    grid_origin, grid_spacing, grid_shape, grid_start, grid_items,
                                    corners):
@@ -181,11 +200,29 @@ def _pair_status(values, origin, spacing, slack_low, slack_high, low, high, scal
                 unknown = True
             continue
         axis = 0 if hx >= hy and hx >= hz else (1 if hy >= hz else 2)
-        for sign in (-1.0, 1.0):
-            stack[top, 0], stack[top, 1], stack[top, 2] = cx, cy, cz
-            stack[top, 3], stack[top, 4], stack[top, 5] = hx, hy, hz
-            stack[top, 3 + axis] /= 2.0
-            stack[top, axis] += sign * stack[top, 3 + axis]
+        half = (hx / 2.0 if axis == 0 else hx, hy / 2.0 if axis == 1 else hy,
+                hz / 2.0 if axis == 2 else hz)
+        step = half[axis]
+        dx, dy, dz = (step if axis == 0 else 0.0), (step if axis == 1 else 0.0), \
+            (step if axis == 2 else 0.0)
+        low_state, low_lower = _box_state(values, origin, spacing, slack_low, slack_high, low,
+                                          high, scale, turn, shift, solid, cx - dx, cy - dy,
+                                          cz - dz, half[0], half[1], half[2])
+        if low_state == HIT:
+            return HIT
+        high_state, high_lower = _box_state(values, origin, spacing, slack_low, slack_high, low,
+                                            high, scale, turn, shift, solid, cx + dx, cy + dy,
+                                            cz + dz, half[0], half[1], half[2])
+        if high_state == HIT:
+            return HIT
+        # push the farther open half first: the nearer is popped, and explored, first
+        for i in range(2):
+            sign = -1.0 if (i == 0) == (low_lower >= high_lower) else 1.0
+            if (low_state if sign < 0 else high_state) != UNKNOWN:
+                continue
+            stack[top, 0], stack[top, 1], stack[top, 2] = cx + sign * dx, cy + sign * dy, \
+                cz + sign * dz
+            stack[top, 3], stack[top, 4], stack[top, 5] = half[0], half[1], half[2]
             stack[top, 6] = level + 1
             top += 1
     return UNKNOWN if unknown else FREE

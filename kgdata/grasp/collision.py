@@ -272,7 +272,7 @@ class SceneCollider:
     def __init__(self, geometry: GripperGeometry,
                  obstacles: list[tuple[trimesh.Trimesh, np.ndarray]],
                  plane: tuple[np.ndarray, float] | None = None, fields: list | None = None,
-                 grids: list | None = None, levels: int = 7, bvhs: dict | None = None):
+                 grids: list | None = None, levels: int = 8, bvhs: dict | None = None):
         import fcl
 
         bvhs = {} if bvhs is None else bvhs
