@@ -6,8 +6,9 @@ The models are ``bench/grasp_scenes.py``'s five procedural objects, labelled on 
 grid (300 views x 12 angles x 4 depths at the default point spacing) once into its cache; the
 scenes use the samples' background with the camera25 recipe's render settings (5 objects,
 Kinect-like depth noise; no distractors: the five are the only models) and its grasp-scenes
-settings (the observed scope). There is no baseline to compare with here: the figures are the
-rates themselves, in one run, and the estimate printed is the one ``recipes/camera25.toml``
+settings (the observed scope). The baseline is what one machine runs without a cluster: the same
+stages on local worker processes (``LocalExecutor``), on a subset of the frames; the ratio shows
+what the cluster costs per frame. The estimate printed is the one ``recipes/camera25.toml``
 quotes.
 
 Run: ``.venv/bin/python bench/scale.py [--frames 2000] [--workers 2] [--cache DIR]``.
@@ -36,7 +37,7 @@ from grasp_scenes import labelled_models  # noqa: E402
 from kgdata.categories import category  # noqa: E402
 from kgdata.config import GraspScenesConfig, RenderConfig  # noqa: E402
 from kgdata.grasp.stage import run_grasp_scenes  # noqa: E402
-from kgdata.pipeline.executors import DaskExecutor  # noqa: E402
+from kgdata.pipeline.executors import DaskExecutor, LocalExecutor  # noqa: E402
 from kgdata.render.stage import run_render  # noqa: E402
 
 CAMERA25 = tomllib.loads((REPO / "recipes" / "camera25.toml").read_text("utf-8"))
@@ -79,9 +80,30 @@ def start_cluster(folder: Path, workers: int) -> tuple[list[subprocess.Popen], s
     return processes, json.loads(file.read_text())["address"]
 
 
+def stage_rates(executor, frames: int, workers: int, folder: Path, models: Path,
+                labels: Path) -> dict[str, float]:
+    """Frames/s per worker of render and grasp scenes on ``frames`` frames in ``folder``."""
+    render = RenderConfig(**{**CAMERA25["render"], "frames": frames, "distractors": 0,
+                             "models": [models],
+                             "backgrounds": [REPO / "samples" / "backgrounds" / "table_000"]})
+    clock = time.perf_counter()
+    report = run_render(render, folder / "render", executor)
+    seconds = time.perf_counter() - clock
+    assert not report["failed"], report["failed"][:3]
+    rates = {"render": report["frames_written"] / seconds / workers}
+    scenes = GraspScenesConfig(**CAMERA25["grasp_scenes"], figure=False)
+    clock = time.perf_counter()
+    report = run_grasp_scenes(scenes, folder / "render", labels, folder / "graspness", executor)
+    seconds = time.perf_counter() - clock
+    assert not report["failed"], report["failed"][:3]
+    rates["grasp_scenes"] = report["counts"]["done"] / seconds / workers
+    return rates
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=2000)
+    parser.add_argument("--baseline-frames", type=int, default=200)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--cache", type=Path,
                         default=Path(tempfile.gettempdir()) / "kgdata-bench-grasp-scenes")
@@ -90,32 +112,18 @@ def main() -> None:
     labelled_models(args.cache)
     print(f"models and labels ready ({time.perf_counter() - clock:.0f} s)")
     tmp = Path(tempfile.mkdtemp(prefix="kgdata-scale-"))
+    models = labelled_copy(args.cache / "models", tmp / "models")
+    labels = args.cache / "labels"
+    # the baseline: the same stages on local worker processes, what one machine runs
+    local = stage_rates(LocalExecutor(args.workers), args.baseline_frames, args.workers,
+                        tmp / "local", models, labels)
     processes, address = start_cluster(tmp, args.workers)
-    rates = {}
     try:
         with DaskExecutor(address) as executor:
             while executor.workers < args.workers:
                 time.sleep(0.2)
-            models = labelled_copy(args.cache / "models", tmp / "models")
-            render = RenderConfig(**{**CAMERA25["render"], "frames": args.frames,
-                                     "distractors": 0,
-                                     "models": [models],
-                                     "backgrounds": [REPO / "samples" / "backgrounds" /
-                                                     "table_000"]})
-            clock = time.perf_counter()
-            report = run_render(render, tmp / "render", executor)
-            seconds = time.perf_counter() - clock
-            assert not report["failed"], report["failed"][:3]
-            rates["render"] = report["frames_written"] / seconds / args.workers
-
-            scenes = GraspScenesConfig(**CAMERA25["grasp_scenes"], figure=False)
-            clock = time.perf_counter()
-            report = run_grasp_scenes(scenes, tmp / "render", args.cache / "labels",
-                                      tmp / "graspness", executor)
-            seconds = time.perf_counter() - clock
-            assert not report["failed"], report["failed"][:3]
-            labelled = report["counts"]["done"]
-            rates["grasp_scenes"] = labelled / seconds / args.workers
+            rates = stage_rates(executor, args.frames, args.workers, tmp / "dask", models,
+                                labels)
             peaks = executor.client.run(peak_memory_mib)
     finally:
         for process in reversed(processes):
@@ -124,19 +132,18 @@ def main() -> None:
             process.wait(timeout=30)
         shutil.rmtree(tmp, ignore_errors=True)
     print(f"{args.frames:,} frames on a local Dask cluster of {args.workers} single-threaded "
-          f"workers (scheduler in its own process)")
-    print(f"  render        {rates['render']:6.2f} frames/s per worker")
-    print(f"  grasp scenes  {rates['grasp_scenes']:6.2f} frames/s per worker "
-          f"({labelled:,} frames, collision {scenes.collision}, scope "
-          f"{scenes.collision_scope})")
-    print(f"  peak memory per worker: {max(peaks.values()):,.0f} MiB (all: "
+          f"workers (scheduler in its own process); baseline: {args.baseline_frames:,} frames "
+          f"on {args.workers} local worker processes")
+    for stage in ("render", "grasp_scenes"):
+        print(f"  {stage:13s} baseline {local[stage]:6.2f}, Dask {rates[stage]:6.2f} frames/s "
+              f"per worker ({rates[stage] / local[stage]:.2f}x)")
+    print(f"  peak memory per Dask worker: {max(peaks.values()):,.0f} MiB (all: "
           f"{', '.join(f'{v:,.0f}' for v in peaks.values())})")
-    hours = {"render": CAMERA25_FRAMES / rates["render"] / 3600,
-             "grasp_scenes": CAMERA25_FRAMES / rates["grasp_scenes"] / 3600}
-    print(f"camera25 ({CAMERA25_FRAMES:,} frames): render {hours['render']:,.0f} core-h, "
-          f"grasp scenes {hours['grasp_scenes']:,.0f} core-h, together "
-          f"{sum(hours.values()):,.0f} core-h ({sum(hours.values()) / 64:.1f} h on 64 cores), "
-          f"plus grasp objects for {CAMERA25_MODELS:,} models (bench/grasp.py)")
+    hours = {stage: CAMERA25_FRAMES / rates[stage] / 3600 for stage in rates}
+    print(f"camera25 ({CAMERA25_FRAMES:,} frames) at the Dask rates: render "
+          f"{hours['render']:,.0f} core-h, grasp scenes {hours['grasp_scenes']:,.0f} core-h, "
+          f"together {sum(hours.values()):,.0f} core-h ({sum(hours.values()) / 64:.1f} h on 64 "
+          f"cores), plus grasp objects for {CAMERA25_MODELS:,} models (bench/grasp.py)")
 
 
 if __name__ == "__main__":
