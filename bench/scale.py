@@ -46,9 +46,11 @@ CAMERA25_MODELS = 1_000
 
 
 def peak_memory_mib() -> float:
-    import resource
+    """This process's peak resident memory (its address space's high-water mark)."""
+    import re
 
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    status = Path("/proc/self/status").read_text()
+    return int(re.search(r"VmHWM:\s+(\d+) kB", status).group(1)) / 1024
 
 
 def labelled_copy(models: Path, folder: Path) -> Path:

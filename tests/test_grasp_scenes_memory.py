@@ -1,6 +1,8 @@
 """Peak memory of a grasp-scenes worker on full-grid labels (300 views x 12 angles x 4 depths)
-of five 3,000-point objects: measured in a fresh process, against the bound documented in
-``kgdata/grasp/scenes.py`` (:data:`~kgdata.grasp.scenes.WORKER_MEMORY_BOUND_MIB`)."""
+of five 3,000-point objects, measured in fresh processes against the bounds documented in
+``kgdata/grasp/scenes.py``: the first process on a machine compiles the collision kernels
+(numba caches them), :data:`~kgdata.grasp.scenes.COLD_WORKER_MEMORY_BOUND_MIB`; every later
+one, :data:`~kgdata.grasp.scenes.WORKER_MEMORY_BOUND_MIB`."""
 
 from __future__ import annotations
 
@@ -14,7 +16,7 @@ import trimesh
 from kgdata.grasp.candidates import fibonacci_views, inplane_angles
 from kgdata.grasp.force_closure import FRICTION_LEVELS
 from kgdata.grasp.gripper import PRESETS
-from kgdata.grasp.scenes import WORKER_MEMORY_BOUND_MIB
+from kgdata.grasp.scenes import COLD_WORKER_MEMORY_BOUND_MIB, WORKER_MEMORY_BOUND_MIB
 from kgdata.io.grasps import LABEL_FORMAT, LabelGrid, write_grasp_labels, write_label_part
 from kgdata.synth.shapes import generate_instance
 from tests.grasp_fixtures import make_model, on_table, write_scene
@@ -74,20 +76,28 @@ def test_worker_memory_on_full_grid_labels_of_five_objects(tmp_path):
                                0.075 * np.sin(2 * np.pi * k / 5))) for k, f in enumerate(folders)]
     write_scene(tmp_path / "scenes", placements, scene=0)
     script = (
-        "import resource, sys\n"
+        "import re, sys\n"
         "from pathlib import Path\n"
         "from kgdata.config import GraspScenesConfig\n"
         "from kgdata.grasp.stage import run_grasp_scenes\n"
         "root = Path(sys.argv[1])\n"
         "report = run_grasp_scenes(GraspScenesConfig(figure=False), root / 'scenes',\n"
-        "                          root / 'labels', root / 'out')\n"
+        "                          root / 'labels', root / sys.argv[2])\n"
         "assert not report['failed'], report['failed']\n"
         "print(report['frames']['00000/0000']['candidates'])\n"
-        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024)\n")
-    done = subprocess.run([sys.executable, "-c", script, str(tmp_path)], capture_output=True,
-                          text=True, timeout=900)
-    assert done.returncode == 0, done.stderr[-3000:]
-    candidates, peak_mib = (int(v) for v in done.stdout.split()[-2:])
-    assert candidates > 5 * POINTS * VIEWS * ANGLES * len(DEPTHS) * 0.02
-    assert peak_mib < WORKER_MEMORY_BOUND_MIB, f"peak {peak_mib} MiB"
-    print(f"grasp-scenes worker peak: {peak_mib} MiB for {candidates:,} candidates")
+        # the high-water mark of this address space (ru_maxrss would carry pytest's from the
+        # fork)
+        "status = Path('/proc/self/status').read_text()\n"
+        "print(int(re.search(r'VmHWM:\\s+(\\d+) kB', status).group(1)) // 1024)\n")
+    peaks = []
+    for out in ("first", "second"):  # the second finds the kernels compiled
+        done = subprocess.run([sys.executable, "-c", script, str(tmp_path), out],
+                              capture_output=True, text=True, timeout=900)
+        assert done.returncode == 0, done.stderr[-3000:]
+        candidates, peak_mib = (int(v) for v in done.stdout.split()[-2:])
+        assert candidates > 5 * POINTS * VIEWS * ANGLES * len(DEPTHS) * 0.02
+        peaks.append(peak_mib)
+    assert peaks[0] < COLD_WORKER_MEMORY_BOUND_MIB, f"first worker: peak {peaks[0]} MiB"
+    assert peaks[1] < WORKER_MEMORY_BOUND_MIB, f"peak {peaks[1]} MiB"
+    print(f"grasp-scenes worker peak: {peaks[1]} MiB ({peaks[0]} MiB compiling) for "
+          f"{candidates:,} candidates")

@@ -52,8 +52,11 @@ from kgdata.pipeline.batch import UnitResult
 STAGE = "grasp-scenes"
 SCALE_TOLERANCE = 0.02
 #: Documented peak memory (MiB) of one worker labelling frames of five objects with full-grid
-#: labels of 3,000 points each (tests/test_grasp_scenes_memory.py measures it).
+#: labels of 3,000 points each (tests/test_grasp_scenes_memory.py measures it) ...
 WORKER_MEMORY_BOUND_MIB = 1024
+#: ... and of the first worker on a machine, which also compiles the collision kernels (numba
+#: caches them for the others).
+COLD_WORKER_MEMORY_BOUND_MIB = 1536
 
 
 @dataclass
