@@ -261,12 +261,24 @@ class SceneCollider:
     plane
         ``(normal (3,), offset)`` of the support plane ``normal . X + offset = 0`` with the
         normal pointing to the free side, or ``None``.
-
+    fields
+        One :class:`~kgdata.mesh.distance_field.DistanceField` per obstacle (its frame): the
+        fast path (:mod:`kgdata.grasp.certificates`); ``None``: FCL for every pair.
+    grids
+        One :class:`~kgdata.mesh.triangle_grid.TriangleGrid` per obstacle for the fast path's
+        exact tests; ``None``: built here from the meshes.
+    levels
+        Halvings of the gripper's boxes before the exact test (fast path).
+    bvhs
+        ``id(mesh) -> (BVH, mesh)`` shared by the colliders of a frame, so each obstacle's FCL
+        model is built once.
 
     Attributes
     ----------
     checks
         Narrow-phase FCL checks made so far (gripper pose x obstacle).
+    certified
+        Poses the fast path decided without FCL so far.
     """
 
     def __init__(self, geometry: GripperGeometry,

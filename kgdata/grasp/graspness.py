@@ -13,29 +13,10 @@ from scipy.spatial import cKDTree
 _MU_SLACK = 1e-6
 
 
-def point_graspness(scores: np.ndarray, collision: np.ndarray, mu_max: float) -> np.ndarray:
-    """Graspness of label points.
-
-    Parameters
-    ----------
-    scores
-        (n, V, A, D) mu labels (-1: no force closure).
-    collision
-        (n, V, A, D) bool, any collision (object or scene).
-    mu_max
-        The quality threshold as a friction coefficient.
-
-    Returns
-    -------
-    (n,) float32 in [0, 1].
-    """
-    good = (scores > 0) & (scores <= mu_max + _MU_SLACK) & ~collision
-    return good.reshape(len(scores), -1).mean(axis=1).astype(np.float32)
-
-
 def table_graspness(table, hit: np.ndarray, mu_max: float) -> np.ndarray:
-    """Graspness of a :class:`~kgdata.grasp.model_cache.CandidateTable`'s label points, as
-    :func:`point_graspness` of the full grids (candidates outside the table never count).
+    """Graspness of a :class:`~kgdata.grasp.model_cache.CandidateTable`'s label points: the
+    share of each point's V*A*D candidates with 0 < mu <= mu_max and no collision (candidates
+    outside the table have no force closure or hit the object, so they never count).
 
     hit: (C,) bool scene collision per candidate. Returns (Np,) float32 in [0, 1].
     """

@@ -125,18 +125,23 @@ def load_instances(label_file: Path, labels_dir: Path) -> list[SceneInstance]:
     return instances
 
 
-def instance_collisions(item: SceneInstance, table: CandidateTable, collider: SceneCollider,
-                        chunk: int) -> np.ndarray:
+def camera_label_points(item: SceneInstance, table: CandidateTable) -> np.ndarray:
+    """(Np, 3) float64 label points of ``item`` in the camera frame (scaled by
+    ``label_scale``, then the instance's pose)."""
+    return (table.points.astype(np.float64) * item.label_scale) @ item.pose[:3, :3].T \
+        + item.pose[:3, 3]
+
+
+def instance_collisions(item: SceneInstance, table: CandidateTable, camera_points: np.ndarray,
+                        collider: SceneCollider, chunk: int) -> np.ndarray:
     """(C,) bool: the table's candidates of ``item`` that hit another object or the table.
 
-    Candidates are put in the camera frame with the instance's pose (label points scaled by
-    ``label_scale``) and tested ``chunk`` at a time (bounded memory).
+    Candidates are put in the camera frame with the instance's pose (``camera_points``, from
+    :func:`camera_label_points`) and tested ``chunk`` at a time (bounded memory).
     """
     grid = read_label_grid(item.labels)
     rotations = grasp_rotations(grid.views, grid.angles).reshape(-1, 3, 3)
-    rotation, translation = item.pose[:3, :3], item.pose[:3, 3]
-    camera_points = (table.points.astype(np.float64) * item.label_scale) @ rotation.T \
-        + translation
+    rotation = item.pose[:3, :3]
     hit = np.zeros(len(table.point), bool)
     for start in range(0, len(hit), chunk):
         part = slice(start, start + chunk)
@@ -243,12 +248,12 @@ def label_frame(unit: FrameUnit) -> UnitResult:
     bvhs: dict = {}  # each obstacle's FCL model built once per frame
     for k, item in enumerate(labelled):
         table = data[item.key][0]
-        camera_points = ((table.points * item.label_scale) @ item.pose[:3, :3].T
-                         + item.pose[:3, 3]).astype(np.float32)
+        camera_points = camera_label_points(item, table)
+        label_points[item.inst_id] = [camera_points.astype(np.float32)]
         used = None
         if unit.config.collision_scope == "observed":
-            used = nearest_label_points(camera_points, observed_points(depth, mask, camera,
-                                                                       item.inst_id)[2])
+            used = nearest_label_points(label_points[item.inst_id][0],
+                                        observed_points(depth, mask, camera, item.inst_id)[2])
             table = table.subset(np.isin(table.point, used))
         spec = unit.gripper or item.record["gripper"]
         geometry = gripper_geometry(gripper_from_dict(spec))
@@ -256,7 +261,8 @@ def label_frame(unit: FrameUnit) -> UnitResult:
         collider = SceneCollider(geometry, [(o.mesh, o.pose) for o in others], plane,
                                  fields=[fields[id(o)] for o in others] if fast else None,
                                  bvhs=bvhs)
-        hit = instance_collisions(item, table, collider, unit.config.chunk_candidates)
+        hit = instance_collisions(item, table, camera_points, collider,
+                                  unit.config.chunk_candidates)
         stats["candidates"] += len(hit)
         stats["checks"] += collider.checks
         stats["certified"] += collider.certified
@@ -264,7 +270,6 @@ def label_frame(unit: FrameUnit) -> UnitResult:
         if used is not None:  # points no observed point takes its value from: not tested
             values[np.setdiff1d(np.arange(len(values)), used)] = np.nan
         graspness[item.inst_id] = [values]
-        label_points[item.inst_id] = [camera_points]
         arrays.append((f"arr_{k}", np.bool_, table.shape,
                        collision_blocks(table, hit, unit.config.block_points)))
     write_npz(collision_path, arrays)
