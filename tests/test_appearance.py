@@ -391,6 +391,7 @@ def reference_renderer():
 def test_texture_mapping_matches_pyrender(test_data, tmp_path, instance, file):
     import pyrender
 
+    from kgdata.render.camera import pixel_rays
     from kgdata.render.pool import worker_renderer
     from kgdata.render.renderer import opengl_camera_pose
     from kgdata.render.shading import Lighting, shade
@@ -417,7 +418,8 @@ def test_texture_mapping_matches_pyrender(test_data, tmp_path, instance, file):
     ids, depth = renderer.render_instances()
     flat = Lighting(1.0, (np.array([0.0, 1.0, 0.0]), 0.0, np.ones(3)), [])
     ours = shade(renderer.render_normals(), renderer.render_albedo(), ids, depth,
-                 pose[None, :3, :3], np.ones((1, 3)), np.array([1.0]), np.array([0.0]), flat, k)
+                 pose[None, :3, :3], np.ones((1, 3)), np.array([1.0]), np.array([0.0]), flat,
+                 pixel_rays(k))
     # pyrender on the source file, as trimesh loads it, at the same pose
     source = trimesh.load(test_data / "meshes" / category / name / file, process=False)
     raw_pose = pose @ np.diag([scale] * 3 + [1.0]) @ np.array(record.meta["raw_to_nocs"])

@@ -29,7 +29,7 @@ from kgdata.io.nocs import (
 from kgdata.mesh.appearance import Appearance
 from kgdata.render.background import Background, Support
 from kgdata.render.camera import pixel_rays
-from kgdata.render.composite import composite, nocs_map, visible_ids
+from kgdata.render.composite import Composite, composite, nocs_map, visible_ids
 from kgdata.render.noise import kinect_noise
 from kgdata.render.placement import ObjectSpec, PlacementError, Placer
 from kgdata.render.pool import BackgroundLook, ModelEntry, background_look
@@ -42,6 +42,9 @@ from kgdata.render.shadows import receiver_visibility, shadow_map, visibility
 VISIBILITY_ROUNDS = 3
 #: Handle pixels needed for a mug's handle to count as visible.
 HANDLE_MIN_PX = 10
+#: Margin (px) of the shading window around the instance pass's objects: anti-aliasing draws
+#: only pixels next to one (:func:`~kgdata.render.shading.coverage_fill`), 1 px would do.
+WINDOW_MARGIN_PX = 2
 
 
 @dataclass
@@ -97,8 +100,15 @@ def shade_and_composite(renderer: SceneRenderer, background: Background, support
     Returns the :class:`~kgdata.render.composite.Composite` (labels from ``ids``/``depth``).
     """
     clock = time.perf_counter()
-    normals = renderer.render_normals()
-    albedo = renderer.render_albedo()
+    # everything but the table's shadow happens on the objects' pixels and the partly covered
+    # ones around them: the colour passes and the shading work on that window of the frame
+    y0, x0, y1, x1 = mask_bbox(ids > 0)
+    h, w = ids.shape
+    window = (max(y0 - WINDOW_MARGIN_PX, 0), max(x0 - WINDOW_MARGIN_PX, 0),
+              min(y1 + WINDOW_MARGIN_PX, h), min(x1 + WINDOW_MARGIN_PX, w))
+    box = (slice(window[0], window[2]), slice(window[1], window[3]))
+    normals = renderer.render_normals(window)
+    albedo = renderer.render_albedo(window)
     shown = [i for i, pose in enumerate(poses) if pose is not None]
     shadow = None
     if config.shadows and shown:
@@ -109,21 +119,24 @@ def shade_and_composite(renderer: SceneRenderer, background: Background, support
     timings["passes"] += time.perf_counter() - clock
     clock = time.perf_counter()
     k = background.intrinsics
-    visible = visible_ids(ids, depth, background.depth) > 0
+    ids_b, depth_b, backdrop_depth = ids[box], depth[box], background.depth[box]
+    rays = pixel_rays(k)[box]
     if config.antialias:
         alpha = normals[..., 3]
-        fill_ids, fill_depth = coverage_fill(ids, depth, alpha)
+        fill_ids, fill_depth = coverage_fill(ids_b, depth_b, alpha)
     else:
-        alpha = np.where(visible, 255, 0).astype(np.uint8)
-        fill_ids, fill_depth = ids, depth
+        alpha = np.where(visible_ids(ids_b, depth_b, backdrop_depth) > 0, 255, 0).astype(np.uint8)
+        fill_ids, fill_depth = ids_b, depth_b
     backdrop = background.color
     sun_seen = None
     if shadow is not None:
         radius = np.radians(config.lights.sun_radius_deg)
-        sun_seen = np.ones(ids.shape, np.float32)
+        sun_seen = np.ones(ids_b.shape, np.float32)
         on_object = fill_ids > 0
-        sun_seen[on_object] = visibility(
-            pixel_rays(k)[on_object] * fill_depth[on_object][:, None], shadow, radius)
+        sun_seen[on_object] = visibility(rays[on_object] * fill_depth[on_object][:, None],
+                                         shadow, radius)
+        visible = np.zeros(ids.shape, bool)
+        visible[box] = visible_ids(ids_b, depth_b, backdrop_depth) > 0
         lit = np.ones(ids.size, np.float32)
         if look.receivers is not None:
             lit[look.receivers.pixels] = receiver_visibility(look.receivers, shadow, radius)
@@ -144,12 +157,19 @@ def shade_and_composite(renderer: SceneRenderer, background: Background, support
     rotations = np.stack([np.eye(3) if p is None else p[:3, :3] for p in poses])
     shaded = shade(normals, albedo, fill_ids, fill_depth, rotations, tints,
                    np.array([o.roughness for o in objects]),
-                   np.array([o.metallic for o in objects]), lighting, k, sun_seen)
-    frame = composite(backdrop, background.depth, shaded, alpha, ids, depth,
-                      fill_ids if config.antialias else None,
-                      fill_depth if config.antialias else None)
+                   np.array([o.metallic for o in objects]), lighting, rays, sun_seen)
+    part = composite(backdrop[box], backdrop_depth, shaded, alpha, ids_b, depth_b,
+                     fill_ids if config.antialias else None,
+                     fill_depth if config.antialias else None)
+    frame = Composite(backdrop.copy(), background.depth.astype(np.float32),
+                      np.zeros(ids.shape, np.float32), np.zeros(ids.shape, np.uint8))
+    for whole, inside in ((frame.color, part.color), (frame.composed_depth, part.composed_depth),
+                          (frame.object_depth, part.object_depth), (frame.ids, part.ids)):
+        whole[box] = inside
     if config.sensor.enabled:
-        frame.color = apply_sensor(frame.color, alpha > 0, config.sensor, look.noise, rng,
+        region = np.zeros(ids.shape, bool)
+        region[box] = alpha > 0
+        frame.color = apply_sensor(frame.color, region, config.sensor, look.noise, rng,
                                    look.blur)
     timings["composite"] += time.perf_counter() - clock
     return frame

@@ -22,6 +22,12 @@ and, for shadows, a depth-only pass from an orthographic camera looking along th
 (:meth:`SceneRenderer.render_light_depth`, at its own resolution: the viewport is resized for
 it and back).
 
+Read-back: pyrender resolves and reads the colour and the depth buffer after every pass and
+linearises the depth for a perspective camera. The colour passes need no depth and the light
+pass needs its raw window depth (orthographic), so :func:`read_only_what_is_needed` hooks the
+read-back of pyrender 0.1.45's ``Renderer._read_main_framebuffer`` (the one place it does this)
+for those two kinds of pass; the instance pass keeps pyrender's own read.
+
 Shading with randomised lights and materials is computed from the normal and albedo passes
 (:mod:`kgdata.render.shading`); the NOCS map exactly from the instance pass
 (:func:`kgdata.render.composite.nocs_map`): a vertex-colour NOCS pass through pyrender's
@@ -37,6 +43,7 @@ import trimesh
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 import pyrender  # noqa: E402
+from OpenGL import GL  # noqa: E402
 
 from kgdata.mesh.appearance import Appearance  # noqa: E402
 from kgdata.render.camera import Intrinsics  # noqa: E402
@@ -45,14 +52,47 @@ from kgdata.render.materials import albedo_mesh  # noqa: E402
 #: OpenCV camera axes (x right, y down, z forward) -> OpenGL camera axes (x right, y up, z back).
 _CV_TO_GL = np.diag([1.0, -1.0, -1.0, 1.0])
 _Z_NEAR, _Z_FAR = 0.05, 20.0
-_FLAT = pyrender.RenderFlags.FLAT | pyrender.RenderFlags.RGBA
+#: Render-flag bits pyrender does not use: read back the colour only / the window depth only.
+_COLOR_ONLY, _WINDOW_DEPTH = 1 << 20, 1 << 21
+_FLAT = pyrender.RenderFlags.FLAT | pyrender.RenderFlags.RGBA | _COLOR_ONLY
 _SEG = pyrender.RenderFlags.SEG
-_DEPTH = pyrender.RenderFlags.DEPTH_ONLY
+_DEPTH = pyrender.RenderFlags.DEPTH_ONLY | _WINDOW_DEPTH
 
 
 def opengl_camera_pose(world_from_camera_cv: np.ndarray) -> np.ndarray:
     """pyrender camera-node pose (4, 4) of a camera whose OpenCV pose in the world is given."""
     return world_from_camera_cv @ _CV_TO_GL
+
+
+def read_only_what_is_needed(offscreen: pyrender.OffscreenRenderer) -> None:
+    """Make ``offscreen`` read back only the buffer a pass asks for.
+
+    With ``_COLOR_ONLY`` in the flags a pass returns ``(color, None)``: (H, W, 4) uint8 RGBA,
+    the multisampled colour resolved as pyrender resolves it, no depth resolved or read; with
+    ``_WINDOW_DEPTH`` it returns the (H, W) float32 window depth in [0, 1] (1 = nothing),
+    not linearised. Other passes go through pyrender's read unchanged.
+    """
+    inner = offscreen._renderer
+    read_both = inner._read_main_framebuffer
+
+    def read(scene, flags):
+        if not flags & (_COLOR_ONLY | _WINDOW_DEPTH):
+            return read_both(scene, flags)
+        width, height = inner._main_fb_dims
+        buffer_bit, filter_, form, dtype, channels = (
+            (GL.GL_COLOR_BUFFER_BIT, GL.GL_LINEAR, GL.GL_RGBA, GL.GL_UNSIGNED_BYTE, 4)
+            if flags & _COLOR_ONLY else
+            (GL.GL_DEPTH_BUFFER_BIT, GL.GL_NEAREST, GL.GL_DEPTH_COMPONENT, GL.GL_FLOAT, 1))
+        GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, inner._main_fb_ms)
+        GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, inner._main_fb)
+        GL.glBlitFramebuffer(0, 0, width, height, 0, 0, width, height, buffer_bit, filter_)
+        GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, inner._main_fb)
+        data = GL.glReadPixels(0, 0, width, height, form, dtype)
+        image = np.frombuffer(data, np.uint8 if channels == 4 else np.float32)
+        image = image.reshape((height, width, 4) if channels == 4 else (height, width))[::-1]
+        return (image, None) if channels == 4 else image
+
+    inner._read_main_framebuffer = read
 
 
 def render_mesh(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
@@ -84,6 +124,7 @@ class SceneRenderer:
     def __init__(self, width: int, height: int):
         self.width, self.height = width, height
         self._renderer = pyrender.OffscreenRenderer(width, height)
+        read_only_what_is_needed(self._renderer)
         self._scene = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 0.0], ambient_light=[0.0] * 3)
         self._camera = pyrender.IntrinsicsCamera(1.0, 1.0, 0.0, 0.0, znear=_Z_NEAR, zfar=_Z_FAR)
         self._scene.add(self._camera, pose=opengl_camera_pose(np.eye(4)))
@@ -164,27 +205,38 @@ class SceneRenderer:
         ids, depth = self._renderer.render(self._scene, flags=_SEG, seg_node_map=seg_map)
         return np.ascontiguousarray(ids[..., 0]), depth
 
-    def render_normals(self) -> np.ndarray:
-        """Normal pass: (H, W, 4) uint8, RGB = (object-frame normal + 1)/2 premultiplied by
-        alpha = silhouette coverage."""
-        restore = self._showing(self._objects, self._albedo)
+    def _flat_pass(self, nodes: list[pyrender.Node | None], hidden: list[pyrender.Node | None],
+                   window: tuple[int, int, int, int] | None) -> np.ndarray:
+        """A flat RGBA pass of ``nodes`` over the image, or over the pixel ``window`` (y0, x0,
+        y1, x1) of it only (the viewport shrunk to it, the principal point moved with it)."""
+        restore = self._showing(nodes, hidden)
+        camera, renderer = self._camera, self._renderer
+        principal = camera.cx, camera.cy
+        if window is not None:
+            y0, x0, y1, x1 = window
+            renderer.viewport_width, renderer.viewport_height = x1 - x0, y1 - y0
+            camera.cx, camera.cy = principal[0] - x0, principal[1] - y0
         try:
-            color, _ = self._renderer.render(self._scene, flags=_FLAT)
+            color, _ = renderer.render(self._scene, flags=_FLAT)
         finally:
             restore()
+            camera.cx, camera.cy = principal
+            renderer.viewport_width, renderer.viewport_height = self.width, self.height
         return color
 
-    def render_albedo(self) -> np.ndarray:
+    def render_normals(self, window: tuple[int, int, int, int] | None = None) -> np.ndarray:
+        """Normal pass: (H, W, 4) uint8, RGB = (object-frame normal + 1)/2 premultiplied by
+        alpha = silhouette coverage; over the pixels ``window`` (y0, x0, y1, x1) only when
+        given ((y1 − y0, x1 − x0, 4))."""
+        return self._flat_pass(self._objects, self._albedo, window)
+
+    def render_albedo(self, window: tuple[int, int, int, int] | None = None) -> np.ndarray:
         """Albedo pass: (H, W, 4) uint8, RGB = material colour x texture x vertex colour
-        (display values) premultiplied by alpha = coverage. Needs appearances."""
+        (display values) premultiplied by alpha = coverage; ``window`` as for
+        :meth:`render_normals`. Needs appearances."""
         if any(node is None for node in self._albedo):
             raise ValueError("set_objects was given no appearances: no albedo pass")
-        restore = self._showing(self._albedo, self._objects)
-        try:
-            color, _ = self._renderer.render(self._scene, flags=_FLAT)
-        finally:
-            restore()
-        return color
+        return self._flat_pass(self._albedo, self._objects, window)
 
     def render_light_depth(self, light_from_camera: np.ndarray, half_width: float,
                            half_height: float, near: float, far: float,
@@ -223,11 +275,8 @@ class SceneRenderer:
             self._scene.main_camera_node = self._camera_node
             self._renderer.viewport_width, self._renderer.viewport_height = (self.width,
                                                                              self.height)
-        # pyrender linearises depth as for a perspective camera; undo it for the orthographic
-        hit = depth > 0
-        ndc = (far + near - 2.0 * near * far / np.where(hit, depth, 1.0)) / (far - near)
-        linear = (ndc * (far - near) + far + near) / 2.0
-        return np.where(hit, linear, 0.0).astype(np.float32)
+        # orthographic: the window depth is linear in the distance
+        return np.where(depth < 1.0, near + depth * (far - near), 0.0).astype(np.float32)
 
     def close(self) -> None:
         """Release the OpenGL context."""

@@ -85,19 +85,33 @@ NOISE_CORRELATION_PX = 0.7
 CHROMA_SHARE = 0.3
 
 
-def sensor_noise(rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarray:
-    """(H, W, 3) float32 noise field: luminance plus a chroma share, spatially correlated."""
-    luma = rng.standard_normal(shape + (1,), dtype=np.float32)
-    chroma = rng.standard_normal(shape + (3,), dtype=np.float32)
-    field = (1.0 - CHROMA_SHARE) * luma + CHROMA_SHARE * chroma
-    return cv2.GaussianBlur(field, (0, 0), NOISE_CORRELATION_PX)
+#: Half width (px) of the correlation kernel (3 sigma).
+_NOISE_REACH = int(np.ceil(3 * NOISE_CORRELATION_PX))
+
+
+def sensor_noise(rng: np.random.Generator, region: np.ndarray) -> np.ndarray:
+    """(H, W, 3) float32 noise field: luminance plus a chroma share, spatially correlated.
+
+    region: (H, W) bool where the noise is used; it is drawn only on the region grown by the
+    correlation kernel's half width (the rest of the field does not reach it) and is 0
+    farther out.
+    """
+    reach = cv2.dilate(region.astype(np.uint8), np.ones((2 * _NOISE_REACH + 1,) * 2, np.uint8))
+    drawn = np.flatnonzero(reach)
+    luma = rng.standard_normal((len(drawn), 1), dtype=np.float32)
+    chroma = rng.standard_normal((len(drawn), 3), dtype=np.float32)
+    field = np.zeros((region.size, 3), np.float32)
+    field[drawn] = (1.0 - CHROMA_SHARE) * luma + CHROMA_SHARE * chroma
+    size = 2 * _NOISE_REACH + 1
+    return cv2.GaussianBlur(field.reshape(region.shape + (3,)), (size, size),
+                            NOISE_CORRELATION_PX)
 
 
 @functools.lru_cache(maxsize=1)
 def _unit_noise_level() -> float:
     """What :func:`noise_level` measures on a flat grey image plus :func:`sensor_noise`: the
     noise added is scaled so that the same estimator reads the background's level on it."""
-    field = sensor_noise(np.random.default_rng(0), (256, 256)) * 4.0
+    field = sensor_noise(np.random.default_rng(0), np.ones((256, 256), bool)) * 4.0
     image = np.clip(np.round(128.0 + field), 0, 255).astype(np.uint8)
     return noise_level(image, np.ones((256, 256), bool)) / 4.0
 
@@ -133,7 +147,7 @@ def apply_sensor(color: np.ndarray, region: np.ndarray, config: SensorConfig, no
         blurred = cv2.GaussianBlur(out, (0, 0), sigma)
         out[grown] = blurred[grown]
     if config.noise == "measure" and noise > 0:
-        out[inside] += (noise / _unit_noise_level()) * sensor_noise(rng, inside.shape)[inside]
+        out[inside] += (noise / _unit_noise_level()) * sensor_noise(rng, inside)[inside]
     result = np.clip(np.round(out), 0, 255).astype(np.uint8)
     if config.jpeg_quality is not None:
         quality = int(rng.integers(config.jpeg_quality[0], config.jpeg_quality[1] + 1))

@@ -19,7 +19,6 @@ import numpy as np
 
 from kgdata.config import LightConfig
 from kgdata.render.background import Plane
-from kgdata.render.camera import Intrinsics, pixel_rays
 
 
 @dataclass
@@ -118,7 +117,7 @@ def coverage_fill(ids: np.ndarray, depth: np.ndarray, alpha: np.ndarray,
 
 def shade(normals_rgba: np.ndarray, albedo_rgba: np.ndarray, ids: np.ndarray,
           depth: np.ndarray, rotations: np.ndarray, tints: np.ndarray, roughness: np.ndarray,
-          metallic: np.ndarray, lighting: Lighting, intrinsics: Intrinsics,
+          metallic: np.ndarray, lighting: Lighting, rays: np.ndarray,
           sun_visibility: np.ndarray | None = None) -> np.ndarray:
     """Shaded colour of the object pixels.
 
@@ -134,6 +133,9 @@ def shade(normals_rgba: np.ndarray, albedo_rgba: np.ndarray, ids: np.ndarray,
     rotations
         (N, 3, 3) object-to-camera rotations; tints: (N, 3) per-frame albedo gains;
         roughness, metallic: (N,) in [0, 1].
+    rays
+        (H, W, 3) float32 camera rays of the pixels at z = 1 (``pixel_rays`` of the camera, or
+        a window of them: all the per-pixel inputs may be the same window of the frame).
     sun_visibility
         (H, W) fraction of the sun each pixel sees (shadows), or ``None`` (fully lit).
 
@@ -145,35 +147,44 @@ def shade(normals_rgba: np.ndarray, albedo_rgba: np.ndarray, ids: np.ndarray,
     where = ids > 0
     if not where.any():
         return out
-    index = ids[where].astype(np.int64) - 1
-    rgba = normals_rgba[where].astype(np.float32)
-    alpha = np.maximum(rgba[:, 3:4], 1.0)
-    normal = np.einsum("nij,nj->ni", rotations[index], rgba[:, :3] / alpha * 2.0 - 1.0)
-    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-6)
-    point = pixel_rays(intrinsics)[where] * depth[where][:, None]
-    view = -point / np.maximum(np.linalg.norm(point, axis=1, keepdims=True), 1e-6)
-    normal *= np.where((normal * view).sum(axis=1, keepdims=True) < 0, -1.0, 1.0)
-    colour_px = albedo_rgba[where].astype(np.float32)
-    base = np.clip(colour_px[:, :3] / np.maximum(colour_px[:, 3:4], 1.0), 0.0, 1.0)
-    base = np.clip(base * tints[index], 0.0, 1.0)
-    rough = roughness[index][:, None]
-    metal = metallic[index][:, None]
-    diffuse = base * (1.0 - 0.8 * metal)
-    specular = (0.5 * (1.0 - rough)) * ((1.0 - metal) + metal * base)
-    exponent = 8.0 + 120.0 * (1.0 - rough)
-    color = diffuse * lighting.ambient
-    sun_seen = None if sun_visibility is None else sun_visibility[where][:, None]
-    lights = [(-lighting.sun[0][None, :], lighting.sun[1], lighting.sun[2], sun_seen)]
+    f32 = np.float32
+    index = ids[where].astype(np.intp) - 1
+    rgba = normals_rgba[where]
+    local = rgba[:, :3] * (f32(2.0) / np.maximum(rgba[:, 3:4], 1).astype(f32)) - f32(1.0)
+    normal = np.empty_like(local)
+    for k in np.unique(index):  # per object: an (n, 3) @ (3, 3) product
+        chosen = index == k
+        normal[chosen] = local[chosen] @ rotations[k].astype(f32).T
+    normal /= np.maximum(np.sqrt(np.einsum("ni,ni->n", normal, normal)), f32(1e-6))[:, None]
+    point = rays[where] * depth[where][:, None]
+    view = point / -np.maximum(np.sqrt(np.einsum("ni,ni->n", point, point)), f32(1e-6))[:, None]
+    normal *= np.where(np.einsum("ni,ni->n", normal, view) < 0, f32(-1.0), f32(1.0))[:, None]
+    colour_px = albedo_rgba[where]
+    base = np.minimum(colour_px[:, :3] / np.maximum(colour_px[:, 3:4], 1).astype(f32), f32(1.0))
+    base = np.clip(base * tints.astype(f32)[index], f32(0.0), f32(1.0))
+    rough = roughness.astype(f32)[index][:, None]
+    metal = metallic.astype(f32)[index][:, None]
+    diffuse = base * (f32(1.0) - f32(0.8) * metal)
+    specular = (f32(0.5) * (f32(1.0) - rough)) * ((f32(1.0) - metal) + metal * base)
+    exponent = f32(8.0) + f32(120.0) * (f32(1.0) - rough[:, 0])
+    color = diffuse * f32(lighting.ambient)
+    sun_seen = None if sun_visibility is None else sun_visibility[where]
+    lights = [(-lighting.sun[0][None, :].astype(f32), f32(lighting.sun[1]), lighting.sun[2],
+               sun_seen)]
     for position, irradiance, tone in lighting.points:
-        offset = position - point
-        distance2 = (offset**2).sum(axis=1, keepdims=True)
-        lights.append((offset / np.sqrt(distance2), irradiance / distance2, tone, None))
+        offset = position.astype(f32) - point
+        distance2 = np.einsum("ni,ni->n", offset, offset)
+        lights.append((offset / np.sqrt(distance2)[:, None], f32(irradiance) / distance2, tone,
+                       None))
     for direction, irradiance, tone, seen in lights:
-        cosine = np.clip((normal * direction).sum(axis=1, keepdims=True), 0.0, None)
+        cosine = np.maximum(np.einsum("ni,ni->n", np.broadcast_to(direction, normal.shape),
+                                      normal), f32(0.0))
         half = direction + view
-        half /= np.maximum(np.linalg.norm(half, axis=1, keepdims=True), 1e-6)
-        highlight = np.clip((normal * half).sum(axis=1, keepdims=True), 0.0, None) ** exponent
-        term = irradiance * tone * (diffuse * cosine + specular * highlight * (cosine > 0))
-        color = color + (term if seen is None else term * seen)
+        half /= np.maximum(np.sqrt(np.einsum("ni,ni->n", half, half)), f32(1e-6))[:, None]
+        highlight = np.maximum(np.einsum("ni,ni->n", normal, half), f32(0.0)) ** exponent
+        highlight[cosine <= 0] = 0.0
+        weight = irradiance if seen is None else irradiance * seen
+        color += (np.asarray(tone, f32) * np.reshape(weight, (-1, 1))) * (
+            diffuse * cosine[:, None] + specular * highlight[:, None])
     out[where] = np.clip(color, 0.0, 1.0)
     return out

@@ -130,6 +130,12 @@ def visibility(points: np.ndarray, shadow: ShadowMap, radius_rad: float,
 
     ``radius_rad``: the sun's angular radius (0 = hard shadows). Each point's value depends
     on that point and the map only.
+
+    Rays are sampled only where they can disagree: a receiver's rays land in the window of
+    ``floor(radius) + 1`` texels around its texel, so no blocker nearer than the receiver in
+    that window (the nearest blocker, an erosion of the map) means every ray is unblocked, and
+    only such blockers there (the farthest, a dilation, empty outside the map) means every ray
+    is blocked: the values the rays give, without sampling them.
     """
     out = np.ones(len(points), np.float32)
     window = shadow_window(shadow, radius_rad)
@@ -145,28 +151,51 @@ def visibility(points: np.ndarray, shadow: ShadowMap, radius_rad: float,
     if len(index) == 0:
         return out
     row, col = row[index], col[index]
-    r0 = np.round(row).clip(r_lo, r_hi - 1).astype(np.int64)
-    c0 = np.round(col).clip(c_lo, c_hi - 1).astype(np.int64)
     crop = shadow.depth[r_lo:r_hi, c_lo:c_hi]
+    h, w = crop.shape
+    texels = ((np.round(row).clip(r_lo, r_hi - 1).astype(np.int32) - r_lo) * w
+              + np.round(col).clip(c_lo, c_hi - 1).astype(np.int32) - c_lo)
     occupied = np.where(crop > 0, crop, np.inf).astype(np.float32)
+    kernel = np.ones((2 * reach_px + 1,) * 2, np.uint8)
     # nearest blocker within the largest penumbra (in texels) around each receiver
-    nearest = cv2.erode(occupied, np.ones((2 * reach_px + 1,) * 2, np.uint8))
-    h, w = occupied.shape
-    blocker = nearest[r0 - r_lo, c0 - c_lo]
+    blocker = cv2.erode(occupied, kernel).ravel()[texels]
     p = np.asarray(points, np.float32)[index]
     m = shadow.transform.astype(np.float32)
     t = p[:, 0] * m[2, 0] + p[:, 1] * m[2, 1] + p[:, 2] * m[2, 2] + m[2, 3]
-    candidate = np.isfinite(blocker) & (blocker < t - bias)
-    index, t, blocker = index[candidate], t[candidate], blocker[candidate]
-    if len(index) == 0:
+    candidate = np.flatnonzero(np.isfinite(blocker) & (blocker < t - bias))
+    if len(candidate) == 0:
         return out
+    index, t, blocker, texels = index[candidate], t[candidate], blocker[candidate], texels[
+        candidate]
     row, col = row[candidate] - r_lo, col[candidate] - c_lo
     radius = np.maximum((t - blocker) * np.tan(radius_rad), 0.5 * texel) / texel  # texels
+    # every ray lands within reach = floor(radius) + 1 texels of the receiver's texel: where
+    # the window of that reach holds no blocker nearer than the receiver, or only such
+    # blockers, every ray gives the same answer
+    reach = np.floor(radius).astype(np.int64) + 1
+    decided = np.zeros(len(index), bool)
+    for k in range(1, reach_px + 1):
+        chosen = np.flatnonzero(reach == k)
+        if len(chosen) == 0:
+            continue
+        window = np.ones((2 * k + 1,) * 2, np.uint8)
+        near = cv2.erode(occupied, window).ravel()[texels[chosen]]
+        far = cv2.dilate(occupied, window, borderType=cv2.BORDER_CONSTANT,
+                         borderValue=float("inf")).ravel()[texels[chosen]]
+        limit = t[chosen] - bias
+        lit, umbra = near >= limit, far < limit
+        out[index[chosen[umbra]]] = 0.0
+        decided[chosen[lit | umbra]] = True
+    sampled = np.flatnonzero(~decided)
+    if len(sampled) == 0:
+        return out
+    index, t, row, col, radius = (index[sampled], t[sampled], row[sampled], col[sampled],
+                                  radius[sampled])
     offsets = disk_pattern()
-    rr = np.round(row[:, None] + radius[:, None] * offsets[None, :, 1]).astype(int)
-    cc = np.round(col[:, None] + radius[:, None] * offsets[None, :, 0]).astype(int)
+    rr = np.round(row[:, None] + radius[:, None] * offsets[None, :, 1]).astype(np.int32)
+    cc = np.round(col[:, None] + radius[:, None] * offsets[None, :, 0]).astype(np.int32)
     valid = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
-    first = occupied[rr.clip(0, h - 1), cc.clip(0, w - 1)]
+    first = occupied.ravel()[np.where(valid, rr * w + cc, 0)]
     blocked = valid & (first < t[:, None] - bias)
     out[index] = 1.0 - blocked.mean(axis=1)
     return out
