@@ -2,13 +2,23 @@
 
 Real crops: objects standing on the table in the real tabletop frames of the shared data
 (background points 1-30 cm above the RANSAC table plane, connected components of >= 400 px
-inside the table's image region). Rendered crops: kgdata's objects (the samples' meshes, with
-their procedural materials) composited on the same backgrounds, one crop per visible instance
-(>= 400 px). Both: the bounding box grown by 15 %, at native resolution. Features a practitioner
-would try first: HSV colour histograms, gradient-magnitude and orientation histograms, uniform
+inside the table's image region). Rendered crops, two sets, composited on the same
+backgrounds, one crop per visible instance (>= 400 px):
+
+    samples    kgdata's committed samples (procedural category meshes with their procedural
+               materials baked into textures, vertex colours or MTL colours)
+    scanned    the shared data's real textured meshes (GSO, YCB, HOPE scans and textured CAD
+               models whose texture files are there), what users render, less the two that
+               stand physically in the real frames (MANIFEST: the turquoise bowl, the YCB
+               tomato soup can), so no real crop shows an object that is rendered
+
+Both: the bounding box grown by 15 %, at native resolution. Features a practitioner would
+try first: HSV colour histograms, gradient-magnitude and orientation histograms, uniform
 rotation-invariant local binary patterns. Classifier: standardised 5-fold cross-validated
-logistic regression (scikit-learn), classes balanced; the score is the balanced accuracy (50 % =
-indistinguishable). Printed for each appearance step, each including the ones before:
+logistic regression (scikit-learn), classes balanced; the score is the balanced accuracy
+(50 % = indistinguishable), mean ± standard deviation over ``REPEATS`` shuffles of the folds;
+for the full appearance also per feature group alone (colour, gradient magnitude,
+orientation, LBP). Printed per set for each appearance step, each including the ones before:
 
     flat       one random albedo per object (before issue 10), hard edges, no shadows
     textured   the models' textures / procedural materials
@@ -23,6 +33,7 @@ indistinguishable). Printed for each appearance step, each including the ones be
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import tempfile
 import time
@@ -129,8 +140,16 @@ def lbp_histogram(grey: np.ndarray) -> np.ndarray:
     return np.bincount(code.ravel(), minlength=10) / code.size
 
 
+#: Feature groups of :func:`features`: slices of its vector.
+GROUPS = {"colour": slice(0, 96), "gradient": slice(96, 112), "orientation": slice(112, 124),
+          "lbp": slice(124, 134)}
+#: Shuffles of the cross-validation folds the accuracy is averaged over.
+REPEATS = 5
+
+
 def features(image: np.ndarray) -> np.ndarray:
-    """Colour, gradient and texture histograms (each normalised) of an (H, W, 3) uint8 crop."""
+    """Colour, gradient and texture histograms (each normalised) of an (H, W, 3) uint8 crop:
+    (134,) in the order of ``GROUPS``."""
     hsv = cv2.cvtColor(image, cv2.COLOR_RGB2HSV)
     colour = [np.histogram(hsv[..., i], 16, (0, 180 if i == 0 else 256))[0] for i in range(3)]
     colour += [np.histogram(image[..., i], 16, (0, 256))[0] for i in range(3)]
@@ -146,15 +165,35 @@ def features(image: np.ndarray) -> np.ndarray:
     return np.concatenate(parts)
 
 
-def discriminate(real: list[np.ndarray], fake: list[np.ndarray]) -> float:
-    """Balanced 5-fold cross-validated accuracy of real-vs-rendered logistic regression."""
-    x = np.array([features(c) for c in real + fake])
+def discriminate(real: list[np.ndarray], fake: list[np.ndarray],
+                 columns: slice = slice(None)) -> tuple[float, float]:
+    """Balanced 5-fold cross-validated accuracy of real-vs-rendered logistic regression on the
+    feature ``columns``: mean and standard deviation over ``REPEATS`` shuffles of the folds."""
+    x = np.array([features(c) for c in real + fake])[:, columns]
     y = np.array([1] * len(real) + [0] * len(fake))
-    model = make_pipeline(StandardScaler(), LogisticRegression(
-        max_iter=5000, C=0.5, class_weight="balanced"))
-    predicted = cross_val_predict(model, x, y, cv=StratifiedKFold(5, shuffle=True,
-                                                                  random_state=0))
-    return float(np.mean([(predicted[y == c] == c).mean() for c in (0, 1)]))
+    scores = []
+    for seed in range(REPEATS):
+        model = make_pipeline(StandardScaler(), LogisticRegression(
+            max_iter=5000, C=0.5, class_weight="balanced"))
+        predicted = cross_val_predict(model, x, y, cv=StratifiedKFold(5, shuffle=True,
+                                                                      random_state=seed))
+        scores.append(np.mean([(predicted[y == c] == c).mean() for c in (0, 1)]))
+    return float(np.mean(scores)), float(np.std(scores))
+
+
+def scanned_models(out: Path) -> Path:
+    """The shared data's textured meshes (their texture files present), less those standing
+    in the real frames, linked as ``out/<category>/<instance>`` raw mesh folders."""
+    catalog = json.loads((DATA / "catalog.json").read_text("utf-8"))
+    for item in catalog["instances"]:
+        textured = item["texture"].startswith(("yes", "embedded"))
+        in_frames = "present" in item["remark"] or "also in" in item["remark"]
+        if item["category"] == "other" or not textured or in_frames:
+            continue
+        folder = out / item["category"] / item["instance"]
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        os.symlink(DATA / "meshes" / item["category"] / item["instance"], folder)
+    return out
 
 
 STEPS = {
@@ -175,7 +214,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=24)
     parser.add_argument("--figure", type=Path, default=None,
-                        help="write real (top) and rendered (bottom, full appearance) crops")
+                        help="write real (top) and rendered (samples, scanned: full "
+                             "appearance) crops")
     args = parser.parse_args()
     if not (DATA / "rgbd").is_dir():
         raise SystemExit(f"shared data not found at {DATA} (set KGDATA_TEST_DATA)")
@@ -183,31 +223,42 @@ def main() -> None:
     print(f"real crops: {len(real)} from {', '.join(TABLETOPS)}")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        run_normalize(NormalizeConfig(), REPO / "samples" / "meshes", tmp / "models",
-                      LocalExecutor(2), figure=False)
+        sets = {"samples": REPO / "samples" / "meshes",
+                "scanned": scanned_models(tmp / "scanned_raw")}
         backgrounds = [DATA / "rgbd" / t for t in TABLETOPS]
-        results, fakes = {}, {}
-        for step, options in STEPS.items():
-            config = RenderConfig(models=[tmp / "models"], backgrounds=backgrounds,
-                                  frames=args.frames, frames_per_scene=2, objects=4,
-                                  min_visible_px=MIN_PX, placement_tries=400, seed=5,
-                                  contact_sheet=False, **options)
-            start = time.perf_counter()
-            run_render(config, tmp / step, LocalExecutor(2))
-            fakes[step] = rendered_crops(tmp / step)
-            results[step] = discriminate(real, fakes[step])
-            print(f"{step:9s}: {len(fakes[step]):4d} rendered crops, discriminator balanced "
-                  f"accuracy {100 * results[step]:5.1f} %  ({time.perf_counter() - start:.0f} s)")
-        steps = list(results)
-        lower = all(results[b] < results[a] for a, b in zip(steps, steps[1:], strict=False))
-        print(f"each step lower than the one before: {lower}; full appearance "
-              f"{100 * results['full']:.1f} % (goal <= 70 %)")
+        fakes = {}
+        for name, meshes in sets.items():
+            run_normalize(NormalizeConfig(), meshes, tmp / name / "models", LocalExecutor(2),
+                          figure=False)
+            results = {}
+            for step, options in STEPS.items():
+                config = RenderConfig(models=[tmp / name / "models"], backgrounds=backgrounds,
+                                      frames=args.frames, frames_per_scene=2, objects=4,
+                                      min_visible_px=MIN_PX, placement_tries=400, seed=5,
+                                      contact_sheet=False, **options)
+                start = time.perf_counter()
+                run_render(config, tmp / name / step, LocalExecutor(2))
+                fakes[name, step] = rendered_crops(tmp / name / step)
+                results[step] = discriminate(real, fakes[name, step])
+                print(f"{name:8s} {step:9s}: {len(fakes[name, step]):4d} rendered crops, "
+                      f"balanced accuracy {100 * results[step][0]:5.1f} ± "
+                      f"{100 * results[step][1]:.1f} %  ({time.perf_counter() - start:.0f} s)")
+            groups = ", ".join(
+                f"{group} {100 * discriminate(real, fakes[name, 'full'], columns)[0]:.1f}"
+                for group, columns in GROUPS.items())
+            steps = list(results)
+            lower = all(results[b][0] < results[a][0]
+                        for a, b in zip(steps, steps[1:], strict=False))
+            print(f"{name:8s} full appearance by feature group alone: {groups} %")
+            print(f"{name:8s} each step lower than the one before: {lower}; full appearance "
+                  f"{100 * results['full'][0]:.1f} % (goal <= 70 %)")
         if args.figure is not None:
-            count = min(10, len(real), len(fakes["full"]))
-            rows = [np.hstack([thumbnail(c) for c in crops[:count]])
-                    for crops in (real, fakes["flat"], fakes["full"])]
-            cv2.imwrite(str(args.figure), cv2.cvtColor(np.vstack(rows), cv2.COLOR_RGB2BGR))
-            print(f"figure: {args.figure} (rows: real, flat, full)")
+            rows = [real] + [fakes[name, "full"] for name in sets]
+            count = min(12, *(len(r) for r in rows))
+            image = np.vstack([np.hstack([thumbnail(c) for c in crops[:count]])
+                               for crops in rows])
+            cv2.imwrite(str(args.figure), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+            print(f"figure: {args.figure} (rows: real, samples full, scanned full)")
 
 
 if __name__ == "__main__":

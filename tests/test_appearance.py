@@ -457,6 +457,82 @@ def test_sensor_look_stays_on_the_objects_and_matches_the_measured_noise():
     assert out[region].std() > 1.0
 
 
+def test_noise_level_reads_the_sensor_not_the_table_texture():
+    """Wood-like grain (stripes and knots, up to ±18 levels) plus sensor noise of sigma 1:
+    the block estimate reads the noise (the old whole-table spread read 1.24), grain alone
+    next to nothing."""
+    from kgdata.render.sensor import _unit_noise_level, noise_level, sensor_noise
+
+    rng = np.random.default_rng(3)
+    rows, cols = np.mgrid[0:240, 0:320]
+    grain = (12 * np.sin(cols / 4.0 + 2 * np.sin(rows / 23.0))
+             + 6 * np.sin(rows / 2.5 + cols / 41.0))
+    grain[rows % 40 < 20] = 0.0  # flat planks between grained ones
+    table = np.ones((240, 320), bool)
+    noise = sensor_noise(rng, table) / _unit_noise_level()
+    image = np.clip(np.round(110 + grain[..., None] + noise), 0, 255).astype(np.uint8)
+    bare = np.clip(np.round(110 + grain[..., None] + np.zeros(3)), 0, 255).astype(np.uint8)
+    measured = noise_level(image, table)
+    print(f"\nnoise on grain + sigma 1: {measured:.2f}; grain alone {noise_level(bare, table):.2f}")
+    assert abs(measured - 1.0) < 0.12
+    assert noise_level(bare, table) < 0.1
+
+
+def test_light_colour_is_read_from_the_bright_surfaces_not_the_table():
+    """A green table with a few white and grey objects under a warm light: the balance is the
+    light's (the objects'), not the table's."""
+    from kgdata.render.shading import table_statistics
+
+    light = np.array([1.08, 1.0, 0.88])
+    image = np.zeros((240, 320, 3))
+    image[:] = np.array([40, 110, 90]) * light  # the cloth
+    image[40:80, 40:100] = 200 * light  # a white box
+    image[150:200, 200:260] = 150 * light  # a grey one
+    image[10:14, 10:14] = 255  # a clipped highlight
+    table = np.ones((240, 320), bool)
+    table[40:80, 40:100] = table[150:200, 200:260] = False
+    luminance, balance = table_statistics(np.round(image).astype(np.uint8), table)
+    cloth = np.array([40, 110, 90]) * light / 255
+    assert luminance == pytest.approx(float(cloth @ [0.2126, 0.7152, 0.0722]), abs=0.01)
+    assert np.allclose(balance, light / light.mean(), atol=0.01)
+
+
+def test_shadow_visibility_equals_sampling_every_ray():
+    """:func:`visibility` against its definition: per point, the share of the disk pattern's
+    rays (penumbra radius from the blocker distance) that reach the light, every ray sampled."""
+    from kgdata.render.shadows import ShadowMap, disk_pattern, light_texels, visibility
+
+    rng = np.random.default_rng(7)
+    depth = np.zeros((60, 80), np.float32)
+    for r0, c0, h, w, d in [(10, 12, 18, 20, 0.30), (30, 40, 14, 25, 0.45), (20, 60, 6, 6, 0.2)]:
+        depth[r0:r0 + h, c0:c0 + w] = d
+    shadow = ShadowMap(depth, np.eye(4), np.array([0.4, 0.3]))
+    points = np.column_stack([rng.uniform(-0.4, 0.4, 20000), rng.uniform(-0.3, 0.3, 20000),
+                              rng.uniform(0.1, 0.9, 20000)]).astype(np.float32)
+    for radius_rad in (0.0, np.radians(1.5), np.radians(6.0)):
+        got = visibility(points, shadow, radius_rad)
+        texel, bias = shadow.texel, 2.0 * shadow.texel + 0.003
+        row, col = light_texels(points, shadow)
+        occupied = np.where(depth > 0, depth, np.inf)
+        expected = np.ones(len(points), np.float32)
+        reach = int(np.clip(np.ceil(0.5 * np.tan(radius_rad) / texel), 1, 24))
+        for i in range(len(points)):
+            r, c, t = int(np.round(row[i])), int(np.round(col[i])), points[i, 2]
+            if not (0 <= r < 60 and 0 <= c < 80):
+                continue
+            around = occupied[max(r - reach, 0):r + reach + 1, max(c - reach, 0):c + reach + 1]
+            if not (around.min() < t - bias):
+                continue  # no blocker near enough: lit (as the function defines it)
+            radius = max((t - around.min()) * np.tan(radius_rad), 0.5 * texel) / texel
+            hits = 0
+            for dx, dy in disk_pattern():
+                rr, cc = int(np.round(row[i] + radius * dy)), int(np.round(col[i] + radius * dx))
+                hits += 0 <= rr < 60 and 0 <= cc < 80 and occupied[rr, cc] < t - bias
+            expected[i] = 1.0 - hits / len(disk_pattern())
+        assert np.allclose(got, expected, atol=1e-6), radius_rad
+        assert 0 < (got == 0).sum() and 0 < ((got > 0) & (got < 1)).sum()
+
+
 def test_multi_material_parts_keep_their_materials(tmp_path):
     """samples' split bottle: a textured body (body.mtl) and a cap with a plain colour (cap.mtl)."""
     raw = tmp_path / "raw" / "bottle"

@@ -35,7 +35,14 @@ from kgdata.render.placement import ObjectSpec, PlacementError, Placer
 from kgdata.render.pool import BackgroundLook, ModelEntry, background_look
 from kgdata.render.renderer import SceneRenderer
 from kgdata.render.sensor import apply_sensor
-from kgdata.render.shading import coverage_fill, random_lighting, shade, table_irradiance
+from kgdata.render.shading import (
+    coverage_fill,
+    random_lighting,
+    shade,
+    table_irradiance,
+    to_display,
+    to_linear,
+)
 from kgdata.render.shadows import receiver_visibility, shadow_map, visibility
 
 #: Times the objects under ``min_visible_px`` are moved before they are dropped.
@@ -150,10 +157,12 @@ def shade_and_composite(renderer: SceneRenderer, background: Background, support
         total, sun = table_irradiance(lighting, support.plane)
         dark = lit < 1
         if sun > 0 and dark.any():
+            # the irradiance the table keeps, applied in linear light
             ratio = 1.0 - (sun / max(total, 1e-6)) * (1.0 - lit[dark])
             backdrop = background.color.copy()
-            backdrop[dark] = np.clip(np.round(background.color[dark] * ratio[:, None]), 0, 255
-                                     ).astype(np.uint8)
+            kept = to_display(to_linear(background.color[dark] / np.float32(255.0))
+                              * ratio[:, None])
+            backdrop[dark] = np.clip(np.round(kept * 255.0), 0, 255).astype(np.uint8)
     rotations = np.stack([np.eye(3) if p is None else p[:3, :3] for p in poses])
     shaded = shade(normals, albedo, fill_ids, fill_depth, rotations, tints,
                    np.array([o.roughness for o in objects]),

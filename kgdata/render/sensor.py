@@ -24,19 +24,36 @@ import numpy as np
 
 from kgdata.config import SensorConfig
 
+#: Side (px) of the blocks :func:`noise_level` compares.
+NOISE_BLOCK_PX = 8
+#: Percentile of the blocks' spreads taken as the noise (the flattest blocks).
+NOISE_PERCENTILE = 10
+
 
 def noise_level(color: np.ndarray, mask: np.ndarray) -> float:
     """Noise sigma (8-bit levels) of (H, W, 3) uint8 ``color`` on the (H, W) bool ``mask``.
 
-    The spread of ``I − median3x3(I)`` on the table, ``sqrt(π/2) · mean |r|`` over residuals
-    under 8 levels (texture edges left out; a median of absolute values would be stuck on the
-    integer levels): for i.i.d. Gaussian noise on a smooth surface this is close to sigma.
+    The spread of the residual ``r = I − median3x3(I)``, ``sqrt(π/2) · mean |r|`` over
+    residuals under 8 levels (a median of absolute values would be stuck on the integer
+    levels), per ``NOISE_BLOCK_PX`` block lying inside the mask; the ``NOISE_PERCENTILE``-th
+    percentile of the blocks (a block-based estimate: texture such as wood grain raises the
+    spread of most blocks, the flattest ones hold the sensor's noise only). With fewer than 10
+    such blocks, the spread over all mask pixels.
     """
     grey = cv2.cvtColor(color, cv2.COLOR_RGB2GRAY)
-    residual = grey.astype(np.float32) - cv2.medianBlur(grey, 3).astype(np.float32)
+    residual = np.abs(grey.astype(np.float32) - cv2.medianBlur(grey, 3).astype(np.float32))
     inner = cv2.erode(mask.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
-    values = np.abs(residual[inner] if inner.sum() > 100 else residual.ravel())
-    values = values[values < 8]
+    kept = (residual < 8) & inner
+    b = NOISE_BLOCK_PX
+    h, w = (grey.shape[0] // b) * b, (grey.shape[1] // b) * b
+
+    def blocks(a: np.ndarray) -> np.ndarray:
+        return a[:h, :w].reshape(h // b, b, w // b, b).sum(axis=(1, 3))
+    full = blocks(inner) == b * b
+    if full.sum() >= 10:
+        spread = blocks(np.where(kept, residual, 0)) / np.maximum(blocks(kept), 1)
+        return float(np.sqrt(np.pi / 2) * np.percentile(spread[full], NOISE_PERCENTILE))
+    values = residual[kept] if kept.sum() > 100 else residual[residual < 8]
     return float(np.sqrt(np.pi / 2) * values.mean()) if len(values) else 0.0
 
 

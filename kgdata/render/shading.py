@@ -1,13 +1,16 @@
 """Shading of the colour image from the normal pass: randomised lights and materials.
 
-Blinn-Phong, two-sided (a normal facing away from the camera is flipped, so the inside of a
-bowl is lit): ``colour = albedo · (ambient + Σ E_l v_l max(0, n·l)) + Σ E_l v_l k_s
-max(0, n·h)^p``, with a sun (directional, irradiance ``E``, visibility ``v`` from the shadow
-pass) and point lights (``E / d²``, ``v = 1``). The albedo is the albedo pass (textures, material
-and vertex colours) times a per-frame tint; per object a roughness (``k_s = 0.5 (1 −
-roughness)``, ``p = 8 + 120 (1 − roughness)``) and a metallic share (metals have a weaker
-diffuse term and highlights tinted by the albedo). The light set is drawn per frame and,
-optionally, scaled to the background's table (:func:`random_lighting`).
+In linear light, as a camera sees it: the albedo (display values, sRGB-encoded) is decoded
+(:func:`to_linear`), lit, and the result encoded again (:func:`to_display`), so half the
+irradiance shows as about 73 % of the display level, not 50 % (shading in display values makes
+every slope and shadow too dark). Blinn-Phong, two-sided (a normal facing away from the camera
+is flipped, so the inside of a bowl is lit): ``colour = albedo · (ambient + Σ E_l v_l max(0,
+n·l)) + Σ E_l v_l k_s max(0, n·h)^p``, with a sun (directional, irradiance ``E``, visibility
+``v`` from the shadow pass) and point lights (``E / d²``, ``v = 1``). The albedo is the albedo
+pass (textures, material and vertex colours) times a per-frame tint; per object a roughness
+(``k_s = 0.5 (1 − roughness)``, ``p = 8 + 120 (1 − roughness)``) and a metallic share (metals
+have a weaker diffuse term and highlights tinted by the albedo). The light set is drawn per
+frame and, optionally, scaled to the background's table (:func:`random_lighting`).
 """
 
 from __future__ import annotations
@@ -19,6 +22,21 @@ import numpy as np
 
 from kgdata.config import LightConfig
 from kgdata.render.background import Plane
+
+
+def to_linear(display: np.ndarray) -> np.ndarray:
+    """sRGB display values in [0, 1] -> linear light (IEC 61966-2-1), same shape and dtype."""
+    display = np.asarray(display)
+    return np.where(display <= 0.04045, display / 12.92,
+                    ((display + 0.055) / 1.055) ** 2.4).astype(display.dtype)
+
+
+def to_display(linear: np.ndarray) -> np.ndarray:
+    """Linear light in [0, 1] -> sRGB display values (the inverse of :func:`to_linear`)."""
+    linear = np.asarray(linear)
+    return np.where(linear <= 0.0031308, linear * 12.92,
+                    1.055 * np.maximum(linear, 0.0031308) ** (1 / 2.4) - 0.055
+                    ).astype(linear.dtype)
 
 
 @dataclass
@@ -40,16 +58,34 @@ class Lighting:
     points: list[tuple[np.ndarray, float, np.ndarray]]
 
 
-def table_statistics(color: np.ndarray, mask: np.ndarray) -> tuple[float, np.ndarray]:
-    """Mean luminance (in [0, 1]) and white balance (3,) (mean RGB / its mean) of the table.
+#: Share of the frame's pixels, the brightest, that :func:`table_statistics` reads the
+#: illuminant's colour from.
+BRIGHT_SHARE = 0.03
+#: Channel level (8-bit) from which a pixel counts as clipped.
+CLIPPED = 250
 
-    color: (H, W, 3) uint8 RGB background; mask: (H, W) bool table pixels.
+
+def table_statistics(color: np.ndarray, mask: np.ndarray) -> tuple[float, np.ndarray]:
+    """Mean luminance (in [0, 1]) of the table and white balance (3,) of the light (mean RGB /
+    its mean) as the camera recorded it.
+
+    color: (H, W, 3) uint8 RGB background; mask: (H, W) bool table pixels. The light's colour
+    is the mean colour of the brightest ``BRIGHT_SHARE`` of the frame's unclipped pixels (the
+    bright-pixels estimate, Joze et al., "The role of bright pixels in illumination
+    estimation", 2012: the brightest surfaces of a scene, white and grey objects, walls and
+    highlights, are mostly neutral); not the table's colour: a green cloth is not a green light
+    (and a camera that white-balances makes the light look neutral).
     """
     pixels = color[mask].astype(np.float64) / 255.0 if mask.any() else (
         color.reshape(-1, 3).astype(np.float64) / 255.0)
-    mean = pixels.mean(axis=0)
-    luminance = float(mean @ np.array([0.2126, 0.7152, 0.0722]))
-    return luminance, mean / max(float(mean.mean()), 1e-6)
+    luminance = float(pixels.mean(axis=0) @ np.array([0.2126, 0.7152, 0.0722]))
+    flat = color.reshape(-1, 3)
+    unclipped = flat[flat.max(axis=1) < CLIPPED].astype(np.float64)
+    if len(unclipped) == 0:
+        return luminance, np.ones(3)
+    level = unclipped @ np.array([0.2126, 0.7152, 0.0722])
+    bright = unclipped[level >= np.quantile(level, 1.0 - BRIGHT_SHARE)].mean(axis=0)
+    return luminance, bright / max(float(bright.mean()), 1e-6)
 
 
 def table_irradiance(lighting: Lighting, plane: Plane) -> tuple[float, float]:
@@ -71,9 +107,10 @@ def random_lighting(rng: np.random.Generator, plane: Plane, config: LightConfig,
 
     With ``table`` (:func:`table_statistics`) and ``config.match_background``, every level is
     scaled so that the table top would show the background's own table luminance for a
-    table albedo drawn from ``config.table_albedo`` (objects neither glow nor sink), and the
-    light colours lean towards the table's white balance by ``config.white_balance`` (at most
-    ±15 % per channel: a coloured table is not a coloured light).
+    table albedo drawn from ``config.table_albedo`` (display values; the match is made in
+    linear light: objects neither glow nor sink), and the
+    light colours lean towards the light's white balance measured in the frame by
+    ``config.white_balance`` (at most ±15 % per channel).
     """
     normal = np.asarray(plane.normal)
     table_point = -plane.offset * normal  # the plane point nearest the camera
@@ -89,7 +126,8 @@ def random_lighting(rng: np.random.Generator, plane: Plane, config: LightConfig,
     if table is None or not config.match_background:
         return lighting
     luminance, balance = table
-    target = luminance / float(rng.uniform(*config.table_albedo))
+    target = float(to_linear(np.float64(luminance))
+                   / to_linear(np.float64(rng.uniform(*config.table_albedo))))
     total, _ = table_irradiance(lighting, plane)
     gain = target / max(total, 1e-6)
     lean = np.clip(1.0 + config.white_balance * (np.asarray(balance) - 1.0), 0.85, 1.15)
@@ -141,7 +179,7 @@ def shade(normals_rgba: np.ndarray, albedo_rgba: np.ndarray, ids: np.ndarray,
 
     Returns
     -------
-    (H, W, 3) float32 colour in [0, 1]; 0 where ``ids`` is 0.
+    (H, W, 3) float32 colour in [0, 1] (display values); 0 where ``ids`` is 0.
     """
     out = np.zeros(ids.shape + (3,), np.float32)
     where = ids > 0
@@ -161,7 +199,7 @@ def shade(normals_rgba: np.ndarray, albedo_rgba: np.ndarray, ids: np.ndarray,
     normal *= np.where(np.einsum("ni,ni->n", normal, view) < 0, f32(-1.0), f32(1.0))[:, None]
     colour_px = albedo_rgba[where]
     base = np.minimum(colour_px[:, :3] / np.maximum(colour_px[:, 3:4], 1).astype(f32), f32(1.0))
-    base = np.clip(base * tints.astype(f32)[index], f32(0.0), f32(1.0))
+    base = to_linear(np.clip(base * tints.astype(f32)[index], f32(0.0), f32(1.0)))
     rough = roughness.astype(f32)[index][:, None]
     metal = metallic.astype(f32)[index][:, None]
     diffuse = base * (f32(1.0) - f32(0.8) * metal)
@@ -186,5 +224,5 @@ def shade(normals_rgba: np.ndarray, albedo_rgba: np.ndarray, ids: np.ndarray,
         weight = irradiance if seen is None else irradiance * seen
         color += (np.asarray(tone, f32) * np.reshape(weight, (-1, 1))) * (
             diffuse * cosine[:, None] + specular * highlight[:, None])
-    out[where] = np.clip(color, 0.0, 1.0)
+    out[where] = to_display(np.clip(color, 0.0, 1.0))
     return out
