@@ -443,8 +443,6 @@ class GraspScenesConfig(StageConfig):
         A candidate counts for graspness when 0 < mu <= mu_max and it is collision-free.
     gripper
         Preset name or TOML file; default: the gripper the object labels were made with.
-    block_points
-        Label points processed at a time (bounds memory).
     figure
         Write ``<frame>_graspness.png`` (heat map over the colour image).
     graspable_threshold
@@ -467,7 +465,6 @@ class GraspScenesConfig(StageConfig):
     mu_max: float = Field(0.8, gt=0.0, le=1.0)
     graspable_threshold: float = Field(0.1, ge=0.0, lt=1.0)
     gripper: str | None = None
-    block_points: int = Field(256, ge=1, le=1_000_000)
     figure: bool = True
     collision: Literal["fast", "exact"] = "fast"
     collision_scope: Literal["all", "observed"] = "all"

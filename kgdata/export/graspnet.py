@@ -70,8 +70,9 @@ from kgdata.export.common import ExportError, place_file, scenes_folder
 from kgdata.grasp.objects import label_path
 from kgdata.io import nocs
 from kgdata.io.atomic import write_bytes, write_npy, write_text
-from kgdata.io.grasps import label_grid, read_graspness, read_label_record, write_npz_streamed
+from kgdata.io.grasps import label_grid, read_graspness, read_label_record
 from kgdata.io.models import read_model
+from kgdata.io.npz import Streamed, write_npz
 from kgdata.pipeline.units import UnitResult
 
 EXPORT_FORMAT = "kgdata-export-graspnet/1"
@@ -299,8 +300,8 @@ def write_scene(unit: SceneWrite) -> UnitResult:
         if o.inst_id not in order:
             raise InputError(plan.collision, f"no collision label of instance {o.inst_id}")
         block = collision[f"arr_{order.index(o.inst_id)}"].astype(bool)
-        arrays.append((f"arr_{index}", np.bool_, block.shape, iter([block])))
-    write_npz_streamed(tmp / "collision_label" / scene_name / "collision_labels.npz", arrays)
+        arrays.append(Streamed(f"arr_{index}", np.bool_, block.shape, iter([block])))
+    write_npz(tmp / "collision_label" / scene_name / "collision_labels.npz", arrays)
     graspness = read_graspness(plan.graspness)
     depth = nocs.read_depth(nocs.frame_path(scene_dir, plan.frame, "composed"))
     values = graspness.get("graspness_normalized_map", graspness.get("graspness_map"))

@@ -295,14 +295,12 @@ class SceneCollider:
         self.poses = np.reshape([np.asarray(pose, np.float64) for _, pose in obstacles],
                                 (-1, 4, 4))
         self.plane = None if plane is None else (np.asarray(plane[0], float), float(plane[1]))
-        self.objects = []
+        self._meshes = [mesh for mesh, _ in obstacles]
+        self._bvhs = bvhs
+        self._objects: dict[int, object] = {}
         centres, radii = [], []
         for mesh, pose in obstacles:
             pose = np.asarray(pose, np.float64)
-            if id(mesh) not in bvhs:  # the mesh kept beside its BVH: its id stays unique
-                bvhs[id(mesh)] = (bvh_model(mesh.vertices, mesh.faces), mesh)
-            self.objects.append(fcl.CollisionObject(
-                bvhs[id(mesh)][0], fcl.Transform(pose[:3, :3], pose[:3, 3])))
             centre, radius = bounding_sphere(np.asarray(mesh.vertices))
             centres.append(pose[:3, :3] @ centre + pose[:3, 3])
             radii.append(radius)
@@ -342,6 +340,17 @@ class SceneCollider:
                                                              self._fcl.Transform())
         return self._grippers[key]
 
+    def _object(self, index: int):
+        """Obstacle ``index`` as an FCL object at its pose, made when FCL first needs it (the
+        fast path mostly never does); its BVH shared through ``bvhs``."""
+        if index not in self._objects:
+            mesh, pose = self._meshes[index], self.poses[index]
+            if id(mesh) not in self._bvhs:  # the mesh kept beside its BVH: its id stays unique
+                self._bvhs[id(mesh)] = (bvh_model(mesh.vertices, mesh.faces), mesh)
+            self._objects[index] = self._fcl.CollisionObject(
+                self._bvhs[id(mesh)][0], self._fcl.Transform(pose[:3, :3], pose[:3, 3]))
+        return self._objects[index]
+
     def plane_collisions(self, rotations: np.ndarray, origins: np.ndarray, widths: np.ndarray,
                          depths: np.ndarray) -> np.ndarray:
         """(C,) bool: part of the gripper lies below the plane (exact for the hull)."""
@@ -350,7 +359,7 @@ class SceneCollider:
     def candidate_pairs(self, rotations: np.ndarray, origins: np.ndarray,
                         max_depth: float) -> np.ndarray:
         """Broad phase: (P, 2) int64 (pose, obstacle) whose bounding spheres overlap."""
-        if not len(self.objects) or not len(origins):
+        if not len(self._meshes) or not len(origins):
             return np.zeros((0, 2), np.int64)
         sphere_centre, sphere_radius = self.geometry.bounding_sphere(max_depth)
         centres = origins + rotations @ sphere_centre
@@ -399,7 +408,7 @@ class SceneCollider:
             gripper = self._gripper(width_steps[pose], depth_steps[pose])
             gripper.setTransform(fcl.Transform(rotations[pose], origins[pose]))
             self.checks += 1
-            if fcl.collide(gripper, self.objects[obstacle], self._request,
+            if fcl.collide(gripper, self._object(obstacle), self._request,
                            fcl.CollisionResult()):
                 hit[pose] = True
         return hit

@@ -3,12 +3,14 @@
 - :class:`CandidateTable`: the testable candidates of a label file (force closure at some mu
   level and free of the object itself), a few bytes each instead of the full (Np, V, A, D)
   grids, so a frame reads megabytes, not the labels' gigabytes.
-- The model's :class:`~kgdata.mesh.distance_field.DistanceField` in its NOCS frame (scaled per
-  instance), for the fast collision path.
+- The model's :class:`~kgdata.mesh.distance_field.DistanceField` and
+  :class:`~kgdata.mesh.triangle_grid.TriangleGrid` in its NOCS frame (scaled per instance), for
+  the fast collision path.
 
-Both are made once per model: kept in a per-process LRU (bounded count) and on disk under the
+All are made once per model: kept in a per-process LRU (bounded count) and on disk under the
 stage's ``<out>/cache/<category>/<instance>.npz``, keyed by the label's and the model's input
-hashes, so workers on other machines share them through the output folder. Format of the
+hashes, so workers on other machines share them through the output folder (the triangle grid,
+~10 ms to make, is kept in memory only). Format of the
 cache file (uncompressed ``.npz``, written atomically)::
 
     key        () str            what it was made from (stale keys are rebuilt)
@@ -39,10 +41,13 @@ from kgdata.io.atomic import atomic_path
 from kgdata.io.grasps import iter_label_blocks, read_label_grid
 from kgdata.io.hashing import input_hash
 from kgdata.mesh.distance_field import DistanceField, distance_field
+from kgdata.mesh.triangle_grid import TriangleGrid, triangle_grid
 
 #: NOCS-frame spacing and margin of the models' distance fields (a 0.2 m object: 0.8 mm).
 FIELD_SPACING = 0.004
 FIELD_MARGIN = 0.02
+#: NOCS-frame cell of the models' triangle grids (a 0.2 m object: 5 mm).
+GRID_SPACING = 0.025
 
 
 @dataclass(frozen=True)
@@ -166,19 +171,19 @@ class ModelCache:
     @property
     def nbytes(self) -> int:
         """Bytes held in memory now."""
-        return sum((t.nbytes if t is not None else 0) + f.values.nbytes
-                   for t, f, _ in self._items.values())
+        return sum((t.nbytes if t is not None else 0) + f.values.nbytes + g.items.nbytes
+                   + g.start.nbytes + g.vertices.nbytes + g.faces.nbytes + g.bounds.nbytes
+                   for t, f, g, _ in self._items.values())
 
     def get(self, name: str, mesh_loader, label: Path | None, label_hash: str | None,
-            model_hash: str | None) -> tuple[CandidateTable | None, DistanceField]:
-        """``(table or None without labels, field)`` of model ``name``
-        (``<category>/<instance>``); ``mesh_loader()`` gives its NOCS mesh when the field must
-        be built."""
+            model_hash: str | None) -> tuple[CandidateTable | None, DistanceField, TriangleGrid]:
+        """``(table or None without labels, field, triangle grid)`` of model ``name``
+        (``<category>/<instance>``); ``mesh_loader()`` gives its NOCS mesh."""
         key = _key(label, label_hash, model_hash)
         cached = self._items.get(name)
-        if cached is not None and cached[2] == key:
+        if cached is not None and cached[3] == key:
             self._items.move_to_end(name)
-            return cached[0], cached[1]
+            return cached[:3]
         path = None if self.folder is None else self.folder / f"{name}.npz"
         loaded = None if path is None else _load(path, key, label is not None)
         if loaded is None:
@@ -189,7 +194,9 @@ class ModelCache:
                 _save(path, key, table, field)
         else:
             table, field = loaded
-        self._items[name] = (table, field, key)
+        mesh = mesh_loader()
+        grid = triangle_grid(mesh.vertices, mesh.faces, GRID_SPACING)
+        self._items[name] = (table, field, grid, key)
         while len(self._items) > self.max_models:
             self._items.popitem(last=False)
-        return table, field
+        return table, field, grid

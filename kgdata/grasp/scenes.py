@@ -23,8 +23,8 @@ widths and collision flags were computed for the labelled size).
 """
 from __future__ import annotations
 
+import functools
 import time
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -44,9 +44,9 @@ from kgdata.grasp.model_cache import CandidateTable, ModelCache
 from kgdata.grasp.objects import label_path
 from kgdata.io import nocs
 from kgdata.io.grasps import read_graspness, read_label_grid, read_label_record, write_graspness
-from kgdata.io.grasps import write_npz_streamed as write_npz
 from kgdata.io.hashing import input_hash
 from kgdata.io.models import read_model
+from kgdata.io.npz import SparseBool, Streamed, write_npz
 from kgdata.pipeline.batch import UnitResult
 
 STAGE = "grasp-scenes"
@@ -95,6 +95,23 @@ def _model_key(instance: nocs.NocsInstance) -> str:
     return f"{path.parent.name}/{path.name}"
 
 
+@functools.lru_cache(maxsize=64)
+def _model_mesh(folder: str, stamp: tuple[int, ...]) -> tuple[str | None, trimesh.Trimesh]:
+    """A model's input hash and NOCS mesh, read once per process while its files (``stamp``:
+    their modification times) stay the same."""
+    model = read_model(Path(folder))
+    return model.meta.get("input_hash"), model.mesh()
+
+
+def model_mesh(folder: Path) -> tuple[str | None, trimesh.Trimesh]:
+    """``(input hash, NOCS mesh)`` of a normalised model folder (cached per process)."""
+    try:
+        stamp = tuple((folder / name).stat().st_mtime_ns for name in ("meta.json", "model.obj"))
+    except OSError:
+        stamp = ()  # read_model names what is missing
+    return _model_mesh(str(folder), stamp)
+
+
 def load_instances(label_file: Path, labels_dir: Path) -> list[SceneInstance]:
     """The instances of a frame's ``_label.json`` with meshes, poses and label files."""
     instances = []
@@ -102,9 +119,8 @@ def load_instances(label_file: Path, labels_dir: Path) -> list[SceneInstance]:
         if not entry.model_path:
             raise InputError(label_file, f"instance {entry.inst_id} has no model_path")
         # labels name models relative to the dataset root: <root>/<scene>/<frame>_label.json
-        model = read_model(nocs.model_folder(label_file.parent.parent, entry))
+        model_hash, nocs_mesh = model_mesh(nocs.model_folder(label_file.parent.parent, entry))
         scale = entry.scale
-        nocs_mesh = model.mesh()
         mesh = trimesh.Trimesh(np.asarray(nocs_mesh.vertices) * scale, nocs_mesh.faces,
                                process=False)
         pose = np.eye(4)
@@ -115,7 +131,7 @@ def load_instances(label_file: Path, labels_dir: Path) -> list[SceneInstance]:
         record = read_label_record(path) if path.is_file() else None
         item = SceneInstance(entry.inst_id, pose, mesh, path if record else None, record, key=key,
                              scale=scale, nocs_mesh=nocs_mesh,
-                             model_hash=model.meta.get("input_hash"))
+                             model_hash=model_hash)
         if record is not None:
             item.label_scale = scale / float(record["metric_diagonal"])
             if abs(item.label_scale - 1.0) > SCALE_TOLERANCE:
@@ -140,31 +156,22 @@ def instance_collisions(item: SceneInstance, table: CandidateTable, camera_point
     :func:`camera_label_points`) and tested ``chunk`` at a time (bounded memory).
     """
     grid = read_label_grid(item.labels)
-    rotations = grasp_rotations(grid.views, grid.angles).reshape(-1, 3, 3)
-    rotation = item.pose[:3, :3]
+    # the grid's rotations in the camera frame, once: the candidates index them
+    rotations = item.pose[:3, :3] @ grasp_rotations(grid.views, grid.angles).reshape(-1, 3, 3)
     hit = np.zeros(len(table.point), bool)
     for start in range(0, len(hit), chunk):
         part = slice(start, start + chunk)
-        hit[part] = collider.collide(rotation @ rotations[table.rotation[part]],
+        hit[part] = collider.collide(rotations[table.rotation[part]],
                                      camera_points[table.point[part]],
                                      table.width[part].astype(np.float64),
                                      grid.depths[table.depth[part]])
     return hit
 
 
-def collision_blocks(table: CandidateTable, hit: np.ndarray,
-                     block_points: int) -> Iterator[np.ndarray]:
-    """GraspNet's per-object collision grid, block by block of points: True everywhere but
-    at the candidates with force closure that are free of the object and the scene."""
-    n_points, *rest = table.shape
-    per_point = int(np.prod(rest))
-    free = table.flat_index[~hit]
-    for start in range(0, n_points, block_points):
-        count = min(block_points, n_points - start)
-        block = np.ones(count * per_point, bool)
-        lo, hi = np.searchsorted(free, [start * per_point, (start + count) * per_point])
-        block[free[lo:hi] - start * per_point] = False
-        yield block.reshape(count, *rest)
+def collision_grid(name: str, table: CandidateTable, hit: np.ndarray) -> SparseBool:
+    """GraspNet's per-object collision grid (Np, V, A, D): True everywhere but at the
+    candidates with force closure that are free of the object and the scene."""
+    return SparseBool(name, table.shape, table.flat_index[~hit], fill=True)
 
 
 _CACHES: dict[tuple[str, int], ModelCache] = {}
@@ -242,9 +249,13 @@ def label_frame(unit: FrameUnit) -> UnitResult:
                                 item.model_hash) for item in instances}
     fields = {id(item): data[item.key][1].scaled(item.scale) for item in instances} \
         if fast else None
-    arrays = [("inst_ids", np.int32, (len(labelled),),
-               iter([np.asarray([i.inst_id for i in labelled], np.int32)]))]
+    grids = {id(item): data[item.key][2].scaled(item.scale) for item in instances} \
+        if fast else None
+    arrays = [Streamed("inst_ids", np.int32, (len(labelled),),
+                       iter([np.asarray([i.inst_id for i in labelled], np.int32)]))]
     depth, mask = frame_depth_mask(unit.scene_dir, unit.frame, camera)
+    observed = {item.inst_id: observed_points(depth, mask, camera, item.inst_id)
+                for item in labelled}
     bvhs: dict = {}  # each obstacle's FCL model built once per frame
     for k, item in enumerate(labelled):
         table = data[item.key][0]
@@ -252,14 +263,16 @@ def label_frame(unit: FrameUnit) -> UnitResult:
         label_points[item.inst_id] = [camera_points.astype(np.float32)]
         used = None
         if unit.config.collision_scope == "observed":
-            used = nearest_label_points(label_points[item.inst_id][0],
-                                        observed_points(depth, mask, camera, item.inst_id)[2])
-            table = table.subset(np.isin(table.point, used))
+            used = nearest_label_points(label_points[item.inst_id][0], observed[item.inst_id][2])
+            tested = np.zeros(len(camera_points), bool)
+            tested[used] = True
+            table = table.subset(tested[table.point])
         spec = unit.gripper or item.record["gripper"]
         geometry = gripper_geometry(gripper_from_dict(spec))
         others = [o for o in instances if o is not item]
         collider = SceneCollider(geometry, [(o.mesh, o.pose) for o in others], plane,
                                  fields=[fields[id(o)] for o in others] if fast else None,
+                                 grids=[grids[id(o)] for o in others] if fast else None,
                                  bvhs=bvhs)
         hit = instance_collisions(item, table, camera_points, collider,
                                   unit.config.chunk_candidates)
@@ -270,17 +283,16 @@ def label_frame(unit: FrameUnit) -> UnitResult:
         if used is not None:  # points no observed point takes its value from: not tested
             values[np.setdiff1d(np.arange(len(values)), used)] = np.nan
         graspness[item.inst_id] = [values]
-        arrays.append((f"arr_{k}", np.bool_, table.shape,
-                       collision_blocks(table, hit, unit.config.block_points)))
+        arrays.append(collision_grid(f"arr_{k}", table, hit))
     write_npz(collision_path, arrays)
     seconds_collision = time.perf_counter() - clock
 
-    color = nocs.read_color(nocs.frame_path(unit.scene_dir, unit.frame, "color"))
-    out = observed_graspness(depth, mask, camera, graspness, label_points,
+    out = observed_graspness(mask.shape, observed, graspness, label_points,
                              unit.config.graspable_threshold)
     out["mu_max"] = np.float32(unit.config.mu_max)
     out["input_hash"] = np.asarray(digest)
     if unit.config.figure:  # before the .npz, whose input hash marks the frame done
+        color = nocs.read_color(nocs.frame_path(unit.scene_dir, unit.frame, "color"))
         graspness_figure(graspness_path.with_suffix(".png"), color, out["graspness_map"],
                          f"{key}: graspness (mu <= {unit.config.mu_max:g}, collision-free)")
     write_graspness(graspness_path, out)
@@ -317,15 +329,16 @@ def nearest_label_points(label_points: np.ndarray, observed: np.ndarray) -> np.n
     return np.unique(cKDTree(label_points).query(observed)[1])
 
 
-def observed_graspness(depth: np.ndarray, mask: np.ndarray, camera: dict,
+def observed_graspness(image_shape: tuple[int, int],
+                       observed: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]],
                        graspness: dict[int, list[np.ndarray]],
                        label_points: dict[int, list[np.ndarray]],
                        graspable_threshold: float) -> dict[str, np.ndarray]:
     """The ``_graspness.npz`` arrays (:mod:`kgdata.io.grasps`) from per-instance label values.
 
-    depth: (H, W) metres (0 = none); mask: (H, W) instance ids, 255 background.
+    image_shape: (H, W); observed: per instance its :func:`observed_points`.
     """
-    graspness_map = np.full(mask.shape, np.nan, np.float32)
+    graspness_map = np.full(image_shape, np.nan, np.float32)
     rows_all, points_all, values_all, ids_all, dist_all = [], [], [], [], []
     l_points, l_values, l_ids = [], [], []
     for inst_id in sorted(graspness):
@@ -335,13 +348,13 @@ def observed_graspness(depth: np.ndarray, mask: np.ndarray, camera: dict,
         l_points.append(points)
         l_values.append(values)
         l_ids.append(np.full(len(values), inst_id, np.int32))
-        rows, cols, observed = observed_points(depth, mask, camera, inst_id)
+        rows, cols, seen = observed[inst_id]
         if not len(points) or not len(rows):
             continue
-        value, distance = carry_to_observed(points, values, observed)
+        value, distance = carry_to_observed(points, values, seen)
         graspness_map[rows, cols] = value
         rows_all.append(np.stack([rows, cols], axis=1))
-        points_all.append(observed)
+        points_all.append(seen)
         values_all.append(value)
         ids_all.append(np.full(len(rows), inst_id, np.int32))
         dist_all.append(distance)
@@ -355,9 +368,9 @@ def observed_graspness(depth: np.ndarray, mask: np.ndarray, camera: dict,
     pixels = cat(rows_all, np.int32, 2)
     normalised = normalise_graspness(raw)
     graspable = normalised > graspable_threshold
-    normalised_map = np.full(mask.shape, np.nan, np.float32)
+    normalised_map = np.full(image_shape, np.nan, np.float32)
     normalised_map[pixels[:, 0], pixels[:, 1]] = normalised
-    graspable_map = np.zeros(mask.shape, bool)
+    graspable_map = np.zeros(image_shape, bool)
     graspable_map[pixels[:, 0], pixels[:, 1]] = graspable
     return {"label_points": cat(l_points, np.float32, 3),
             "label_graspness": cat(l_values, np.float32),

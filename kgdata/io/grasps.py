@@ -88,6 +88,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from kgdata.errors import InputError
 from kgdata.io.atomic import atomic_path
+from kgdata.io.npz import Streamed, write_npz
 from kgdata.io.records import read_json, validated
 
 LABEL_FORMAT = "kgdata-grasp-label/2"
@@ -95,7 +96,6 @@ LABEL_ARRAYS = ("offsets", "collision", "scores")
 GRID_ARRAYS = ("views", "angles", "depths", "friction_levels")
 _DTYPES = {"points": np.float32, "offsets": np.float32, "collision": np.bool_,
            "scores": np.float32}
-_ZIP_TIME = (1980, 1, 1, 0, 0, 0)
 
 
 class LabelCounts(BaseModel):
@@ -173,45 +173,6 @@ class GraspLabels:
     grid: LabelGrid | None = None
 
 
-def _entry(zf: zipfile.ZipFile, name: str):
-    info = zipfile.ZipInfo(f"{name}.npy", date_time=_ZIP_TIME)
-    info.compress_type = zipfile.ZIP_DEFLATED
-    info.external_attr = 0o644 << 16
-    return zf.open(info, "w", force_zip64=True)
-
-
-def _write_header(fp, dtype: np.dtype, shape: tuple[int, ...]) -> None:
-    np.lib.format.write_array_header_2_0(
-        fp, {"descr": np.lib.format.dtype_to_descr(np.dtype(dtype)), "fortran_order": False,
-             "shape": tuple(int(s) for s in shape)})
-
-
-def write_npz_streamed(path: Path, arrays: Sequence[tuple[str, np.dtype, tuple[int, ...],
-                                                          Iterator[np.ndarray]]]) -> None:
-    """Write an ``.npz`` whose arrays arrive in blocks along their first axis, atomically.
-
-    ``arrays``: ``(name, dtype, shape, blocks)``; the blocks of each array are C-ordered and
-    their first-axis lengths add up to ``shape[0]``. Readable by ``numpy.load``.
-    """
-    with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w", allowZip64=True) as zf:
-        for name, dtype, shape, blocks in arrays:
-            rows = 0
-            with _entry(zf, name) as fp:
-                _write_header(fp, dtype, shape)
-                for block in blocks:
-                    block = np.asarray(block, dtype=dtype, order="C")
-                    if block.ndim == 0:  # a scalar array comes whole
-                        fp.write(block.tobytes())
-                        rows = None
-                        continue
-                    if block.shape[1:] != tuple(shape[1:]):
-                        raise ValueError(f"{name}: block shape {block.shape} does not fit {shape}")
-                    rows += len(block)
-                    fp.write(block.tobytes())
-            if rows is not None and rows != shape[0]:
-                raise ValueError(f"{name}: blocks hold {rows} rows, expected {shape[0]}")
-
-
 def _part_array(part: Mapping[str, np.ndarray] | Path, name: str) -> np.ndarray:
     if isinstance(part, Mapping):
         return part[name]
@@ -241,13 +202,13 @@ def write_grasp_labels(path: Path, points: np.ndarray,
     """
     points = np.asarray(points, np.float32)
     shape = (len(grid.views), len(grid.angles), len(grid.depths))
-    arrays = [("points", np.float32, points.shape, iter([points]))]
+    arrays = [Streamed("points", np.float32, points.shape, iter([points]))]
     for name in LABEL_ARRAYS:
         full = (len(points), *shape, *((3,) if name == "offsets" else ()))
-        arrays.append((name, _DTYPES[name], full, _part_blocks(parts, name)))
+        arrays.append(Streamed(name, _DTYPES[name], full, _part_blocks(parts, name)))
     for name, value in grid.arrays().items():
-        arrays.append((name, value.dtype, value.shape, iter([value])))
-    write_npz_streamed(path, arrays)
+        arrays.append(Streamed(name, value.dtype, value.shape, iter([value])))
+    write_npz(path, arrays)
 
 
 def write_label_part(path: Path, offsets: np.ndarray, collision: np.ndarray,
@@ -400,8 +361,8 @@ class _Shape:
 
 def write_graspness(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
     """Write a frame's ``_graspness.npz`` (keys as in the module docstring), deterministic."""
-    write_npz_streamed(path, [(name, np.asarray(a).dtype, np.shape(a), iter([np.asarray(a)]))
-                              for name, a in arrays.items()])
+    write_npz(path, [Streamed(name, np.asarray(a).dtype, np.shape(a), iter([np.asarray(a)]))
+                     for name, a in arrays.items()])
 
 
 def read_graspness(path: Path) -> dict[str, np.ndarray]:
