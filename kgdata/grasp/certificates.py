@@ -32,16 +32,19 @@ import numba
 import numpy as np
 
 FREE, HIT, UNKNOWN = 0, 1, -1
+#: Hits remembered per obstacle (their witness balls decide later poses at no field lookup).
+WITNESSES = 8
 
 
 @numba.njit(cache=True, inline="always")
 def _field_bounds(values, origin, spacing, slack_low, slack_high, low, high, scale,
                   px, py, pz):
     nx, ny, nz = values.shape
+    inverse = 1.0 / spacing
     # any node gives valid bounds (the distance is 1-Lipschitz): the nearest, clipped
-    ix = min(max(int(np.floor((px - origin[0]) / spacing + 0.5)), 0), nx - 1)
-    iy = min(max(int(np.floor((py - origin[1]) / spacing + 0.5)), 0), ny - 1)
-    iz = min(max(int(np.floor((pz - origin[2]) / spacing + 0.5)), 0), nz - 1)
+    ix = min(max(int(np.floor((px - origin[0]) * inverse + 0.5)), 0), nx - 1)
+    iy = min(max(int(np.floor((py - origin[1]) * inverse + 0.5)), 0), ny - 1)
+    iz = min(max(int(np.floor((pz - origin[2]) * inverse + 0.5)), 0), nz - 1)
     dx = px - (origin[0] + ix * spacing)
     dy = py - (origin[1] + iy * spacing)
     dz = pz - (origin[2] + iz * spacing)
@@ -51,7 +54,10 @@ def _field_bounds(values, origin, spacing, slack_low, slack_high, low, high, sca
     ox = max(max(low[0] - px, px - high[0]), 0.0)
     oy = max(max(low[1] - py, py - high[1]), 0.0)
     oz = max(max(low[2] - pz, pz - high[2]), 0.0)
-    lower = max(value - slack_low - away, np.sqrt(ox * ox + oy * oy + oz * oz)) - 1e-6 * scale
+    lower = value - slack_low - away
+    if ox > 0.0 or oy > 0.0 or oz > 0.0:  # off the surface's bounds: their distance bounds too
+        lower = max(lower, np.sqrt(ox * ox + oy * oy + oz * oz))
+    lower -= 1e-6 * scale
     # inside: the node is enclosed and no surface lies between it and the point
     inside = signed < 0 and value - slack_low - away - 1e-6 * scale > 0.0
     return lower, value + slack_high + away + 1e-6 * scale, inside
@@ -144,15 +150,23 @@ def _box_meets_mesh(px, py, pz, hx, hy, hz, turn, vertices, faces, bounds, grid_
 
 
 @numba.njit(cache=True, inline="always")
+def _witness(witness, px, py, pz, radius):
+    witness[0], witness[1], witness[2], witness[3] = px, py, pz, radius
+
+
+@numba.njit(cache=True, inline="always")
 def _box_state(values, origin, spacing, slack_low, slack_high, low, high, scale, turn, shift,
-               solid, cx, cy, cz, hx, hy, hz):
-    """(state, lower bound) of a box (grasp frame): ``HIT``, ``FREE``, or ``UNKNOWN`` (open)."""
+               solid, cx, cy, cz, hx, hy, hz, witness):
+    """(state, lower bound) of a box (grasp frame): ``HIT``, ``FREE``, or ``UNKNOWN`` (open);
+    a hit is written to ``witness``."""
     px = shift[0] + turn[0, 0] * cx + turn[0, 1] * cy + turn[0, 2] * cz
     py = shift[1] + turn[1, 0] * cx + turn[1, 1] * cy + turn[1, 2] * cz
     pz = shift[2] + turn[2, 0] * cx + turn[2, 1] * cy + turn[2, 2] * cz
     lower, upper, inside = _field_bounds(values, origin, spacing, slack_low, slack_high, low,
                                          high, scale, px, py, pz)
     if solid and (inside or upper <= min(hx, min(hy, hz))):
+        # inside: p is a point of the solid; else the surface meets the ball (p, upper)
+        _witness(witness, px, py, pz, 0.0 if inside else upper)
         return HIT, lower
     if lower > np.sqrt(hx * hx + hy * hy + hz * hz):
         return FREE, lower
@@ -162,9 +176,12 @@ def _box_state(values, origin, spacing, slack_low, slack_high, low, high, scale,
 @numba.njit(cache=True)
 def _pair_status(values, origin, spacing, slack_low, slack_high, low, high, scale,
                  turn, shift, centres, halves, levels, solid, stack, exact, vertices, faces,
-                 bounds, grid_origin, grid_spacing, grid_shape, grid_start, grid_items, corners):
+                 bounds, grid_origin, grid_spacing, grid_shape, grid_start, grid_items, corners,
+                 witness):
     """FREE/HIT/UNKNOWN of one pose against one obstacle (boxes in the grasp frame); with
-    ``exact``, boxes still open at the last level are tested against the triangles.
+    ``exact``, boxes still open at the last level are tested against the triangles. A hit
+    leaves its witness (obstacle frame: a ball that holds a point of the solid or of its
+    surface) in ``witness``.
 
     A box is classified when it is made; of two open halves the one nearer the surface is
     explored first, so a collision is found early."""
@@ -172,7 +189,7 @@ def _pair_status(values, origin, spacing, slack_low, slack_high, low, high, scal
     for b in range(centres.shape[0]):
         state, lower = _box_state(values, origin, spacing, slack_low, slack_high, low, high,
                                   scale, turn, shift, solid, centres[b, 0], centres[b, 1],
-                                  centres[b, 2], halves[b, 0], halves[b, 1], halves[b, 2])
+                                  centres[b, 2], halves[b, 0], halves[b, 1], halves[b, 2], witness)
         if state == HIT:
             return HIT
         if state == UNKNOWN:
@@ -195,6 +212,7 @@ def _pair_status(values, origin, spacing, slack_low, slack_high, low, high, scal
                 if _box_meets_mesh(px, py, pz, hx, hy, hz, turn, vertices, faces, bounds,
                                    grid_origin, grid_spacing, grid_shape, grid_start, grid_items,
                                    corners):
+                    _witness(witness, px, py, pz, np.sqrt(hx * hx + hy * hy + hz * hz))
                     return HIT
             else:
                 unknown = True
@@ -207,12 +225,12 @@ def _pair_status(values, origin, spacing, slack_low, slack_high, low, high, scal
             (step if axis == 2 else 0.0)
         low_state, low_lower = _box_state(values, origin, spacing, slack_low, slack_high, low,
                                           high, scale, turn, shift, solid, cx - dx, cy - dy,
-                                          cz - dz, half[0], half[1], half[2])
+                                          cz - dz, half[0], half[1], half[2], witness)
         if low_state == HIT:
             return HIT
         high_state, high_lower = _box_state(values, origin, spacing, slack_low, slack_high, low,
                                             high, scale, turn, shift, solid, cx + dx, cy + dy,
-                                            cz + dz, half[0], half[1], half[2])
+                                            cz + dz, half[0], half[1], half[2], witness)
         if high_state == HIT:
             return HIT
         # push the farther open half first: the nearer is popped, and explored, first
@@ -226,6 +244,24 @@ def _pair_status(values, origin, spacing, slack_low, slack_high, low, high, scal
             stack[top, 6] = level + 1
             top += 1
     return UNKNOWN if unknown else FREE
+
+
+@numba.njit(cache=True)
+def _holds_witness(witnesses, count, turn, shift, centres, halves):
+    """Does a box (grasp frame: ``centres``, ``halves``) hold one of the ``count`` witness
+    balls (obstacle frame; the obstacle -> grasp frame map is ``turn``, ``shift``)?"""
+    for k in range(count):
+        wx, wy, wz, r = witnesses[k, 0], witnesses[k, 1], witnesses[k, 2], witnesses[k, 3]
+        dx, dy, dz = wx - shift[0], wy - shift[1], wz - shift[2]
+        qx = turn[0, 0] * dx + turn[1, 0] * dy + turn[2, 0] * dz
+        qy = turn[0, 1] * dx + turn[1, 1] * dy + turn[2, 1] * dz
+        qz = turn[0, 2] * dx + turn[1, 2] * dy + turn[2, 2] * dz
+        for b in range(centres.shape[0]):
+            if (abs(qx - centres[b, 0]) + r <= halves[b, 0]
+                    and abs(qy - centres[b, 1]) + r <= halves[b, 1]
+                    and abs(qz - centres[b, 2]) + r <= halves[b, 2]):
+                return True
+    return False
 
 
 @numba.njit(cache=True)
@@ -275,6 +311,11 @@ def scene_status(rotations, origins, widths, depths, boxes, hull, plane, obstacl
     has_plane = plane[0] != 0.0 or plane[1] != 0.0 or plane[2] != 0.0
     ln, lo, hi, mid, world = np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3)
     turn, shift = np.empty((3, 3)), np.empty(3)
+    # per obstacle the last WITNESSES hits (x, y, z, r in its frame): a ball holding a point of
+    # its solid or surface; a solid box of a later pose that holds the ball is a hit
+    witnesses = np.zeros((n_obstacles, WITNESSES, 4))
+    known = np.zeros(n_obstacles, np.int64)
+    found = np.empty(4)
     for c in range(n_poses):
         rot, org, w, d = rotations[c], origins[c], widths[c], depths[c]
         if has_plane:
@@ -335,6 +376,11 @@ def scene_status(rotations, origins, widths, depths, boxes, hull, plane, obstacl
                                      field_bounds[f, 1], field_scale[f], sx, sy, sz)
             if lower > radius:
                 continue
+            if _holds_witness(witnesses[m], min(known[m], WITNESSES), turn, shift, centres,
+                              halves):
+                pair[c, m] = HIT
+                status[c] = HIT
+                break
             g = m if exact else 0
             result = _pair_status(values, field_origin[f], field_spacing[f], field_slack[f, 0],
                                   field_slack[f, 1], field_bounds[f, 0], field_bounds[f, 1],
@@ -342,8 +388,11 @@ def scene_status(rotations, origins, widths, depths, boxes, hull, plane, obstacl
                                   stack, exact, mesh_vertices[g], mesh_faces[g],
                                   mesh_bounds[g], grid_origin[g],
                                   grid_spacing[g], grid_shape[g], grid_start[g],
-                                  grid_items[g], corners)
+                                  grid_items[g], corners, found)
             pair[c, m] = result
+            if result == HIT and solid:
+                witnesses[m, known[m] % WITNESSES] = found
+                known[m] += 1
             if result == HIT:
                 status[c] = HIT
                 break
