@@ -533,6 +533,32 @@ def test_shadow_visibility_equals_sampling_every_ray():
         assert 0 < (got == 0).sum() and 0 < ((got > 0) & (got < 1)).sum()
 
 
+def test_a_sharpened_background_gives_sharpened_inserts():
+    """A camera that unsharp-masks its frames reads sharper than a step edge; the inserted
+    layer is sharpened until the same estimator reads the same on it."""
+    from kgdata.render.sensor import apply_sensor, blur_level, unsharp
+
+    rng = np.random.default_rng(6)
+    table = np.ones((240, 320), bool)
+    region = np.zeros((240, 320), bool)
+    region[70:170, 100:220] = True
+    insert = _rectangles(np.random.default_rng(5)).astype(np.uint8)
+    plain = blur_level(insert, region)
+    for amount in (0.4, 1.0):
+        scene = unsharp(_rectangles(rng).astype(np.float32), amount)
+        background = np.clip(np.round(scene), 0, 255).astype(np.uint8)
+        reading = blur_level(background, table)
+        frame = background.copy()
+        frame[region] = insert[region]
+        config = SensorConfig(gain=(1.0, 1.0), noise="none")
+        out = apply_sensor(frame, region, config, 0.0, np.random.default_rng(0), reading)
+        inserted = blur_level(out, region)
+        print(f"\nbackground sharpened by {amount}: reads {reading:.2f}; insert {plain:.2f} -> "
+              f"{inserted:.2f}")
+        assert reading < plain - 0.05
+        assert abs(inserted - reading) < 0.06
+
+
 def test_multi_material_parts_keep_their_materials(tmp_path):
     """samples' split bottle: a textured body (body.mtl) and a cap with a plain colour (cap.mtl)."""
     raw = tmp_path / "raw" / "bottle"

@@ -60,7 +60,7 @@ class BackgroundLook:
 
     table: tuple[float, np.ndarray]  # table luminance and white balance
     noise: float  # sensor noise sigma (8-bit levels)
-    blur: float | None = None  # edge blur of the table (px, sensor.blur_level)
+    blur: float | None = None  # edge blur of the frame (px, sensor.blur_level)
     receivers: Receivers | None = None  # the pixels with depth as shadow receivers
 
 
@@ -72,7 +72,7 @@ def background_look(background: Background, support: Support) -> BackgroundLook:
               * background.depth.ravel()[pixels][:, None]).astype(np.float32)
     return BackgroundLook(table_statistics(background.color, support.mask),
                           noise_level(background.color, support.mask),
-                          blur_level(background.color, support.mask),
+                          blur_level(background.color, np.ones(support.mask.shape, bool)),
                           tile_receivers(pixels, points, background.depth.shape))
 
 

@@ -5,10 +5,14 @@ with coverage, grown by 2 px for the blur and the compression blocks), so the ba
 its own pixels and labels are untouched:
 
 1. colour gain: a per-channel factor drawn from ``gain``;
-2. defocus: Gaussian blur, its sigma measured (``blur = "measure"``): the background's edge
-   width (:func:`blur_level` on the table) less the rendered layer's own, in quadrature, so
-   that the same estimator reads the same blur on the inserted objects as on the table; or
-   drawn from ``blur_px`` (``blur = "draw"``);
+2. defocus or sharpening, measured (``blur = "measure"``) on the background's edges
+   (:func:`blur_level` over the whole frame: the edges of real objects, what the inserts
+   stand beside): a background reading softer than the rendered layer gets it a Gaussian blur
+   of the difference in quadrature; one reading sharper (in-camera sharpening: most camera
+   pipelines unsharp-mask, and their frames read below a pixel-grid step edge) gets it the
+   unsharp mask (:func:`sharpening`) that scales a step edge's reading alike; so
+   that the same estimator reads the same edges on the inserted objects as on the frame. Or a
+   blur drawn from ``blur_px`` (``blur = "draw"``);
 3. noise: luminance-heavy, spatially correlated Gaussian noise (:func:`sensor_noise`) scaled
    so that the background's own estimator (:func:`noise_level`, the spread of the residual of
    a 3x3 median filter on the table) reads the same level on it as on the table;
@@ -90,10 +94,48 @@ def blur_level(color: np.ndarray, mask: np.ndarray) -> float | None:
 
 def matched_blur(background: float | None, rendered: float | None) -> float:
     """Blur sigma (px) to add to a rendered layer whose edges read ``rendered`` so that they
-    read ``background`` (:func:`blur_level` readings; 0 when either is unknown)."""
+    read ``background`` (:func:`blur_level` readings; 0 when either is unknown or the
+    background reads sharper)."""
     if background is None or rendered is None:
         return 0.0
     return float(np.sqrt(max(background**2 - rendered**2, 0.0)))
+
+
+#: Gaussian sigma (px) of the unsharp mask's low pass.
+SHARPEN_PX = 1.0
+#: Unsharp-mask amounts :func:`sharpening` interpolates between (a step edge reads sharper
+#: with each, up to about 1.2).
+_AMOUNTS = np.linspace(0.0, 1.2, 13)
+
+
+def unsharp(image: np.ndarray, amount: float) -> np.ndarray:
+    """(H, W, C) float32 ``image + amount · (image − G_SHARPEN_PX(image))``."""
+    return image + np.float32(amount) * (image - cv2.GaussianBlur(image, (0, 0), SHARPEN_PX))
+
+
+@functools.lru_cache(maxsize=1)
+def _step_readings() -> np.ndarray:
+    """:func:`blur_level` of an anti-aliased step edge (a disk of radius 40 px on grey, 4x
+    supersampled) after :func:`unsharp` by each of ``_AMOUNTS``: decreasing."""
+    n = 128
+    rows, cols = np.mgrid[0:4 * n, 0:4 * n] / 4.0
+    disk = ((rows - n / 2) ** 2 + (cols - n / 2) ** 2 < 40.0**2).astype(np.float32)
+    image = cv2.resize(disk, (n, n), interpolation=cv2.INTER_AREA)[..., None] * 120.0 + 60.0
+    image = np.repeat(image, 3, axis=2).astype(np.float32)
+    mask = np.ones((n, n), bool)
+    return np.array([blur_level(np.clip(np.round(unsharp(image, a)), 0, 255).astype(np.uint8),
+                                mask) for a in _AMOUNTS])
+
+
+def sharpening(background: float | None, rendered: float | None) -> float:
+    """Unsharp-mask amount that takes edges reading ``rendered`` to ``background`` (readings
+    of :func:`blur_level`), 0 unless the background reads sharper: the amount that scales an
+    anti-aliased step edge's reading by ``background / rendered`` (calibrated once on a
+    synthetic edge; sharpening scales the readings of other edges about alike)."""
+    if background is None or rendered is None or background >= rendered:
+        return 0.0
+    factors = _step_readings() / _step_readings()[0]  # decreasing from 1
+    return float(np.interp(background / rendered, factors[::-1], _AMOUNTS[::-1]))
 
 
 #: Spatial correlation (Gaussian sigma, px) of the sensor noise: demosaicing spreads it.
@@ -156,13 +198,17 @@ def apply_sensor(color: np.ndarray, region: np.ndarray, config: SensorConfig, no
     out = part.astype(np.float32)
     gain = rng.uniform(*config.gain, 3).astype(np.float32)
     out[inside] *= gain
+    amount = 0.0
     if config.blur == "measure":
-        sigma = matched_blur(blur, blur_level(part, grown))
+        rendered = blur_level(part, grown)
+        sigma, amount = matched_blur(blur, rendered), sharpening(blur, rendered)
     else:
         sigma = float(rng.uniform(*config.blur_px))
     if sigma > 0.05:
         blurred = cv2.GaussianBlur(out, (0, 0), sigma)
         out[grown] = blurred[grown]
+    if amount > 0.01:
+        out[grown] = unsharp(out, amount)[grown]
     if config.noise == "measure" and noise > 0:
         out[inside] += (noise / _unit_noise_level()) * sensor_noise(rng, inside)[inside]
     result = np.clip(np.round(out), 0, 255).astype(np.uint8)
