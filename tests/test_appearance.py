@@ -533,6 +533,16 @@ def test_shadow_visibility_equals_sampling_every_ray():
         assert 0 < (got == 0).sum() and 0 < ((got > 0) & (got < 1)).sum()
 
 
+def test_gradient_at_chosen_pixels_is_numpys_gradient():
+    from kgdata.render.sensor import gradient_magnitude
+
+    image = np.random.default_rng(2).uniform(0, 255, (37, 53)).astype(np.float32)
+    rows, cols = np.nonzero(np.random.default_rng(3).random(image.shape) < 0.3)
+    rows, cols = np.append(rows, [0, 36, 5]), np.append(cols, [7, 52, 0])  # borders too
+    expected = np.hypot(*np.gradient(image))[rows, cols]
+    assert np.array_equal(gradient_magnitude(image, rows, cols), expected)
+
+
 def test_a_sharpened_background_gives_sharpened_inserts():
     """A camera that unsharp-masks its frames reads sharper than a step edge; the inserted
     layer is sharpened until the same estimator reads the same on it."""

@@ -67,6 +67,19 @@ REBLUR_PX = 1.5
 MIN_EDGE_PX = 50
 
 
+def gradient_magnitude(image: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """``np.hypot(*np.gradient(image))`` of an (H, W) float32 image at the pixels ``rows``,
+    ``cols`` (N,) only: (N,) float32 (central differences, one-sided on the border)."""
+    h, w = image.shape
+
+    def difference(index: np.ndarray, size: int, axis: int) -> np.ndarray:
+        lo, hi = np.maximum(index - 1, 0), np.minimum(index + 1, size - 1)
+        before = image[lo, cols] if axis == 0 else image[rows, lo]
+        after = image[hi, cols] if axis == 0 else image[rows, hi]
+        return (after - before) / np.where(hi - lo == 2, np.float32(2.0), np.float32(1.0))
+    return np.hypot(difference(rows, h, 0), difference(cols, w, 1))
+
+
 def blur_level(color: np.ndarray, mask: np.ndarray) -> float | None:
     """Edge blur (Gaussian sigma, px) of (H, W, 3) uint8 ``color`` on the (H, W) bool ``mask``,
     or ``None`` with fewer than ``MIN_EDGE_PX`` edge pixels there.
@@ -83,10 +96,11 @@ def blur_level(color: np.ndarray, mask: np.ndarray) -> float | None:
     if edges.sum() < MIN_EDGE_PX:
         return None
     level = grey.astype(np.float32)
-    sharp = np.hypot(*np.gradient(level))
-    soft = np.hypot(*np.gradient(cv2.GaussianBlur(level, (0, 0), REBLUR_PX)))
-    ratio = sharp[edges] / np.maximum(soft[edges], 1e-6)
-    ratio = ratio[(soft[edges] > 5.0) & (ratio > 1.0 + 1e-3)]
+    rows, cols = np.nonzero(edges)
+    sharp = gradient_magnitude(level, rows, cols)
+    soft = gradient_magnitude(cv2.GaussianBlur(level, (0, 0), REBLUR_PX), rows, cols)
+    ratio = sharp / np.maximum(soft, 1e-6)
+    ratio = ratio[(soft > 5.0) & (ratio > 1.0 + 1e-3)]
     if len(ratio) < MIN_EDGE_PX:
         return None
     return float(np.median(REBLUR_PX / np.sqrt(ratio**2 - 1.0)))

@@ -18,6 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import cv2
+import numba
 import numpy as np
 
 from kgdata.config import LightConfig
@@ -181,48 +182,103 @@ def shade(normals_rgba: np.ndarray, albedo_rgba: np.ndarray, ids: np.ndarray,
     -------
     (H, W, 3) float32 colour in [0, 1] (display values); 0 where ``ids`` is 0.
     """
-    out = np.zeros(ids.shape + (3,), np.float32)
-    where = ids > 0
-    if not where.any():
-        return out
     f32 = np.float32
-    index = ids[where].astype(np.intp) - 1
-    rgba = normals_rgba[where]
-    local = rgba[:, :3] * (f32(2.0) / np.maximum(rgba[:, 3:4], 1).astype(f32)) - f32(1.0)
-    normal = np.empty_like(local)
-    for k in np.unique(index):  # per object: an (n, 3) @ (3, 3) product
-        chosen = index == k
-        normal[chosen] = local[chosen] @ rotations[k].astype(f32).T
-    normal /= np.maximum(np.sqrt(np.einsum("ni,ni->n", normal, normal)), f32(1e-6))[:, None]
-    point = rays[where] * depth[where][:, None]
-    view = point / -np.maximum(np.sqrt(np.einsum("ni,ni->n", point, point)), f32(1e-6))[:, None]
-    normal *= np.where(np.einsum("ni,ni->n", normal, view) < 0, f32(-1.0), f32(1.0))[:, None]
-    colour_px = albedo_rgba[where]
-    base = np.minimum(colour_px[:, :3] / np.maximum(colour_px[:, 3:4], 1).astype(f32), f32(1.0))
-    base = to_linear(np.clip(base * tints.astype(f32)[index], f32(0.0), f32(1.0)))
-    rough = roughness.astype(f32)[index][:, None]
-    metal = metallic.astype(f32)[index][:, None]
-    diffuse = base * (f32(1.0) - f32(0.8) * metal)
-    specular = (f32(0.5) * (f32(1.0) - rough)) * ((f32(1.0) - metal) + metal * base)
-    exponent = f32(8.0) + f32(120.0) * (f32(1.0) - rough[:, 0])
-    color = diffuse * f32(lighting.ambient)
-    sun_seen = None if sun_visibility is None else sun_visibility[where]
-    lights = [(-lighting.sun[0][None, :].astype(f32), f32(lighting.sun[1]), lighting.sun[2],
-               sun_seen)]
-    for position, irradiance, tone in lighting.points:
-        offset = position.astype(f32) - point
-        distance2 = np.einsum("ni,ni->n", offset, offset)
-        lights.append((offset / np.sqrt(distance2)[:, None], f32(irradiance) / distance2, tone,
-                       None))
-    for direction, irradiance, tone, seen in lights:
-        cosine = np.maximum(np.einsum("ni,ni->n", np.broadcast_to(direction, normal.shape),
-                                      normal), f32(0.0))
-        half = direction + view
-        half /= np.maximum(np.sqrt(np.einsum("ni,ni->n", half, half)), f32(1e-6))[:, None]
-        highlight = np.maximum(np.einsum("ni,ni->n", normal, half), f32(0.0)) ** exponent
-        highlight[cosine <= 0] = 0.0
-        weight = irradiance if seen is None else irradiance * seen
-        color += (np.asarray(tone, f32) * np.reshape(weight, (-1, 1))) * (
-            diffuse * cosine[:, None] + specular * highlight[:, None])
-    out[where] = to_display(np.clip(color, 0.0, 1.0))
+    sun_direction, sun_irradiance, sun_tone = lighting.sun
+    visible = (np.ones(ids.shape, f32) if sun_visibility is None
+               else np.ascontiguousarray(sun_visibility, f32))
+    points = lighting.points
+    out = np.zeros(ids.shape + (3,), f32)
+    _shade_pixels(np.ascontiguousarray(normals_rgba), np.ascontiguousarray(albedo_rgba),
+                  np.ascontiguousarray(ids), np.ascontiguousarray(depth, f32),
+                  np.ascontiguousarray(rays, f32), rotations.astype(f32), tints.astype(f32),
+                  roughness.astype(f32), metallic.astype(f32), f32(lighting.ambient),
+                  (-np.asarray(sun_direction)).astype(f32), f32(sun_irradiance),
+                  np.asarray(sun_tone, f32), visible,
+                  np.array([p for p, _, _ in points], f32).reshape(-1, 3),
+                  np.array([e for _, e, _ in points], f32),
+                  np.array([t for _, _, t in points], f32).reshape(-1, 3), out)
     return out
+
+
+@numba.njit(cache=True, inline="always")
+def _srgb_decode(v):
+    return v / np.float32(12.92) if v <= 0.04045 else ((v + np.float32(0.055))
+                                                     / np.float32(1.055)) ** np.float32(2.4)
+
+
+@numba.njit(cache=True, inline="always")
+def _srgb_encode(v):
+    return v * np.float32(12.92) if v <= 0.0031308 else (
+        np.float32(1.055) * v ** np.float32(1 / 2.4) - np.float32(0.055))
+
+
+@numba.njit(cache=True)
+def _shade_pixels(normals_rgba, albedo_rgba, ids, depth, rays, rotations, tints, roughness,
+                  metallic, ambient, sun_toward, sun_irradiance, sun_tone, sun_visibility,
+                  point_positions, point_irradiance, point_tones, out):
+    """:func:`shade`'s loop over the pixels (float32 throughout); writes ``out``."""
+    height, width = ids.shape
+    lights = 1 + len(point_irradiance)
+    normal, view, base, tone = (np.empty(3, np.float32), np.empty(3, np.float32),
+                                np.empty(3, np.float32), np.empty(3, np.float32))
+    toward, half, color = np.empty(3, np.float32), np.empty(3, np.float32), np.empty(3, np.float32)
+    for y in range(height):
+        for x in range(width):
+            k = np.int64(ids[y, x]) - 1
+            if k < 0:
+                continue
+            scale = np.float32(2.0) / np.float32(max(normals_rgba[y, x, 3], 1))
+            local0 = normals_rgba[y, x, 0] * scale - np.float32(1.0)
+            local1 = normals_rgba[y, x, 1] * scale - np.float32(1.0)
+            local2 = normals_rgba[y, x, 2] * scale - np.float32(1.0)
+            for i in range(3):
+                normal[i] = (rotations[k, i, 0] * local0 + rotations[k, i, 1] * local1
+                             + rotations[k, i, 2] * local2)
+            length = max(np.sqrt(normal[0]**2 + normal[1]**2 + normal[2]**2), np.float32(1e-6))
+            normal /= length
+            px, py, pz = rays[y, x, 0] * depth[y, x], rays[y, x, 1] * depth[y, x], rays[
+                y, x, 2] * depth[y, x]
+            length = max(np.sqrt(px * px + py * py + pz * pz), np.float32(1e-6))
+            view[0], view[1], view[2] = -px / length, -py / length, -pz / length
+            if normal[0] * view[0] + normal[1] * view[1] + normal[2] * view[2] < 0:
+                normal *= np.float32(-1.0)
+            alpha = np.float32(max(albedo_rgba[y, x, 3], 1))
+            for i in range(3):
+                value = min(albedo_rgba[y, x, i] / alpha, np.float32(1.0))
+                base[i] = _srgb_decode(min(max(value * tints[k, i], np.float32(0.0)),
+                                           np.float32(1.0)))
+            rough, metal = roughness[k], metallic[k]
+            exponent = np.float32(8.0) + np.float32(120.0) * (np.float32(1.0) - rough)
+            for i in range(3):
+                color[i] = base[i] * (np.float32(1.0) - np.float32(0.8) * metal) * ambient
+            for light in range(lights):
+                if light == 0:
+                    toward[:] = sun_toward
+                    irradiance = sun_irradiance * sun_visibility[y, x]
+                    tone[:] = sun_tone
+                else:
+                    j = light - 1
+                    ox = point_positions[j, 0] - px
+                    oy = point_positions[j, 1] - py
+                    oz = point_positions[j, 2] - pz
+                    distance2 = ox * ox + oy * oy + oz * oz
+                    distance = np.sqrt(distance2)
+                    toward[0], toward[1], toward[2] = ox / distance, oy / distance, oz / distance
+                    irradiance = point_irradiance[j] / distance2
+                    tone[:] = point_tones[j]
+                cosine = max(normal[0] * toward[0] + normal[1] * toward[1]
+                             + normal[2] * toward[2], np.float32(0.0))
+                for i in range(3):
+                    half[i] = toward[i] + view[i]
+                length = max(np.sqrt(half[0]**2 + half[1]**2 + half[2]**2), np.float32(1e-6))
+                highlight = np.float32(0.0)
+                if cosine > 0:
+                    highlight = max((normal[0] * half[0] + normal[1] * half[1]
+                                     + normal[2] * half[2]) / length, np.float32(0.0)) ** exponent
+                for i in range(3):
+                    diffuse = base[i] * (np.float32(1.0) - np.float32(0.8) * metal)
+                    specular = (np.float32(0.5) * (np.float32(1.0) - rough)) * (
+                        (np.float32(1.0) - metal) + metal * base[i])
+                    color[i] += tone[i] * irradiance * (diffuse * cosine + specular * highlight)
+            for i in range(3):
+                out[y, x, i] = _srgb_encode(min(max(color[i], np.float32(0.0)), np.float32(1.0)))
