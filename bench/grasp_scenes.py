@@ -5,19 +5,26 @@ Five procedural objects (bottle, bowl, can, two mugs) labelled once at the defau
 GraspNet's full grid (300 views x 12 angles x 4 depths; cached in ``--cache``), placed touching
 in a ring on a table, several frames, one process (1 core).
 
-- **Baseline** (``collision = "exact"``): what a practitioner writes with python-fcl: one BVH
-  per obstacle and per gripper opening built once, a bounding-sphere broad phase, then
-  ``fcl.collide`` for every (pose, obstacle) pair left; the table as an exact half-space test.
+- **Baseline, python-fcl** (written here, no kgdata code in the loop): what a practitioner
+  writes instead: per labelled instance a ``DynamicAABBTreeCollisionManager`` holding the other
+  objects' BVHs (built once per frame) and the table as an ``fcl.Halfspace`` (apart: a
+  half-space's infinite box crashes the AABB tree), one gripper BVH per opening and depth
+  (1 mm / 0.1 mm steps, built once), then ``fcl.collide`` with the table and
+  ``manager.collide`` per candidate (the standard calls). Run on a random sample of each
+  frame's candidates (``--sample``), scaled to the frame; its flags are compared with kgdata's.
+- **Baseline, kgdata exact** (``collision = "exact"``, the issue's reference): the same FCL
+  models, a bounding-sphere broad phase, then ``fcl.collide`` for every (pose, obstacle) pair
+  left; the table as an exact half-space test of the gripper's hull.
 - **kgdata** (``collision = "fast"``, the default): distance-field certificates and exact
   triangle tests in compiled loops (``kgdata/grasp/certificates.py``); and with
   ``collision_scope = "observed"`` only the candidates whose graspness reaches an observed
   point.
 
-Both read the same per-model candidate tables (built once per model, timed apart and reported);
+All read the same per-model candidate tables (built once per model, timed apart and reported);
 the flags and graspness are compared. Also printed: the peak memory of the process (a
 grasp-scenes worker) and the camera25 recipe's graspness cost from the measured rate.
 
-Run: ``.venv/bin/python bench/grasp_scenes.py [--frames 3] [--cache DIR]``.
+Run: ``.venv/bin/python bench/grasp_scenes.py [--frames 3] [--sample 20000] [--cache DIR]``.
 """
 
 from __future__ import annotations
@@ -31,13 +38,19 @@ import time
 from pathlib import Path
 
 import numpy as np
+import trimesh
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from kgdata.config import GraspObjectsConfig, GraspScenesConfig  # noqa: E402
+from kgdata.grasp.candidates import grasp_rotations  # noqa: E402
+from kgdata.grasp.gripper import gripper_from_dict, gripper_geometry  # noqa: E402
+from kgdata.grasp.model_cache import ModelCache  # noqa: E402
+from kgdata.grasp.scenes import load_instances  # noqa: E402
 from kgdata.grasp.stage import run_grasp_objects, run_grasp_scenes  # noqa: E402
-from kgdata.io.grasps import read_graspness  # noqa: E402
+from kgdata.io import nocs  # noqa: E402
+from kgdata.io.grasps import read_graspness, read_label_grid  # noqa: E402
 from kgdata.pipeline.executors import LocalExecutor  # noqa: E402
 from kgdata.synth.shapes import generate_instance  # noqa: E402
 from tests.grasp_fixtures import make_model, on_table, write_scene  # noqa: E402
@@ -87,6 +100,73 @@ def timed(scenes: Path, labels: Path, out: Path, frames: int, **options) -> tupl
     return (time.perf_counter() - clock) / frames, report
 
 
+def fcl_baseline(scenes: Path, labels: Path, out: Path, frames: int, sample: int,
+                 rng: np.random.Generator) -> tuple[float, float]:
+    """(seconds per frame, share of sampled flags equal to kgdata's grids in ``out``) of the
+    practitioner's python-fcl loop (the module docstring) on ``sample`` candidates a frame."""
+    import fcl
+
+    def bvh(mesh: trimesh.Trimesh) -> fcl.BVHModel:
+        model = fcl.BVHModel()
+        model.beginModel(len(mesh.vertices), len(mesh.faces))
+        model.addSubModel(np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int32))
+        model.endModel()
+        return model
+
+    grippers: dict = {}
+    seconds = tested = same = 0
+    for frame in range(frames):
+        label_file = scenes / "00000" / f"{frame:04d}_label.json"
+        instances = load_instances(label_file, labels)
+        camera = nocs.read_scene_camera(scenes / "00000")
+        normal = np.asarray(camera["plane"]["normal"], float)
+        with np.load(out / "00000" / f"{frame:04d}_collision.npz") as data:
+            grids = [data[f"arr_{k}"].reshape(-1) for k in range(len(instances))]
+        cache = ModelCache(out / "cache")
+        for k, item in enumerate(instances):
+            table = cache.get(item.key, lambda item=item: item.nocs_mesh, item.labels,
+                              item.record["input_hash"], item.model_hash)[0]
+            geometry = gripper_geometry(gripper_from_dict(item.record["gripper"]))
+            grid = read_label_grid(item.labels)
+            turn = item.pose[:3, :3]
+            rotations = turn @ grasp_rotations(grid.views, grid.angles).reshape(-1, 3, 3)
+            points = (table.points * item.label_scale) @ turn.T + item.pose[:3, 3]
+            rows = np.sort(rng.choice(len(table.point), min(sample, len(table.point)),
+                                      replace=False))
+            clock = time.perf_counter()
+            # the manager does not own its objects: they are kept alive here
+            obstacles = [fcl.CollisionObject(bvh(o.mesh),
+                                             fcl.Transform(o.pose[:3, :3], o.pose[:3, 3]))
+                         for o in instances if o is not item]
+            manager = fcl.DynamicAABBTreeCollisionManager()
+            manager.registerObjects(obstacles)
+            manager.setup()
+            table_plane = fcl.CollisionObject(
+                fcl.Halfspace(normal, -float(camera["plane"]["offset"])), fcl.Transform())
+            request = fcl.CollisionRequest()
+            hits = np.zeros(len(rows), bool)
+            for n, row in enumerate(rows):
+                width = int(np.ceil(table.width[row] / 1e-3 - 1e-6))
+                depth = int(np.rint(grid.depths[table.depth[row]] * 1e4))
+                if (width, depth) not in grippers:
+                    mesh = geometry.surface(min(width * 1e-3, geometry.max_width + 1e-3),
+                                            depth * 1e-4)
+                    grippers[width, depth] = fcl.CollisionObject(bvh(mesh), fcl.Transform())
+                gripper = grippers[width, depth]
+                gripper.setTransform(fcl.Transform(rotations[table.rotation[row]],
+                                                   points[table.point[row]]))
+                if fcl.collide(gripper, table_plane, request, fcl.CollisionResult()):
+                    hits[n] = True
+                    continue
+                result = fcl.CollisionData(request=request)
+                manager.collide(gripper, result, fcl.defaultCollisionCallback)
+                hits[n] = result.result.is_collision
+            seconds += (time.perf_counter() - clock) * len(table.point) / len(rows)
+            tested += len(rows)
+            same += int((hits == grids[k][table.flat_index[rows]]).sum())
+    return seconds / frames, same / tested
+
+
 def outputs(out: Path, frames: int) -> list[tuple[dict, dict]]:
     result = []
     for frame in range(frames):
@@ -99,6 +179,8 @@ def outputs(out: Path, frames: int) -> list[tuple[dict, dict]]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=3)
+    parser.add_argument("--sample", type=int, default=20_000,
+                        help="candidates per instance and frame for the python-fcl baseline")
     parser.add_argument("--cache", type=Path,
                         default=Path(tempfile.gettempdir()) / "kgdata-bench-grasp-scenes")
     args = parser.parse_args()
@@ -115,6 +197,8 @@ def main() -> None:
         exact_s, exact_report = timed(scenes, args.cache / "labels", out, args.frames,
                                       collision="exact")
         exact = outputs(out, args.frames)
+        fcl_s, fcl_same = fcl_baseline(scenes, args.cache / "labels", out, args.frames,
+                                       args.sample, np.random.default_rng(0))
         fast_s, fast_report = timed(scenes, args.cache / "labels", out, args.frames)
         fast = outputs(out, args.frames)
         seen_s, _ = timed(scenes, args.cache / "labels", out, args.frames,
@@ -137,10 +221,13 @@ def main() -> None:
     print(f"5-object frame, default density, full grid, 1 core, {args.frames} frames, "
           f"{candidates:,.0f} candidates per frame")
     print(f"  first pass (tables, fields, compile; once per model): {first:.1f} s")
-    print(f"  baseline, exact FCL:           {exact_s:6.2f} s/frame ({checks:,.0f} FCL checks)")
+    print(f"  baseline, python-fcl manager:  {fcl_s:6.2f} s/frame (collision calls only, from "
+          f"{args.sample:,} candidates per instance; flags equal to kgdata's on {fcl_same:.4%})")
+    print(f"  baseline, kgdata exact FCL:    {exact_s:6.2f} s/frame ({checks:,.0f} FCL checks)")
     print(f"  kgdata, fast:                  {fast_s:6.2f} s/frame ({fast_checks:,.0f} FCL "
-          f"checks)  {exact_s / fast_s:5.1f}x")
-    print(f"  kgdata, fast, observed scope:  {seen_s:6.2f} s/frame  {exact_s / seen_s:5.1f}x")
+          f"checks)  {exact_s / fast_s:5.1f}x exact, {fcl_s / fast_s:5.1f}x python-fcl")
+    print(f"  kgdata, fast, observed scope:  {seen_s:6.2f} s/frame  {exact_s / seen_s:5.1f}x "
+          f"exact, {fcl_s / seen_s:5.1f}x python-fcl")
     print(f"  flags equal on {same / cells:.6%} of {cells:,} grid cells; graspness gap "
           f"{graspness_gap:.4f} (fast), {seen_gap:.4f} (observed scope)")
     print(f"  peak memory of this worker: {peak:,.0f} MiB")

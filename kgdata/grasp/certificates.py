@@ -20,6 +20,10 @@ For every pose, in compiled loops (numba):
    :class:`~kgdata.mesh.triangle_grid.TriangleGrid` (separating axes, Akenine-Moeller 2001).
    Mesh grippers' boxes only outline the parts, so for them only freedom is certified and the
    open pairs are left to FCL (:class:`~kgdata.grasp.collision.SceneCollider`).
+5. **Witnesses**: each hit leaves a ball in the obstacle's frame that holds a point of its solid
+   or its surface (the box centre found inside, the inscribed sphere reached, the exact test's
+   box); a solid box of a later pose that holds one of the obstacle's last :data:`WITNESSES`
+   balls is a hit without any lookup.
 
 Every decision is implied by the geometry, so the flags equal the exact FCL test's: the
 gripper's surface meets the obstacle's surface exactly when the solid boxes meet it, unless a

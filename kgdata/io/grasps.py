@@ -37,8 +37,10 @@ translation ``points[i]`` (the grasp point), depth ``offsets[..., 1]`` and width
 ``+- width / 2`` along y from it. The jaws close on that line (dex-net's line of action), so
 ``scores`` carries a separate mu per depth. GraspNet's API score is ``1.1 - mu``; its training
 loaders keep ``0 < mu <= 0.4`` and not ``collision``.
-The npz is deterministic (fixed zip timestamps) and written by streaming blocks of points, so
-labels larger than memory can be written; :func:`iter_label_blocks` reads them back the same way.
+The npz is deterministic (fixed zip timestamps) and written by streaming blocks of points
+(:mod:`kgdata.io.npz`), so labels larger than memory can be written; :func:`iter_label_blocks`
+reads them back the same way. Scene collision grids are written from their runs
+(:class:`~kgdata.io.npz.SparseBool`); ``numpy.load`` reads both alike.
 
 Scene labels, per frame of a NOCS scene folder::
 
