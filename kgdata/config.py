@@ -205,7 +205,9 @@ class LightConfig(StageConfig):
     distance squared); ``tint`` is the per-frame relative jitter of every albedo channel.
     With ``match_background`` all levels are then scaled so the table top would show the
     background's table luminance for a table albedo drawn from ``table_albedo``, and light
-    colours lean towards the table's white balance by ``white_balance`` (0: white lights).
+    colours lean by ``white_balance`` (0: white lights) towards the frame's white balance, read
+    from its brightest unclipped pixels (:func:`kgdata.render.shading.table_statistics`; not the
+    table's own colour, which a green cloth would give every object).
     ``sun_radius_deg``: angular radius of the sun (soft shadows; 0 = hard).
     """
 
@@ -223,11 +225,12 @@ class LightConfig(StageConfig):
 class SensorConfig(StageConfig):
     """The background camera's look on the inserted objects (``[render.sensor]``).
 
-    ``blur``: ``measure`` blurs the object layer so that its edges read the background table's
-    edge blur (:func:`kgdata.render.sensor.blur_level`), ``draw`` draws the Gaussian sigma (px)
-    from ``blur_px``; ``noise``:
-    ``measure`` adds the background's own noise level (robust estimate on the table) to the
-    object pixels, ``none`` adds none; ``gain``: range of the per-channel colour gain of the
+    ``blur``: ``measure`` matches the object layer's edges to the edge blur read on the whole
+    background frame (:func:`kgdata.render.sensor.blur_level`): a blur where the frame is softer,
+    the unsharp mask that reads alike where it is sharper (in-camera sharpening); ``draw``
+    draws the Gaussian sigma (px) from ``blur_px``; ``noise``: ``measure`` adds the background's
+    own noise level (robust estimate on the table's flattest blocks) to the object pixels,
+    ``none`` adds none; ``gain``: range of the per-channel colour gain of the
     objects; ``jpeg_quality``: range of the JPEG quality the object region is passed through
     (``None``: no compression). ``enabled = false`` turns all of it off.
     """

@@ -73,41 +73,6 @@ def merged_boxes(boxes: tuple[Box, ...]) -> list[Box]:
     return merged
 
 
-def _valid_angles(valid: np.ndarray, column: np.ndarray, k_lo: np.ndarray,
-                  count: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Expand (entry, angle range) to (entry, angle) pairs, only for valid angles.
-
-    Entry e covers angles k_lo[e] .. k_lo[e] + count[e] - 1 (mod A) of view ``column[e]``; the
-    valid ones are counted with prefix sums over the angle ring unrolled to [-2A, 3A), so the
-    pairs are generated directly without materialising the invalid ones.
-
-    Parameters
-    ----------
-    valid
-        (V', A) bool.
-    column, k_lo, count
-        (E,) int32.
-
-    Returns
-    -------
-    (P,) entry index and (P,) angle of each valid pair.
-    """
-    n_views, n_angles = valid.shape
-    span = 5 * n_angles
-    unrolled = np.tile(valid, (1, 5))  # column q is angle (q - 2A) mod A
-    prefix = np.zeros((n_views, span + 1), np.int32)
-    np.cumsum(unrolled, axis=1, out=prefix[:, 1:])
-    row_start = np.concatenate([[0], np.cumsum(prefix[:, -1])[:-1]]).astype(np.int64)
-    positions = np.flatnonzero(unrolled.ravel()) % span  # q of each valid slot, row by row
-    lo = k_lo + 2 * n_angles
-    first = prefix[column, lo]
-    n_valid = prefix[column, lo + count] - first
-    pair = np.repeat(np.arange(len(column), dtype=np.int32), n_valid)
-    start = row_start[column] + first - (np.cumsum(n_valid) - n_valid)
-    q = positions[np.repeat(start, n_valid) + np.arange(len(pair))]
-    return pair, (q % n_angles).astype(np.int64)
-
-
 def box_point_counts(points: np.ndarray, frames: np.ndarray, n_angles: int,
                      depths: np.ndarray, widths: np.ndarray, valid: np.ndarray,
                      boxes: list[Box]) -> np.ndarray:
@@ -158,26 +123,49 @@ def box_point_counts(points: np.ndarray, frames: np.ndarray, n_angles: int,
     half = np.arcsin(np.minimum(np.float32(z_max) / np.maximum(r, np.float32(1e-9)), 1))
     k_lo = np.ceil((phi - half) / step).astype(np.int32)
     count = np.clip(np.floor((phi + half) / step).astype(np.int32) - k_lo + 1, 0, n_angles)
-    pair, k = _valid_angles(any_depth[keep_views], column, k_lo, count)
-    cand = keep_views[column[pair]] * n_angles + k
-    psi = phi[pair] - k.astype(np.float32) * step
-    y = r[pair] * np.cos(psi)
-    z = r[pair] * np.sin(psi)
-    x = x[pair]
-    flat_widths = widths.reshape(-1, n_depths)
-    flat_valid = valid.reshape(-1, n_depths)
     counts = np.zeros((n_views * n_angles, n_depths), np.int64)
-    slabs = {b.z: (z >= b.z[0]) & (z <= b.z[1]) for b in boxes}
-    for j, depth in enumerate(np.asarray(depths, np.float64)):
-        half_width = (flat_widths[cand, j] / 2.0).astype(np.float32)
-        test = flat_valid[cand, j]
-        for box in boxes:
-            lo, hi = _x_range(box, depth)
-            inside = (test & slabs[box.z] & (x >= np.float32(lo)) & (x <= np.float32(hi))
-                      & (y >= box.alpha[0] * half_width + np.float32(box.y[0]))
-                      & (y <= box.alpha[1] * half_width + np.float32(box.y[1])))
-            counts[:, j] += np.bincount(cand[inside], minlength=len(counts))
+    x_range = np.asarray([[_x_range(box, depth) for box in boxes]
+                          for depth in np.asarray(depths, np.float64)], np.float32)  # (D, B, 2)
+    box_yz = np.asarray([(*box.alpha, *box.y, *box.z) for box in boxes], np.float32)  # (B, 6)
+    _count_in_boxes(keep_views[column].astype(np.int64), x, r, phi, k_lo, count, step, n_angles,
+                    np.ascontiguousarray(any_depth.reshape(-1)),
+                    np.ascontiguousarray(widths.reshape(-1, n_depths)),
+                    np.ascontiguousarray(valid.reshape(-1, n_depths)), x_range, box_yz, counts)
     return counts.reshape(shape)
+
+
+@numba.njit(cache=True)
+def _count_in_boxes(view, x, r, phi, k_lo, count, step, n_angles, any_valid, widths, valid,
+                    x_range, box_yz, counts):
+    """counts[c, j] += the near points inside each box at depth j, where ``valid[c, j]``.
+
+    Near point e (all (E,) float32 but ``view``, ``k_lo``, ``count``): x along the approach of
+    view ``view[e]``, polar (r, phi) about it at angle 0; it can reach the boxes at angles
+    ``k_lo[e] .. k_lo[e] + count[e] - 1`` (mod A; angle k turns by k ``step``), where its
+    (y, z) is r (cos, sin)(phi - k step). In float32 like the points, with the half opening
+    widths[c, j] / 2 and the box bounds rounded to float32 first (x_range: (D, B, 2) per depth;
+    box_yz: (B, 6) alpha0, alpha1, y0, y1, z0, z1). c = view * A + k.
+    """
+    for e in range(len(view)):
+        px = x[e]
+        for i in range(count[e]):
+            k = (k_lo[e] + i) % n_angles
+            c = view[e] * n_angles + k
+            if not any_valid[c]:
+                continue
+            psi = phi[e] - np.float32(k) * step
+            py = r[e] * np.cos(psi)
+            pz = r[e] * np.sin(psi)
+            for j in range(widths.shape[1]):
+                if not valid[c, j]:
+                    continue
+                half = np.float32(widths[c, j] / 2.0)
+                for b in range(box_yz.shape[0]):
+                    if (box_yz[b, 4] <= pz <= box_yz[b, 5]
+                            and x_range[j, b, 0] <= px <= x_range[j, b, 1]
+                            and box_yz[b, 0] * half + box_yz[b, 2] <= py
+                            and py <= box_yz[b, 1] * half + box_yz[b, 3]):
+                        counts[c, j] += 1
 
 
 def plane_collisions(geometry: GripperGeometry, plane: tuple[np.ndarray, float] | None,
