@@ -127,7 +127,9 @@ def box_point_counts(points: np.ndarray, frames: np.ndarray, n_angles: int,
     x_range = np.asarray([[_x_range(box, depth) for box in boxes]
                           for depth in np.asarray(depths, np.float64)], np.float32)  # (D, B, 2)
     box_yz = np.asarray([(*box.alpha, *box.y, *box.z) for box in boxes], np.float32)  # (B, 6)
-    _count_in_boxes(keep_views[column].astype(np.int64), x, r, phi, k_lo, count, step, n_angles,
+    turns = np.arange(n_angles) * np.pi / n_angles
+    _count_in_boxes(keep_views[column].astype(np.int64), x, y0, z0, k_lo, count,
+                    np.cos(turns).astype(np.float32), np.sin(turns).astype(np.float32),
                     np.ascontiguousarray(any_depth.reshape(-1)),
                     np.ascontiguousarray(widths.reshape(-1, n_depths)),
                     np.ascontiguousarray(valid.reshape(-1, n_depths)), x_range, box_yz, counts)
@@ -135,17 +137,18 @@ def box_point_counts(points: np.ndarray, frames: np.ndarray, n_angles: int,
 
 
 @numba.njit(cache=True)
-def _count_in_boxes(view, x, r, phi, k_lo, count, step, n_angles, any_valid, widths, valid,
+def _count_in_boxes(view, x, y, z, k_lo, count, cos_turn, sin_turn, any_valid, widths, valid,
                     x_range, box_yz, counts):
     """counts[c, j] += the near points inside each box at depth j, where ``valid[c, j]``.
 
-    Near point e (all (E,) float32 but ``view``, ``k_lo``, ``count``): x along the approach of
-    view ``view[e]``, polar (r, phi) about it at angle 0; it can reach the boxes at angles
-    ``k_lo[e] .. k_lo[e] + count[e] - 1`` (mod A; angle k turns by k ``step``), where its
-    (y, z) is r (cos, sin)(phi - k step). In float32 like the points, with the half opening
-    widths[c, j] / 2 and the box bounds rounded to float32 first (x_range: (D, B, 2) per depth;
-    box_yz: (B, 6) alpha0, alpha1, y0, y1, z0, z1). c = view * A + k.
+    Near point e (all (E,) float32 but ``view``, ``k_lo``, ``count``): (x, y, z) in the grasp
+    frame of view ``view[e]`` at angle 0; it can reach the boxes at angles
+    ``k_lo[e] .. k_lo[e] + count[e] - 1`` (mod A; angle k turns the frame by k pi / A about x,
+    whose cosine and sine are ``cos_turn[k]``, ``sin_turn[k]``), c = view * A + k. In float32
+    like the points, with the half opening widths[c, j] / 2 and the box bounds rounded to
+    float32 first (x_range: (D, B, 2) per depth; box_yz: (B, 6) alpha0, alpha1, y0, y1, z0, z1).
     """
+    n_angles = len(cos_turn)
     for e in range(len(view)):
         px = x[e]
         for i in range(count[e]):
@@ -153,9 +156,8 @@ def _count_in_boxes(view, x, r, phi, k_lo, count, step, n_angles, any_valid, wid
             c = view[e] * n_angles + k
             if not any_valid[c]:
                 continue
-            psi = phi[e] - np.float32(k) * step
-            py = r[e] * np.cos(psi)
-            pz = r[e] * np.sin(psi)
+            py = y[e] * cos_turn[k] + z[e] * sin_turn[k]
+            pz = z[e] * cos_turn[k] - y[e] * sin_turn[k]
             for j in range(widths.shape[1]):
                 if not valid[c, j]:
                     continue
