@@ -8,7 +8,7 @@ import zlib
 import numpy as np
 import pytest
 
-from kgdata.io.deflate import bool_runs, deflate_runs
+from kgdata.io.deflate import bool_runs, crc32_runs, deflate_runs
 from kgdata.io.npz import SparseBool, Streamed, write_npz
 
 EDGE_LENGTHS = (0, 1, 2, 3, 4, 10, 11, 114, 115, 226, 227, 257, 258, 259, 260, 261, 516, 517, 518)
@@ -81,3 +81,15 @@ def test_npz_rejects_blocks_that_do_not_fit(tmp_path):
     with pytest.raises(ValueError, match="does not fit"):
         write_npz(path, [Streamed("a", np.float32, (5, 2), iter([np.zeros((5, 3))]))])
     assert not path.exists()  # nothing half-written left under the name
+
+
+def test_crc32_runs_equals_zlib():
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        count = int(rng.integers(0, 30))
+        lengths = rng.choice([*EDGE_LENGTHS, 15, 16, 17, int(rng.integers(0, 1 << 22))], count)
+        values = rng.integers(0, 256, count).astype(np.uint8)
+        prefix = rng.integers(0, 256, int(rng.integers(0, 100))).astype(np.uint8).tobytes()
+        start = int(rng.integers(0, 1 << 32))
+        data = prefix + np.repeat(values, lengths).tobytes()
+        assert crc32_runs(prefix, values, lengths, start) == zlib.crc32(data, start)

@@ -5,7 +5,8 @@ which 99 % are ``True``, cost it ~0.4 s per frame at level 6, half of a frame's 
 the stream is written from the runs themselves, without the bytes: each run is its first byte
 as a literal and the rest as copies of distance 1 (length <= 258), all in one fixed-Huffman
 block (RFC 1951 section 3.2.6), about 13 bits per 258 equal bytes. Any inflater reads it (zlib,
-:mod:`zipfile`, ``numpy.load``).
+:mod:`zipfile`, ``numpy.load``). The archive's CRC-32 comes from the runs too
+(:func:`crc32_runs`: the CRC register's map for 2^k equal bytes, tabulated once).
 """
 
 from __future__ import annotations
@@ -132,3 +133,74 @@ def bool_runs(size: int, positions: np.ndarray, fill: bool) -> tuple[np.ndarray,
     values = np.empty(len(lengths), np.uint8)
     values[0::2], values[1::2] = fill, not fill
     return values, lengths
+
+
+def _crc_tables(levels: int = 40) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """CRC-32 (zlib's: reflected 0xEDB88320) as maps of the register, for runs of equal bytes.
+
+    One byte b maps the register r to A r ^ T[b], A linear over GF(2). Returned: T (256,); for
+    n = 2^k bytes of b the map r -> A^n r ^ V[k, b], A^n as four byte-sliced lookup tables
+    (levels, 4, 256) and V (levels, 256), all uint32.
+    """
+    table = np.zeros(256, np.uint64)
+    for byte in range(256):
+        r = byte
+        for _ in range(8):
+            r = (r >> 1) ^ (0xEDB88320 if r & 1 else 0)
+        table[byte] = r
+    bits = (np.arange(256)[:, None] >> np.arange(8)[None, :]) & 1  # (256, 8)
+
+    def sliced(columns: np.ndarray) -> np.ndarray:  # (32,) images of the unit vectors
+        out = np.zeros((4, 256), np.uint64)
+        for j in range(4):
+            picked = np.where(bits == 1, columns[None, 8 * j:8 * j + 8], 0)
+            out[j] = np.bitwise_xor.reduce(picked, axis=1)
+        return out
+
+    def apply(maps: np.ndarray, r: np.ndarray) -> np.ndarray:
+        return (maps[0][r & 255] ^ maps[1][(r >> 8) & 255] ^ maps[2][(r >> 16) & 255]
+                ^ maps[3][(r >> 24) & 255])
+
+    units = np.uint64(1) << np.arange(32, dtype=np.uint64)
+    columns = table[units & np.uint64(255)] ^ (units >> np.uint64(8))  # A on the unit vectors
+    maps = np.zeros((levels, 4, 256), np.uint64)
+    runs = np.zeros((levels, 256), np.uint64)
+    runs[0] = table
+    for k in range(levels):
+        maps[k] = sliced(columns)
+        if k + 1 < levels:  # doubling: A^2n = A^n A^n, V_2n = A^n V_n ^ V_n
+            runs[k + 1] = apply(maps[k], runs[k]) ^ runs[k]
+            columns = apply(maps[k], columns)
+    return table.astype(np.uint32), maps.astype(np.uint32), runs.astype(np.uint32)
+
+
+_CRC = _crc_tables()
+
+
+@numba.njit(cache=True)
+def _crc32(prefix, values, lengths, table, maps, runs, crc):
+    r = np.uint32(crc) ^ np.uint32(0xFFFFFFFF)
+    for i in range(len(prefix)):
+        r = table[(r ^ prefix[i]) & 0xFF] ^ (r >> np.uint32(8))
+    for i in range(len(values)):
+        b, n = values[i], lengths[i]
+        if n < 16:  # byte by byte
+            for _ in range(n):
+                r = table[(r ^ b) & 0xFF] ^ (r >> np.uint32(8))
+            continue
+        k = 0
+        while n > 0:
+            if n & 1:
+                r = (maps[k, 0, r & 0xFF] ^ maps[k, 1, (r >> np.uint32(8)) & 0xFF]
+                     ^ maps[k, 2, (r >> np.uint32(16)) & 0xFF]
+                     ^ maps[k, 3, (r >> np.uint32(24)) & 0xFF] ^ runs[k, b])
+            n >>= 1
+            k += 1
+    return r ^ np.uint32(0xFFFFFFFF)
+
+
+def crc32_runs(prefix: bytes, values: np.ndarray, lengths: np.ndarray, crc: int = 0) -> int:
+    """``zlib.crc32`` of the bytes :func:`deflate_runs` encodes, continuing ``crc``, without
+    making them: a run of n equal bytes costs one table step per set bit of n."""
+    return int(_crc32(np.frombuffer(prefix, np.uint8), np.ascontiguousarray(values, np.uint8),
+                      np.ascontiguousarray(lengths, np.int64), *_CRC, crc))

@@ -11,8 +11,8 @@ Two kinds of member:
 - :class:`Streamed`: an array arriving in blocks along its first axis, deflated by zlib
   (level 6, numpy's ``savez_compressed``) block by block;
 - :class:`SparseBool`: a boolean array that is ``fill`` but at a few positions (a collision
-  grid), deflated from its runs (:func:`~kgdata.io.deflate.deflate_runs`), without zlib
-  reading its bytes; its CRC-32 is taken over the bytes made chunk by chunk.
+  grid), deflated and check-summed from its runs (:func:`~kgdata.io.deflate.deflate_runs`,
+  :func:`~kgdata.io.deflate.crc32_runs`) without its bytes ever being made.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from kgdata.io.atomic import atomic_path
-from kgdata.io.deflate import bool_runs, deflate_runs
+from kgdata.io.deflate import bool_runs, crc32_runs, deflate_runs
 
 #: DOS date of 1980-01-01 (time 00:00 is 0).
 _DOS_DATE = (1 << 5) | 1
@@ -34,7 +34,6 @@ _ZIP64_VERSION = 45
 _DEFLATED = 8  # the ZIP method number of deflate
 _UNIX_MADE_BY = (3 << 8) | _ZIP64_VERSION
 _FILE_ATTRIBUTES = 0o644 << 16
-_CRC_CHUNK = 1 << 23
 
 
 @dataclass
@@ -108,14 +107,10 @@ def _streamed(fp, member: Streamed, crc: _Member) -> None:
 def _sparse_bool(fp, member: SparseBool, crc: _Member) -> None:
     header = npy_header(np.bool_, member.shape)
     size = int(np.prod(member.shape))
-    positions = np.asarray(member.positions, np.int64)
-    crc.add(header)
-    for start in range(0, size, _CRC_CHUNK):
-        chunk = np.full(min(_CRC_CHUNK, size - start), member.fill, bool)
-        lo, hi = np.searchsorted(positions, [start, start + len(chunk)])
-        chunk[positions[lo:hi] - start] = not member.fill
-        crc.add(chunk.view(np.uint8))
-    fp.write(deflate_runs(header, *bool_runs(size, positions, member.fill)))
+    values, lengths = bool_runs(size, member.positions, member.fill)
+    crc.crc = crc32_runs(header, values, lengths, crc.crc)
+    crc.size += len(header) + size
+    fp.write(deflate_runs(header, values, lengths))
 
 
 def _local_header(name: bytes, crc: int, compressed: int, size: int) -> bytes:
