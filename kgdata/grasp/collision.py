@@ -158,16 +158,15 @@ def _count_in_boxes(view, x, y, z, k_lo, count, cos_turn, sin_turn, any_valid, w
                 continue
             py = y[e] * cos_turn[k] + z[e] * sin_turn[k]
             pz = z[e] * cos_turn[k] - y[e] * sin_turn[k]
-            for j in range(widths.shape[1]):
-                if not valid[c, j]:
+            for b in range(box_yz.shape[0]):
+                if not box_yz[b, 4] <= pz <= box_yz[b, 5]:  # the slab: the same at every depth
                     continue
-                half = np.float32(widths[c, j] / 2.0)
-                for b in range(box_yz.shape[0]):
-                    if (box_yz[b, 4] <= pz <= box_yz[b, 5]
-                            and x_range[j, b, 0] <= px <= x_range[j, b, 1]
-                            and box_yz[b, 0] * half + box_yz[b, 2] <= py
-                            and py <= box_yz[b, 1] * half + box_yz[b, 3]):
-                        counts[c, j] += 1
+                for j in range(widths.shape[1]):
+                    if valid[c, j] and x_range[j, b, 0] <= px <= x_range[j, b, 1]:
+                        half = np.float32(widths[c, j] / 2.0)
+                        if box_yz[b, 0] * half + box_yz[b, 2] <= py <= box_yz[b, 1] * half \
+                                + box_yz[b, 3]:
+                            counts[c, j] += 1
 
 
 def plane_collisions(geometry: GripperGeometry, plane: tuple[np.ndarray, float] | None,
