@@ -120,10 +120,11 @@ def fcl_baseline(scenes: Path, labels: Path, out: Path, frames: int, sample: int
         instances = load_instances(label_file, labels)
         camera = nocs.read_scene_camera(scenes / "00000")
         normal = np.asarray(camera["plane"]["normal"], float)
+        labelled = [item for item in instances if item.labels is not None]
         with np.load(out / "00000" / f"{frame:04d}_collision.npz") as data:
-            grids = [data[f"arr_{k}"].reshape(-1) for k in range(len(instances))]
+            grids = [data[f"arr_{k}"].reshape(-1) for k in range(len(labelled))]
         cache = ModelCache(out / "cache")
-        for k, item in enumerate(instances):
+        for k, item in enumerate(labelled):
             table = cache.get(item.key, lambda item=item: item.nocs_mesh, item.labels,
                               item.record["input_hash"], item.model_hash)[0]
             geometry = gripper_geometry(gripper_from_dict(item.record["gripper"]))
@@ -133,6 +134,8 @@ def fcl_baseline(scenes: Path, labels: Path, out: Path, frames: int, sample: int
             points = (table.points * item.label_scale) @ turn.T + item.pose[:3, 3]
             rows = np.sort(rng.choice(len(table.point), min(sample, len(table.point)),
                                       replace=False))
+            if not len(rows):
+                continue
             clock = time.perf_counter()
             # the manager does not own its objects: they are kept alive here
             obstacles = [fcl.CollisionObject(bvh(o.mesh),

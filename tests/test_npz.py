@@ -74,12 +74,24 @@ def test_npz_reads_back_with_numpy_and_checks_crc(tmp_path):
     assert path.read_bytes() == first  # deterministic
 
 
+def test_npz_keeps_non_ascii_names(tmp_path):
+    path = tmp_path / "names.npz"
+    write_npz(path, [Streamed("grün", np.int8, (2,), iter([np.zeros(2, np.int8)]))])
+    with np.load(path) as data:
+        assert data.files == ["grün"]
+
+
 def test_npz_rejects_blocks_that_do_not_fit(tmp_path):
     path = tmp_path / "bad.npz"
     with pytest.raises(ValueError, match="rows"):
         write_npz(path, [Streamed("a", np.float32, (5, 2), iter([np.zeros((3, 2))]))])
     with pytest.raises(ValueError, match="does not fit"):
         write_npz(path, [Streamed("a", np.float32, (5, 2), iter([np.zeros((5, 3))]))])
+    for positions in ([3, 3], [5, 2], [-1], [10]):  # repeated, unsorted, out of range
+        with pytest.raises(ValueError, match="positions"):
+            write_npz(path, [SparseBool("a", (10,), np.asarray(positions))])
+    with pytest.raises(ValueError, match="run lengths"):
+        deflate_runs(b"", np.asarray([1], np.uint8), np.asarray([-1]))
     assert not path.exists()  # nothing half-written left under the name
 
 

@@ -98,7 +98,8 @@ def _model_key(instance: nocs.NocsInstance) -> str:
 @functools.lru_cache(maxsize=64)
 def _model_mesh(folder: str, stamp: tuple[int, ...]) -> tuple[str | None, trimesh.Trimesh]:
     """A model's input hash and NOCS mesh, read once per process while its files (``stamp``:
-    their modification times) stay the same."""
+    their inodes, sizes and modification times; kgdata replaces files by renaming, so a rewrite
+    changes the inode) stay the same."""
     model = read_model(Path(folder))
     return model.meta.get("input_hash"), model.mesh()
 
@@ -106,7 +107,9 @@ def _model_mesh(folder: str, stamp: tuple[int, ...]) -> tuple[str | None, trimes
 def model_mesh(folder: Path) -> tuple[str | None, trimesh.Trimesh]:
     """``(input hash, NOCS mesh)`` of a normalised model folder (cached per process)."""
     try:
-        stamp = tuple((folder / name).stat().st_mtime_ns for name in ("meta.json", "model.obj"))
+        stamp = tuple(value for name in ("meta.json", "model.obj")
+                      for stat in [(folder / name).stat()]
+                      for value in (stat.st_ino, stat.st_size, stat.st_mtime_ns))
     except OSError:
         stamp = ()  # read_model names what is missing
     return _model_mesh(str(folder), stamp)

@@ -19,6 +19,8 @@ _LENGTH_BASE = (3, 4, 5, 6, 7, 8, 9, 10, 11, 13, 15, 17, 19, 23, 27, 31, 35, 43,
                 99, 115, 131, 163, 195, 227, 258)
 _LENGTH_EXTRA = (0,) * 8 + (1,) * 4 + (2,) * 4 + (3,) * 4 + (4,) * 4 + (5,) * 4 + (0,)
 MAX_COPY = 258
+#: Runs are shorter than 2^_CRC_LEVELS bytes (1 TiB).
+_CRC_LEVELS = 40
 
 
 def _reversed_bits(code: int, count: int) -> int:
@@ -109,13 +111,20 @@ def deflate_runs(prefix: bytes, values: np.ndarray, lengths: np.ndarray) -> byte
     values: (R,) uint8; lengths: (R,) int64 >= 0 (zero-length runs are skipped).
     """
     values = np.ascontiguousarray(values, np.uint8)
-    lengths = np.ascontiguousarray(lengths, np.int64)
+    lengths = _checked_lengths(lengths)
     head = np.frombuffer(prefix, np.uint8)
     # worst case per run: three 9-bit literals and an 18-bit copy per 258 bytes, plus one
     bound = 8 + (9 * len(head) + int(np.sum(27 + 18 * (lengths // MAX_COPY + 1)))) // 8
     out = np.empty(bound, np.uint8)
     size = _encode(head, values, lengths, *_TABLES, out)
     return out[:size].tobytes()
+
+
+def _checked_lengths(lengths: np.ndarray) -> np.ndarray:
+    lengths = np.ascontiguousarray(lengths, np.int64)
+    if len(lengths) and (lengths.min() < 0 or lengths.max() >= 1 << _CRC_LEVELS):
+        raise ValueError(f"run lengths must be in [0, 2^{_CRC_LEVELS})")
+    return lengths
 
 
 def bool_runs(size: int, positions: np.ndarray, fill: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -135,7 +144,7 @@ def bool_runs(size: int, positions: np.ndarray, fill: bool) -> tuple[np.ndarray,
     return values, lengths
 
 
-def _crc_tables(levels: int = 40) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _crc_tables(levels: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """CRC-32 (zlib's: reflected 0xEDB88320) as maps of the register, for runs of equal bytes.
 
     One byte b maps the register r to A r ^ T[b], A linear over GF(2). Returned: T (256,); for
@@ -174,7 +183,7 @@ def _crc_tables(levels: int = 40) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return table.astype(np.uint32), maps.astype(np.uint32), runs.astype(np.uint32)
 
 
-_CRC = _crc_tables()
+_CRC = _crc_tables(_CRC_LEVELS)
 
 
 @numba.njit(cache=True)
@@ -203,4 +212,4 @@ def crc32_runs(prefix: bytes, values: np.ndarray, lengths: np.ndarray, crc: int 
     """``zlib.crc32`` of the bytes :func:`deflate_runs` encodes, continuing ``crc``, without
     making them: a run of n equal bytes costs one table step per set bit of n."""
     return int(_crc32(np.frombuffer(prefix, np.uint8), np.ascontiguousarray(values, np.uint8),
-                      np.ascontiguousarray(lengths, np.int64), *_CRC, crc))
+                      _checked_lengths(lengths), *_CRC, crc))

@@ -107,15 +107,24 @@ def _streamed(fp, member: Streamed, crc: _Member) -> None:
 def _sparse_bool(fp, member: SparseBool, crc: _Member) -> None:
     header = npy_header(np.bool_, member.shape)
     size = int(np.prod(member.shape))
-    values, lengths = bool_runs(size, member.positions, member.fill)
+    positions = np.asarray(member.positions, np.int64)
+    if len(positions) and (positions[0] < 0 or positions[-1] >= size
+                           or not (np.diff(positions) > 0).all()):
+        raise ValueError(f"{member.name}: positions must be sorted, unique and in [0, {size})")
+    values, lengths = bool_runs(size, positions, member.fill)
     crc.crc = crc32_runs(header, values, lengths, crc.crc)
     crc.size += len(header) + size
     fp.write(deflate_runs(header, values, lengths))
 
 
+def _name_flags(name: bytes) -> int:
+    """General-purpose flags: bit 11 says the name is UTF-8 (not needed for ASCII)."""
+    return 0 if name.isascii() else 0x800
+
+
 def _local_header(name: bytes, crc: int, compressed: int, size: int) -> bytes:
-    return struct.pack("<IHHHHHIIIHH", 0x04034B50, _ZIP64_VERSION, 0, _DEFLATED, 0,
-                       _DOS_DATE, crc, 0xFFFFFFFF, 0xFFFFFFFF, len(name), 20) + name \
+    return struct.pack("<IHHHHHIIIHH", 0x04034B50, _ZIP64_VERSION, _name_flags(name), _DEFLATED,
+                       0, _DOS_DATE, crc, 0xFFFFFFFF, 0xFFFFFFFF, len(name), 20) + name \
         + struct.pack("<HHQQ", 1, 16, size, compressed)
 
 
@@ -138,9 +147,9 @@ def write_npz(path: Path, members: Sequence[Streamed | SparseBool]) -> None:
             fp.write(_local_header(name, crc.crc, end - start, crc.size))
             fp.seek(end)
             central.append(struct.pack(
-                "<IHHHHHHIIIHHHHHII", 0x02014B50, _UNIX_MADE_BY, _ZIP64_VERSION, 0,
-                _DEFLATED, 0, _DOS_DATE, crc.crc, 0xFFFFFFFF, 0xFFFFFFFF, len(name), 28,
-                0, 0, 0, _FILE_ATTRIBUTES, 0xFFFFFFFF) + name
+                "<IHHHHHHIIIHHHHHII", 0x02014B50, _UNIX_MADE_BY, _ZIP64_VERSION,
+                _name_flags(name), _DEFLATED, 0, _DOS_DATE, crc.crc, 0xFFFFFFFF, 0xFFFFFFFF,
+                len(name), 28, 0, 0, 0, _FILE_ATTRIBUTES, 0xFFFFFFFF) + name
                 + struct.pack("<HHQQQ", 1, 24, crc.size, end - start, offset))
         directory = fp.tell()
         for record in central:
