@@ -154,6 +154,14 @@ def _box_meets_mesh(px, py, pz, hx, hy, hz, turn, vertices, faces, bounds, grid_
 
 
 @numba.njit(cache=True, inline="always")
+def _to_obstacle(turn, shift, cx, cy, cz):
+    """A grasp-frame point in the obstacle's frame: shift + turn @ c."""
+    return (shift[0] + turn[0, 0] * cx + turn[0, 1] * cy + turn[0, 2] * cz,
+            shift[1] + turn[1, 0] * cx + turn[1, 1] * cy + turn[1, 2] * cz,
+            shift[2] + turn[2, 0] * cx + turn[2, 1] * cy + turn[2, 2] * cz)
+
+
+@numba.njit(cache=True, inline="always")
 def _witness(witness, px, py, pz, radius):
     witness[0], witness[1], witness[2], witness[3] = px, py, pz, radius
 
@@ -163,9 +171,7 @@ def _box_state(values, origin, spacing, slack_low, slack_high, low, high, scale,
                solid, cx, cy, cz, hx, hy, hz, witness):
     """(state, lower bound) of a box (grasp frame): ``HIT``, ``FREE``, or ``UNKNOWN`` (open);
     a hit is written to ``witness``."""
-    px = shift[0] + turn[0, 0] * cx + turn[0, 1] * cy + turn[0, 2] * cz
-    py = shift[1] + turn[1, 0] * cx + turn[1, 1] * cy + turn[1, 2] * cz
-    pz = shift[2] + turn[2, 0] * cx + turn[2, 1] * cy + turn[2, 2] * cz
+    px, py, pz = _to_obstacle(turn, shift, cx, cy, cz)
     lower, upper, inside = _field_bounds(values, origin, spacing, slack_low, slack_high, low,
                                          high, scale, px, py, pz)
     if solid and (inside or upper <= min(hx, min(hy, hz))):
@@ -210,9 +216,7 @@ def _pair_status(values, origin, spacing, slack_low, slack_high, low, high, scal
         level = stack[top, 6]
         if level >= levels:
             if exact:
-                px = shift[0] + turn[0, 0] * cx + turn[0, 1] * cy + turn[0, 2] * cz
-                py = shift[1] + turn[1, 0] * cx + turn[1, 1] * cy + turn[1, 2] * cz
-                pz = shift[2] + turn[2, 0] * cx + turn[2, 1] * cy + turn[2, 2] * cz
+                px, py, pz = _to_obstacle(turn, shift, cx, cy, cz)
                 if _box_meets_mesh(px, py, pz, hx, hy, hz, turn, vertices, faces, bounds,
                                    grid_origin, grid_spacing, grid_shape, grid_start, grid_items,
                                    corners):
@@ -372,9 +376,7 @@ def scene_status(rotations, origins, widths, depths, boxes, hull, plane, obstacl
             f = m
             values = field_values[m]
             # the sphere around all boxes first: most far pairs end here
-            sx = shift[0] + turn[0, 0] * mid[0] + turn[0, 1] * mid[1] + turn[0, 2] * mid[2]
-            sy = shift[1] + turn[1, 0] * mid[0] + turn[1, 1] * mid[1] + turn[1, 2] * mid[2]
-            sz = shift[2] + turn[2, 0] * mid[0] + turn[2, 1] * mid[1] + turn[2, 2] * mid[2]
+            sx, sy, sz = _to_obstacle(turn, shift, mid[0], mid[1], mid[2])
             lower, _, _ = _field_bounds(values, field_origin[f], field_spacing[f],
                                      field_slack[f, 0], field_slack[f, 1], field_bounds[f, 0],
                                      field_bounds[f, 1], field_scale[f], sx, sy, sz)
@@ -394,10 +396,10 @@ def scene_status(rotations, origins, widths, depths, boxes, hull, plane, obstacl
                                   grid_spacing[g], grid_shape[g], grid_start[g],
                                   grid_items[g], corners, found)
             pair[c, m] = result
-            if result == HIT and solid:
-                witnesses[m, known[m] % WITNESSES] = found
-                known[m] += 1
             if result == HIT:
+                if solid:  # only solid boxes' hits hold a point of the obstacle
+                    witnesses[m, known[m] % WITNESSES] = found
+                    known[m] += 1
                 status[c] = HIT
                 break
             if result == UNKNOWN:

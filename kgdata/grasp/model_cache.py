@@ -171,8 +171,7 @@ class ModelCache:
     @property
     def nbytes(self) -> int:
         """Bytes held in memory now."""
-        return sum((t.nbytes if t is not None else 0) + f.values.nbytes + g.items.nbytes
-                   + g.start.nbytes + g.vertices.nbytes + g.faces.nbytes + g.bounds.nbytes
+        return sum((t.nbytes if t is not None else 0) + f.values.nbytes + g.nbytes
                    for t, f, g, _ in self._items.values())
 
     def get(self, name: str, mesh_loader, label: Path | None, label_hash: str | None,

@@ -13,9 +13,10 @@ are tested: the observed graspness is unchanged, the other candidates stay flagg
 collision grids and their ``label_graspness`` is NaN. The entry point is
 :func:`kgdata.grasp.stage.run_grasp_scenes`; outputs: :mod:`kgdata.io.grasps`.
 
-Memory: a frame holds the candidate tables and distance fields of its models (a worker keeps
-``cache_models`` of them), tests ``chunk_candidates`` at a time and streams the collision grids
-out block by block; :data:`WORKER_MEMORY_BOUND_MIB` is the documented peak.
+Memory: a frame holds the candidate tables, distance fields and triangle grids of its models
+(a worker keeps ``cache_models`` of them) and tests ``chunk_candidates`` at a time; the
+collision grids are written from their free candidates (:class:`~kgdata.io.npz.SparseBool`),
+never made whole. :data:`WORKER_MEMORY_BOUND_MIB` is the documented peak.
 
 Object labels are metric at the model's ``metric_diagonal``; an instance rendered at another
 scale s gets its label points scaled by s / metric_diagonal (with a warning beyond 2 %: the
@@ -107,9 +108,8 @@ def _model_mesh(folder: str, stamp: tuple[int, ...]) -> tuple[str | None, trimes
 def model_mesh(folder: Path) -> tuple[str | None, trimesh.Trimesh]:
     """``(input hash, NOCS mesh)`` of a normalised model folder (cached per process)."""
     try:
-        stamp = tuple(value for name in ("meta.json", "model.obj")
-                      for stat in [(folder / name).stat()]
-                      for value in (stat.st_ino, stat.st_size, stat.st_mtime_ns))
+        stats = [(folder / name).stat() for name in ("meta.json", "model.obj")]
+        stamp = tuple(v for s in stats for v in (s.st_ino, s.st_size, s.st_mtime_ns))
     except OSError:
         stamp = ()  # read_model names what is missing
     return _model_mesh(str(folder), stamp)
@@ -242,8 +242,8 @@ def label_frame(unit: FrameUnit) -> UnitResult:
     camera = nocs.read_scene_camera(unit.scene_dir)
     plane = camera.get("plane")
     plane = None if plane is None else (np.asarray(plane["normal"], float), float(plane["offset"]))
-    graspness: dict[int, list[np.ndarray]] = {}
-    label_points: dict[int, list[np.ndarray]] = {}
+    graspness: dict[int, np.ndarray] = {}
+    label_points: dict[int, np.ndarray] = {}
     stats = {"candidates": 0, "checks": 0, "certified": 0}
     fast = unit.config.collision == "fast"
     cache = worker_cache(unit.out_dir, unit.config.cache_models)
@@ -263,12 +263,12 @@ def label_frame(unit: FrameUnit) -> UnitResult:
     for k, item in enumerate(labelled):
         table = data[item.key][0]
         camera_points = camera_label_points(item, table)
-        label_points[item.inst_id] = [camera_points.astype(np.float32)]
-        used = None
+        label_points[item.inst_id] = camera_points.astype(np.float32)
+        tested = None
         if unit.config.collision_scope == "observed":
-            used = nearest_label_points(label_points[item.inst_id][0], observed[item.inst_id][2])
             tested = np.zeros(len(camera_points), bool)
-            tested[used] = True
+            tested[nearest_label_points(label_points[item.inst_id],
+                                        observed[item.inst_id][2])] = True
             table = table.subset(tested[table.point])
         spec = unit.gripper or item.record["gripper"]
         geometry = gripper_geometry(gripper_from_dict(spec))
@@ -283,9 +283,9 @@ def label_frame(unit: FrameUnit) -> UnitResult:
         stats["checks"] += collider.checks
         stats["certified"] += collider.certified
         values = table_graspness(table, hit, unit.config.mu_max)
-        if used is not None:  # points no observed point takes its value from: not tested
-            values[np.setdiff1d(np.arange(len(values)), used)] = np.nan
-        graspness[item.inst_id] = [values]
+        if tested is not None:  # points no observed point takes its value from: not tested
+            values[~tested] = np.nan
+        graspness[item.inst_id] = values
         arrays.append(collision_grid(f"arr_{k}", table, hit))
     write_npz(collision_path, arrays)
     seconds_collision = time.perf_counter() - clock
@@ -334,20 +334,19 @@ def nearest_label_points(label_points: np.ndarray, observed: np.ndarray) -> np.n
 
 def observed_graspness(image_shape: tuple[int, int],
                        observed: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]],
-                       graspness: dict[int, list[np.ndarray]],
-                       label_points: dict[int, list[np.ndarray]],
+                       graspness: dict[int, np.ndarray],
+                       label_points: dict[int, np.ndarray],
                        graspable_threshold: float) -> dict[str, np.ndarray]:
     """The ``_graspness.npz`` arrays (:mod:`kgdata.io.grasps`) from per-instance label values.
 
-    image_shape: (H, W); observed: per instance its :func:`observed_points`.
+    image_shape: (H, W); observed: per instance its :func:`observed_points`; graspness and
+    label_points: per instance (Np,) values and (Np, 3) camera-frame points.
     """
     graspness_map = np.full(image_shape, np.nan, np.float32)
     rows_all, points_all, values_all, ids_all, dist_all = [], [], [], [], []
     l_points, l_values, l_ids = [], [], []
     for inst_id in sorted(graspness):
-        values = np.concatenate(graspness[inst_id]) if graspness[inst_id] else np.zeros(0)
-        points = np.concatenate(label_points[inst_id]) if label_points[inst_id] \
-            else np.zeros((0, 3))
+        values, points = graspness[inst_id], label_points[inst_id]
         l_points.append(points)
         l_values.append(values)
         l_ids.append(np.full(len(values), inst_id, np.int32))

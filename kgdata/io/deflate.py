@@ -66,13 +66,9 @@ def _encode(prefix, values, lengths, codes, sizes, length_symbol, length_extra, 
             symbol, run = prefix[i], 1
         else:
             symbol, run = values[i - len(prefix)], lengths[i - len(prefix)]
-        if run <= 0:
-            continue
-        acc |= codes[symbol] << used
-        used += sizes[symbol]
-        left = run - 1
+        left = run
         while left > 0:
-            if left < 3:  # too short to copy
+            if left == run or left < 3:  # the run's first byte, or too few left to copy
                 acc |= codes[symbol] << used
                 used += sizes[symbol]
                 left -= 1
@@ -90,11 +86,6 @@ def _encode(prefix, values, lengths, codes, sizes, length_symbol, length_extra, 
                 acc >>= 8
                 used -= 8
                 pos += 1
-        while used >= 8:
-            out[pos] = acc & 0xFF
-            acc >>= 8
-            used -= 8
-            pos += 1
     used += sizes[256]  # end of block: code 0000000
     while used > 0:
         out[pos] = acc & 0xFF

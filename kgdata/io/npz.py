@@ -17,6 +17,7 @@ Two kinds of member:
 
 from __future__ import annotations
 
+import io
 import struct
 import zlib
 from collections.abc import Iterator, Sequence
@@ -60,31 +61,18 @@ class SparseBool:
 
 def npy_header(dtype: np.dtype, shape: tuple[int, ...]) -> bytes:
     """The ``.npy`` format 2.0 header of a C-ordered array."""
-    from io import BytesIO
-
-    buffer = BytesIO()
+    buffer = io.BytesIO()
     np.lib.format.write_array_header_2_0(
         buffer, {"descr": np.lib.format.dtype_to_descr(np.dtype(dtype)), "fortran_order": False,
                  "shape": tuple(int(s) for s in shape)})
     return buffer.getvalue()
 
 
-class _Member:
-    """Running CRC-32 and sizes of a member's uncompressed bytes."""
-
-    def __init__(self) -> None:
-        self.crc = 0
-        self.size = 0
-
-    def add(self, data) -> None:
-        self.crc = zlib.crc32(data, self.crc)
-        self.size += memoryview(data).nbytes
-
-
-def _streamed(fp, member: Streamed, crc: _Member) -> None:
+def _streamed(fp, member: Streamed) -> tuple[int, int]:
+    """Deflate ``member`` into ``fp``: (CRC-32, size) of its uncompressed bytes."""
     compressor = zlib.compressobj(6, zlib.DEFLATED, -15)
     header = npy_header(member.dtype, member.shape)
-    crc.add(header)
+    crc, size = zlib.crc32(header), len(header)
     fp.write(compressor.compress(header))
     rows = 0
     for block in member.blocks:
@@ -97,14 +85,16 @@ def _streamed(fp, member: Streamed, crc: _Member) -> None:
                                  f"{member.shape}")
             rows += len(block)
         data = block.reshape(-1).view(np.uint8)
-        crc.add(data)
+        crc, size = zlib.crc32(data, crc), size + data.nbytes
         fp.write(compressor.compress(data))
     fp.write(compressor.flush())
     if rows is not None and rows != member.shape[0]:
         raise ValueError(f"{member.name}: blocks hold {rows} rows, expected {member.shape[0]}")
+    return crc, size
 
 
-def _sparse_bool(fp, member: SparseBool, crc: _Member) -> None:
+def _sparse_bool(fp, member: SparseBool) -> tuple[int, int]:
+    """Deflate ``member`` into ``fp`` from its runs: (CRC-32, size) of its uncompressed bytes."""
     header = npy_header(np.bool_, member.shape)
     size = int(np.prod(member.shape))
     positions = np.asarray(member.positions, np.int64)
@@ -112,9 +102,8 @@ def _sparse_bool(fp, member: SparseBool, crc: _Member) -> None:
                            or not (np.diff(positions) > 0).all()):
         raise ValueError(f"{member.name}: positions must be sorted, unique and in [0, {size})")
     values, lengths = bool_runs(size, positions, member.fill)
-    crc.crc = crc32_runs(header, values, lengths, crc.crc)
-    crc.size += len(header) + size
     fp.write(deflate_runs(header, values, lengths))
+    return crc32_runs(header, values, lengths), len(header) + size
 
 
 def _name_flags(name: bytes) -> int:
@@ -137,29 +126,26 @@ def write_npz(path: Path, members: Sequence[Streamed | SparseBool]) -> None:
             offset = fp.tell()
             fp.write(_local_header(name, 0, 0, 0))  # sizes and CRC patched below
             start = fp.tell()
-            crc = _Member()
-            if isinstance(member, SparseBool):
-                _sparse_bool(fp, member, crc)
-            else:
-                _streamed(fp, member, crc)
+            write = _sparse_bool if isinstance(member, SparseBool) else _streamed
+            crc, size = write(fp, member)
             end = fp.tell()
             fp.seek(offset)
-            fp.write(_local_header(name, crc.crc, end - start, crc.size))
+            fp.write(_local_header(name, crc, end - start, size))
             fp.seek(end)
             central.append(struct.pack(
                 "<IHHHHHHIIIHHHHHII", 0x02014B50, _UNIX_MADE_BY, _ZIP64_VERSION,
-                _name_flags(name), _DEFLATED, 0, _DOS_DATE, crc.crc, 0xFFFFFFFF, 0xFFFFFFFF,
+                _name_flags(name), _DEFLATED, 0, _DOS_DATE, crc, 0xFFFFFFFF, 0xFFFFFFFF,
                 len(name), 28, 0, 0, 0, _FILE_ATTRIBUTES, 0xFFFFFFFF) + name
-                + struct.pack("<HHQQQ", 1, 24, crc.size, end - start, offset))
+                + struct.pack("<HHQQQ", 1, 24, size, end - start, offset))
         directory = fp.tell()
         for record in central:
             fp.write(record)
-        size = fp.tell() - directory
+        directory_size = fp.tell() - directory
         end_record = fp.tell()
         count = len(central)
         fp.write(struct.pack("<IQHHIIQQQQ", 0x06064B50, 44, _UNIX_MADE_BY, _ZIP64_VERSION, 0, 0,
-                             count, count, size, directory))
+                             count, count, directory_size, directory))
         fp.write(struct.pack("<IIQI", 0x07064B50, 0, end_record, 1))
         fp.write(struct.pack("<IHHHHIIH", 0x06054B50, 0, 0, min(count, 0xFFFF),
-                             min(count, 0xFFFF), min(size, 0xFFFFFFFF),
+                             min(count, 0xFFFF), min(directory_size, 0xFFFFFFFF),
                              min(directory, 0xFFFFFFFF), 0))

@@ -38,6 +38,11 @@ class TriangleGrid:
     start: np.ndarray
     items: np.ndarray
 
+    @property
+    def nbytes(self) -> int:
+        return sum(a.nbytes for a in (self.vertices, self.faces, self.bounds, self.start,
+                                      self.items))
+
     def scaled(self, scale: float) -> TriangleGrid:
         """The grid of the mesh scaled by ``scale`` about the origin of its frame."""
         return replace(self, vertices=self.vertices * scale, bounds=self.bounds * scale,

@@ -222,6 +222,7 @@ def _shade_pixels(normals_rgba, albedo_rgba, ids, depth, rays, rotations, tints,
     normal, view, base, tone = (np.empty(3, np.float32), np.empty(3, np.float32),
                                 np.empty(3, np.float32), np.empty(3, np.float32))
     toward, half, color = np.empty(3, np.float32), np.empty(3, np.float32), np.empty(3, np.float32)
+    diffuse, specular = np.empty(3, np.float32), np.empty(3, np.float32)
     for y in range(height):
         for x in range(width):
             k = np.int64(ids[y, x]) - 1
@@ -249,8 +250,11 @@ def _shade_pixels(normals_rgba, albedo_rgba, ids, depth, rays, rotations, tints,
                                            np.float32(1.0)))
             rough, metal = roughness[k], metallic[k]
             exponent = np.float32(8.0) + np.float32(120.0) * (np.float32(1.0) - rough)
-            for i in range(3):
-                color[i] = base[i] * (np.float32(1.0) - np.float32(0.8) * metal) * ambient
+            for i in range(3):  # the material's response, the same for every light
+                diffuse[i] = base[i] * (np.float32(1.0) - np.float32(0.8) * metal)
+                specular[i] = (np.float32(0.5) * (np.float32(1.0) - rough)) * (
+                    (np.float32(1.0) - metal) + metal * base[i])
+                color[i] = diffuse[i] * ambient
             for light in range(lights):
                 if light == 0:
                     toward[:] = sun_toward
@@ -276,9 +280,7 @@ def _shade_pixels(normals_rgba, albedo_rgba, ids, depth, rays, rotations, tints,
                     highlight = max((normal[0] * half[0] + normal[1] * half[1]
                                      + normal[2] * half[2]) / length, np.float32(0.0)) ** exponent
                 for i in range(3):
-                    diffuse = base[i] * (np.float32(1.0) - np.float32(0.8) * metal)
-                    specular = (np.float32(0.5) * (np.float32(1.0) - rough)) * (
-                        (np.float32(1.0) - metal) + metal * base[i])
-                    color[i] += tone[i] * irradiance * (diffuse * cosine + specular * highlight)
+                    color[i] += tone[i] * irradiance * (diffuse[i] * cosine
+                                                        + specular[i] * highlight)
             for i in range(3):
                 out[y, x, i] = _srgb_encode(min(max(color[i], np.float32(0.0)), np.float32(1.0)))
