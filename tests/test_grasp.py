@@ -180,6 +180,16 @@ def test_collision_kernel_equals_brute_force(geometry):
     expected = brute_force(points, views, 12, depths, widths, valid, geometry)
     assert np.array_equal(collide, expected[0]) and np.array_equal(inner, expected[1])
     assert 0.1 < collide[valid].mean() < 0.97  # both outcomes occur
+    # counting stops at the limit: min(count, limit) for every candidate, as the stage asks
+    frames = view_frames(views)
+    for limit in (1, 3):
+        capped = box_point_counts(points, frames, 12, depths, widths, valid, [geometry.inner],
+                                  limit=limit)
+        assert np.array_equal(capped, np.minimum(expected[1], limit))
+    assert np.array_equal(box_point_counts(points, frames, 12, depths, widths, valid,
+                                           merged_boxes(geometry.solids), limit=1) > 0,
+                          expected[0])
+    assert (expected[1] > 3).any() and (0 < expected[1]).any()
 
 
 def test_fingers_entering_the_object_are_flagged():

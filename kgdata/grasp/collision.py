@@ -4,12 +4,11 @@ Object stage: a box gripper's solid boxes (fingers, palm, approach corridor) mus
 the object's surface points, and the space between the fingers at least ``empty_points`` of its
 ``empty_voxel`` samples; a mesh gripper's surface is tested against the object's mesh with FCL
 (:class:`SceneCollider` with the object as the only obstacle). All candidates of one grasp
-point are tested at once. A point at polar coordinates (r, phi) in the (y0, z0) plane of a
-view lies in the finger-height slab |z| <= H of in-plane angle theta only when
-|r sin(phi - theta)| <= H, i.e. for the few angles within arcsin(H / r) of phi (mod pi), so
-(point, angle) pairs are generated only where they can matter; each pair is then tested
-against each box at each depth (a box's x extent may follow the depth) and counted with
-``bincount``; nothing loops over points or candidates in Python.
+point are tested in one compiled pass per view: a point is turned to the view's angles only
+when it lies in the gripper's reach along and around the approach, and only to the angles that
+still have candidates to count; callers that compare a count with a threshold pass it as a
+limit, so a candidate stops being counted once it holds that many points (one point in a solid
+box decides a collision).
 
 Scene stage: :class:`SceneCollider` builds the FCL objects of the obstacles once per frame and
 one gripper BVH per opening (rounded up to 1 mm, so conservative by at most 0.5 mm a side) and
@@ -75,7 +74,7 @@ def merged_boxes(boxes: tuple[Box, ...]) -> list[Box]:
 
 def box_point_counts(points: np.ndarray, frames: np.ndarray, n_angles: int,
                      depths: np.ndarray, widths: np.ndarray, valid: np.ndarray,
-                     boxes: list[Box]) -> np.ndarray:
+                     boxes: list[Box], limit: int | None = None) -> np.ndarray:
     """How many object points lie in gripper boxes, for every candidate of one grasp point.
 
     Parameters
@@ -93,80 +92,103 @@ def box_point_counts(points: np.ndarray, frames: np.ndarray, n_angles: int,
         (V, A, D) bool: candidates to test (the others count 0).
     boxes
         The boxes (a point in two boxes counts twice).
+    limit
+        Stop counting a candidate at this many points (its count is ``limit``): callers that
+        compare the count with a threshold need no more, and a candidate's points stop being
+        tested once all its depths reach it.
 
     Returns
     -------
-    (V, A, D) int64.
+    (V, A, D) int64, ``min(count, limit)``.
     """
     n_views = len(frames)
     n_depths = len(depths)
     shape = (n_views, n_angles, n_depths)
     any_depth = valid.any(axis=2)
     keep_views = np.flatnonzero(any_depth.any(axis=1))
-    if not len(keep_views) or not boxes or not len(points):
-        return np.zeros(shape, np.int64)
+    counts = np.zeros((n_views * n_angles, n_depths), np.int64)
+    if not len(keep_views) or not boxes or not len(points) or limit == 0:
+        return counts.reshape(shape)
     half_widths = np.where(valid, widths, 0.0).max(axis=(1, 2))[keep_views] / 2.0
     x_lo, x_hi, y_max, z_max = _reach(boxes, half_widths, depths)
-    points = np.asarray(points, np.float32)
-    axes = np.asarray(frames[keep_views], np.float32)
-    x = points @ axes[:, :, 0].T  # (N, V') contiguous
-    y0 = points @ axes[:, :, 1].T
-    z0 = points @ axes[:, :, 2].T
-    r2 = y0 * y0 + z0 * z0
-    near = (x >= x_lo) & (x <= x_hi) & (r2 <= (y_max**2 + z_max**2).astype(np.float32)[None, :])
-    index = np.flatnonzero(near)
-    column = (index % len(keep_views)).astype(np.int32)
-    x, y0, z0, r2 = (a.ravel()[index] for a in (x, y0, z0, r2))
-    r = np.sqrt(r2)
-    phi = np.arctan2(z0, y0)
-    step = np.float32(np.pi / n_angles)
-    half = np.arcsin(np.minimum(np.float32(z_max) / np.maximum(r, np.float32(1e-9)), 1))
-    k_lo = np.ceil((phi - half) / step).astype(np.int32)
-    count = np.clip(np.floor((phi + half) / step).astype(np.int32) - k_lo + 1, 0, n_angles)
-    counts = np.zeros((n_views * n_angles, n_depths), np.int64)
     x_range = np.asarray([[_x_range(box, depth) for box in boxes]
                           for depth in np.asarray(depths, np.float64)], np.float32)  # (D, B, 2)
     box_yz = np.asarray([(*box.alpha, *box.y, *box.z) for box in boxes], np.float32)  # (B, 6)
     turns = np.arange(n_angles) * np.pi / n_angles
-    _count_in_boxes(keep_views[column].astype(np.int64), x, y0, z0, k_lo, count,
-                    np.cos(turns).astype(np.float32), np.sin(turns).astype(np.float32),
-                    np.ascontiguousarray(any_depth.reshape(-1)),
-                    np.ascontiguousarray(widths.reshape(-1, n_depths)),
-                    np.ascontiguousarray(valid.reshape(-1, n_depths)), x_range, box_yz, counts)
+    valid = np.ascontiguousarray(valid.reshape(-1, n_depths))
+    _count_in_boxes(np.asarray(points, np.float32), np.asarray(frames, np.float32),
+                    keep_views.astype(np.int64), np.float32(x_lo), np.float32(x_hi),
+                    (y_max**2 + z_max**2).astype(np.float32), np.cos(turns).astype(np.float32), np.sin(turns).astype(np.float32),
+                    valid.sum(axis=1), np.ascontiguousarray(widths.reshape(-1, n_depths)),
+                    valid, x_range, box_yz, np.iinfo(np.int64).max if limit is None else limit,
+                    counts)
     return counts.reshape(shape)
 
 
 @numba.njit(cache=True)
-def _count_in_boxes(view, x, y, z, k_lo, count, cos_turn, sin_turn, any_valid, widths, valid,
-                    x_range, box_yz, counts):
-    """counts[c, j] += the near points inside each box at depth j, where ``valid[c, j]``.
+def _count_in_boxes(points, frames, views, x_lo, x_hi, r2_max, cos_turn, sin_turn,
+                    open_depths, widths, valid, x_range, box_yz, limit, counts):
+    """counts[c, j] += the points inside each box at depth j, where ``valid[c, j]``, up to
+    ``limit``; c = view * A + k.
 
-    Near point e (all (E,) float32 but ``view``, ``k_lo``, ``count``): (x, y, z) in the grasp
-    frame of view ``view[e]`` at angle 0; it can reach the boxes at angles
-    ``k_lo[e] .. k_lo[e] + count[e] - 1`` (mod A; angle k turns the frame by k pi / A about x,
-    whose cosine and sine are ``cos_turn[k]``, ``sin_turn[k]``), c = view * A + k. In float32
-    like the points, with the half opening widths[c, j] / 2 and the box bounds rounded to
-    float32 first (x_range: (D, B, 2) per depth; box_yz: (B, 6) alpha0, alpha1, y0, y1, z0, z1).
+    Points (N, 3) float32 relative to the grasp point, frames (V, 3, 3) float32 at angle 0,
+    angle k turning them by k pi / A about x (cosine and sine ``cos_turn[k]``,
+    ``sin_turn[k]``). A point out of [x_lo, x_hi] along a view's approach or farther than
+    sqrt(r2_max[view]) from it reaches no box; the others are turned to each angle of the view
+    that still has candidates to count (``open_depths[c]``, mutated: the valid depths of c
+    below ``limit``); a view whose candidates are all full is left. In float32 like the
+    points, with the half opening widths[c, j] / 2 and the box bounds rounded to float32 first
+    (x_range: (D, B, 2) per depth; box_yz: (B, 6) alpha0, alpha1, y0, y1, z0, z1).
     """
     n_angles = len(cos_turn)
-    for e in range(len(view)):
-        px = x[e]
-        for i in range(count[e]):
-            k = (k_lo[e] + i) % n_angles
-            c = view[e] * n_angles + k
-            if not any_valid[c]:
+    open_angles = np.empty(n_angles, np.int64)
+    for vi in range(len(views)):
+        view = views[vi]
+        n_open = 0
+        for k in range(n_angles):
+            if open_depths[view * n_angles + k] > 0:
+                open_angles[n_open] = k
+                n_open += 1
+        axes = frames[view]
+        for e in range(points.shape[0]):
+            if n_open == 0:
+                break
+            p0, p1, p2 = points[e, 0], points[e, 1], points[e, 2]
+            px = p0 * axes[0, 0] + p1 * axes[1, 0] + p2 * axes[2, 0]
+            if not x_lo <= px <= x_hi:
                 continue
-            py = y[e] * cos_turn[k] + z[e] * sin_turn[k]
-            pz = z[e] * cos_turn[k] - y[e] * sin_turn[k]
-            for b in range(box_yz.shape[0]):
-                if not box_yz[b, 4] <= pz <= box_yz[b, 5]:  # the slab: the same at every depth
+            y0 = p0 * axes[0, 1] + p1 * axes[1, 1] + p2 * axes[2, 1]
+            z0 = p0 * axes[0, 2] + p1 * axes[1, 2] + p2 * axes[2, 2]
+            if y0 * y0 + z0 * z0 > r2_max[vi]:
+                continue
+            closed = False
+            for i in range(n_open):
+                k = open_angles[i]
+                c = view * n_angles + k
+                if open_depths[c] == 0:
                     continue
-                for j in range(widths.shape[1]):
-                    if valid[c, j] and x_range[j, b, 0] <= px <= x_range[j, b, 1]:
-                        half = np.float32(widths[c, j] / 2.0)
-                        if box_yz[b, 0] * half + box_yz[b, 2] <= py <= box_yz[b, 1] * half \
-                                + box_yz[b, 3]:
-                            counts[c, j] += 1
+                py = y0 * cos_turn[k] + z0 * sin_turn[k]
+                pz = z0 * cos_turn[k] - y0 * sin_turn[k]
+                for b in range(box_yz.shape[0]):
+                    if not box_yz[b, 4] <= pz <= box_yz[b, 5]:  # the slab: the same at every depth
+                        continue
+                    for j in range(widths.shape[1]):
+                        if valid[c, j] and counts[c, j] < limit \
+                                and x_range[j, b, 0] <= px <= x_range[j, b, 1]:
+                            half_width = np.float32(widths[c, j] / 2.0)
+                            if box_yz[b, 0] * half_width + box_yz[b, 2] <= py \
+                                    <= box_yz[b, 1] * half_width + box_yz[b, 3]:
+                                counts[c, j] += 1
+                                if counts[c, j] == limit:
+                                    open_depths[c] -= 1
+                                    closed |= open_depths[c] == 0
+            if closed:  # drop the angles no point can change the counts of any more
+                n_left = 0
+                for i in range(n_open):
+                    if open_depths[view * n_angles + open_angles[i]] > 0:
+                        open_angles[n_left] = open_angles[i]
+                        n_left += 1
+                n_open = n_left
 
 
 def plane_collisions(geometry: GripperGeometry, plane: tuple[np.ndarray, float] | None,

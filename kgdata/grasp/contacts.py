@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import trimesh
 
@@ -38,7 +39,12 @@ class Contacts:
 
 
 class SurfaceRays:
-    """First-hit ray queries on one mesh (embree through trimesh when available).
+    """First-hit ray queries on one mesh: embree (embreex) when installed, else trimesh's.
+
+    The embree scene is built here rather than through ``mesh.ray``: trimesh re-normalises and
+    copies every query, which cost more than the ray casting itself; the queries are shifted and
+    scaled as trimesh does (vertices to a ~100-unit box, float32), and each ray stops at its
+    reach.
 
     Parameters
     ----------
@@ -50,22 +56,60 @@ class SurfaceRays:
         self.mesh = mesh
         self.normals = np.asarray(mesh.face_normals, np.float64)
         self.anchors = np.asarray(mesh.triangles[:, 0], np.float64)
-        self.intersector = mesh.ray  # ray_pyembree when embreex is installed
-        self.embree = type(self.intersector).__module__.endswith("ray_pyembree")
+        self._scene = None
+        try:
+            from embreex import rtcore_scene
+            from embreex.mesh_construction import TriangleMesh
+        except ImportError:
+            return
+        vertices = np.asarray(mesh.vertices, np.float64)
+        self._origin = vertices.min(axis=0)
+        self._scale = 100.0 / max(float(np.ptp(vertices, axis=0).max()), 1e-12)
+        self._scene = rtcore_scene.EmbreeScene()
+        TriangleMesh(scene=self._scene,
+                     vertices=((vertices - self._origin) * self._scale).astype(np.float32),
+                     indices=np.asarray(mesh.faces, np.int32))
 
-    def first_hits(self, origins: np.ndarray,
-                   directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Distance to and face of the first hit of (M, 3) rays: (M,) float64 (inf: no hit),
-        (M,) int64 face index (-1: no hit)."""
-        faces = np.asarray(self.intersector.intersects_first(origins, directions), np.int64)
-        hit = faces >= 0
-        distance = np.full(len(origins), np.inf)
-        f = faces[hit]
-        denominator = np.sum(directions[hit] * self.normals[f], axis=1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = np.sum((self.anchors[f] - origins[hit]) * self.normals[f], axis=1) / denominator
-        distance[hit] = np.where(np.isfinite(t), np.maximum(t, 0.0), np.inf)
-        return distance, faces
+    @property
+    def embree(self) -> bool:
+        return self._scene is not None
+
+    def first_faces(self, origins: np.ndarray, directions: np.ndarray,
+                    reach: float) -> np.ndarray:
+        """Face of the first hit of (M, 3) rays with unit directions, (M,) int64 (-1: none);
+        with embree, hits beyond ``reach`` (m) are not searched (callers check the distance)."""
+        if self._scene is None:
+            return np.asarray(self.mesh.ray.intersects_first(origins, directions), np.int64)
+        scaled = ((origins - self._origin) * self._scale).astype(np.float32)
+        # float32 ray lengths: a little beyond the reach, so no hit within it is cut off
+        stop = np.full(len(origins), reach * self._scale * (1 + 1e-4) + 1e-4, np.float32)
+        return self._scene.run(scaled, np.asarray(directions, np.float32),
+                               dists=stop).astype(np.int64)
+
+
+@numba.njit(cache=True)
+def _jaw_contacts(faces, starts, travel, reach, normals, anchors):
+    """Distance (m) from each jaw's start to its contact and the contact's inward normal
+    cosine with the travel direction negated; inf where there is none: no face, a face met from
+    inside (normal . travel >= 0) or beyond ``reach``. The distance is the exact one to the
+    face's plane (float64), not embree's float32 one."""
+    m = len(faces)
+    distance = np.full(m, np.inf)
+    for i in range(m):
+        f = faces[i]
+        if f < 0:
+            continue
+        den = 0.0
+        num = 0.0
+        for a in range(3):
+            den += travel[i, a] * normals[f, a]
+            num += (anchors[f, a] - starts[i, a]) * normals[f, a]
+        if not den < 0.0:
+            continue
+        t = max(num / den, 0.0)
+        if t <= reach:
+            distance[i] = t
+    return distance
 
 
 def closing_contacts(rays: SurfaceRays, centres: np.ndarray, directions: np.ndarray,
@@ -93,22 +137,21 @@ def closing_contacts(rays: SurfaceRays, centres: np.ndarray, directions: np.ndar
     u_pos, u_neg = np.zeros(m), np.zeros(m)
     cos_pos, cos_neg = np.full(m, -1.0), np.full(m, -1.0)
     valid = np.zeros(m, bool)
-    jaws = ((centres + half * directions, -directions),  # the + jaw, moving along -y
-            (centres - half * directions, directions))   # the - jaw, moving along +y
     todo = np.arange(m)
-    for side, (origins, travel) in enumerate(jaws):
-        distance, faces = rays.first_hits(origins[todo], travel[todo])
-        hit = np.isfinite(distance) & (distance <= half)
-        normals = rays.normals[np.maximum(faces, 0)]
-        entered = hit & (np.sum(normals * travel[todo], axis=1) < 0)  # met from outside
-        todo, distance, normals = todo[entered], distance[entered], normals[entered]
-        if side == 0:
-            u_pos[todo] = half - distance
-            # the line between the contacts runs along -y from the + contact
-            cos_pos[todo] = np.sum(normals * directions[todo], axis=1)
+    for side in (1.0, -1.0):  # the + jaw, moving along -y, then the - jaw, moving along +y
+        closing = directions[todo]
+        starts = centres[todo] + (side * half) * closing
+        travel = -side * closing
+        faces = rays.first_faces(starts, travel, half)
+        distance = _jaw_contacts(faces, starts, travel, half, rays.normals, rays.anchors)
+        entered = np.flatnonzero(np.isfinite(distance))
+        todo, distance, closing = todo[entered], distance[entered], closing[entered]
+        # the line between the contacts runs along -y from the + contact, +y from the - one
+        cosine = side * np.einsum("ij,ij->i", rays.normals[faces[entered]], closing)
+        if side > 0:
+            u_pos[todo], cos_pos[todo] = half - distance, cosine
         else:
-            u_neg[todo] = distance - half
-            cos_neg[todo] = -np.sum(normals * directions[todo], axis=1)
+            u_neg[todo], cos_neg[todo] = distance - half, cosine
             valid[todo] = True
     u_pos[~valid], cos_pos[~valid] = 0.0, -1.0
     return Contacts(valid, u_pos, u_neg, cos_pos, cos_neg)

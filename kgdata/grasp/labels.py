@@ -187,10 +187,11 @@ def label_candidates(obj: ObjectGeometry, points: np.ndarray, frames: np.ndarray
         for i, point in enumerate(points):
             test = graspable[i]
             inner = box_point_counts(obj.inner_points - point, frames, n_angles, depths,
-                                     widths[i], test, [geometry.inner])
+                                     widths[i], test, [geometry.inner],
+                                     limit=geometry.empty_points)
             empty = inner < geometry.empty_points
             solid = box_point_counts(obj.surface_points - point, frames, n_angles, depths,
-                                     widths[i], test & ~empty, solids) > 0
+                                     widths[i], test & ~empty, solids, limit=1) > 0
             collision[i] |= empty | solid
     if geometry.collision == "mesh":
         i, v, a, d = np.nonzero(~collision)
