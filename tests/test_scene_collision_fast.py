@@ -117,6 +117,31 @@ def test_fast_flags_equal_exact_on_twenty_cluttered_frames():
     assert total >= 20 * 2 * 400 and agree / total >= 0.995, agree / total
 
 
+def test_grouped_depths_decide_as_each_pose_alone():
+    """Poses indexed into rotation and origin tables, four depths (own openings) per grasp
+    point and rotation, as the stage passes them: the kernel's swept-group certificates give
+    each pose the flag it gets alone, and the exact path's."""
+    rng = np.random.default_rng(5)
+    for frame in range(6):
+        objects = _frame(rng, ["ring", "mug", "bowl"][frame % 3])
+        fields = [distance_field(mesh, 0.001, 0.02) for mesh, _ in objects]
+        target, pose = objects[0]
+        others = objects[1:]
+        rotations, origins, _, _ = _poses(rng, target, pose, 300)
+        index = np.repeat(np.arange(300, dtype=np.int32), 4)
+        depths = np.tile([0.01, 0.02, 0.03, 0.04], 300)
+        widths = rng.uniform(0.01, 0.1, len(index))
+        fast = SceneCollider(GRASPNET, others, TABLE, fields=fields[1:])
+        grouped = fast.collide(rotations, origins, widths, depths, rotation_index=index,
+                               origin_index=index)
+        alone = fast.collide(rotations[index], origins[index], widths, depths)
+        expected = SceneCollider(GRASPNET, others, TABLE).collide(rotations[index],
+                                                                  origins[index], widths, depths)
+        assert np.array_equal(grouped, alone)
+        assert not (expected & ~grouped).any() and (grouped == expected).mean() >= 0.995
+        assert 0.05 < grouped.mean() < 0.95  # both outcomes occur
+
+
 @pytest.mark.parametrize("gap", [0.001, -0.001])
 def test_near_contact_millimetre_either_side(gap):
     """A finger 1 mm short of, or 1 mm into, a box's face: the flag follows the geometry."""

@@ -24,6 +24,9 @@ For every pose, in compiled loops (numba):
    or its surface (the box centre found inside, the inscribed sphere reached, the exact test's
    box); a solid box of a later pose that holds one of the obstacle's last :data:`WITNESSES`
    balls is a hit without any lookup.
+6. **Groups**: consecutive poses at one grasp point and rotation (a candidate's depths, each
+   with its opening) share a test: once one of them is clear of an obstacle, the boxes swept
+   over the others' openings and depths are tested; clear, they clear all of them.
 
 Every decision is implied by the geometry, so the flags equal the exact FCL test's: the
 gripper's surface meets the obstacle's surface exactly when the solid boxes meet it, unless a
@@ -36,6 +39,8 @@ import numba
 import numpy as np
 
 FREE, HIT, UNKNOWN = 0, 1, -1
+#: A group's swept boxes not tried yet (:func:`scene_status`).
+UNTRIED = 2
 #: Hits remembered per obstacle (their witness balls decide later poses at no field lookup).
 WITNESSES = 8
 
@@ -272,8 +277,49 @@ def _holds_witness(witnesses, count, turn, shift, centres, halves):
     return False
 
 
+@numba.njit(cache=True, inline="always")
+def _boxes_over(boxes, w_lo, w_hi, d_lo, d_hi, centres, halves, mid):
+    """The gripper's solid boxes (grasp frame) bounding it at every opening in [w_lo, w_hi]
+    and depth in [d_lo, d_hi] (extents are affine in each, so their ends bound them):
+    ``centres``, ``halves`` (B, 3) and the centre ``mid`` (3,) of their bounding box, filled;
+    returns the radius of the sphere about ``mid`` that holds them."""
+    radius = 0.0
+    for k in range(3):
+        lo, hi = np.inf, -np.inf
+        for b in range(boxes.shape[0]):
+            if k == 0:
+                a, z = min(boxes[b, 0] + boxes[b, 2] * d_lo, boxes[b, 0] + boxes[b, 2] * d_hi), \
+                    max(boxes[b, 1] + boxes[b, 3] * d_lo, boxes[b, 1] + boxes[b, 3] * d_hi)
+            elif k == 1:
+                a = min(boxes[b, 6] * w_lo, boxes[b, 6] * w_hi) / 2.0 + boxes[b, 4]
+                z = max(boxes[b, 7] * w_lo, boxes[b, 7] * w_hi) / 2.0 + boxes[b, 5]
+            else:
+                a, z = boxes[b, 8], boxes[b, 9]
+            centres[b, k], halves[b, k] = (a + z) / 2.0, (z - a) / 2.0
+            lo, hi = min(lo, a), max(hi, z)
+        mid[k] = (lo + hi) / 2.0
+        radius += ((hi - lo) / 2.0) ** 2
+    return np.sqrt(radius)
+
+
+@numba.njit(cache=True, inline="always")
+def _obstacle_map(pose, rot, org, turn, shift):
+    """The grasp -> obstacle frame map, x_obstacle = shift + turn @ x_grasp (``turn``,
+    ``shift`` filled), of a grasp frame (rotation ``rot``, origin ``org``; scene frame) and an
+    obstacle at the 4x4 ``pose``."""
+    for i in range(3):
+        shift[i] = 0.0
+        for j in range(3):
+            shift[i] += pose[j, i] * (org[j] - pose[j, 3])
+            acc = 0.0
+            for k in range(3):
+                acc += pose[k, i] * rot[k, j]
+            turn[i, j] = acc
+
+
 @numba.njit(cache=True)
-def scene_status(rotations, origins, widths, depths, boxes, hull, plane, obstacle_poses,
+def scene_status(rotations, rotation_index, origins, origin_index, widths, depths, boxes, hull,
+                 plane, obstacle_poses,
                  obstacle_spheres, field_values, field_origin, field_spacing, field_slack,
                  field_bounds, field_scale, mesh_vertices, mesh_faces, mesh_bounds, grid_origin,
                  grid_spacing, grid_shape, grid_start, grid_items, levels, solid):
@@ -281,9 +327,11 @@ def scene_status(rotations, origins, widths, depths, boxes, hull, plane, obstacl
 
     Parameters
     ----------
-    rotations, origins, widths, depths
-        (C, 3, 3), (C, 3), (C,), (C,) poses (scene frame, m); widths and depths already as
-        tested (the exact path's rounding).
+    rotations, rotation_index, origins, origin_index, widths, depths
+        Poses (scene frame, m): pose c is rotation ``rotations[rotation_index[c]]`` ((R, 3, 3)
+        table, (C,) indices) at origin ``origins[origin_index[c]]`` ((P, 3), (C,)), opening
+        ``widths[c]`` and depth ``depths[c]`` ((C,) each, already as tested: the exact path's
+        rounding); the tables are indexed rather than gathered per pose.
     boxes
         (B, 10) per box: x0, x1, beta0, beta1, y0, y1, alpha0, alpha1, z0, z1
         (:class:`~kgdata.grasp.gripper.Box`).
@@ -307,7 +355,7 @@ def scene_status(rotations, origins, widths, depths, boxes, hull, plane, obstacl
     (C,) int8 status per pose and (C, M) int8 status per pose and obstacle (``UNKNOWN``
     where the exact test must decide; the pose is not a collision yet).
     """
-    n_poses, n_obstacles = len(origins), len(obstacle_poses)
+    n_poses, n_obstacles = len(origin_index), len(obstacle_poses)
     status = np.zeros(n_poses, np.int8)
     pair = np.zeros((n_poses, n_obstacles), np.int8)
     n_boxes = boxes.shape[0]
@@ -317,15 +365,30 @@ def scene_status(rotations, origins, widths, depths, boxes, hull, plane, obstacl
     centres = np.empty((n_boxes, 3))
     halves = np.empty((n_boxes, 3))
     has_plane = plane[0] != 0.0 or plane[1] != 0.0 or plane[2] != 0.0
-    ln, lo, hi, mid, world = np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    ln, mid, world = np.empty(3), np.empty(3), np.empty(3)
     turn, shift = np.empty((3, 3)), np.empty(3)
     # per obstacle the last WITNESSES hits (x, y, z, r in its frame): a ball holding a point of
     # its solid or surface; a solid box of a later pose that holds the ball is a hit
     witnesses = np.zeros((n_obstacles, WITNESSES, 4))
     known = np.zeros(n_obstacles, np.int64)
     found = np.empty(4)
+    # consecutive poses at one grasp point and rotation (the depths of a candidate) form a
+    # group; an obstacle that the boxes swept over the openings and depths of a group's poses
+    # keep clear of is clear of each of them: when a pose needs the full test against an
+    # obstacle and more of its group are to come, the swept boxes are tried first, once
+    swept_centres, swept_halves, swept_mid = np.empty((n_boxes, 3)), np.empty((n_boxes, 3)), \
+        np.empty(3)
+    group_state = np.zeros(n_obstacles, np.int8)  # UNTRIED, FREE, or HIT (tried, not clear)
+    group_end = 0
     for c in range(n_poses):
-        rot, org, w, d = rotations[c], origins[c], widths[c], depths[c]
+        rot, org = rotations[rotation_index[c]], origins[origin_index[c]]
+        w, d = widths[c], depths[c]
+        if c >= group_end:
+            group_end = c + 1
+            while group_end < n_poses and rotation_index[group_end] == rotation_index[c] \
+                    and origin_index[group_end] == origin_index[c]:
+                group_end += 1
+            group_state[:] = UNTRIED
         if has_plane:
             for k in range(3):
                 ln[k] = rot[0, k] * plane[0] + rot[1, k] * plane[1] + rot[2, k] * plane[2]
@@ -338,41 +401,19 @@ def scene_status(rotations, origins, widths, depths, boxes, hull, plane, obstacl
                     + plane[3] < 0.0:
                 status[c] = HIT
                 continue
-        lo[:] = np.inf
-        hi[:] = -np.inf
-        for b in range(n_boxes):
-            x0, x1 = boxes[b, 0] + boxes[b, 2] * d, boxes[b, 1] + boxes[b, 3] * d
-            y0, y1 = boxes[b, 6] * w / 2.0 + boxes[b, 4], boxes[b, 7] * w / 2.0 + boxes[b, 5]
-            z0, z1 = boxes[b, 8], boxes[b, 9]
-            centres[b, 0], halves[b, 0] = (x0 + x1) / 2.0, (x1 - x0) / 2.0
-            centres[b, 1], halves[b, 1] = (y0 + y1) / 2.0, (y1 - y0) / 2.0
-            centres[b, 2], halves[b, 2] = (z0 + z1) / 2.0, (z1 - z0) / 2.0
-            lo[0], hi[0] = min(lo[0], x0), max(hi[0], x1)
-            lo[1], hi[1] = min(lo[1], y0), max(hi[1], y1)
-            lo[2], hi[2] = min(lo[2], z0), max(hi[2], z1)
-        radius = 0.0
-        for k in range(3):
-            mid[k] = (lo[k] + hi[k]) / 2.0
-            radius += ((hi[k] - lo[k]) / 2.0) ** 2
-        radius = np.sqrt(radius)
+        radius = _boxes_over(boxes, w, w, d, d, centres, halves, mid)
         for k in range(3):
             world[k] = org[k] + rot[k, 0] * mid[0] + rot[k, 1] * mid[1] + rot[k, 2] * mid[2]
         unknown = False
         for m in range(n_obstacles):
+            if group_state[m] == FREE:
+                continue
             gap = 0.0
             for k in range(3):
                 gap += (world[k] - obstacle_spheres[m, k]) ** 2
             if np.sqrt(gap) >= radius + obstacle_spheres[m, 3]:
                 continue
-            pose = obstacle_poses[m]
-            for i in range(3):
-                shift[i] = 0.0
-                for j in range(3):
-                    shift[i] += pose[j, i] * (org[j] - pose[j, 3])
-                    acc = 0.0
-                    for k in range(3):
-                        acc += pose[k, i] * rot[k, j]
-                    turn[i, j] = acc
+            _obstacle_map(obstacle_poses[m], rot, org, turn, shift)
             f = m
             values = field_values[m]
             # the sphere around all boxes first: most far pairs end here
@@ -396,6 +437,26 @@ def scene_status(rotations, origins, widths, depths, boxes, hull, plane, obstacl
                                   grid_spacing[g], grid_shape[g], grid_start[g],
                                   grid_items[g], corners, found)
             pair[c, m] = result
+            if result == FREE and group_state[m] == UNTRIED and group_end - c > 2:
+                # clear here: try the boxes swept over the rest of the group, once
+                w_lo, w_hi = widths[c + 1], widths[c + 1]
+                d_lo, d_hi = depths[c + 1], depths[c + 1]
+                for later in range(c + 2, group_end):
+                    w_lo, w_hi = min(w_lo, widths[later]), max(w_hi, widths[later])
+                    d_lo, d_hi = min(d_lo, depths[later]), max(d_hi, depths[later])
+                _boxes_over(boxes, w_lo, w_hi, d_lo, d_hi, swept_centres, swept_halves,
+                            swept_mid)
+                swept = _pair_status(values, field_origin[f], field_spacing[f],
+                                     field_slack[f, 0], field_slack[f, 1], field_bounds[f, 0],
+                                     field_bounds[f, 1], field_scale[f], turn, shift,
+                                     swept_centres, swept_halves, levels, solid, stack, exact,
+                                     mesh_vertices[g], mesh_faces[g], mesh_bounds[g],
+                                     grid_origin[g], grid_spacing[g], grid_shape[g],
+                                     grid_start[g], grid_items[g], corners, found)
+                group_state[m] = FREE if swept == FREE else HIT
+                if swept == HIT and solid:  # says nothing of a pose; the witness holds a
+                    witnesses[m, known[m] % WITNESSES] = found  # point of the obstacle
+                    known[m] += 1
             if result == HIT:
                 if solid:  # only solid boxes' hits hold a point of the obstacle
                     witnesses[m, known[m] % WITNESSES] = found

@@ -378,15 +378,18 @@ class SceneCollider:
         return np.argwhere(gap < sphere_radius + self.radii[None, :])
 
     def collide(self, rotations: np.ndarray, origins: np.ndarray, widths: np.ndarray,
-                depths: np.ndarray) -> np.ndarray:
+                depths: np.ndarray, rotation_index: np.ndarray | None = None,
+                origin_index: np.ndarray | None = None) -> np.ndarray:
         """Collision of C gripper poses.
 
         Parameters
         ----------
         rotations
-            (C, 3, 3) grasp rotations (scene frame).
+            (C, 3, 3) grasp rotations (scene frame), or an (R, 3, 3) table of them that
+            ``rotation_index`` (C,) indexes.
         origins
-            (C, 3) grasp points, the origin of the grasp frame (m).
+            (C, 3) grasp points, the origin of the grasp frame (m), or a (P, 3) table that
+            ``origin_index`` (C,) indexes.
         widths, depths
             (C,) openings and depths (m).
 
@@ -395,16 +398,27 @@ class SceneCollider:
         (C,) bool.
         """
         depths = np.asarray(depths, np.float64)
+        rotations = np.ascontiguousarray(rotations, np.float64)
+        origins = np.ascontiguousarray(origins, np.float64)
+        if self.fields is None:  # the reference path works on gathered poses
+            rotations = rotations if rotation_index is None else rotations[rotation_index]
+            origins = origins if origin_index is None else origins[origin_index]
+            rotation_index = origin_index = None
         width_steps, depth_steps = self.rounded(widths, depths)
         if self.fields is not None:
+            every = np.arange(len(depths), dtype=np.int32)
+            rotation_index = every if rotation_index is None else rotation_index
+            origin_index = every if origin_index is None else origin_index
             status, pair = scene_status(
-                np.ascontiguousarray(rotations, np.float64),
-                np.ascontiguousarray(origins, np.float64),
+                rotations, np.asarray(rotation_index, np.int32), origins,
+                np.asarray(origin_index, np.int32),
                 *self._step_sizes(width_steps, depth_steps), *self._kernel_inputs, self.levels,
                 self.geometry.collision == "boxes")
             hit = status == HIT
             self.certified += int(np.count_nonzero(status != UNKNOWN))
-            pairs = np.argwhere((pair == UNKNOWN) & (status == UNKNOWN)[:, None])
+            open_poses = np.flatnonzero(status == UNKNOWN)  # few: most are decided
+            pairs = np.argwhere(pair[open_poses] == UNKNOWN)
+            pairs[:, 0] = open_poses[pairs[:, 0]]
         else:
             hit = self.plane_collisions(rotations, origins,
                                         *self._step_sizes(width_steps, depth_steps))
@@ -417,7 +431,9 @@ class SceneCollider:
             if hit[pose]:
                 continue
             gripper = self._gripper(width_steps[pose], depth_steps[pose])
-            gripper.setTransform(fcl.Transform(rotations[pose], origins[pose]))
+            rotation = rotations[pose if rotation_index is None else rotation_index[pose]]
+            origin = origins[pose if origin_index is None else origin_index[pose]]
+            gripper.setTransform(fcl.Transform(rotation, origin))
             self.checks += 1
             if fcl.collide(gripper, self._object(obstacle), self._request,
                            fcl.CollisionResult()):

@@ -164,10 +164,10 @@ def instance_collisions(item: SceneInstance, table: CandidateTable, camera_point
     hit = np.zeros(len(table.point), bool)
     for start in range(0, len(hit), chunk):
         part = slice(start, start + chunk)
-        hit[part] = collider.collide(rotations[table.rotation[part]],
-                                     camera_points[table.point[part]],
-                                     table.width[part].astype(np.float64),
-                                     grid.depths[table.depth[part]])
+        hit[part] = collider.collide(rotations, camera_points, table.width[part],
+                                     grid.depths[table.depth[part]],
+                                     rotation_index=table.rotation[part],
+                                     origin_index=table.point[part])
     return hit
 
 

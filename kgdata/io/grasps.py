@@ -362,9 +362,13 @@ class _Shape:
 
 
 def write_graspness(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
-    """Write a frame's ``_graspness.npz`` (keys as in the module docstring), deterministic."""
-    write_npz(path, [Streamed(name, np.asarray(a).dtype, np.shape(a), iter([np.asarray(a)]))
-                     for name, a in arrays.items()])
+    """Write a frame's ``_graspness.npz`` (keys as in the module docstring), deterministic.
+
+    zlib level 1: one is written per frame, and level 6 took three times as long for files ~7 %
+    smaller (the maps are mostly NaN runs, which any level packs).
+    """
+    write_npz(path, [Streamed(name, np.asarray(a).dtype, np.shape(a), iter([np.asarray(a)]),
+                              level=1) for name, a in arrays.items()])
 
 
 def read_graspness(path: Path) -> dict[str, np.ndarray]:

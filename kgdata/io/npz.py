@@ -8,8 +8,8 @@ arrays give equal bytes. The archive is written to a temporary name and moved in
 
 Two kinds of member:
 
-- :class:`Streamed`: an array arriving in blocks along its first axis, deflated by zlib
-  (level 6, numpy's ``savez_compressed``) block by block;
+- :class:`Streamed`: an array arriving in blocks along its first axis, deflated by zlib block
+  by block (level 6 by default, numpy's ``savez_compressed``);
 - :class:`SparseBool`: a boolean array that is ``fill`` but at a few positions (a collision
   grid), deflated and check-summed from its runs (:func:`~kgdata.io.deflate.deflate_runs`,
   :func:`~kgdata.io.deflate.crc32_runs`) without its bytes ever being made.
@@ -40,12 +40,14 @@ _FILE_ATTRIBUTES = 0o644 << 16
 @dataclass
 class Streamed:
     """An array of ``dtype`` and ``shape`` whose C-ordered blocks along the first axis come
-    from ``blocks`` (their lengths add up to ``shape[0]``; a 0-d array comes as one block)."""
+    from ``blocks`` (their lengths add up to ``shape[0]``; a 0-d array comes as one block),
+    deflated at zlib ``level``."""
 
     name: str
     dtype: np.dtype
     shape: tuple[int, ...]
     blocks: Iterator[np.ndarray]
+    level: int = 6
 
 
 @dataclass
@@ -70,7 +72,7 @@ def npy_header(dtype: np.dtype, shape: tuple[int, ...]) -> bytes:
 
 def _streamed(fp, member: Streamed) -> tuple[int, int]:
     """Deflate ``member`` into ``fp``: (CRC-32, size) of its uncompressed bytes."""
-    compressor = zlib.compressobj(6, zlib.DEFLATED, -15)
+    compressor = zlib.compressobj(member.level, zlib.DEFLATED, -15)
     header = npy_header(member.dtype, member.shape)
     crc, size = zlib.crc32(header), len(header)
     fp.write(compressor.compress(header))
