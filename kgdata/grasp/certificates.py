@@ -39,8 +39,6 @@ import numba
 import numpy as np
 
 FREE, HIT, UNKNOWN = 0, 1, -1
-#: A group's swept boxes not tried yet (:func:`scene_status`).
-UNTRIED = 2
 #: Hits remembered per obstacle (their witness balls decide later poses at no field lookup).
 WITNESSES = 8
 
@@ -87,6 +85,13 @@ def _triangle_box_overlap(hx, hy, hz, v0, v1, v2):
     for k, h in ((0, hx), (1, hy), (2, hz)):
         if min(v0[k], min(v1[k], v2[k])) > h or max(v0[k], max(v1[k], v2[k])) < -h:
             return False
+    # the triangle's plane next: near a surface it is the axis that most often separates
+    ax, ay, az = v1[0] - v0[0], v1[1] - v0[1], v1[2] - v0[2]
+    bx, by, bz = v2[0] - v1[0], v2[1] - v1[1], v2[2] - v1[2]
+    nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+    offset = nx * v0[0] + ny * v0[1] + nz * v0[2]
+    if abs(offset) > hx * abs(nx) + hy * abs(ny) + hz * abs(nz):
+        return False
     for e in range(3):
         a = v0 if e == 0 else (v1 if e == 1 else v2)
         b = v1 if e == 0 else (v2 if e == 1 else v0)
@@ -109,11 +114,7 @@ def _triangle_box_overlap(hx, hy, hz, v0, v1, v2):
         if _separated(min(p0, min(p1, p2)), max(p0, max(p1, p2)),
                       hx * abs(ey) + hy * abs(ex)):
             return False
-    ax, ay, az = v1[0] - v0[0], v1[1] - v0[1], v1[2] - v0[2]
-    bx, by, bz = v2[0] - v1[0], v2[1] - v1[1], v2[2] - v1[2]
-    nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
-    offset = nx * v0[0] + ny * v0[1] + nz * v0[2]
-    return abs(offset) <= hx * abs(nx) + hy * abs(ny) + hz * abs(nz)
+    return True
 
 
 @numba.njit(cache=True)
@@ -364,32 +365,14 @@ def scene_status(rotations, rotation_index, origins, origin_index, widths, depth
     exact = solid and len(mesh_vertices) == n_obstacles
     centres = np.empty((n_boxes, 3))
     halves = np.empty((n_boxes, 3))
-    has_plane = plane[0] != 0.0 or plane[1] != 0.0 or plane[2] != 0.0
-    ln, mid, world = np.empty(3), np.empty(3), np.empty(3)
+    mid, world = np.empty(3), np.empty(3)
     turn, shift = np.empty((3, 3)), np.empty(3)
-    # per obstacle the last WITNESSES hits (x, y, z, r in its frame): a ball holding a point of
-    # its solid or surface; a solid box of a later pose that holds the ball is a hit
-    witnesses = np.zeros((n_obstacles, WITNESSES, 4))
-    known = np.zeros(n_obstacles, np.int64)
     found = np.empty(4)
-    # consecutive poses at one grasp point and rotation (the depths of a candidate) form a
-    # group; an obstacle that the boxes swept over the openings and depths of a group's poses
-    # keep clear of is clear of each of them: when a pose needs the full test against an
-    # obstacle and more of its group are to come, the swept boxes are tried first, once
-    swept_centres, swept_halves, swept_mid = np.empty((n_boxes, 3)), np.empty((n_boxes, 3)), \
-        np.empty(3)
-    group_state = np.zeros(n_obstacles, np.int8)  # UNTRIED, FREE, or HIT (tried, not clear)
-    group_end = 0
-    for c in range(n_poses):
-        rot, org = rotations[rotation_index[c]], origins[origin_index[c]]
-        w, d = widths[c], depths[c]
-        if c >= group_end:
-            group_end = c + 1
-            while group_end < n_poses and rotation_index[group_end] == rotation_index[c] \
-                    and origin_index[group_end] == origin_index[c]:
-                group_end += 1
-            group_state[:] = UNTRIED
-        if has_plane:
+    if plane[0] != 0.0 or plane[1] != 0.0 or plane[2] != 0.0:
+        ln = np.empty(3)
+        for c in range(n_poses):
+            rot, org = rotations[rotation_index[c]], origins[origin_index[c]]
+            w, d = widths[c], depths[c]
             for k in range(3):
                 ln[k] = rot[0, k] * plane[0] + rot[1, k] * plane[1] + rot[2, k] * plane[2]
             lowest = np.inf
@@ -400,71 +383,91 @@ def scene_status(rotations, rotation_index, origins, origin_index, widths, depth
             if lowest + org[0] * plane[0] + org[1] * plane[1] + org[2] * plane[2] \
                     + plane[3] < 0.0:
                 status[c] = HIT
+    # consecutive poses at one grasp point and rotation (the depths of a candidate) form a
+    # group, poses c .. group_end[c] - 1 from c on
+    group_end = np.empty(n_poses, np.int64)
+    for c in range(n_poses - 1, -1, -1):
+        same = c + 1 < n_poses and rotation_index[c + 1] == rotation_index[c] \
+            and origin_index[c + 1] == origin_index[c]
+        group_end[c] = group_end[c + 1] if same else c + 1
+    unknown = np.zeros(n_poses, np.bool_)
+    swept_centres, swept_halves, swept_mid = np.empty((n_boxes, 3)), np.empty((n_boxes, 3)), \
+        np.empty(3)
+    # obstacle by obstacle (its arrays taken out of the typed lists once), each pose tested
+    # until its first hit: the obstacles in order, as pose by pose
+    for m in range(n_obstacles):
+        values, origin, spacing = field_values[m], field_origin[m], field_spacing[m]
+        slack_low, slack_high = field_slack[m, 0], field_slack[m, 1]
+        low, high, scale = field_bounds[m, 0], field_bounds[m, 1], field_scale[m]
+        g = m if exact else 0
+        vertices, faces, bounds = mesh_vertices[g], mesh_faces[g], mesh_bounds[g]
+        cells_origin, cells_spacing, cells_shape = grid_origin[g], grid_spacing[g], \
+            grid_shape[g]
+        cells_start, cells_items = grid_start[g], grid_items[g]
+        pose, sphere = obstacle_poses[m], obstacle_spheres[m]
+        # the last WITNESSES hits (x, y, z, r in the obstacle's frame): a ball holding a point
+        # of its solid or surface; a solid box of a later pose that holds the ball is a hit
+        witnesses = np.zeros((WITNESSES, 4))
+        known = 0
+        # once a pose of a group is clear of the obstacle, the boxes swept over the openings
+        # and depths of the rest of the group are tried, once: clear, they clear all of them
+        tried_group, cleared_until = -1, -1
+        for c in range(n_poses):
+            if status[c] == HIT or c < cleared_until:
                 continue
-        radius = _boxes_over(boxes, w, w, d, d, centres, halves, mid)
-        for k in range(3):
-            world[k] = org[k] + rot[k, 0] * mid[0] + rot[k, 1] * mid[1] + rot[k, 2] * mid[2]
-        unknown = False
-        for m in range(n_obstacles):
-            if group_state[m] == FREE:
-                continue
+            rot, org = rotations[rotation_index[c]], origins[origin_index[c]]
+            w, d = widths[c], depths[c]
+            radius = _boxes_over(boxes, w, w, d, d, centres, halves, mid)
             gap = 0.0
             for k in range(3):
-                gap += (world[k] - obstacle_spheres[m, k]) ** 2
-            if np.sqrt(gap) >= radius + obstacle_spheres[m, 3]:
+                world[k] = org[k] + rot[k, 0] * mid[0] + rot[k, 1] * mid[1] \
+                    + rot[k, 2] * mid[2]
+                gap += (world[k] - sphere[k]) ** 2
+            if np.sqrt(gap) >= radius + sphere[3]:
                 continue
-            _obstacle_map(obstacle_poses[m], rot, org, turn, shift)
-            f = m
-            values = field_values[m]
+            _obstacle_map(pose, rot, org, turn, shift)
             # the sphere around all boxes first: most far pairs end here
             sx, sy, sz = _to_obstacle(turn, shift, mid[0], mid[1], mid[2])
-            lower, _, _ = _field_bounds(values, field_origin[f], field_spacing[f],
-                                     field_slack[f, 0], field_slack[f, 1], field_bounds[f, 0],
-                                     field_bounds[f, 1], field_scale[f], sx, sy, sz)
+            lower, _, _ = _field_bounds(values, origin, spacing, slack_low, slack_high, low,
+                                        high, scale, sx, sy, sz)
             if lower > radius:
                 continue
-            if _holds_witness(witnesses[m], min(known[m], WITNESSES), turn, shift, centres,
-                              halves):
+            if _holds_witness(witnesses, min(known, WITNESSES), turn, shift, centres, halves):
                 pair[c, m] = HIT
                 status[c] = HIT
-                break
-            g = m if exact else 0
-            result = _pair_status(values, field_origin[f], field_spacing[f], field_slack[f, 0],
-                                  field_slack[f, 1], field_bounds[f, 0], field_bounds[f, 1],
-                                  field_scale[f], turn, shift, centres, halves, levels, solid,
-                                  stack, exact, mesh_vertices[g], mesh_faces[g],
-                                  mesh_bounds[g], grid_origin[g],
-                                  grid_spacing[g], grid_shape[g], grid_start[g],
-                                  grid_items[g], corners, found)
+                continue
+            result = _pair_status(values, origin, spacing, slack_low, slack_high, low, high,
+                                  scale, turn, shift, centres, halves, levels, solid, stack,
+                                  exact, vertices, faces, bounds, cells_origin, cells_spacing,
+                                  cells_shape, cells_start, cells_items, corners, found)
             pair[c, m] = result
-            if result == FREE and group_state[m] == UNTRIED and group_end - c > 2:
-                # clear here: try the boxes swept over the rest of the group, once
+            if result == HIT:
+                if solid:  # only solid boxes' hits hold a point of the obstacle
+                    witnesses[known % WITNESSES] = found
+                    known += 1
+                status[c] = HIT
+            elif result == UNKNOWN:
+                unknown[c] = True
+            elif group_end[c] - c > 2 and tried_group != group_end[c]:
+                tried_group = group_end[c]
                 w_lo, w_hi = widths[c + 1], widths[c + 1]
                 d_lo, d_hi = depths[c + 1], depths[c + 1]
-                for later in range(c + 2, group_end):
+                for later in range(c + 2, group_end[c]):
                     w_lo, w_hi = min(w_lo, widths[later]), max(w_hi, widths[later])
                     d_lo, d_hi = min(d_lo, depths[later]), max(d_hi, depths[later])
                 _boxes_over(boxes, w_lo, w_hi, d_lo, d_hi, swept_centres, swept_halves,
                             swept_mid)
-                swept = _pair_status(values, field_origin[f], field_spacing[f],
-                                     field_slack[f, 0], field_slack[f, 1], field_bounds[f, 0],
-                                     field_bounds[f, 1], field_scale[f], turn, shift,
-                                     swept_centres, swept_halves, levels, solid, stack, exact,
-                                     mesh_vertices[g], mesh_faces[g], mesh_bounds[g],
-                                     grid_origin[g], grid_spacing[g], grid_shape[g],
-                                     grid_start[g], grid_items[g], corners, found)
-                group_state[m] = FREE if swept == FREE else HIT
-                if swept == HIT and solid:  # says nothing of a pose; the witness holds a
-                    witnesses[m, known[m] % WITNESSES] = found  # point of the obstacle
-                    known[m] += 1
-            if result == HIT:
-                if solid:  # only solid boxes' hits hold a point of the obstacle
-                    witnesses[m, known[m] % WITNESSES] = found
-                    known[m] += 1
-                status[c] = HIT
-                break
-            if result == UNKNOWN:
-                unknown = True
-        if status[c] != HIT and unknown:
+                swept = _pair_status(values, origin, spacing, slack_low, slack_high, low, high,
+                                     scale, turn, shift, swept_centres, swept_halves, levels,
+                                     solid, stack, exact, vertices, faces, bounds, cells_origin,
+                                     cells_spacing, cells_shape, cells_start, cells_items,
+                                     corners, found)
+                if swept == FREE:
+                    cleared_until = group_end[c]
+                elif swept == HIT and solid:  # says nothing of a pose; the witness holds a
+                    witnesses[known % WITNESSES] = found  # point of the obstacle
+                    known += 1
+    for c in range(n_poses):
+        if unknown[c] and status[c] != HIT:
             status[c] = UNKNOWN
     return status, pair
