@@ -481,7 +481,7 @@ def test_noise_level_reads_the_sensor_not_the_table_texture():
 def test_light_colour_is_read_from_the_bright_surfaces_not_the_table():
     """A green table with a few white and grey objects under a warm light: the balance is the
     light's (the objects'), not the table's."""
-    from kgdata.render.shading import table_statistics
+    from kgdata.render.shading import LUMA, table_statistics, to_linear
 
     light = np.array([1.08, 1.0, 0.88])
     image = np.zeros((240, 320, 3))
@@ -492,9 +492,43 @@ def test_light_colour_is_read_from_the_bright_surfaces_not_the_table():
     table = np.ones((240, 320), bool)
     table[40:80, 40:100] = table[150:200, 200:260] = False
     luminance, balance = table_statistics(np.round(image).astype(np.uint8), table)
-    cloth = np.array([40, 110, 90]) * light / 255
-    assert luminance == pytest.approx(float(cloth @ [0.2126, 0.7152, 0.0722]), abs=0.01)
+    cloth = np.round(np.array([40, 110, 90]) * light) / 255
+    assert luminance == pytest.approx(float(to_linear(cloth) @ LUMA), abs=1e-3)  # + highlight
     assert np.allclose(balance, light / light.mean(), atol=0.01)
+
+
+def test_matched_ambient_light_comes_from_above_with_the_tables_bounce():
+    """Matched lights: the table top shows the background's table luminance for the drawn
+    table albedo, which is the ambient light's bounce from below: a side gets the mean of sky
+    and bounce, an underside the bounce only, the table itself the whole ambient level."""
+    from kgdata.render.shading import (
+        Lighting,
+        irradiance,
+        random_lighting,
+        table_irradiance,
+        to_linear,
+    )
+
+    normal = np.array([0.0, -0.6, -0.8])
+    plane = Plane(tuple(normal), 0.7)
+    config = LightConfig(table_albedo=(0.4, 0.4))
+    lighting = random_lighting(np.random.default_rng(4), plane, config, (0.07, np.ones(3)))
+    assert np.allclose(lighting.up, normal)
+    assert lighting.ground == pytest.approx(float(to_linear(np.float64(0.4))))
+    on_table, _ = table_irradiance(lighting, plane)
+    assert lighting.ground * on_table == pytest.approx(0.07)
+    ambient_only = Lighting(lighting.ambient, (lighting.sun[0], 0.0, np.ones(3)), [],
+                            lighting.up, lighting.ground)
+    point = -plane.offset * normal
+    side = np.cross(normal, [1.0, 0.0, 0.0])
+    side /= np.linalg.norm(side)
+    top, flank, under = (irradiance(ambient_only, point, n)[0] for n in (normal, side, -normal))
+    assert top == pytest.approx(lighting.ambient)
+    assert flank == pytest.approx(lighting.ambient * (1 + lighting.ground) / 2)
+    assert under == pytest.approx(lighting.ambient * lighting.ground)
+    uniform = random_lighting(np.random.default_rng(4), plane, config)
+    assert irradiance(Lighting(uniform.ambient, (normal, 0.0, np.ones(3)), []), point,
+                      -normal)[0] == pytest.approx(uniform.ambient)
 
 
 def test_shadow_visibility_equals_sampling_every_ray():

@@ -4,18 +4,23 @@ In linear light, as a camera sees it: the albedo (display values, sRGB-encoded) 
 (:func:`to_linear`), lit, and the result encoded again (:func:`to_display`), so half the
 irradiance shows as about 73 % of the display level, not 50 % (shading in display values makes
 every slope and shadow too dark). Blinn-Phong, two-sided (a normal facing away from the camera
-is flipped, so the inside of a bowl is lit): ``colour = albedo · (ambient + Σ E_l v_l max(0,
+is flipped, so the inside of a bowl is lit): ``colour = albedo · (ambient(n) + Σ E_l v_l max(0,
 n·l)) + Σ E_l v_l k_s max(0, n·h)^p``, with a sun (directional, irradiance ``E``, visibility
-``v`` from the shadow pass) and point lights (``E / d²``, ``v = 1``). The albedo is the albedo
-pass (textures, material and vertex colours) times a per-frame tint; per object a roughness
-(``k_s = 0.5 (1 − roughness)``, ``p = 8 + 120 (1 − roughness)``) and a metallic share (metals
-have a weaker diffuse term and highlights tinted by the albedo). The light set is drawn per
-frame and, optionally, scaled to the background's table (:func:`random_lighting`).
+``v`` from the shadow pass) and point lights (``E / d²``, ``v = 1``). A room's ambient light
+comes from above, the ceiling and walls, and from below only as the table's bounce
+(hemisphere lighting: ``ambient(n) = A ((1 + n·u) / 2 + ρ (1 − n·u) / 2)``, ``u`` the
+table's up normal, ``ρ`` the table's albedo: a side gets about half of what a top gets, an
+underside the bounce; a uniform ambient term lit the underside of every object like its top).
+The albedo is the albedo pass (textures, material and vertex colours) times a per-frame tint;
+per object a roughness (``k_s = 0.5 (1 − roughness)``, ``p = 8 + 120 (1 − roughness)``) and a
+metallic share (metals have a weaker diffuse term and highlights tinted by the albedo). The
+light set is drawn per frame and, optionally, scaled to the background's table
+(:func:`random_lighting`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numba
@@ -47,16 +52,22 @@ class Lighting:
     Attributes
     ----------
     ambient
-        Ambient level.
+        Ambient level: the irradiance of a surface facing ``up``.
     sun
         (3,) direction the light travels, irradiance, (3,) RGB colour in [0, 1].
     points
         Per point light: (3,) position (m), irradiance at 1 m, (3,) colour.
+    up, ground
+        (3,) the table's unit up normal and its linear albedo: the ambient light of a surface
+        facing ``n`` is ``ambient · ((1 + n·up) / 2 + ground · (1 − n·up) / 2)``; the defaults
+        (0, 1) make it uniform.
     """
 
     ambient: float
     sun: tuple[np.ndarray, float, np.ndarray]
     points: list[tuple[np.ndarray, float, np.ndarray]]
+    up: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    ground: float = 1.0
 
 
 #: Share of the frame's pixels, the brightest, that :func:`table_statistics` reads the
@@ -64,42 +75,51 @@ class Lighting:
 BRIGHT_SHARE = 0.03
 #: Channel level (8-bit) from which a pixel counts as clipped.
 CLIPPED = 250
+#: Rec. 709 luminance weights of linear or display RGB.
+LUMA = np.array([0.2126, 0.7152, 0.0722])
 
 
 def table_statistics(color: np.ndarray, mask: np.ndarray) -> tuple[float, np.ndarray]:
-    """Mean luminance (in [0, 1]) of the table and white balance (3,) of the light (mean RGB /
-    its mean) as the camera recorded it.
+    """Mean linear luminance (in [0, 1]) of the table and white balance (3,) of the light (mean
+    RGB / its mean) as the camera recorded it.
 
     color: (H, W, 3) uint8 RGB background; mask: (H, W) bool table pixels. The light's colour
     is the mean colour of the brightest ``BRIGHT_SHARE`` of the frame's unclipped pixels (the
     bright-pixels estimate, Joze et al., "The role of bright pixels in illumination
     estimation", 2012: the brightest surfaces of a scene, white and grey objects, walls and
     highlights, are mostly neutral); not the table's colour: a green cloth is not a green light
-    (and a camera that white-balances makes the light look neutral).
+    (and a camera that white-balances makes the light look neutral). The luminance is averaged
+    in linear light, as the lights are matched (the display values' mean, linearised, reads a
+    grained or patterned table darker than the light it reflects).
     """
-    pixels = color[mask].astype(np.float64) / 255.0 if mask.any() else (
-        color.reshape(-1, 3).astype(np.float64) / 255.0)
-    luminance = float(pixels.mean(axis=0) @ np.array([0.2126, 0.7152, 0.0722]))
+    pixels = color[mask] if mask.any() else color.reshape(-1, 3)
+    luminance = float(to_linear(pixels.astype(np.float64) / 255.0).mean(axis=0) @ LUMA)
     flat = color.reshape(-1, 3)
     unclipped = flat[flat.max(axis=1) < CLIPPED].astype(np.float64)
     if len(unclipped) == 0:
         return luminance, np.ones(3)
-    level = unclipped @ np.array([0.2126, 0.7152, 0.0722])
+    level = unclipped @ LUMA
     bright = unclipped[level >= np.quantile(level, 1.0 - BRIGHT_SHARE)].mean(axis=0)
     return luminance, bright / max(float(bright.mean()), 1e-6)
+
+
+def irradiance(lighting: Lighting, point: np.ndarray, normal: np.ndarray) -> tuple[float, float]:
+    """(total, sun) irradiance on a surface at ``point`` (3,) (m, camera frame) facing the
+    unit ``normal`` (3,)."""
+    sun = lighting.sun[1] * max(0.0, float(-lighting.sun[0] @ normal))
+    facing = float(np.asarray(lighting.up) @ normal)
+    total = lighting.ambient * (1.0 + facing + lighting.ground * (1.0 - facing)) / 2.0 + sun
+    for position, level, _ in lighting.points:
+        offset = position - point
+        distance2 = float(offset @ offset)
+        total += level / distance2 * max(0.0, float(offset @ normal) / np.sqrt(distance2))
+    return total, sun
 
 
 def table_irradiance(lighting: Lighting, plane: Plane) -> tuple[float, float]:
     """(total, sun) irradiance on the table top at the plane point nearest the camera."""
     normal = np.asarray(plane.normal)
-    table = -plane.offset * normal
-    sun = lighting.sun[1] * max(0.0, float(-lighting.sun[0] @ normal))
-    total = lighting.ambient + sun
-    for position, irradiance, _ in lighting.points:
-        offset = position - table
-        distance2 = float(offset @ offset)
-        total += irradiance / distance2 * max(0.0, float(offset @ normal) / np.sqrt(distance2))
-    return total, sun
+    return irradiance(lighting, -plane.offset * normal, normal)
 
 
 def random_lighting(rng: np.random.Generator, plane: Plane, config: LightConfig,
@@ -109,9 +129,11 @@ def random_lighting(rng: np.random.Generator, plane: Plane, config: LightConfig,
     With ``table`` (:func:`table_statistics`) and ``config.match_background``, every level is
     scaled so that the table top would show the background's own table luminance for a
     table albedo drawn from ``config.table_albedo`` (display values; the match is made in
-    linear light: objects neither glow nor sink), and the
+    linear light: objects neither glow nor sink), the ambient light comes from above with the
+    table's bounce from below (``Lighting.up``, ``Lighting.ground``: that albedo), and the
     light colours lean towards the light's white balance measured in the frame by
-    ``config.white_balance`` (at most ±15 % per channel).
+    ``config.white_balance`` (at most ±15 % per channel). Without them the ambient light is
+    uniform.
     """
     normal = np.asarray(plane.normal)
     table_point = -plane.offset * normal  # the plane point nearest the camera
@@ -127,14 +149,15 @@ def random_lighting(rng: np.random.Generator, plane: Plane, config: LightConfig,
     if table is None or not config.match_background:
         return lighting
     luminance, balance = table
-    target = float(to_linear(np.float64(luminance))
-                   / to_linear(np.float64(rng.uniform(*config.table_albedo))))
+    albedo = float(to_linear(np.float64(rng.uniform(*config.table_albedo))))
+    target = luminance / albedo
     total, _ = table_irradiance(lighting, plane)
     gain = target / max(total, 1e-6)
     lean = np.clip(1.0 + config.white_balance * (np.asarray(balance) - 1.0), 0.85, 1.15)
     return Lighting(lighting.ambient * gain,
                     (sun, lighting.sun[1] * gain, lighting.sun[2] * lean),
-                    [(p, e * gain, tone * lean) for p, e, tone in lighting.points])
+                    [(p, e * gain, tone * lean) for p, e, tone in lighting.points], normal,
+                    albedo)
 
 
 def coverage_fill(ids: np.ndarray, depth: np.ndarray, alpha: np.ndarray,
@@ -192,6 +215,7 @@ def shade(normals_rgba: np.ndarray, albedo_rgba: np.ndarray, ids: np.ndarray,
                   np.ascontiguousarray(ids), np.ascontiguousarray(depth, f32),
                   np.ascontiguousarray(rays, f32), rotations.astype(f32), tints.astype(f32),
                   roughness.astype(f32), metallic.astype(f32), f32(lighting.ambient),
+                  np.asarray(lighting.up, f32), f32(lighting.ground),
                   (-np.asarray(sun_direction)).astype(f32), f32(sun_irradiance),
                   np.asarray(sun_tone, f32), visible,
                   np.array([p for p, _, _ in points], f32).reshape(-1, 3),
@@ -214,8 +238,8 @@ def _srgb_encode(v):
 
 @numba.njit(cache=True)
 def _shade_pixels(normals_rgba, albedo_rgba, ids, depth, rays, rotations, tints, roughness,
-                  metallic, ambient, sun_toward, sun_irradiance, sun_tone, sun_visibility,
-                  point_positions, point_irradiance, point_tones, out):
+                  metallic, ambient, up, ground, sun_toward, sun_irradiance, sun_tone,
+                  sun_visibility, point_positions, point_irradiance, point_tones, out):
     """:func:`shade`'s loop over the pixels (float32 throughout); writes ``out``."""
     height, width = ids.shape
     lights = 1 + len(point_irradiance)
@@ -249,12 +273,15 @@ def _shade_pixels(normals_rgba, albedo_rgba, ids, depth, rays, rotations, tints,
                 base[i] = _srgb_decode(min(max(value * tints[k, i], np.float32(0.0)),
                                            np.float32(1.0)))
             rough, metal = roughness[k], metallic[k]
+            facing = normal[0] * up[0] + normal[1] * up[1] + normal[2] * up[2]
+            sky = ambient * np.float32(0.5) * ((np.float32(1.0) + facing)
+                                               + ground * (np.float32(1.0) - facing))
             exponent = np.float32(8.0) + np.float32(120.0) * (np.float32(1.0) - rough)
             for i in range(3):  # the material's response, the same for every light
                 diffuse[i] = base[i] * (np.float32(1.0) - np.float32(0.8) * metal)
                 specular[i] = (np.float32(0.5) * (np.float32(1.0) - rough)) * (
                     (np.float32(1.0) - metal) + metal * base[i])
-                color[i] = diffuse[i] * ambient
+                color[i] = diffuse[i] * sky
             for light in range(lights):
                 if light == 0:
                     toward[:] = sun_toward
