@@ -67,7 +67,7 @@ from kgdata.render.camera import backproject  # noqa: E402
 from kgdata.render.stage import run_render  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("KGDATA_TEST_DATA", REPO.parent / "shared" / "data"))
+DATA = Path(os.environ.get("KGDATA_TEST_DATA", REPO.parent / "shared" / "data")).resolve()
 TABLETOPS = ("uoc_tabletop_demo", "graspnet_baseline_example")
 MIN_PX = 400
 CROP = 64
