@@ -244,6 +244,9 @@ def bench_stage(mesh: trimesh.Trimesh) -> None:
         print(f"(c) grasp objects stage, {points} points x 14,400 candidates on 2 workers: "
               f"{seconds:.0f} s ({report['candidates'] / seconds:,.0f} candidates/s; goal for "
               "3,500 points: < 600 s)")
+        # the camera25 recipe's object labels: its 1,000 models at this size and rate
+        print(f"    camera25 grasp objects (1,000 such models): "
+              f"{1000 * 2 * seconds / 3600:,.0f} core-hours")
 
 
 def main() -> None:
