@@ -11,8 +11,9 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def test_data_root() -> Path:
-    """``$KGDATA_TEST_DATA``, default ``../shared/data`` beside the checkout."""
-    return Path(os.environ.get("KGDATA_TEST_DATA", REPO.parent / "shared" / "data"))
+    """``$KGDATA_TEST_DATA``, default ``../shared/data`` beside the checkout, as an absolute
+    path (tests link its folders into temporary trees: a relative target would dangle)."""
+    return Path(os.environ.get("KGDATA_TEST_DATA", REPO.parent / "shared" / "data")).resolve()
 
 
 @pytest.fixture(scope="session")
