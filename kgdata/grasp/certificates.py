@@ -119,7 +119,7 @@ def _triangle_box_overlap(hx, hy, hz, v0, v1, v2):
 
 @numba.njit(cache=True)
 def _box_meets_mesh(px, py, pz, hx, hy, hz, turn, vertices, faces, bounds, grid_origin,
-                    grid_spacing, grid_shape, grid_start, grid_items, triangle):
+                    grid_spacing, grid_shape, grid_start, grid_items, triangle, tested):
     """Exact: does the box (centre p, half extents h, axes the columns of ``turn``; obstacle
     frame) meet a triangle of the obstacle?"""
     lo = np.empty(3, np.int64)
@@ -136,12 +136,17 @@ def _box_meets_mesh(px, py, pz, hx, hy, hz, turn, vertices, faces, bounds, grid_
             return False
         lo[k] = max(lo[k], 0)
         hi[k] = min(hi[k], grid_shape[k] - 1)
+    tested[-1] += 1
+    stamp = tested[-1]
     for i in range(lo[0], hi[0] + 1):
         for j in range(lo[1], hi[1] + 1):
             for k in range(lo[2], hi[2] + 1):
                 cell = (i * grid_shape[1] + j) * grid_shape[2] + k
                 for n in range(grid_start[cell], grid_start[cell + 1]):
                     t = grid_items[n]
+                    if tested[t] == stamp:  # met in an earlier cell of this box
+                        continue
+                    tested[t] = stamp
                     if (bounds[t, 0] > box_hi[0] or bounds[t, 3] < box_lo[0]
                             or bounds[t, 1] > box_hi[1] or bounds[t, 4] < box_lo[1]
                             or bounds[t, 2] > box_hi[2] or bounds[t, 5] < box_lo[2]):
@@ -193,7 +198,7 @@ def _box_state(values, origin, spacing, slack_low, slack_high, low, high, scale,
 def _pair_status(values, origin, spacing, slack_low, slack_high, low, high, scale,
                  turn, shift, centres, halves, levels, solid, stack, exact, vertices, faces,
                  bounds, grid_origin, grid_spacing, grid_shape, grid_start, grid_items, corners,
-                 witness):
+                 tested, witness):
     """FREE/HIT/UNKNOWN of one pose against one obstacle (boxes in the grasp frame); with
     ``exact``, boxes still open at the last level are tested against the triangles. A hit
     leaves its witness (obstacle frame: a ball that holds a point of the solid or of its
@@ -225,7 +230,7 @@ def _pair_status(values, origin, spacing, slack_low, slack_high, low, high, scal
                 px, py, pz = _to_obstacle(turn, shift, cx, cy, cz)
                 if _box_meets_mesh(px, py, pz, hx, hy, hz, turn, vertices, faces, bounds,
                                    grid_origin, grid_spacing, grid_shape, grid_start, grid_items,
-                                   corners):
+                                   corners, tested):
                     _witness(witness, px, py, pz, np.sqrt(hx * hx + hy * hy + hz * hz))
                     return HIT
             else:
@@ -404,6 +409,8 @@ def scene_status(rotations, rotation_index, origins, origin_index, widths, depth
         cells_origin, cells_spacing, cells_shape = grid_origin[g], grid_spacing[g], \
             grid_shape[g]
         cells_start, cells_items = grid_start[g], grid_items[g]
+        # per triangle the last exact test that met it (the last entry counts the tests)
+        tested = np.zeros(len(faces) + 1, np.int64)
         pose, sphere = obstacle_poses[m], obstacle_spheres[m]
         # the last WITNESSES hits (x, y, z, r in the obstacle's frame): a ball holding a point
         # of its solid or surface; a solid box of a later pose that holds the ball is a hit
@@ -439,7 +446,7 @@ def scene_status(rotations, rotation_index, origins, origin_index, widths, depth
             result = _pair_status(values, origin, spacing, slack_low, slack_high, low, high,
                                   scale, turn, shift, centres, halves, levels, solid, stack,
                                   exact, vertices, faces, bounds, cells_origin, cells_spacing,
-                                  cells_shape, cells_start, cells_items, corners, found)
+                                  cells_shape, cells_start, cells_items, corners, tested, found)
             pair[c, m] = result
             if result == HIT:
                 if solid:  # only solid boxes' hits hold a point of the obstacle
@@ -461,7 +468,7 @@ def scene_status(rotations, rotation_index, origins, origin_index, widths, depth
                                      scale, turn, shift, swept_centres, swept_halves, levels,
                                      solid, stack, exact, vertices, faces, bounds, cells_origin,
                                      cells_spacing, cells_shape, cells_start, cells_items,
-                                     corners, found)
+                                     corners, tested, found)
                 if swept == FREE:
                     cleared_until = group_end[c]
                 elif swept == HIT and solid:  # says nothing of a pose; the witness holds a
