@@ -6,7 +6,10 @@ per frame with the same textured materials, pyrender's lit textured PBR colour p
 segmentation pass and a vertex-colour NOCS pass, composited in numpy and written with the same
 writer (no shadows on the table, no sensor look).
 
-    .venv/bin/python bench/render.py [--frames 60] [--baseline-frames 10]
+    .venv/bin/python bench/render.py [--frames 300] [--baseline-frames 10]
+
+300 frames by default: with fewer, the workers' start-up (a process, a GL context, the models)
+weighs on the rate.
 """
 
 from __future__ import annotations
@@ -99,7 +102,7 @@ def baseline(config: RenderConfig, out: Path, frames: int) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=60)
+    parser.add_argument("--frames", type=int, default=300)
     parser.add_argument("--baseline-frames", type=int, default=10)
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:

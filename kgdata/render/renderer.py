@@ -95,6 +95,21 @@ def read_only_what_is_needed(offscreen: pyrender.OffscreenRenderer) -> None:
     inner._read_main_framebuffer = read
 
 
+def one_rasteriser_thread_per_worker() -> None:
+    """In a worker process, make Mesa's llvmpipe rasterise on one thread (``LP_NUM_THREADS``,
+    read when the first context is made), unless it is set already.
+
+    kgdata runs a worker per core, so llvmpipe's own threads (one per core by default) only
+    contend with the other workers: 2 render workers on 2 cores ran 9.9 frames/s with them,
+    10.7 with one each (``bench/render.py``, 300 frames). A single process (``--workers 1``)
+    keeps llvmpipe's threads. GPU drivers ignore the variable.
+    """
+    import multiprocessing
+
+    if multiprocessing.parent_process() is not None:
+        os.environ.setdefault("LP_NUM_THREADS", "1")
+
+
 def render_mesh(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
     """The mesh as the passes draw it: two-sided and coloured by its normals.
 
@@ -123,6 +138,7 @@ class SceneRenderer:
 
     def __init__(self, width: int, height: int):
         self.width, self.height = width, height
+        one_rasteriser_thread_per_worker()
         self._renderer = pyrender.OffscreenRenderer(width, height)
         read_only_what_is_needed(self._renderer)
         self._scene = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 0.0], ambient_light=[0.0] * 3)
