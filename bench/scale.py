@@ -93,7 +93,7 @@ def stage_rates(executor, frames: int, workers: int, folder: Path, models: Path,
     seconds = time.perf_counter() - clock
     assert not report["failed"], report["failed"][:3]
     rates = {"render": report["frames_written"] / seconds / workers}
-    scenes = GraspScenesConfig(**CAMERA25["grasp_scenes"], figure=False)
+    scenes = GraspScenesConfig(**CAMERA25["grasp_scenes"])
     clock = time.perf_counter()
     report = run_grasp_scenes(scenes, folder / "render", labels, folder / "graspness", executor)
     seconds = time.perf_counter() - clock
