@@ -4,7 +4,9 @@ written, on 1 and 2 workers, with the split between passes, compositing and enco
 the baseline a practitioner would write, in the same run: one reused pyrender renderer, a scene
 per frame with the same textured materials, pyrender's lit textured PBR colour pass plus its
 segmentation pass and a vertex-colour NOCS pass, composited in numpy and written with the same
-writer (no shadows on the table, no sensor look).
+writer (no shadows on the table, no sensor look). It runs in one process, as such a script does,
+where llvmpipe rasterises on every core by itself; kgdata's 2 workers use one llvmpipe thread
+each, so both sides have the same 2 cores.
 
     .venv/bin/python bench/render.py [--frames 300] [--baseline-frames 10]
 

@@ -409,7 +409,7 @@ def scene_status(rotations, rotation_index, origins, origin_index, widths, depth
         cells_origin, cells_spacing, cells_shape = grid_origin[g], grid_spacing[g], \
             grid_shape[g]
         cells_start, cells_items = grid_start[g], grid_items[g]
-        # per triangle the last exact test that met it (the last entry counts the tests)
+        # per triangle the last exact test that looked at it (the last entry counts the tests)
         tested = np.zeros(len(faces) + 1, np.int64)
         pose, sphere = obstacle_poses[m], obstacle_spheres[m]
         # the last WITNESSES hits (x, y, z, r in the obstacle's frame): a ball holding a point

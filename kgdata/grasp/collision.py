@@ -118,7 +118,8 @@ def box_point_counts(points: np.ndarray, frames: np.ndarray, n_angles: int,
     valid = np.ascontiguousarray(valid.reshape(-1, n_depths))
     _count_in_boxes(np.asarray(points, np.float32), np.asarray(frames, np.float32),
                     keep_views.astype(np.int64), np.float32(x_lo), np.float32(x_hi),
-                    (y_max**2 + z_max**2).astype(np.float32), np.cos(turns).astype(np.float32), np.sin(turns).astype(np.float32),
+                    (y_max**2 + z_max**2).astype(np.float32),
+                    np.cos(turns).astype(np.float32), np.sin(turns).astype(np.float32),
                     valid.sum(axis=1), np.ascontiguousarray(widths.reshape(-1, n_depths)),
                     valid, x_range, box_yz, np.iinfo(np.int64).max if limit is None else limit,
                     counts)

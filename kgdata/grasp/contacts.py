@@ -70,10 +70,6 @@ class SurfaceRays:
                      vertices=((vertices - self._origin) * self._scale).astype(np.float32),
                      indices=np.asarray(mesh.faces, np.int32))
 
-    @property
-    def embree(self) -> bool:
-        return self._scene is not None
-
     def first_faces(self, origins: np.ndarray, directions: np.ndarray,
                     reach: float) -> np.ndarray:
         """Face of the first hit of (M, 3) rays with unit directions, (M,) int64 (-1: none);
@@ -89,8 +85,8 @@ class SurfaceRays:
 
 @numba.njit(cache=True)
 def _jaw_contacts(faces, starts, travel, reach, normals, anchors):
-    """Distance (m) from each jaw's start to its contact and the contact's inward normal
-    cosine with the travel direction negated; inf where there is none: no face, a face met from
+    """(M,) distance (m) from each jaw's start (M, 3) along its travel (M, 3) to the first
+    face hit (``faces``, -1: none); inf where there is no contact: no face, a face met from
     inside (normal . travel >= 0) or beyond ``reach``. The distance is the exact one to the
     face's plane (float64), not embree's float32 one."""
     m = len(faces)
