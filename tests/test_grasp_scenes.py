@@ -159,3 +159,29 @@ def test_frame_without_labels_fails_clearly_and_rerun_skips(table_scene, tmp_pat
     assert "no _label.json" in failure["reason"]
     saved = json.loads((out / "report.json").read_text())
     assert saved["counts"]["failed"] == 1
+
+
+def test_a_scene_cut_after_its_third_frame_resumes_there_to_the_same_bytes(table_scene,
+                                                                          tmp_path):
+    """Frame-level resume: frames 0-2 labelled, frame 3 cut short (its collision file written,
+    its graspness file, which marks a frame done, not): the rerun labels frame 3 only, the
+    first three frames are left untouched, and every file equals an uninterrupted run's."""
+    root = table_scene[0].parent
+    labels, models = root / "labels", root / "models"
+    can, cube = models / "can" / "can_a", models / "box" / "cube"
+    scenes = tmp_path / "scenes"
+    for frame in range(4):
+        write_scene(scenes, [(can, on_table(can, -0.05 + 0.01 * frame, 0.0)),
+                             (cube, on_table(cube, 0.06, 0.02 - 0.01 * frame))], frame=frame)
+    config = GraspScenesConfig(mu_max=0.8, figure=False)
+    whole = tmp_path / "whole"
+    assert run_grasp_scenes(config, scenes, labels, whole)["counts"]["done"] == 4
+    cut = tmp_path / "cut"
+    run_grasp_scenes(config, scenes, labels, cut)
+    (cut / "00000" / "0003_graspness.npz").unlink()
+    kept = {path: path.stat().st_mtime_ns for path in (cut / "00000").glob("000[012]_*")}
+    report = run_grasp_scenes(config, scenes, labels, cut)
+    assert report["counts"] == {"done": 1, "skipped": 3, "failed": 0}
+    assert {path: path.stat().st_mtime_ns for path in kept} == kept
+    for path in (whole / "00000").glob("*.npz"):
+        assert path.read_bytes() == (cut / "00000" / path.name).read_bytes(), path.name
