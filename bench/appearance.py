@@ -18,7 +18,11 @@ rotation-invariant local binary patterns. Classifier: standardised 5-fold cross-
 logistic regression (scikit-learn), classes balanced; the score is the balanced accuracy
 (50 % = indistinguishable), mean ± standard deviation over ``REPEATS`` shuffles of the folds;
 for the full appearance also per feature group alone (colour, gradient magnitude,
-orientation, LBP). Printed per set for each appearance step, each including the ones before:
+orientation, LBP). Each step is rendered with ``--seeds`` render seeds (other placements,
+materials and lights; the real crops stay the same): the score printed is the mean over the
+seeds ± their spread, which is the figure to compare changes by (from one seed to the next the
+score moves by 1-3 points, more than over fold shuffles). Printed per set for each appearance
+step, each including the ones before:
 
     flat       one random albedo per object (before issue 10), hard edges, no shadows
     textured   the models' textures / procedural materials
@@ -26,8 +30,12 @@ orientation, LBP). Printed per set for each appearance step, each including the 
     shadows    + sun shadows on the table and on each other
     full       + anti-aliased silhouettes and the background camera's look
 
+For the full appearance the object pixels' statistics are printed beside the real objects'
+(HSV saturation and value, the shares of near-clipped (V >= 240) and near-black (V < 32)
+pixels, luminance percentiles), to show what the classifier can and cannot lean on.
+
     KGDATA_TEST_DATA=../shared/data .venv/bin/python bench/appearance.py [--frames 24]
-        [--figure crops.png]
+        [--seeds 3] [--figure crops.png]
 """
 
 from __future__ import annotations
@@ -35,6 +43,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -93,9 +102,10 @@ def thumbnail(image: np.ndarray) -> np.ndarray:
     return cv2.resize(image, (CROP, CROP), interpolation=cv2.INTER_AREA)
 
 
-def real_crops() -> list[np.ndarray]:
-    """Crops of the real objects standing on the tables."""
-    crops = []
+def real_crops() -> tuple[list[np.ndarray], np.ndarray]:
+    """Crops of the real objects standing on the tables, and their (N, 3) uint8 object
+    pixels."""
+    crops, pixels = [], []
     for folder in TABLETOPS:
         for source in find_backgrounds(DATA / "rgbd" / folder):
             background = load_background(source, 640, 480)
@@ -113,12 +123,14 @@ def real_crops() -> list[np.ndarray]:
             for label in range(1, count):
                 if stats[label, cv2.CC_STAT_AREA] >= MIN_PX:
                     crops.append(crop(background.color, labels == label))
-    return crops
+                    pixels.append(background.color[labels == label])
+    return crops, np.concatenate(pixels)
 
 
-def rendered_crops(out: Path) -> list[np.ndarray]:
-    """Crops of the visible instances of a rendered dataset."""
-    crops = []
+def rendered_crops(out: Path) -> tuple[list[np.ndarray], np.ndarray]:
+    """Crops of the visible instances of a rendered dataset, and their (N, 3) uint8 object
+    pixels."""
+    crops, pixels = [], []
     for meta in sorted(out.glob("*/*_meta.txt")):
         prefix = str(meta)[: -len("_meta.txt")]
         color = cv2.imread(prefix + "_color.png")[:, :, ::-1]
@@ -126,7 +138,20 @@ def rendered_crops(out: Path) -> list[np.ndarray]:
         for inst in np.unique(mask):
             if inst != 255 and (mask == inst).sum() >= MIN_PX:
                 crops.append(crop(color, mask == inst))
-    return crops
+                pixels.append(color[mask == inst])
+    return crops, np.concatenate(pixels)
+
+
+def pixel_statistics(pixels: np.ndarray) -> str:
+    """Saturation, value, clipped and black shares and luminance percentiles of (N, 3) uint8
+    RGB pixels, as one line."""
+    hsv = cv2.cvtColor(pixels.reshape(-1, 1, 3), cv2.COLOR_RGB2HSV).reshape(-1, 3)
+    value = hsv[:, 2].astype(np.float64)
+    luminance = pixels.astype(np.float64) @ [0.2126, 0.7152, 0.0722]
+    p5, p50, p95 = np.percentile(luminance, [5, 50, 95])
+    return (f"S {hsv[:, 1].mean():5.1f}  V {value.mean():5.1f}  V>=240 "
+            f"{100 * (value >= 240).mean():4.1f} %  V<32 {100 * (value < 32).mean():4.1f} %  "
+            f"luminance p5/50/95 {p5:3.0f} / {p50:3.0f} / {p95:3.0f}")
 
 
 def lbp_histogram(grey: np.ndarray) -> np.ndarray:
@@ -213,14 +238,17 @@ STEPS = {
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=24)
+    parser.add_argument("--seeds", type=int, default=3, help="render seeds per step")
     parser.add_argument("--figure", type=Path, default=None,
                         help="write real (top) and rendered (samples, scanned: full "
-                             "appearance) crops")
+                             "appearance, first seed) crops")
     args = parser.parse_args()
     if not (DATA / "rgbd").is_dir():
         raise SystemExit(f"shared data not found at {DATA} (set KGDATA_TEST_DATA)")
-    real = real_crops()
+    real, real_pixels = real_crops()
     print(f"real crops: {len(real)} from {', '.join(TABLETOPS)}")
+    print(f"real     objects' pixels: {pixel_statistics(real_pixels)}")
+    seeds = range(5, 5 + args.seeds)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         sets = {"samples": REPO / "samples" / "meshes",
@@ -232,28 +260,40 @@ def main() -> None:
                           figure=False)
             results = {}
             for step, options in STEPS.items():
-                config = RenderConfig(models=[tmp / name / "models"], backgrounds=backgrounds,
-                                      frames=args.frames, frames_per_scene=2, objects=4,
-                                      min_visible_px=MIN_PX, placement_tries=400, seed=5,
-                                      contact_sheet=False, **options)
-                start = time.perf_counter()
-                run_render(config, tmp / name / step, LocalExecutor(2))
-                fakes[name, step] = rendered_crops(tmp / name / step)
-                results[step] = discriminate(real, fakes[name, step])
-                print(f"{name:8s} {step:9s}: {len(fakes[name, step]):4d} rendered crops, "
-                      f"balanced accuracy {100 * results[step][0]:5.1f} ± "
-                      f"{100 * results[step][1]:.1f} %  ({time.perf_counter() - start:.0f} s)")
+                start, scores, count = time.perf_counter(), [], 0
+                for seed in seeds:
+                    config = RenderConfig(models=[tmp / name / "models"],
+                                          backgrounds=backgrounds, frames=args.frames,
+                                          frames_per_scene=2, objects=4, min_visible_px=MIN_PX,
+                                          placement_tries=400, seed=seed, contact_sheet=False,
+                                          **options)
+                    out = tmp / name / step / str(seed)
+                    run_render(config, out, LocalExecutor(2))
+                    fakes[name, step, seed] = rendered_crops(out)
+                    count += len(fakes[name, step, seed][0])
+                    scores.append(discriminate(real, fakes[name, step, seed][0]))
+                    shutil.rmtree(out)
+                means = np.array([m for m, _ in scores])
+                results[step] = float(means.mean())
+                print(f"{name:8s} {step:9s}: {count:4d} rendered crops over {len(seeds)} "
+                      f"seeds, balanced accuracy {100 * means.mean():5.1f} ± "
+                      f"{100 * means.std():.1f} % (seeds: "
+                      f"{', '.join(f'{100 * m:.1f}' for m in means)}; fold shuffles ± "
+                      f"{100 * np.mean([s for _, s in scores]):.1f})  "
+                      f"({time.perf_counter() - start:.0f} s)")
+            full = [fakes[name, "full", seed][0] for seed in seeds]
             groups = ", ".join(
-                f"{group} {100 * discriminate(real, fakes[name, 'full'], columns)[0]:.1f}"
+                f"{group} {100 * np.mean([discriminate(real, f, columns)[0] for f in full]):.1f}"
                 for group, columns in GROUPS.items())
+            pixels = np.concatenate([fakes[name, "full", seed][1] for seed in seeds])
             steps = list(results)
-            lower = all(results[b][0] < results[a][0]
-                        for a, b in zip(steps, steps[1:], strict=False))
+            lower = all(results[b] < results[a] for a, b in zip(steps, steps[1:], strict=False))
             print(f"{name:8s} full appearance by feature group alone: {groups} %")
+            print(f"{name:8s} objects' pixels, full appearance: {pixel_statistics(pixels)}")
             print(f"{name:8s} each step lower than the one before: {lower}; full appearance "
-                  f"{100 * results['full'][0]:.1f} % (goal <= 70 %)")
+                  f"{100 * results['full']:.1f} % (goal <= 70 %)")
         if args.figure is not None:
-            rows = [real] + [fakes[name, "full"] for name in sets]
+            rows = [real] + [fakes[name, "full", seeds[0]][0] for name in sets]
             count = min(12, *(len(r) for r in rows))
             image = np.vstack([np.hstack([thumbnail(c) for c in crops[:count]])
                                for crops in rows])
