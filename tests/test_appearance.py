@@ -531,6 +531,46 @@ def test_matched_ambient_light_comes_from_above_with_the_tables_bounce():
                       -normal)[0] == pytest.approx(uniform.ambient)
 
 
+def test_metals_reflect_the_ambient_light_they_do_not_scatter():
+    """Ambient light only: a dielectric scatters ``ambient(n)``; a metal keeps a fifth of that
+    and reflects the rest of its share as ``ambient(r)`` along the mirror direction, so a metal
+    top facing the camera half-on is about as bright as the dielectric, not a dark grey."""
+    from kgdata.render.shading import Lighting, shade, to_display, to_linear
+
+    up, ground, ambient = np.array([0.0, -0.6, -0.8]), 0.3, 0.7
+    normals = np.array([up, [0.0, 0.6, -0.8], [0.8, 0.0, -0.6]])
+    rgba = np.zeros((1, 3, 4), np.uint8)
+    rgba[0, :, :3] = np.round((normals + 1.0) * 127.5)
+    rgba[0, :, 3] = 255
+    decoded = rgba[0, :, :3] * (2.0 / 255.0) - 1.0
+    decoded /= np.linalg.norm(decoded, axis=1, keepdims=True)
+    albedo = np.zeros((1, 3, 4), np.uint8)
+    albedo[..., :3], albedo[..., 3] = (200, 120, 60), 255
+    rays = np.zeros((1, 3, 3), np.float32)
+    rays[..., 2] = 1.0  # every pixel looks along the optical axis: v = (0, 0, -1)
+    lighting = Lighting(ambient, (np.array([0.0, 1.0, 0.0]), 0.0, np.ones(3)), [], up, ground)
+
+    def sky(direction):
+        facing = direction @ up
+        return ambient * ((1.0 + facing) + ground * (1.0 - facing)) / 2.0
+
+    base = to_linear(np.array([200, 120, 60]) / 255.0)
+    view = np.array([0.0, 0.0, -1.0])
+    for metallic in (0.0, 1.0):
+        out = shade(rgba, albedo, np.ones((1, 3), np.uint8), np.ones((1, 3), np.float32),
+                    np.eye(3)[None], np.ones((1, 3)), np.array([1.0]), np.array([metallic]),
+                    lighting, rays)
+        for pixel, n in enumerate(decoded):
+            mirror = 2.0 * (n @ view) * n - view
+            expected = base * ((1.0 - 0.8 * metallic) * sky(n) + 0.8 * metallic * sky(mirror))
+            assert np.allclose(out[0, pixel], to_display(expected), atol=2e-3), (metallic, pixel)
+        if metallic == 1.0:
+            top = out[0, 0] @ [0.2126, 0.7152, 0.0722]
+        else:
+            dielectric_top = out[0, 0] @ [0.2126, 0.7152, 0.0722]
+    assert top > 0.9 * dielectric_top
+
+
 def test_shadow_visibility_equals_sampling_every_ray():
     """:func:`visibility` against its definition: per point, the share of the disk pattern's
     rays (penumbra radius from the blocker distance) that reach the light, every ray sampled."""

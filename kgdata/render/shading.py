@@ -13,7 +13,11 @@ table's up normal, ``ρ`` the table's albedo: a side gets about half of what a t
 underside the bounce; a uniform ambient term lit the underside of every object like its top).
 The albedo is the albedo pass (textures, material and vertex colours) times a per-frame tint;
 per object a roughness (``k_s = 0.5 (1 − roughness)``, ``p = 8 + 120 (1 − roughness)``) and a
-metallic share (metals have a weaker diffuse term and highlights tinted by the albedo). The
+metallic share (metals have a weaker diffuse term and highlights tinted by the albedo; the
+ambient light a metal does not scatter, ``0.8 · metallic`` of it, it reflects: that share of
+the albedo sees ``ambient(r)``, the ambient light along the mirror direction ``r``, so a metal
+top mirrors the bright sky and a flank the mix of sky and table, instead of turning dark
+grey). The
 light set is drawn per frame and, optionally, scaled to the background's table
 (:func:`random_lighting`).
 """
@@ -236,6 +240,14 @@ def _srgb_encode(v):
         np.float32(1.055) * v ** np.float32(1 / 2.4) - np.float32(0.055))
 
 
+@numba.njit(cache=True, inline="always")
+def _hemisphere(ambient, up, ground, direction):
+    """The ambient light arriving along the unit ``direction`` (:class:`Lighting`)."""
+    facing = direction[0] * up[0] + direction[1] * up[1] + direction[2] * up[2]
+    return ambient * np.float32(0.5) * ((np.float32(1.0) + facing)
+                                        + ground * (np.float32(1.0) - facing))
+
+
 @numba.njit(cache=True)
 def _shade_pixels(normals_rgba, albedo_rgba, ids, depth, rays, rotations, tints, roughness,
                   metallic, ambient, up, ground, sun_toward, sun_irradiance, sun_tone,
@@ -246,7 +258,8 @@ def _shade_pixels(normals_rgba, albedo_rgba, ids, depth, rays, rotations, tints,
     normal, view, base, tone = (np.empty(3, np.float32), np.empty(3, np.float32),
                                 np.empty(3, np.float32), np.empty(3, np.float32))
     toward, half, color = np.empty(3, np.float32), np.empty(3, np.float32), np.empty(3, np.float32)
-    diffuse, specular = np.empty(3, np.float32), np.empty(3, np.float32)
+    diffuse, specular, mirror = (np.empty(3, np.float32), np.empty(3, np.float32),
+                                 np.empty(3, np.float32))
     for y in range(height):
         for x in range(width):
             k = np.int64(ids[y, x]) - 1
@@ -273,15 +286,17 @@ def _shade_pixels(normals_rgba, albedo_rgba, ids, depth, rays, rotations, tints,
                 base[i] = _srgb_decode(min(max(value * tints[k, i], np.float32(0.0)),
                                            np.float32(1.0)))
             rough, metal = roughness[k], metallic[k]
-            facing = normal[0] * up[0] + normal[1] * up[1] + normal[2] * up[2]
-            sky = ambient * np.float32(0.5) * ((np.float32(1.0) + facing)
-                                               + ground * (np.float32(1.0) - facing))
+            sky = _hemisphere(ambient, up, ground, normal)
+            seen = normal[0] * view[0] + normal[1] * view[1] + normal[2] * view[2]
+            for i in range(3):
+                mirror[i] = np.float32(2.0) * seen * normal[i] - view[i]
+            mirrored_sky = _hemisphere(ambient, up, ground, mirror)
             exponent = np.float32(8.0) + np.float32(120.0) * (np.float32(1.0) - rough)
             for i in range(3):  # the material's response, the same for every light
                 diffuse[i] = base[i] * (np.float32(1.0) - np.float32(0.8) * metal)
                 specular[i] = (np.float32(0.5) * (np.float32(1.0) - rough)) * (
                     (np.float32(1.0) - metal) + metal * base[i])
-                color[i] = diffuse[i] * sky
+                color[i] = diffuse[i] * sky + np.float32(0.8) * metal * base[i] * mirrored_sky
             for light in range(lights):
                 if light == 0:
                     toward[:] = sun_toward
