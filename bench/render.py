@@ -65,7 +65,9 @@ def baseline(config: RenderConfig, out: Path, frames: int) -> float:
         chosen = [scene_object(objects[i], config, rng, out)
                   for i in rng.choice(len(objects), config.objects, replace=False)]
         placer = Placer([o.spec for o in chosen], support, k, config.placement_tries)
-        poses = placer.place_all(rng, [o.entry.model_id for o in chosen])
+        poses, _ = placer.place_all(rng, [o.entry.model_id for o in chosen])
+        chosen, poses = zip(*[(o, p) for o, p in zip(chosen, poses, strict=True)
+                              if p is not None], strict=True)
         scene = pyrender.Scene(bg_color=[0, 0, 0, 0], ambient_light=[0.3] * 3)
         nocs_scene = pyrender.Scene(bg_color=[0, 0, 0, 0])
         camera = pyrender.IntrinsicsCamera(k.fx, k.fy, k.cx + 0.5, k.cy + 0.5, 0.05, 20.0)

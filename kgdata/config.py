@@ -266,7 +266,12 @@ class RenderConfig(StageConfig):
     frames, frames_per_scene
         Frames in total, and per scene folder (CAMERA: 10).
     objects, distractors
-        Labelled objects and distractors per scene (fewer than 20 instances in all).
+        Labelled objects and distractors per scene (fewer than 20 instances in all). An object
+        that finds no room on a frame's table (every layout tried) is left out of that frame
+        with a warning, as one that stays under ``min_visible_px`` is.
+    min_objects
+        Fewest instances a frame keeps: with fewer placed or visible, it is skipped (a real
+        table cluttered with real objects often holds fewer than ``objects``).
     width, height
         Output size; backgrounds of other sizes are resized and centre-cropped.
     min_visible_px
@@ -279,7 +284,7 @@ class RenderConfig(StageConfig):
     depth_noise
         ``kinect``: axial noise growing with depth², disparity quantisation, holes at edges.
     placement_tries
-        Pose samples per object before a frame is given up.
+        Pose samples per object and layout before the object is left out.
     contact_sheet
         Write ``<scene>/contact_sheet.png`` with projected 3D boxes and axes.
     textures
@@ -304,6 +309,7 @@ class RenderConfig(StageConfig):
     frames_per_scene: int = Field(10, ge=1, le=10_000)
     objects: int = Field(5, ge=1, le=19)
     distractors: int = Field(0, ge=0, le=18)
+    min_objects: int = Field(1, ge=1, le=19)
     width: int = Field(640, ge=32, le=8192)
     height: int = Field(480, ge=32, le=8192)
     min_visible_px: int = Field(200, ge=1)
@@ -325,6 +331,9 @@ class RenderConfig(StageConfig):
         if self.objects + self.distractors > 19:
             raise ValueError(f"objects + distractors = {self.objects + self.distractors}: NOCS "
                              "masks hold fewer than 20 instances per frame")
+        if self.min_objects > self.objects + self.distractors:
+            raise ValueError(f"min_objects = {self.min_objects} exceeds the {self.objects} "
+                             f"objects and {self.distractors} distractors of a scene")
         if not self.models:
             raise ValueError("models: give at least one folder")
         if not self.backgrounds:

@@ -307,10 +307,20 @@ def test_missing_models_and_impossible_placement(raw_models, tmp_path):
     with pytest.raises(ConfigError, match="no distractor model"):
         run_render(make_config(raw_models, distractors=2), tmp_path / "out", LocalExecutor(1))
     crowded = make_config(raw_models, frames=1, objects=19, size="category",
-                          size_jitter=0.0, placement_tries=20)
+                          size_jitter=0.0, placement_tries=20, min_objects=19)
     report = run_render(crowded, tmp_path / "out", LocalExecutor(1))
     assert report["counts"]["failed"] == 1 and report["frames_written"] == 0
-    assert "could not place" in report["failed"][0]["reason"]
+    assert "could place only" in report["failed"][0]["reason"]
+    # without the floor the frame keeps the objects that found room and names the others
+    report = run_render(crowded.model_copy(update={"min_objects": 1}), tmp_path / "out1",
+                        LocalExecutor(1))
+    assert report["frames_written"] == 1
+    scene = json.loads((tmp_path / "out1" / "00000" / "scene.json").read_text())
+    left_out = [w for w in scene["warnings"] if "left out: no room" in w]
+    dropped = [w for w in scene["warnings"] if "dropped" in w]
+    kept = len((tmp_path / "out1" / "00000" / "0000_meta.txt").read_text().splitlines())
+    assert left_out and 1 <= kept < 19
+    assert kept + len(left_out) + len(dropped) == 19
 
 
 def test_render_and_verify_commands(raw_models, tmp_path):

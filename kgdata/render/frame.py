@@ -198,17 +198,17 @@ def render_frame(renderer: SceneRenderer, background: Background, support: Suppo
     timings
         Seconds in ``place``, ``passes`` and ``composite``.
     warnings
-        Objects dropped for visibility.
+        Objects left out for want of room or dropped for visibility.
 
     Raises
     ------
     PlacementError
-        An object could not be placed, or no object is visible enough.
+        Fewer than ``config.min_objects`` objects could be placed or are visible enough.
     """
     timings = {"place": 0.0, "passes": 0.0, "composite": 0.0}
     clock = time.perf_counter()
     names = [f"{o.entry.category}/{o.entry.model_id}" for o in objects]
-    poses: list[np.ndarray | None] = list(placer.place_all(rng, names))
+    poses, left_out = placer.place_all(rng, names, config.min_objects)
     for index, pose in enumerate(poses):
         renderer.set_pose(index, pose)
     look = look if look is not None else background_look(background, support)
@@ -217,9 +217,12 @@ def render_frame(renderer: SceneRenderer, background: Background, support: Suppo
     timings["place"] += time.perf_counter() - clock
     ids, depth, warnings = settle_visibility(renderer, placer, poses, names, background,
                                              config.min_visible_px, rng, timings)
+    warnings = left_out + warnings
     shown_objects = [i for i, pose in enumerate(poses) if pose is not None]
-    if not shown_objects:
-        raise PlacementError(f"no object is visible by {config.min_visible_px} px")
+    if len(shown_objects) < config.min_objects:
+        raise PlacementError(f"{len(shown_objects)} objects visible by "
+                             f"{config.min_visible_px} px, fewer than min_objects = "
+                             f"{config.min_objects}")
     frame = shade_and_composite(renderer, background, support, objects, poses, ids, depth,
                                 lighting, tints, config, look, rng, timings)
     clock = time.perf_counter()

@@ -187,28 +187,36 @@ class Placer:
                 return pose
         return None
 
-    def place_all(self, rng: np.random.Generator, names: list[str],
-                  layouts: int = 3) -> list[np.ndarray]:
-        """Poses for every object (largest footprint placed first), starting the whole
-        layout again up to ``layouts`` times when an object finds no room.
+    def place_all(self, rng: np.random.Generator, names: list[str], fewest: int = 1,
+                  layouts: int = 3) -> tuple[list[np.ndarray | None], list[str]]:
+        """Poses for the objects (largest footprint placed first), starting the whole layout
+        again up to ``layouts`` times while an object finds no room; the layout placing the
+        most objects is kept, the others' poses ``None``.
+
+        Returns the poses and a warning per object left out.
 
         Raises
         ------
         PlacementError
-            Every layout left an object without a valid pose in ``tries`` samples (the table
-            is too small or too cluttered for this many objects).
+            No layout placed ``fewest`` objects in ``tries`` samples each (the table is too
+            small or too cluttered).
         """
         order = sorted(range(len(self.specs)), key=lambda i: -self.specs[i].radius)
+        best: list[np.ndarray | None] = [None] * len(self.specs)
         for _ in range(layouts):
             poses: list[np.ndarray | None] = [None] * len(self.specs)
             for index in order:
                 poses[index] = self.place(index, poses, rng)
-                if poses[index] is None:
-                    failed = index
-                    break
-            else:
-                return poses
-        raise PlacementError(
-            f"could not place {names[failed]} with the other {len(self.specs) - 1} objects "
-            f"on the support region ({layouts} layouts of up to {self.tries} tries per "
-            "object): the table is too small or too cluttered for this many objects")
+            if sum(p is not None for p in poses) > sum(p is not None for p in best):
+                best = poses
+            if all(p is not None for p in best):
+                break
+        placed = sum(p is not None for p in best)
+        if placed < fewest:
+            raise PlacementError(
+                f"could place only {placed} of {len(self.specs)} objects on the support region "
+                f"({layouts} layouts of up to {self.tries} tries per object; at least {fewest} "
+                "wanted): the table is too small or too cluttered for them")
+        left_out = [f"{names[i]} left out: no room on the support region in {layouts} layouts"
+                    for i, pose in enumerate(best) if pose is None]
+        return best, left_out
