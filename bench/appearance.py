@@ -15,8 +15,10 @@ backgrounds, one crop per visible instance (>= 400 px):
 Both: the bounding box grown by 15 %, at native resolution. Features a practitioner would
 try first: HSV colour histograms, gradient-magnitude and orientation histograms, uniform
 rotation-invariant local binary patterns. Classifier: standardised 5-fold cross-validated
-logistic regression (scikit-learn), classes balanced; the score is the balanced accuracy
-(50 % = indistinguishable), mean ± standard deviation over ``REPEATS`` shuffles of the folds;
+logistic regression (scikit-learn) on as many rendered crops as real ones, drawn anew for each
+of ``REPEATS`` shuffles of the folds (equal classes: the score must not grow with the number
+of crops a render gives); the score is the balanced accuracy (50 % = indistinguishable), mean
+± standard deviation over the shuffles;
 for the full appearance also per feature group alone (colour, gradient magnitude,
 orientation, LBP). Each step is rendered with ``--seeds`` render seeds (other placements,
 materials and lights; the real crops stay the same): the score printed is the mean over the
@@ -193,11 +195,20 @@ def features(image: np.ndarray) -> np.ndarray:
 def discriminate(real: list[np.ndarray], fake: list[np.ndarray],
                  columns: slice = slice(None)) -> tuple[float, float]:
     """Balanced 5-fold cross-validated accuracy of real-vs-rendered logistic regression on the
-    feature ``columns``: mean and standard deviation over ``REPEATS`` shuffles of the folds."""
-    x = np.array([features(c) for c in real + fake])[:, columns]
-    y = np.array([1] * len(real) + [0] * len(fake))
+    feature ``columns``: mean and standard deviation over ``REPEATS`` shuffles of the folds.
+
+    Each shuffle draws as many rendered crops as there are real ones (equal classes, as a
+    two-sample classifier test is run): with more rendered crops than real ones the
+    classifier learns the rendered class better and the score grows with the number of crops
+    a render happens to give, not with how they look."""
+    x_real = np.array([features(c) for c in real])[:, columns]
+    x_fake = np.array([features(c) for c in fake])[:, columns]
     scores = []
     for seed in range(REPEATS):
+        rng = np.random.default_rng(seed)
+        drawn = x_fake[rng.choice(len(x_fake), min(len(x_real), len(x_fake)), replace=False)]
+        x = np.vstack([x_real, drawn])
+        y = np.array([1] * len(x_real) + [0] * len(drawn))
         model = make_pipeline(StandardScaler(), LogisticRegression(
             max_iter=5000, C=0.5, class_weight="balanced"))
         predicted = cross_val_predict(model, x, y, cv=StratifiedKFold(5, shuffle=True,
