@@ -17,8 +17,7 @@ metallic share (metals have a weaker diffuse term and highlights tinted by the a
 ambient light a metal does not scatter, ``0.8 · metallic`` of it, it reflects: that share of
 the albedo sees ``ambient(r)``, the ambient light along the mirror direction ``r``, so a metal
 top mirrors the bright sky and a flank the mix of sky and table, instead of turning dark
-grey). The
-light set is drawn per frame and, optionally, scaled to the background's table
+grey). The light set is drawn per frame and, optionally, scaled to the background's table
 (:func:`random_lighting`).
 """
 
