@@ -110,8 +110,8 @@ def irradiance(lighting: Lighting, point: np.ndarray, normal: np.ndarray) -> tup
     """(total, sun) irradiance on a surface at ``point`` (3,) (m, camera frame) facing the
     unit ``normal`` (3,)."""
     sun = lighting.sun[1] * max(0.0, float(-lighting.sun[0] @ normal))
-    facing = float(np.asarray(lighting.up) @ normal)
-    total = lighting.ambient * (1.0 + facing + lighting.ground * (1.0 - facing)) / 2.0 + sun
+    total = float(_hemisphere(float(lighting.ambient), np.asarray(lighting.up, np.float64),
+                              float(lighting.ground), np.asarray(normal, np.float64))) + sun
     for position, level, _ in lighting.points:
         offset = position - point
         distance2 = float(offset @ offset)
