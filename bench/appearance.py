@@ -75,6 +75,7 @@ from kgdata.render.background import (  # noqa: E402
     support_region,
 )
 from kgdata.render.camera import backproject  # noqa: E402
+from kgdata.render.shading import LUMA  # noqa: E402
 from kgdata.render.stage import run_render  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -149,7 +150,7 @@ def pixel_statistics(pixels: np.ndarray) -> str:
     RGB pixels, as one line."""
     hsv = cv2.cvtColor(pixels.reshape(-1, 1, 3), cv2.COLOR_RGB2HSV).reshape(-1, 3)
     value = hsv[:, 2].astype(np.float64)
-    luminance = pixels.astype(np.float64) @ [0.2126, 0.7152, 0.0722]
+    luminance = pixels.astype(np.float64) @ LUMA
     p5, p50, p95 = np.percentile(luminance, [5, 50, 95])
     return (f"S {hsv[:, 1].mean():5.1f}  V {value.mean():5.1f}  V>=240 "
             f"{100 * (value >= 240).mean():4.1f} %  V<32 {100 * (value < 32).mean():4.1f} %  "
@@ -192,17 +193,22 @@ def features(image: np.ndarray) -> np.ndarray:
     return np.concatenate(parts)
 
 
-def discriminate(real: list[np.ndarray], fake: list[np.ndarray],
+def feature_matrix(crops: list[np.ndarray]) -> np.ndarray:
+    """(N, 134) :func:`features` of N crops."""
+    return np.array([features(c) for c in crops])
+
+
+def discriminate(x_real: np.ndarray, x_fake: np.ndarray,
                  columns: slice = slice(None)) -> tuple[float, float]:
     """Balanced 5-fold cross-validated accuracy of real-vs-rendered logistic regression on the
-    feature ``columns``: mean and standard deviation over ``REPEATS`` shuffles of the folds.
+    feature ``columns`` of the :func:`feature_matrix` rows: mean and standard deviation over
+    ``REPEATS`` shuffles of the folds.
 
     Each shuffle draws as many rendered crops as there are real ones (equal classes, as a
     two-sample classifier test is run): with more rendered crops than real ones the
     classifier learns the rendered class better and the score grows with the number of crops
     a render happens to give, not with how they look."""
-    x_real = np.array([features(c) for c in real])[:, columns]
-    x_fake = np.array([features(c) for c in fake])[:, columns]
+    x_real, x_fake = x_real[:, columns], x_fake[:, columns]
     scores = []
     for seed in range(REPEATS):
         rng = np.random.default_rng(seed)
@@ -257,6 +263,7 @@ def main() -> None:
     if not (DATA / "rgbd").is_dir():
         raise SystemExit(f"shared data not found at {DATA} (set KGDATA_TEST_DATA)")
     real, real_pixels = real_crops()
+    x_real = feature_matrix(real)
     print(f"real crops: {len(real)} from {', '.join(TABLETOPS)}")
     print(f"real     objects' pixels: {pixel_statistics(real_pixels)}")
     seeds = range(5, 5 + args.seeds)
@@ -269,7 +276,7 @@ def main() -> None:
         for name, meshes in sets.items():
             run_normalize(NormalizeConfig(), meshes, tmp / name / "models", LocalExecutor(2),
                           figure=False)
-            results = {}
+            results, x_fake = {}, {}
             for step, options in STEPS.items():
                 start, scores, count = time.perf_counter(), [], 0
                 for seed in seeds:
@@ -282,7 +289,8 @@ def main() -> None:
                     run_render(config, out, LocalExecutor(2))
                     fakes[name, step, seed] = rendered_crops(out)
                     count += len(fakes[name, step, seed][0])
-                    scores.append(discriminate(real, fakes[name, step, seed][0]))
+                    x_fake[step, seed] = feature_matrix(fakes[name, step, seed][0])
+                    scores.append(discriminate(x_real, x_fake[step, seed]))
                     shutil.rmtree(out)
                 means = np.array([m for m, _ in scores])
                 results[step] = float(means.mean())
@@ -292,10 +300,10 @@ def main() -> None:
                       f"{', '.join(f'{100 * m:.1f}' for m in means)}; fold shuffles ± "
                       f"{100 * np.mean([s for _, s in scores]):.1f})  "
                       f"({time.perf_counter() - start:.0f} s)")
-            full = [fakes[name, "full", seed][0] for seed in seeds]
+            full = [x_fake["full", seed] for seed in seeds]
             groups = ", ".join(
-                f"{group} {100 * np.mean([discriminate(real, f, columns)[0] for f in full]):.1f}"
-                for group, columns in GROUPS.items())
+                f"{group} {100 * np.mean([discriminate(x_real, f, c)[0] for f in full]):.1f}"
+                for group, c in GROUPS.items())
             pixels = np.concatenate([fakes[name, "full", seed][1] for seed in seeds])
             steps = list(results)
             lower = all(results[b] < results[a] for a, b in zip(steps, steps[1:], strict=False))
