@@ -20,7 +20,7 @@ import numpy as np
 import kgdata
 from kgdata.config import GraspNetExportConfig, NocsExportConfig
 from kgdata.errors import InputError
-from kgdata.export.common import ExportError, scenes_folder, staged_output
+from kgdata.export.common import ExportError, scenes_folder, stage_folder, staged_output
 from kgdata.export.graspnet import EXPORT_FORMAT as GRASPNET_FORMAT
 from kgdata.export.graspnet import (
     SceneWrite,
@@ -81,14 +81,16 @@ def run_export_nocs(config: NocsExportConfig, run_dir: Path, out_dir: Path,
     Raises
     ------
     InputError, ExportError
-        See :func:`kgdata.export.nocs.plan_export`; also when ``out_dir`` exists without
-        ``force``. Nothing is written then.
+        See :func:`kgdata.export.nocs.plan_export`; also when ``out_dir`` overlaps the run
+        or its models, or exists without ``force`` or is not a NOCS export
+        (:func:`kgdata.export.common.staged_output`). Nothing is written then.
     """
     start = time.perf_counter()
     run, out = Path(run_dir), Path(out_dir)
     plan = plan_nocs(run, config)
     files = {"link": 0, "copy": 0}
-    with staged_output(out, config.force) as tmp:
+    inputs = [run, plan.scenes_dir, stage_folder(run, "priors"), *plan.models.values()]
+    with staged_output(out, NOCS_FORMAT, inputs, config.force) as tmp:
         write_units(write_frame, frame_copies(plan, tmp, config.link), executor, on_start,
                     on_result, files)
         models = write_models(plan, tmp, config.link)
@@ -134,7 +136,9 @@ def run_export_graspnet(config: GraspNetExportConfig, run_dir: Path, out_dir: Pa
     scenes_dir = scenes_folder(run)
     files = {"link": 0, "copy": 0}
     label_dtype = np.uint8 if len(objects) < 255 else np.uint16
-    with staged_output(out, config.force) as tmp:
+    inputs = [run, scenes_dir, labels_dir or run / "grasps", graspness_dir or run / "graspness",
+              *(model for _, _, model in objects.values())]
+    with staged_output(out, GRASPNET_FORMAT, inputs, config.force) as tmp:
         write_objects(objects, tmp, config.link, files)
         units = [(f"scene_{number:04d}", SceneWrite(plan, number, scenes_dir, tmp, config,
                                                     label_dtype))
