@@ -24,6 +24,9 @@ def shard(
     grasps: Annotated[Path | None, typer.Option(
         "--grasps", help="Folder of <scene>/<frame>_graspness.npz (default: SCENES_DIR).")
         ] = None,
+    models: Annotated[Path | None, typer.Option(
+        "--models", help="Output of kgdata normalize, for a run moved or copied away from its "
+        "models (default: where the labels point, else SCENES_DIR/../models).")] = None,
     per_shard: Annotated[int, option("per_shard")] = default("per_shard"),
     crop: Annotated[int, option("crop")] = default("crop"),
     points: Annotated[int, option("points")] = default("points"),
@@ -50,7 +53,8 @@ def shard(
 
     report = run_with_progress("write shards", lambda on_start, on_result: run_shard(
         config, scenes_dir, priors, out, LocalExecutor(workers), strict=strict,
-        on_start=on_start, on_result=on_result, grasps_dir=grasps))
+        on_start=on_start, on_result=on_result, grasps_dir=grasps,
+        models_dir=models))
     console.print(report_table(report, f"shard → {out}"))
     counts = report["samples"]
     console.print(f"samples: {counts['train']} train, {counts['val']} val, "

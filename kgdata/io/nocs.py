@@ -285,9 +285,23 @@ def write_scene_camera(scene_dir: Path, camera: dict[str, Any]) -> None:
 
 # --- reading, with the loaders' semantics -------------------------------------------------
 
-def model_folder(root: Path, instance: NocsInstance) -> Path:
-    """The normalised model folder of ``instance`` in the dataset at ``root``."""
-    return Path(root) / instance.model_path
+def model_folder(root: Path, instance: NocsInstance, models: Path | None = None) -> Path:
+    """The normalised model folder of ``instance`` in the dataset at ``root`` (a scenes folder).
+
+    ``models`` given (a normalize output folder): ``<models>/<category>/<instance>``, the last
+    two parts of the label's ``model_path``. Otherwise the label's path, relative to ``root``;
+    when that holds no model (the run was moved or copied away from the models the path led
+    to), the run's own normalize output beside the scenes, ``<root>/../models/<category>/
+    <instance>``, when that holds one. The folder returned may not exist: callers check it.
+    """
+    relative = Path(instance.model_path)
+    if models is not None:
+        return Path(models) / relative.parent.name / relative.name
+    folder = Path(root) / relative
+    beside = Path(root).parent / "models" / relative.parent.name / relative.name
+    if not (folder / "meta.json").is_file() and (beside / "meta.json").is_file():
+        return beside
+    return folder
 
 
 def scene_dirs(root: Path) -> list[Path]:

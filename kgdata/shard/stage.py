@@ -79,12 +79,15 @@ class Plan:
         Frames whose label cannot be read: ``{"key", "path", "reason"}``.
     frames
         Complete frames seen.
+    models
+        ``model_path`` -> one sampled instance that names it (to find its folder).
     """
 
     samples: list[tuple[str, int, int, str]] = field(default_factory=list)
     left_out: dict[str, list[str]] = field(default_factory=dict)
     failed: list[dict[str, str]] = field(default_factory=list)
     frames: int = 0
+    models: dict[str, nocs.NocsInstance] = field(default_factory=dict)
 
 
 def plan_samples(scenes_dir: Path, config: ShardConfig) -> Plan:
@@ -117,7 +120,29 @@ def plan_samples(scenes_dir: Path, config: ShardConfig) -> Plan:
                 else:
                     plan.samples.append((scene_dir.name, frame, inst.inst_id,
                                          SPD_ORDER[inst.class_id - 1]))
+                    plan.models.setdefault(inst.model_path, inst)
     return plan
+
+
+def refuse_missing_models(plan: Plan, scenes_dir: Path, models_dir: Path | None) -> None:
+    """One error, before any work, when models that the samples need are not where the labels
+    (or ``models_dir``) say: a run moved or copied without its models fails once, not once per
+    frame.
+
+    Raises
+    ------
+    InputError
+        Naming the folder the models were looked for in, how many are missing and an example.
+    """
+    missing = [folder for inst in plan.models.values()
+               if not ((folder := nocs.model_folder(scenes_dir, inst, models_dir))
+                       / "meta.json").is_file()]
+    if missing:
+        root = models_dir if models_dir is not None else missing[0].parent.parent
+        example = f"{missing[0].parent.name}/{missing[0].name}"
+        raise InputError(Path(root), f"{len(missing)} of the {len(plan.models)} models the "
+                         f"labels name are not here (e.g. {example}): was the run moved "
+                         "without its models? Name the normalize output with --models")
 
 
 def split_of(scene: str, config: ShardConfig) -> str:
@@ -142,8 +167,8 @@ def load_priors(priors_dir: Path) -> tuple[ShardPriors, dict[str, str]]:
 
 
 def shard_units(plan: Plan, scenes_dir: Path, grasps_dir: Path, out_dir: Path,
-                priors: ShardPriors, config: ShardConfig,
-                strict: bool = False) -> list[tuple[str, ShardUnit]]:
+                priors: ShardPriors, config: ShardConfig, strict: bool = False,
+                models_dir: Path | None = None) -> list[tuple[str, ShardUnit]]:
     """Cut each split's samples into shards of ``per_shard`` (step 3 of the module docstring)."""
     by_split: dict[str, list[tuple[str, int, int, str]]] = {"train": [], "val": []}
     for sample in plan.samples:
@@ -157,7 +182,7 @@ def shard_units(plan: Plan, scenes_dir: Path, grasps_dir: Path, out_dir: Path,
             name = f"{split}-{number:05d}.h5"
             refs = tuple(FrameRef(s, f, tuple(ids)) for (s, f), ids in frames.items())
             units.append((name, ShardUnit(name, split, refs, scenes_dir, grasps_dir, out_dir,
-                                          priors, config, strict)))
+                                          priors, config, strict, models_dir)))
     return units
 
 
@@ -190,7 +215,8 @@ def run_shard(config: ShardConfig, scenes_dir: Path, priors_dir: Path, out_dir: 
               executor: Executor | None = None, *, strict: bool = False,
               on_start: Callable[[int], None] | None = None,
               on_result: Callable[[UnitResult], None] | None = None,
-              grasps_dir: Path | None = None) -> dict[str, Any]:
+              grasps_dir: Path | None = None,
+              models_dir: Path | None = None) -> dict[str, Any]:
     """Shard every frame of ``scenes_dir`` into ``out_dir`` (see the module docstring).
 
     Parameters
@@ -201,6 +227,9 @@ def run_shard(config: ShardConfig, scenes_dir: Path, priors_dir: Path, out_dir: 
         Output of ``kgdata prior`` (``<category>/{model,dpm}.npy``).
     grasps_dir
         Where ``<scene>/<frame>_graspness.npz`` lie (default ``scenes_dir``).
+    models_dir
+        The normalize output the labels' models are in (default: as the labels' ``model_path``
+        says, else ``<scenes_dir>/../models``: :func:`kgdata.io.nocs.model_folder`).
     on_start, on_result
         Progress callbacks (number of shards; each :class:`UnitResult`).
 
@@ -212,7 +241,8 @@ def run_shard(config: ShardConfig, scenes_dir: Path, priors_dir: Path, out_dir: 
     Raises
     ------
     InputError
-        No frames, no priors, or a sampled category without a prior (before any work).
+        No frames, no priors, a sampled category without a prior, or models missing (before
+        any work).
     """
     start = time.perf_counter()
     scenes_dir, priors_dir, out_dir = Path(scenes_dir), Path(priors_dir), Path(out_dir)
@@ -228,9 +258,12 @@ def run_shard(config: ShardConfig, scenes_dir: Path, priors_dir: Path, out_dir: 
     if needed:
         raise InputError(priors_dir, f"no prior for {', '.join(sorted(needed))} (the scenes "
                          "have instances of it); build it with kgdata prior")
+    models_dir = None if models_dir is None else Path(models_dir).absolute()
+    refuse_missing_models(plan, scenes_dir, models_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     clean_temp_files(out_dir)
-    units = shard_units(plan, scenes_dir, grasps_dir, out_dir, priors, config, strict)
+    units = shard_units(plan, scenes_dir, grasps_dir, out_dir, priors, config, strict,
+                        models_dir)
     owned = owned_shards(out_dir) | {name for name, _ in units}
     write_json(out_dir / OWNED_NAME, {"shards": sorted(owned)})
     (out_dir / INDEX_NAME).unlink(missing_ok=True)  # the folder is complete when it is back

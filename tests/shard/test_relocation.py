@@ -1,0 +1,96 @@
+"""A run moved or copied elsewhere still shards: labels that point at models the move left
+behind resolve against the run's own ``models/``, or against ``--models``; models that are
+really missing fail once, naming the folder, before any work. The shards do not depend on
+where the run lies."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from kgdata.config import NormalizeConfig, RenderConfig, ShardConfig
+from kgdata.errors import InputError
+from kgdata.io.priors import write_category
+from kgdata.mesh.stage import run_normalize
+from kgdata.pipeline.executors import LocalExecutor
+from kgdata.render.stage import run_render
+from kgdata.shard.stage import run_shard
+from tests.conftest import REPO, link_sample_meshes
+from tests.run_fixtures import data_files
+from tests.test_export import synthetic_prior
+
+CONFIG = ShardConfig(model_points=128, points=256, val_fraction=0.0)
+
+
+@pytest.fixture(scope="module")
+def original(tmp_path_factory) -> Path:
+    """``<tmp>/run/scenes`` rendered from models in ``<tmp>/elsewhere/models`` (so the labels
+    point out of the run), with priors in ``<tmp>/run/priors``."""
+    root = tmp_path_factory.mktemp("relocate")
+    raw = link_sample_meshes(root / "raw", ("mug/mug_000", "bowl/bowl_000"))
+    models = root / "elsewhere" / "models"
+    assert run_normalize(NormalizeConfig(points=512), raw, models, LocalExecutor(1),
+                         figure=False)["counts"]["failed"] == 0
+    render = RenderConfig(models=[models], backgrounds=[REPO / "samples" / "backgrounds" /
+                                                          "table_000"], frames=2,
+                          frames_per_scene=2, objects=2, min_visible_px=150, seed=3,
+                          contact_sheet=False, textures="flat", shadows=False)
+    assert run_render(render, root / "run" / "scenes", LocalExecutor(1))["frames_written"] == 2
+    rng = np.random.default_rng(0)
+    for name in ("mug", "bowl"):
+        write_category(root / "run" / "priors" / name,
+                       synthetic_prior(name, rng.uniform(-0.3, 0.3, (32, 3))))
+    return root
+
+
+def shards(folder: Path) -> dict[str, bytes]:
+    """The shard files (index.json's provenance says where the run was, so it is left out)."""
+    return {k: v for k, v in data_files(folder).items() if k.endswith(".h5")}
+
+
+def shard(run: Path, out: Path, models: Path | None = None) -> dict:
+    return run_shard(CONFIG, run / "scenes", run / "priors", out, LocalExecutor(1),
+                     models_dir=models)
+
+
+def test_a_run_copied_with_its_models_shards_as_the_original(original, tmp_path):
+    reference = shard(original / "run", tmp_path / "reference")
+    assert reference["counts"]["failed"] == 0 and reference["samples"]["samples"] > 0
+    copy = tmp_path / "copied" / "run"
+    shutil.copytree(original / "run", copy)
+    shutil.copytree(original / "elsewhere" / "models", copy / "models")
+    report = shard(copy, tmp_path / "from_copy")
+    assert report["counts"]["failed"] == 0
+    assert shards(tmp_path / "from_copy") == shards(tmp_path / "reference") != {}
+
+
+def test_models_named_with_the_models_option_are_used(original, tmp_path):
+    moved = tmp_path / "moved"
+    shutil.copytree(original / "run", moved / "run")
+    shutil.copytree(original / "elsewhere" / "models", moved / "library" / "normalized")
+    result = CliRunner().invoke(__import__("kgdata_cli.main", fromlist=["app"]).app, [
+        "shard", str(moved / "run" / "scenes"), "--priors", str(moved / "run" / "priors"),
+        "--out", str(tmp_path / "shards"), "--models", str(moved / "library" / "normalized"),
+        "--model-points", "128", "--points", "256", "--val-fraction", "0", "--workers", "1"])
+    assert result.exit_code == 0, result.output
+    reference = shard(original / "run", tmp_path / "reference")
+    assert reference["samples"] == shard(moved / "run", tmp_path / "again",
+                                         moved / "library" / "normalized")["samples"]
+    assert shards(tmp_path / "shards") == shards(tmp_path / "again") != {}
+
+
+def test_missing_models_fail_once_naming_the_folder_before_any_work(original, tmp_path):
+    copy = tmp_path / "run"
+    shutil.copytree(original / "run", copy)  # without the models
+    with pytest.raises(InputError) as error:
+        shard(copy, tmp_path / "out")
+    message = str(error.value)
+    assert "2 of the 2 models" in message and "--models" in message
+    assert message.count("mug_000") + message.count("bowl_000") == 1
+    assert not (tmp_path / "out").exists()
+    with pytest.raises(InputError, match=str(tmp_path / "nowhere")):
+        shard(copy, tmp_path / "out", models=tmp_path / "nowhere")
