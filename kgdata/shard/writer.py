@@ -49,6 +49,7 @@ class ShardUnit:
     priors: ShardPriors
     config: ShardConfig
     strict: bool = False
+    models_dir: Path | None = None  # where the models lie, else as the labels say
 
     @property
     def capacity(self) -> int:
@@ -76,12 +77,13 @@ def read_graspness_map(path: Path, shape: tuple[int, int]) -> np.ndarray | None:
 class _Models:
     """The model points of the instances a unit meets, read once each."""
 
-    def __init__(self, scenes_dir: Path, count: int):
-        self.scenes_dir, self.count, self.cache = scenes_dir, count, {}
+    def __init__(self, scenes_dir: Path, count: int, models_dir: Path | None = None):
+        self.scenes_dir, self.count, self.models_dir = scenes_dir, count, models_dir
+        self.cache = {}
 
     def __call__(self, instance: nocs.NocsInstance) -> np.ndarray:
         if instance.model_path not in self.cache:
-            folder = nocs.model_folder(self.scenes_dir, instance)
+            folder = nocs.model_folder(self.scenes_dir, instance, self.models_dir)
             points = read_model(folder).points
             if len(points) < self.count:
                 raise InputError(folder / "points.npy", f"{len(points)} points, fewer than "
@@ -147,7 +149,7 @@ def frame_samples(unit: ShardUnit, ref: FrameRef, models: _Models,
 def write_one_shard(unit: ShardUnit) -> UnitResult:
     """Write one shard (a work unit); unreadable frames are left out and listed in ``info``
     (with ``unit.strict`` the first one fails the unit instead)."""
-    models = _Models(unit.scenes_dir, unit.config.model_points)
+    models = _Models(unit.scenes_dir, unit.config.model_points, unit.models_dir)
     failed: list[dict[str, str]] = []
     left_out: list[str] = []
 
