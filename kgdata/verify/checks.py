@@ -150,6 +150,23 @@ class FrameCheck:
     instances: list[dict] = field(default_factory=list)
 
 
+def meta_label_problems(meta: list[tuple], instances: list[nocs.NocsInstance]) -> list[str]:
+    """What makes a frame's ``_meta.txt`` and its label disagree: repeated instance ids, or
+    rows whose (inst_id, class_id, model_id) differ from the label's instances in order.
+
+    meta: rows of :func:`kgdata.io.nocs.read_meta`; instances: the label's.
+    """
+    problems = []
+    meta_ids = [row[0] for row in meta]
+    if len(set(meta_ids)) != len(meta_ids):
+        problems.append(f"meta.txt repeats instance ids: {meta_ids}")
+    listed = [(r[0], r[1], r[3]) for r in meta]
+    labelled = [(i.inst_id, i.class_id, i.model_id) for i in instances]
+    if listed != labelled:
+        problems.append(f"label {labelled} does not match meta.txt {listed}")
+    return problems
+
+
 def robust_umeyama(source: np.ndarray, target: np.ndarray) -> tuple[float, np.ndarray,
                                                                     np.ndarray]:
     """:func:`umeyama`, refitted once without the points whose residual exceeds
@@ -270,8 +287,6 @@ def verify_frame(scene_dir: Path, frame: int, intrinsics: Intrinsics, config: Ve
         return check
     mask = images["mask"]
     meta_ids = [row[0] for row in meta]
-    if len(set(meta_ids)) != len(meta_ids):
-        check.problems.append(f"meta.txt repeats instance ids: {meta_ids}")
     label_path = nocs.frame_path(scene_dir, frame, "label")
     instances = None
     if label_path.is_file():
@@ -287,11 +302,12 @@ def verify_frame(scene_dir: Path, frame: int, intrinsics: Intrinsics, config: Ve
         if not np.array_equal(images["depth"][on_objects], images["composed"][on_objects]):
             check.problems.append("object depth differs from the composed depth on the objects")
     if instances is None:
+        if len(set(meta_ids)) != len(meta_ids):
+            check.problems.append(f"meta.txt repeats instance ids: {meta_ids}")
         return check
-    listed = [(r[0], r[1], r[3]) for r in meta]
-    labelled = [(i.inst_id, i.class_id, i.model_id) for i in instances]
-    if listed != labelled:
-        check.problems.append(f"label {labelled} does not match meta.txt {listed}")
+    disagreements = meta_label_problems(meta, instances)
+    if disagreements:
+        check.problems += disagreements
         return check
     points = backproject(images["depth"].astype(np.float32) / 1000.0, intrinsics)
     for instance in instances:

@@ -8,43 +8,16 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
-import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from kgdata.config import NormalizeConfig, RenderConfig, ShardConfig
+from kgdata.config import ShardConfig
 from kgdata.errors import InputError
-from kgdata.io.priors import write_category
-from kgdata.mesh.stage import run_normalize
 from kgdata.pipeline.executors import LocalExecutor
-from kgdata.render.stage import run_render
 from kgdata.shard.stage import run_shard
-from tests.conftest import REPO, link_sample_meshes
 from tests.run_fixtures import data_files
-from tests.test_export import synthetic_prior
 
 CONFIG = ShardConfig(model_points=128, points=256, val_fraction=0.0)
-
-
-@pytest.fixture(scope="module")
-def original(tmp_path_factory) -> Path:
-    """``<tmp>/run/scenes`` rendered from models in ``<tmp>/elsewhere/models`` (so the labels
-    point out of the run), with priors in ``<tmp>/run/priors``."""
-    root = tmp_path_factory.mktemp("relocate")
-    raw = link_sample_meshes(root / "raw", ("mug/mug_000", "bowl/bowl_000"))
-    models = root / "elsewhere" / "models"
-    assert run_normalize(NormalizeConfig(points=512), raw, models, LocalExecutor(1),
-                         figure=False)["counts"]["failed"] == 0
-    render = RenderConfig(models=[models], backgrounds=[REPO / "samples" / "backgrounds" /
-                                                          "table_000"], frames=2,
-                          frames_per_scene=2, objects=2, min_visible_px=150, seed=3,
-                          contact_sheet=False, textures="flat", shadows=False)
-    assert run_render(render, root / "run" / "scenes", LocalExecutor(1))["frames_written"] == 2
-    rng = np.random.default_rng(0)
-    for name in ("mug", "bowl"):
-        write_category(root / "run" / "priors" / name,
-                       synthetic_prior(name, rng.uniform(-0.3, 0.3, (32, 3))))
-    return root
 
 
 def shards(folder: Path) -> dict[str, bytes]:
