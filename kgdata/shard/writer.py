@@ -22,7 +22,7 @@ from kgdata.io.shards import ShardPriors, write_shard
 from kgdata.pipeline.units import UnitResult
 from kgdata.seeding import unit_rng
 from kgdata.shard.samples import model_subset, observed_sample, point_graspness
-from kgdata.verify.checks import frame_array_problems, not_png
+from kgdata.verify.checks import frame_array_problems, meta_label_problems, not_png
 
 STAGE = "shard"
 
@@ -114,12 +114,14 @@ def frame_samples(unit: ShardUnit, ref: FrameRef, models: _Models,
     if not (color.shape[:2] == depth.shape == mask.shape == coord.shape[:2]):
         raise InputError(path("color"), "colour, depth, mask and coord differ in size")
     instances = nocs.read_label(path("label"))
-    meta_ids = [row[0] for row in nocs.read_meta(path("meta"))]
+    meta = nocs.read_meta(path("meta"))
+    meta_ids = [row[0] for row in meta]
     labels = {i.inst_id: i for i in instances}
     unlisted = sorted(set(ref.inst_ids) - set(labels))
     if unlisted:
         raise InputError(path("label"), f"instances {unlisted} are no longer in the label")
-    problems = frame_array_problems(depth, mask, coord, meta_ids, instances)
+    problems = (meta_label_problems(meta, instances)
+                + frame_array_problems(depth, mask, coord, meta_ids, instances))
     if problems:
         raise InputError(scene_dir / f"{ref.frame:04d}_*", "; ".join(problems))
     graspness = read_graspness_map(unit.grasps_dir / ref.scene / f"{ref.frame:04d}_graspness.npz",
