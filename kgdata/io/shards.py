@@ -267,7 +267,8 @@ def read_index(path: Path) -> dict[str, Any]:
 def check_index_shards(path: Path, index: dict[str, Any]) -> None:
     """The ``shards`` of an index are untrusted: each ``name`` a plain ``.h5`` file name inside
     the folder (no ``..``, no folder, not absolute, not hidden), ``split`` known, ``count`` a
-    non-negative integer. Raises :class:`InputError` naming the file and the field."""
+    non-negative integer; the totals in ``splits`` and ``counts`` those of the shards listed.
+    Raises :class:`InputError` naming the file and the field."""
     shards = index.get("shards")
     if not isinstance(shards, list):
         raise InputError(path, "shards: not a list")
@@ -287,18 +288,195 @@ def check_index_shards(path: Path, index: dict[str, Any]) -> None:
         count = shard.get("count")
         if not isinstance(count, int) or isinstance(count, bool) or count < 0:
             raise InputError(path, f"{where}.count {count!r}: not a non-negative integer")
+    splits, counts = index.get("splits", {}), index.get("counts", {})
+    for key, table in (("splits", splits), ("counts", counts)):
+        if not isinstance(table, dict) or not all(isinstance(splits.get(s, {}), dict)
+                                                  for s in SPLITS):
+            raise InputError(path, f"{key}: not an object of splits")
+    for split in SPLITS:  # totals the index states must be those of the shards it lists
+        total = sum(s["count"] for s in shards if s["split"] == split)
+        for key, stated in ((f"splits.{split}.count", splits.get(split, {}).get("count", total)),
+                            (f"counts.{split}", counts.get(split, total))):
+            if stated != total:
+                raise InputError(path, f"{key} {stated!r}: the {split} shards listed hold "
+                                 f"{total}")
+
+
+#: Per-sample shape of the metadata datasets (after their N rows); the others are (N,).
+META_SHAPES: dict[str, tuple[int, ...]] = {
+    "sRT": (4, 4), "size": (3,), "metric_size": (3,), "bbox": (4,), "window": (4,),
+    "intrinsics": (4,),
+}
+#: Farthest observed point a shard may hold along the optical axis (m): depth PNGs are uint16
+#: millimetres. Points stored in millimetres land far beyond it and are refused.
+MAX_DEPTH = 65.535
+#: How far NOCS coordinates may stray outside [-0.5, 0.5] (float32 rounding).
+NOCS_SLACK = 1e-4
+#: How far ``sRT[:3, :3] / scale`` may be from a rotation (entries of R'R - I, det - 1).
+ROTATION_SLACK = 1e-3
+
+
+def check_shard_header(path: Path, attrs: Any, listed: dict[str, Any]) -> None:
+    """The root attributes of a shard against the schema and its ``index.json`` entry
+    ``listed`` (``split``, ``count``): the file's own split and count decide, and an index that
+    disagrees is refused, so it cannot move a shard between splits or change its count.
+
+    Raises
+    ------
+    InputError
+        Naming the file and the attribute.
+    """
+    if attrs.get("format") != SHARD_FORMAT:
+        raise InputError(path, f"format is not {SHARD_FORMAT}")
+    version = attrs.get("schema_version")
+    if not isinstance(version, np.integer | int) or version != SCHEMA_VERSION:
+        raise InputError(path, f"schema_version {version!r} is not {SCHEMA_VERSION}: rebuild "
+                         "the shards with this kgdata")
+    split, count = attrs.get("split"), attrs.get("count")
+    if split not in SPLITS:
+        raise InputError(path, f"split {split!r}: not one of {SPLITS}")
+    if not isinstance(count, np.integer | int) or isinstance(count, bool) or count < 0:
+        raise InputError(path, f"count {count!r}: not a non-negative integer")
+    if split != listed["split"]:
+        raise InputError(path, f"split: the file is a {split} shard, the index lists it as "
+                         f"{listed['split']}")
+    if count != listed["count"]:
+        raise InputError(path, f"count: {int(count)} samples, the index says {listed['count']}")
+
+
+def _dtype_is(dataset: h5py.Dataset, dtype: str) -> bool:
+    """Whether ``dataset`` stores ``dtype`` (``"str"``: UTF-8 or ASCII strings); either byte
+    order."""
+    if dtype == "str":
+        return h5py.check_string_dtype(dataset.dtype) is not None
+    want = np.dtype(dtype)
+    return dataset.dtype.kind == want.kind and dataset.dtype.itemsize == want.itemsize
+
+
+def check_layout(path: Path, name: str, dataset: h5py.Dataset, dtype: str,
+                 shape: tuple[int | None, ...]) -> None:
+    """Refuse a dataset whose dtype or shape is not the schema's (``None``: any length).
+
+    Raises
+    ------
+    InputError
+        Naming the file, the dataset, what it holds and what the schema says.
+    """
+    if not _dtype_is(dataset, dtype):
+        raise InputError(path, f"{name}: stored as {dataset.dtype}, the schema says {dtype}")
+    if len(dataset.shape) != len(shape) or any(want is not None and have != want for have, want
+                                               in zip(dataset.shape, shape, strict=True)):
+        schema = ", ".join("?" if want is None else str(want) for want in shape)
+        raise InputError(path, f"{name}: shape {dataset.shape}, the schema says ({schema})")
+
+
+def refuse_values(path: Path, name: str, values: np.ndarray, bad: np.ndarray, rule: str,
+                  row: int | None = None) -> None:
+    """Raise at the first ``bad`` entry of ``values`` (same shape): ``name: value at row r
+    rule``. ``row``: the sample ``values`` belong to; ``None``: axis 0 counts the samples."""
+    hits = np.argwhere(bad)
+    if len(hits):
+        first = tuple(hits[0])
+        raise InputError(path, f"{name}: {values[first]} at row "
+                         f"{first[0] if row is None else row} {rule}")
+
+
+def _finite(path: Path, name: str, values: np.ndarray, row: int | None = None) -> None:
+    refuse_values(path, name, values, ~np.isfinite(values), "is not finite", row)
+
+
+def check_meta_values(path: Path, meta: dict[str, np.ndarray]) -> None:
+    """The documented ranges of the per-sample metadata (whole arrays, in memory): poses, scales
+    and sizes finite, ``scale > 0`` and ``sRT = [[scale * R, t], [0, 1]]`` with R a rotation,
+    boxes with ends past their starts, focal lengths > 0, ``handle_visible`` in {-1, 0, 1}.
+
+    Raises
+    ------
+    InputError
+        Naming the file, the dataset, the value and its row.
+    """
+    for name in ("sRT", "scale", "size", "metric_size", "intrinsics"):
+        _finite(path, name, meta[name])
+    scale, srt = meta["scale"], meta["sRT"]
+    refuse_values(path, "scale", scale, scale <= 0, "is not > 0 (the metric bbox diagonal)")
+    bottom = np.abs(srt[:, 3] - [0.0, 0.0, 0.0, 1.0]) > 0
+    refuse_values(path, "sRT", srt[:, 3], bottom, "is not in the last row [0, 0, 0, 1]")
+    rotation = srt[:, :3, :3] / scale[:, None, None]
+    off = np.abs(np.einsum("nji,njk->nik", rotation, rotation) - np.eye(3)).max(axis=(1, 2))
+    off = np.maximum(off, np.abs(np.linalg.det(rotation) - 1.0))
+    refuse_values(path, "sRT", off, off > ROTATION_SLACK,
+                  "is how far sRT[:3, :3] / scale is from a rotation (not scale x rotation)")
+    for name in ("size", "metric_size"):
+        refuse_values(path, name, meta[name], meta[name] < 0, "is negative")
+    focal = meta["intrinsics"][:, :2]
+    refuse_values(path, "intrinsics", focal, focal <= 0, "is not a focal length > 0")
+    for name, starts, ends in (("bbox", [0, 1], [2, 3]), ("window", [0, 2], [1, 3])):
+        box = meta[name].astype(np.int64)
+        bad = (box[:, starts] < 0) | (box[:, ends] <= box[:, starts])
+        refuse_values(path, name, box[:, starts], bad,
+                      "is a start below 0 or not before its (exclusive) end")
+    for name in ("scene", "frame"):
+        refuse_values(path, name, meta[name], meta[name] < 0, "is negative")
+    handle = meta["handle_visible"]
+    refuse_values(path, "handle_visible", handle, ~np.isin(handle, (-1, 0, 1)),
+                  "is not -1, 0 or 1")
+
+
+def check_sample_values(path: Path, row: int, arrays: dict[str, np.ndarray], crop: int) -> None:
+    """The documented ranges of one sample's per-sample arrays (those read): ``choose`` a pixel
+    of the crop (0 .. S*S - 1), ``points`` finite with 0 < z <= :data:`MAX_DEPTH`, ``nocs`` in
+    [-0.5, 0.5], ``graspness`` in [0, 1] or NaN (no grasp labels).
+
+    Raises
+    ------
+    InputError
+        Naming the file, the dataset, the value and the sample's row.
+    """
+    if "choose" in arrays:
+        choose = arrays["choose"]
+        refuse_values(path, "choose", choose, (choose < 0) | (choose >= crop * crop),
+                      f"is not a pixel of the {crop}x{crop} crop (0..{crop * crop - 1})", row)
+    if "points" in arrays:
+        points = arrays["points"]
+        _finite(path, "points", points, row)
+        depth = points[:, 2]
+        refuse_values(path, "points", depth, (depth <= 0) | (depth > MAX_DEPTH),
+                      f"is a depth (z, m) outside (0, {MAX_DEPTH}]: not metres in the camera "
+                      "frame", row)
+    if "nocs" in arrays:
+        nocs = arrays["nocs"]
+        _finite(path, "nocs", nocs, row)
+        refuse_values(path, "nocs", nocs, np.abs(nocs) > 0.5 + NOCS_SLACK,
+                      "is outside [-0.5, 0.5]", row)
+    if "graspness" in arrays:
+        graspness = arrays["graspness"]
+        refuse_values(path, "graspness", graspness,
+                      np.isinf(graspness) | (graspness < 0) | (graspness > 1),
+                      "is outside [0, 1] (NaN: no grasp labels)", row)
+
+
+def open_hdf5(path: Path) -> h5py.File:
+    """``path`` opened read-only without a chunk cache (samples are read once each, and many
+    shards stay open). Raises :class:`InputError` when it is no HDF5 file."""
+    try:
+        return h5py.File(path, "r", rdcc_nbytes=0)
+    except OSError as exc:
+        raise InputError(path, f"cannot be opened as HDF5 ({exc})") from None
 
 
 class _OpenShard:
-    """One shard opened in this process: the HDF5 handle and the in-memory metadata."""
+    """One shard opened in this process: the HDF5 handle and the in-memory metadata, checked
+    against the schema (module docstring) and the shard's ``index.json`` entry ``listed``.
 
-    def __init__(self, path: Path, count: int | None = None):
-        try:  # no chunk cache: samples are read once each, and many shards stay open
-            self.h5 = h5py.File(path, "r", rdcc_nbytes=0)
-        except OSError as exc:
-            raise InputError(path, f"cannot be opened as HDF5 ({exc})") from None
+    Dtypes, shapes and the metadata's values are checked here, at open; the per-sample arrays'
+    values as each sample is read (:meth:`read`), so that opening reads no sample data.
+    """
+
+    def __init__(self, path: Path, listed: dict[str, Any]):
+        self.path = path
+        self.h5 = open_hdf5(path)
         try:
-            self._load(path, count)
+            self._load(path, listed)
         except InputError:
             self.h5.close()
             raise
@@ -324,27 +502,44 @@ class _OpenShard:
             raise InputError(path, f"{name}: stored in other files (not followed)")
         return dataset
 
-    def _load(self, path: Path, count: int | None) -> None:
-        if self.h5.attrs.get("format") != SHARD_FORMAT:
-            raise InputError(path, f"format is not {SHARD_FORMAT}")
+    def _load(self, path: Path, listed: dict[str, Any]) -> None:
+        check_shard_header(path, self.h5.attrs, listed)
+        rows = int(self.h5.attrs["count"])
         if self.h5.get("priors", getlink=True).__class__ is not h5py.HardLink:
             raise InputError(path, "priors: not a group of this file (links are not followed)")
         self.arrays = {name: self._dataset(path, name) for name in ARRAY_FIELDS}
-        self.meta = {name: (self._dataset(path, name).asstr()[()] if META_FIELDS[name] == "str"
-                            else self._dataset(path, name)[()]) for name in META_FIELDS}
-        self.models = self._dataset(path, "models")[()]
-        self.prior_model = self._dataset(path, "priors/model")[()]
-        self.prior_dpm = self._dataset(path, "priors/dpm")[()]
+        for name in ("rgb", "choose"):
+            if len(self.arrays[name].shape) < 2:
+                raise InputError(path, f"{name}: shape {self.arrays[name].shape}, the schema "
+                                 "says (N, S, S, 3) for rgb and (N, P) for choose")
+        self.crop, points = self.arrays["rgb"].shape[1], self.arrays["choose"].shape[1]
+        for name, (shape, dtype) in ARRAY_FIELDS.items():
+            check_layout(path, name, self.arrays[name], dtype, (rows, *shape(self.crop, points)))
+        datasets = {name: self._dataset(path, name) for name in META_FIELDS}
+        for name, dataset in datasets.items():
+            check_layout(path, name, dataset, META_FIELDS[name],
+                         (rows, *META_SHAPES.get(name, ())))
+        self.meta = {name: dataset.asstr()[()] if META_FIELDS[name] == "str" else dataset[()]
+                     for name, dataset in datasets.items()}
+        check_meta_values(path, self.meta)
+        models = self._dataset(path, "models")
+        check_layout(path, "models", models, "float32", (None, None, 3))
+        self.models = models[()]
+        prior_model, prior_dpm = self._dataset(path, "priors/model"), \
+            self._dataset(path, "priors/dpm")
+        check_layout(path, "priors/model", prior_model, "float32", (len(SPD_ORDER), None, 3))
+        check_layout(path, "priors/dpm", prior_dpm, "float32",
+                     (len(SPD_ORDER), 2, prior_model.shape[1], 3))
+        self.prior_model, self.prior_dpm = prior_model[()], prior_dpm[()]
+        for name, values in (("models", self.models), ("priors/model", self.prior_model),
+                             ("priors/dpm", self.prior_dpm)):
+            _finite(path, name, values)
         try:
             self.categories = json.loads(self.h5["priors"].attrs.get("categories", "[]"))
         except (TypeError, ValueError):
             raise InputError(path, "priors.categories: not a JSON list") from None
-        rows = int(self.h5.attrs.get("count", -1))
-        if count is not None and rows != count:
-            raise InputError(path, f"count: {rows} samples, the index says {count}")
-        for name, values in [*self.arrays.items(), *self.meta.items()]:
-            if len(values) != rows:
-                raise InputError(path, f"{name}: {len(values)} rows, count is {rows}")
+        if not isinstance(self.categories, list):
+            raise InputError(path, "priors.categories: not a JSON list")
         classes = self.meta["class_id"].astype(int)
         bad = np.flatnonzero((classes < 1) | (classes > len(SPD_ORDER)))
         if len(bad):
@@ -354,15 +549,21 @@ class _OpenShard:
         if missing:
             raise InputError(path, f"class_id: no prior for {', '.join(missing)} "
                              "(priors.categories)")
-        if self.prior_model.shape[:1] != (len(SPD_ORDER),) or \
-                self.prior_dpm.shape[:2] != (len(SPD_ORDER), 2):
-            raise InputError(path, f"priors/model {self.prior_model.shape} and priors/dpm "
-                             f"{self.prior_dpm.shape}: not one row per category in SPD order")
         index = self.meta["model_index"].astype(np.int64)
         bad = np.flatnonzero((index < 0) | (index >= len(self.models)))
         if len(bad):
             raise InputError(path, f"model_index: {index[bad[0]]} at row {bad[0]} is not a row "
                              f"of models (0..{len(self.models) - 1})")
+
+    def read(self, row: int, fields: Iterable[str]) -> dict[str, np.ndarray]:
+        """The per-sample arrays ``fields`` of sample ``row``, checked against their documented
+        ranges (:func:`check_sample_values`); an unreadable chunk is an :class:`InputError`."""
+        try:
+            arrays = {field: self.arrays[field][row] for field in fields}
+        except OSError as exc:
+            raise InputError(self.path, f"sample {row}: cannot be read ({exc})") from None
+        check_sample_values(self.path, row, arrays, self.crop)
+        return arrays
 
 
 class ShardReader:
@@ -384,6 +585,12 @@ class ShardReader:
     are opened lazily in the process that reads and reopened after a fork, and a pickled reader
     carries no handles, so one reader can be handed to several worker processes (a torch
     ``DataLoader`` with ``num_workers``, a process pool).
+
+    Shards are untrusted. The reader reads every listed shard's root attributes when it is made
+    (:func:`check_shard_header`: the files' splits and counts, not the index's), checks dtypes,
+    shapes and metadata values when it opens a shard, and each sample's arrays as it reads them
+    (:func:`check_sample_values`); anything off the schema is one :class:`InputError` naming
+    the file and the dataset, so the trainer formats never see a malformed array.
     """
 
     def __init__(self, root: Path, split: str | None = "train",
@@ -399,6 +606,9 @@ class ShardReader:
         if unknown:
             raise ValueError(f"unknown fields {sorted(unknown)}: use {list(ARRAY_FIELDS)}")
         self.priors = priors
+        for listed in self.index["shards"]:  # the files' own splits and counts decide
+            with open_hdf5(self.root / listed["name"]) as h5:
+                check_shard_header(self.root / listed["name"], h5.attrs, listed)
         self.shards = [s for s in self.index["shards"] if split is None or s["split"] == split]
         self._starts = np.cumsum([0] + [s["count"] for s in self.shards]).tolist()
         self._pid: int | None = None
@@ -417,7 +627,7 @@ class ShardReader:
             self._pid, self._open = os.getpid(), {}
         if number not in self._open:
             self._open[number] = _OpenShard(self.root / self.shards[number]["name"],
-                                            self.shards[number]["count"])
+                                            self.shards[number])
         return self._open[number]
 
     def _locate(self, i: int) -> tuple[int, int]:
@@ -430,7 +640,7 @@ class ShardReader:
     def __getitem__(self, i: int) -> dict[str, Any]:
         number, row = self._locate(int(i))
         shard = self._shard(number)
-        sample: dict[str, Any] = {field: shard.arrays[field][row] for field in self.fields}
+        sample: dict[str, Any] = shard.read(row, self.fields)
         sample.update({name: values[row] for name, values in shard.meta.items()})
         sample["model"] = shard.models[sample["model_index"]]
         if self.priors:
