@@ -316,6 +316,11 @@ NOCS_SLACK = 1e-4
 ROTATION_SLACK = 1e-3
 
 
+def _python(value: Any) -> Any:
+    """An HDF5 attribute as a Python value (numpy scalars unwrapped)."""
+    return value.item() if isinstance(value, np.generic) else value
+
+
 def check_shard_header(path: Path, attrs: Any, listed: dict[str, Any]) -> None:
     """The root attributes of a shard against the schema and its ``index.json`` entry
     ``listed`` (``split``, ``count``): the file's own split and count decide, and an index that
@@ -326,22 +331,22 @@ def check_shard_header(path: Path, attrs: Any, listed: dict[str, Any]) -> None:
     InputError
         Naming the file and the attribute.
     """
-    if attrs.get("format") != SHARD_FORMAT:
+    format, version, split, count = (_python(attrs.get(name)) for name in
+                                     ("format", "schema_version", "split", "count"))
+    if format != SHARD_FORMAT:
         raise InputError(path, f"format is not {SHARD_FORMAT}")
-    version = attrs.get("schema_version")
-    if not isinstance(version, np.integer | int) or version != SCHEMA_VERSION:
+    if not isinstance(version, int) or isinstance(version, bool) or version != SCHEMA_VERSION:
         raise InputError(path, f"schema_version {version!r} is not {SCHEMA_VERSION}: rebuild "
                          "the shards with this kgdata")
-    split, count = attrs.get("split"), attrs.get("count")
     if split not in SPLITS:
         raise InputError(path, f"split {split!r}: not one of {SPLITS}")
-    if not isinstance(count, np.integer | int) or isinstance(count, bool) or count < 0:
+    if not isinstance(count, int) or isinstance(count, bool) or count < 0:
         raise InputError(path, f"count {count!r}: not a non-negative integer")
     if split != listed["split"]:
         raise InputError(path, f"split: the file is a {split} shard, the index lists it as "
                          f"{listed['split']}")
     if count != listed["count"]:
-        raise InputError(path, f"count: {int(count)} samples, the index says {listed['count']}")
+        raise InputError(path, f"count: {count} samples, the index says {listed['count']}")
 
 
 def _dtype_is(dataset: h5py.Dataset, dtype: str) -> bool:
