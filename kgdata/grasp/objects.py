@@ -35,7 +35,7 @@ from kgdata.io.grasps import (
     write_grasp_labels,
     write_label_part,
 )
-from kgdata.io.models import read_model
+from kgdata.io.models import read_meta, read_model
 from kgdata.pipeline.units import UnitResult
 from kgdata.seeding import unit_rng
 
@@ -171,8 +171,9 @@ def finish_object(job: ObjectJob, blocks: list[BlockUnit], digest: str,
     record = {
         # the model relative to this record: the same bytes wherever the output tree lies
         "format": LABEL_FORMAT, "model": os.path.relpath(job.model_dir, job.label_path.parent),
-        "category": job.model_dir.parent.name,
-        "instance": job.model_dir.name, "metric_diagonal": obj.metric_diagonal,
+        "category": job.model_dir.parent.name, "instance": job.model_dir.name,
+        "model_input_hash": (read_meta(job.model_dir) or {}).get("input_hash"),
+        "metric_diagonal": obj.metric_diagonal,
         "gripper": job.gripper, "grid": grid,
         "counts": {"points": len(obj.grasp_points), "candidates": candidates,
                    "collision_free": free, "per_mu": per_mu},

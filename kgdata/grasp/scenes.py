@@ -44,7 +44,13 @@ from kgdata.grasp.gripper import gripper_from_dict, gripper_geometry
 from kgdata.grasp.model_cache import CandidateTable, ModelCache
 from kgdata.grasp.objects import label_path
 from kgdata.io import nocs
-from kgdata.io.grasps import read_graspness, read_label_grid, read_label_record, write_graspness
+from kgdata.io.grasps import (
+    label_identity_problem,
+    read_graspness,
+    read_label_grid,
+    read_label_record,
+    write_graspness,
+)
 from kgdata.io.hashing import input_hash
 from kgdata.io.models import read_model
 from kgdata.io.npz import SparseBool, Streamed, write_npz
@@ -122,7 +128,8 @@ def load_instances(label_file: Path, labels_dir: Path) -> list[SceneInstance]:
         if not entry.model_path:
             raise InputError(label_file, f"instance {entry.inst_id} has no model_path")
         # labels name models relative to the dataset root: <root>/<scene>/<frame>_label.json
-        model_hash, nocs_mesh = model_mesh(nocs.model_folder(label_file.parent.parent, entry))
+        folder = nocs.model_folder(label_file.parent.parent, entry)
+        model_hash, nocs_mesh = model_mesh(folder)
         scale = entry.scale
         mesh = trimesh.Trimesh(np.asarray(nocs_mesh.vertices) * scale, nocs_mesh.faces,
                                process=False)
@@ -132,6 +139,10 @@ def load_instances(label_file: Path, labels_dir: Path) -> list[SceneInstance]:
         key = _model_key(entry)
         path = label_path(labels_dir, key)
         record = read_label_record(path) if path.is_file() else None
+        if record is not None:
+            problem = label_identity_problem(path, record, key, folder, model_hash)
+            if problem:
+                raise InputError(label_file, problem)
         item = SceneInstance(entry.inst_id, pose, mesh, path if record else None, record, key=key,
                              scale=scale, nocs_mesh=nocs_mesh,
                              model_hash=model_hash)

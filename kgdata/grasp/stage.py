@@ -29,7 +29,7 @@ from kgdata.grasp.scenes import STAGE as SCENES_STAGE
 from kgdata.grasp.scenes import FrameUnit, label_frame
 from kgdata.io import nocs
 from kgdata.io.atomic import write_json
-from kgdata.io.grasps import read_label_record
+from kgdata.io.grasps import is_graspnet_label_folder, read_label_record
 from kgdata.io.models import list_models
 from kgdata.pipeline.batch import batch_report, run_batch
 from kgdata.pipeline.executors import Executor
@@ -129,6 +129,10 @@ def run_grasp_scenes(config: GraspScenesConfig, scenes_dir: Path, labels_dir: Pa
     scenes_dir, labels_dir, out_dir = Path(scenes_dir), Path(labels_dir), Path(out_dir)
     if not scenes_dir.is_dir():
         raise InputError(scenes_dir, "not a folder of scenes")
+    if is_graspnet_label_folder(labels_dir):
+        raise InputError(labels_dir, "a GraspNet layout's grasp_label folder (<obj>_labels.npz, "
+                         "no <category>/<instance>.json records), not the output of kgdata "
+                         "grasp objects: name that folder with --labels")
     gripper = None if config.gripper is None else \
         load_gripper(config.gripper).model_dump(mode="json")
     units = [(f"{scene.name}/{frame:04d}",

@@ -21,8 +21,10 @@ arrays, read by graspnetAPI's loaders unchanged) plus the grid and gripper that 
         gripper          () str          the gripper config as JSON (:mod:`kgdata.grasp.gripper`)
         format           () str          ``"kgdata-grasp-label/2"``
     <out>/<category>/<instance>.json   provenance: ``format``, ``model`` (folder),
-        ``metric_diagonal``, ``gripper`` (the full config), ``grid`` (``views``, ``angles``,
-        ``depths``, ``friction_levels``), ``counts`` (``points``, ``candidates``,
+        ``category``, ``instance`` and ``model_input_hash`` (the model's ``meta.json``
+        ``input_hash``: readers refuse a label of another model), ``metric_diagonal``,
+        ``gripper`` (the full config), ``grid`` (``views``, ``angles``, ``depths``,
+        ``friction_levels``), ``counts`` (``points``, ``candidates``,
         ``collision_free``, ``per_mu`` {level: collision-free candidates}), ``warnings``,
         ``input_hash`` (an unchanged instance is skipped on rerun); written last, so its
         presence marks a complete label
@@ -122,6 +124,38 @@ class ObjectLabelRecord(BaseModel):
     counts: LabelCounts
     warnings: list[str]
     input_hash: str
+    category: str | None = None
+    instance: str | None = None
+    model_input_hash: str | None = None
+
+
+def label_identity_problem(label: Path, record: Mapping, key: str, model_dir: Path,
+                           model_hash: str | None) -> str | None:
+    """Why the label ``label`` (its ``record``) is not the label of the model ``key``
+    (``<category>/<instance>``) in ``model_dir`` whose ``meta.json`` has ``model_hash``, or
+    ``None`` when it is: the record names another category or instance (a label file swapped
+    or copied into another's place), or another model input hash (a label of an older or
+    other model under the same name). Records without these fields are not checked on them.
+    """
+    category, instance = key.split("/", 1)
+    named = (record.get("category"), record.get("instance"))
+    if named[0] is not None and named != (category, instance):
+        return (f"{label}: the label of {named[0]}/{named[1]}, not of {key} "
+                f"({model_dir}): a label file copied or swapped into another's place")
+    recorded = record.get("model_input_hash")
+    if recorded is not None and model_hash is not None and recorded != model_hash:
+        return (f"{label}: labelled from another model than {model_dir / 'meta.json'} (model "
+                f"input hash {recorded[:12]} against {model_hash[:12]}): label the model "
+                "again with kgdata grasp objects")
+    return None
+
+
+def is_graspnet_label_folder(folder: Path) -> bool:
+    """Whether ``folder`` looks like a GraspNet layout's ``grasp_label/`` (``<obj>_labels.npz``
+    files and no kgdata ``<category>/<instance>.json`` records)."""
+    folder = Path(folder)
+    return (folder.is_dir() and any(folder.glob("*_labels.npz"))
+            and not any(folder.glob("*/*.json")))
 
 
 def read_label_record(path: Path) -> dict | None:
@@ -264,6 +298,20 @@ def _check(path: Path, arrays: dict[str, np.ndarray], grid: LabelGrid | None = N
                                                  len(grid.depths)):
         raise InputError(path, f"scores: shape {scores.shape} does not match the grid's views, "
                          "angles and depths")
+    for name, dtype in _DTYPES.items():
+        if name in arrays and np.dtype(arrays[name].dtype) != np.dtype(dtype):
+            raise InputError(path, f"{name}: stored as {np.dtype(arrays[name].dtype)}, the "
+                             f"format's is {np.dtype(dtype)}")
+
+
+def _check_scores(path: Path, scores: np.ndarray, friction_levels: np.ndarray) -> None:
+    """Scores are mu on the file's friction grid, or -1 (no force closure at any level)."""
+    allowed = np.append(np.asarray(friction_levels, np.float32), np.float32(-1.0))
+    off = ~np.isin(scores, allowed)
+    if off.any():
+        raise InputError(path, f"scores: {int(off.sum())} values are neither -1 nor a friction "
+                         f"level of the file ({np.unique(scores[off])[:4].tolist()} ...): "
+                         "not mu labels")
 
 
 def read_grasp_labels(path: Path) -> GraspLabels:
@@ -276,6 +324,7 @@ def read_grasp_labels(path: Path) -> GraspLabels:
     except (OSError, KeyError, ValueError, zipfile.BadZipFile) as exc:
         raise InputError(path, f"not a grasp label file ({exc})") from None
     _check(path, arrays, grid)
+    _check_scores(path, arrays["scores"], grid.friction_levels)
     return GraspLabels(**arrays, grid=grid)
 
 
@@ -296,6 +345,15 @@ def _open_member(zf: zipfile.ZipFile, name: str, path: Path):
         fp.close()
         raise InputError(path, f"{name}: Fortran-ordered arrays are not supported")
     return fp, shape, dtype
+
+
+def _read_member(zf: zipfile.ZipFile, name: str, path: Path) -> np.ndarray:
+    """A small member array read whole."""
+    try:
+        with zf.open(f"{name}.npy") as fp:
+            return np.lib.format.read_array(fp, allow_pickle=False)
+    except (KeyError, ValueError, OSError, zipfile.BadZipFile) as exc:
+        raise InputError(path, f"{name}: not a .npy array ({exc})") from None
 
 
 def _require_format(zf: zipfile.ZipFile, path: Path) -> None:
@@ -333,7 +391,9 @@ def iter_label_blocks(path: Path, block_points: int) -> Iterator[GraspLabels]:
         try:
             for name in ("points", *LABEL_ARRAYS):  # inside the try: close what was opened
                 members[name] = _open_member(zf, name, path)
-            _check(path, {name: _Shape(shape) for name, (_, shape, _) in members.items()})
+            _check(path, {name: _Shape(shape, dtype)
+                          for name, (_, shape, dtype) in members.items()})
+            levels = _read_member(zf, "friction_levels", path)
             total = members["points"][1][0]
             for start in range(0, total, block_points):
                 count = min(block_points, total - start)
@@ -341,6 +401,7 @@ def iter_label_blocks(path: Path, block_points: int) -> Iterator[GraspLabels]:
                 for name, (fp, shape, dtype) in members.items():
                     size = count * int(np.prod(shape[1:], dtype=np.int64)) * dtype.itemsize
                     block[name] = np.frombuffer(fp.read(size), dtype).reshape(count, *shape[1:])
+                _check_scores(path, block["scores"], levels)
                 yield GraspLabels(**block)
         finally:
             for fp, _, _ in members.values():
@@ -349,9 +410,10 @@ def iter_label_blocks(path: Path, block_points: int) -> Iterator[GraspLabels]:
 
 @dataclass
 class _Shape:
-    """A stand-in carrying only ``shape`` and ``ndim`` (shape checks before reading)."""
+    """A stand-in carrying only ``shape``, ``dtype`` and ``ndim`` (checks before reading)."""
 
     shape: tuple[int, ...]
+    dtype: np.dtype
 
     @property
     def ndim(self) -> int:
