@@ -40,13 +40,25 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError,
 from kgdata.errors import ConfigError
 from kgdata.geometry import axis_vector
 
+#: The narrowest opening a gripper may have (m): a jaw that opens less holds nothing the
+#: labels' voxels (millimetres) can resolve.
+MIN_OPENING = 0.005
+#: How far (m) a finger's box may be from the hand's at zero opening: fingers are mounted on
+#: the hand, so a mount that leaves a finger floating beside it is a typo.
+MOUNT_REACH = 0.01
+#: The signed axis names a mesh gripper's ``approach`` and ``closing`` take.
+Axis = Literal["+x", "-x", "+y", "-y", "+z", "-z", "x", "y", "z"]
+
 
 class _GripperConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # no inf or NaN anywhere: an infinite scale or a NaN mount would reach the geometry
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     name: str = "gripper"
     #: A grasp is empty with fewer than ``empty_points`` object points (one per voxel of
-    #: ``empty_voxel``, m) between the fingers (GraspNet's evaluation: 10 at 8 mm).
+    #: ``empty_voxel``, m) between the fingers (GraspNet's evaluation: 10 at 8 mm); at most
+    #: the voxels the space between the fingers holds at full opening (checked with the
+    #: geometry, :func:`gripper_geometry`).
     empty_points: int = Field(10, ge=0)
     empty_voxel: float = Field(0.008, gt=0.0, le=0.1)
     #: How far behind the fingertips (m) the jaws close: GraspNet closes them on the line
@@ -80,7 +92,7 @@ class BoxGripper(_GripperConfig):
     height: float = Field(0.02, gt=0.0, le=0.5)
     palm_depth: float = Field(0.01, ge=0.0, le=0.5)
     approach_corridor: float = Field(0.03, ge=0.0, le=1.0)
-    max_width: float = Field(0.1, gt=0.0, le=1.0)
+    max_width: float = Field(0.1, ge=MIN_OPENING, le=1.0)
 
 
 class GraspNetGripper(_GripperConfig):
@@ -102,7 +114,7 @@ class GraspNetGripper(_GripperConfig):
     finger_width: float = Field(0.01, gt=0.0, le=0.2)
     height: float = Field(0.02, gt=0.0, le=0.5)
     depth_base: float = Field(0.02, ge=0.0, le=0.5)
-    max_width: float = Field(0.1, gt=0.0, le=1.0)
+    max_width: float = Field(0.1, ge=MIN_OPENING, le=1.0)
 
 
 class MeshGripper(_GripperConfig):
@@ -113,10 +125,12 @@ class MeshGripper(_GripperConfig):
     hand, finger
         Mesh files (relative paths in a TOML file are relative to that file).
     approach, closing
-        Axes of the hand frame (e.g. ``+z``, ``+x``): the approach direction and the direction
-        in which the finger on the + side opens.
+        Axes of the hand frame (``+x``, ``-x``, ``+y``, ``-y``, ``+z``, ``-z``, or unsigned for
+        +): the approach direction, from the hand towards the fingertips (the hand must lie
+        behind the tips), and the direction in which the finger on the + side opens.
     finger_mount
-        Position (hand frame) of the finger mesh's origin at zero opening.
+        Position (hand frame) of the finger mesh's origin at zero opening: both fingers within
+        :data:`MOUNT_REACH` of the hand, their pads meeting at the closing plane.
     finger_side
         Side of the closing axis the finger mesh is on; the other finger is it turned by pi
         about the approach axis through the mount.
@@ -129,19 +143,16 @@ class MeshGripper(_GripperConfig):
     kind: Literal["mesh"] = "mesh"
     hand: Path
     finger: Path
-    approach: str = "+z"
-    closing: str = "+x"
+    approach: Axis = "+z"
+    closing: Axis = "+x"
     finger_mount: tuple[float, float, float] = (0.0, 0.0, 0.0)
     finger_side: Literal["+", "-"] = "-"
-    max_width: float = Field(gt=0.0, le=1.0)
-    mesh_scale: float = Field(1.0, gt=0.0)
+    max_width: float = Field(ge=MIN_OPENING, le=1.0)
+    mesh_scale: float = Field(1.0, gt=0.0, le=1000.0)
 
     @model_validator(mode="after")
     def _check(self) -> MeshGripper:
-        try:
-            approach, closing = axis_vector(self.approach), axis_vector(self.closing)
-        except ValueError as exc:
-            raise ValueError(str(exc)) from None
+        approach, closing = axis_vector(self.approach), axis_vector(self.closing)
         if abs(approach @ closing) > 1e-9:
             raise ValueError(f"approach {self.approach!r} and closing {self.closing!r} are not "
                              "perpendicular")
@@ -199,7 +210,10 @@ def load_gripper(spec: str | Path) -> GripperConfig:
         raise ConfigError(f"{path}: cannot read the gripper ({exc})") from None
     table.setdefault("name", path.stem)
     gripper = gripper_from_dict(table, base=path.parent, where=str(path))
-    gripper_geometry(gripper)  # meshes loadable, watertight, fingers facing: before any work
+    try:  # meshes loadable, watertight, fingers facing: before any work
+        gripper_geometry(gripper)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
     return gripper
 
 
@@ -324,12 +338,31 @@ def _parts_geometry(gripper, collision: str, parts: list[Part], solids: tuple[Bo
         hull_v.append(part_vertices[hull])
         hull_a.append(part_alpha[hull])
         hull_b.append(part_beta[hull])
+    room = inner_capacity(inner, gripper.max_width, gripper.empty_voxel)
+    if gripper.empty_points > room:
+        raise ConfigError(f"empty_points: {gripper.empty_points} exceeds the {room} voxels of "
+                          f"{gripper.empty_voxel} m that fit between the fingers at full opening "
+                          "(every grasp would be empty)")
     return GripperGeometry(gripper.name, gripper.max_width, gripper.closing_offset, collision,
                            solids, inner,
                            gripper.empty_points, gripper.empty_voxel, np.vstack(vertices),
                            np.concatenate(alpha), np.concatenate(beta),
                            np.vstack(faces).astype(np.int64), np.vstack(hull_v),
                            np.concatenate(hull_a), np.concatenate(hull_b))
+
+
+def inner_capacity(inner: Box, width: float, voxel: float) -> int:
+    """The most voxel centres (one object point each, spacing ``voxel`` m) the space between
+    the fingers can hold at opening ``width`` and depth 0."""
+    lo, hi = inner.bounds(width, 0.0)
+    return int(np.prod(np.floor(np.maximum(hi - lo, 0.0) / voxel) + 1))
+
+
+def box_distance(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray]) -> float:
+    """Distance (m) between two axis-aligned boxes given as (lo (3,), hi (3,)); 0 if they
+    touch or overlap."""
+    gaps = np.maximum(0.0, np.maximum(b[0] - a[1], a[0] - b[1]))
+    return float(np.linalg.norm(gaps))
 
 
 def _box_parts(boxes: list[Box]) -> list[Part]:
@@ -405,12 +438,26 @@ def _mesh_geometry(g: MeshGripper) -> GripperGeometry:
     tips = max(plus.bounds[1][0], minus.bounds[1][0])
     for mesh in (hand, plus, minus):
         mesh.apply_translation([-tips, 0.0, 0.0])
+    if hand.bounds[1][0] >= 0.0:
+        raise ConfigError(f"{g.hand}: approach {g.approach!r}: the hand reaches "
+                          f"{hand.bounds[1][0]:.4f} m beyond the fingertips; the approach "
+                          "points from the hand towards the tips")
+    for side, mesh in (("+y", plus), ("-y", minus)):
+        away = box_distance(hand.bounds, mesh.bounds)
+        if away > MOUNT_REACH:
+            raise ConfigError(f"{g.finger}: finger_mount: the {side} finger is {away:.4f} m "
+                              f"from the hand (at most {MOUNT_REACH} m: fingers are mounted on "
+                              "it)")
     # at zero opening the pads meet at y = 0: a finger across it is a wrong mount or side
     gap = 1e-3 * max(1.0, g.max_width * 100)
     if plus.bounds[0][1] < -gap or minus.bounds[1][1] > gap:
         raise ConfigError(f"{g.finger}: finger_mount/finger_side: at zero opening the fingers "
                           f"cross the closing plane (+y finger from y = {plus.bounds[0][1]:.4f} "
                           f"m, -y finger to y = {minus.bounds[1][1]:.4f} m)")
+    if plus.bounds[0][1] - minus.bounds[1][1] > 2 * gap:
+        raise ConfigError(f"{g.finger}: finger_mount: at zero opening the pads are "
+                          f"{plus.bounds[0][1] - minus.bounds[1][1]:.4f} m apart (they must "
+                          "meet at the closing plane, or the jaw cannot close)")
     solids = (_bbox_box("hand", hand, 0.0), _bbox_box("+y finger", plus, 1.0),
               _bbox_box("-y finger", minus, -1.0))
     pad_lo, pad_hi = np.maximum(plus.bounds[0], minus.bounds[0]), np.minimum(plus.bounds[1],
