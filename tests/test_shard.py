@@ -69,16 +69,24 @@ def graspness_map(shape: tuple[int, int]) -> np.ndarray:
     return ((rows * 7 + cols * 3) % 101 / 100.0).astype(np.float32)
 
 
+def graspable_map(shape: tuple[int, int]) -> np.ndarray:
+    """A graspable label unlike any threshold of :func:`graspness_map` (the shard copies the
+    frame's label, it does not threshold graspness itself)."""
+    rows, cols = np.mgrid[0:shape[0], 0:shape[1]]
+    return (rows + cols) % 3 == 0
+
+
 @pytest.fixture(scope="module")
 def grasps(scenes, tmp_path_factory) -> Path:
-    """A ``_graspness.npz`` for one frame, per kgdata.io.grasps (only the map is used)."""
+    """A ``_graspness.npz`` for one frame, per kgdata.io.grasps (only the maps are used)."""
     root = tmp_path_factory.mktemp("grasps")
     scene, frame = GRASP_FRAME
     mask = cv2.imread(str(scenes / scene / f"{frame:04d}_mask.png"))[:, :, 2]
     values = graspness_map(mask.shape)
     values[mask == 255] = np.nan
     write_graspness(root / scene / f"{frame:04d}_graspness.npz",
-                    {"graspness_map": values, "mu_max": np.float32(0.8)})
+                    {"graspness_map": values, "graspable_map": graspable_map(mask.shape),
+                     "mu_max": np.float32(0.8)})
     return root
 
 
@@ -189,13 +197,16 @@ def test_values_equal_those_recomputed_from_the_frame_files(sharded, scenes, pri
         crop = cv2.resize(f["color"][rmin:rmax, cmin:cmax], (s, s),
                           interpolation=cv2.INTER_LINEAR)
         np.testing.assert_array_equal(sample["rgb"], crop)
-        # graspness where the frame has a file, NaN elsewhere
+        # graspness and the frame's graspable label where the frame has a file, NaN and
+        # false elsewhere
         if (scene, int(frame)) == GRASP_FRAME:
             np.testing.assert_array_equal(sample["graspness"],
                                           graspness_map(f["mask"].shape)[rows, cols])
+            np.testing.assert_array_equal(sample["graspable"],
+                                          graspable_map(f["mask"].shape)[rows, cols])
             grasped += 1
         else:
-            assert np.isnan(sample["graspness"]).all()
+            assert np.isnan(sample["graspness"]).all() and not sample["graspable"].any()
         # model points: a subset of the instance's points.npy; the category's prior
         model_points = np.load(scenes / inst["model_path"] / "points.npy")[:, :3]
         assert sample["model"].shape == (CONFIG.model_points, 3)

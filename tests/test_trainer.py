@@ -52,11 +52,13 @@ def data(tmp_path_factory) -> dict:
     scene, frame = GRASP_FRAME
     rows, cols = np.mgrid[0:480, 0:640]
     values = ((rows * 5 + cols * 3) % 97 / 96.0).astype(np.float32)
+    graspable = (rows + 2 * cols) % 5 < 2  # the frame's label, no threshold of values
     write_graspness(grasps / scene / f"{frame:04d}_graspness.npz",
-                    {"graspness_map": values, "mu_max": np.float32(0.8)})
+                    {"graspness_map": values, "graspable_map": graspable,
+                     "mu_max": np.float32(0.8)})
     shards = tmp_path_factory.mktemp("shards")
     run_shard(CONFIG, scenes, priors, shards, LocalExecutor(2), grasps_dir=grasps)
-    return {"scenes": scenes, "priors": priors, "shards": shards}
+    return {"scenes": scenes, "priors": priors, "shards": shards, "grasps": grasps}
 
 
 # --- SPD's sample construction, re-implemented from its description ------------------------
@@ -123,6 +125,7 @@ def spd_reference(data: dict, key: str, pixels: np.ndarray, model: np.ndarray,
         vertices = np.loadtxt(data["scenes"] / inst["model_path"] / "bbox.txt")
         t0, s0 = spd_mug_meta(vertices)
         nocs, model = s0 * (nocs + t0), s0 * (model + t0)
+        translation, scale = translation - scale * rotation @ t0, scale / s0  # pose_data.py
         t_prior, s_prior = spd_mug_meta(prior)
         prior, dpm = s_prior * (prior + t_prior), s_prior * dpm
     if cat_id in (0, 1, 3):
@@ -146,7 +149,7 @@ def references(data: dict) -> list[tuple]:
     for i in range(len(reader)):
         sample = reader[i]
         out.append((*spd_reference(data, sample["key"], sample["pixels"], sample["model"]),
-                    sample["graspness"]))
+                    sample["graspness"], sample["pixels"]))
     reader.close()
     return out
 
@@ -178,20 +181,26 @@ def test_spd_samples_equal_spd_construction(data):
     assert {0, 5} <= categories or {1, 5} <= categories or {3, 5} <= categories  # sym + mug
 
 
-def test_kgnet_adds_dpm_graspness_and_graspable(data):
+def test_kgnet_adds_dpm_graspness_and_the_frames_graspable_label(data):
     reader = ShardReader(data["shards"], split=None)
-    samples = reader.samples("kgnet", graspness_threshold=0.3)
+    samples = reader.samples("kgnet")
+    frame_label = np.load(data["grasps"] / GRASP_FRAME[0] /
+                          f"{GRASP_FRAME[1]:04d}_graspness.npz")["graspable_map"]
     labelled = 0
     for i, reference in enumerate(references(data)):
         ours = samples[i]
         assert len(ours) == 11
         assert_same(ours[8], reference[8], "dpm")
         assert ours[8].shape == (2, 48, 3)
-        graspness = reference[9]
+        graspness, pixels = reference[9], reference[10]
         np.testing.assert_array_equal(ours[9], graspness)
         assert ours[10].dtype == np.bool_
-        assert np.array_equal(ours[10], np.nan_to_num(graspness, nan=0.0) > 0.3)
-        labelled += np.isfinite(graspness).any()
+        key = reader[i]["key"].split("/")
+        if (key[0], int(key[1])) == GRASP_FRAME:
+            np.testing.assert_array_equal(ours[10], frame_label[pixels[:, 0], pixels[:, 1]])
+            labelled += 1
+        else:
+            assert not ours[10].any()
     assert labelled >= 1
 
 

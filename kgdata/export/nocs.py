@@ -23,7 +23,15 @@ Layout of ``<out>`` (a data root like theirs)::
                                   ``model.mtl`` and textures kept), so
                                   the z flip of SPD's model-point preprocessing and of NOCS's
                                   mesh loader gives the NOCS frame back; ``bbox.txt`` of the
-                                  mirrored vertices, row 0 max corner, row 1 min corner
+                                  mirrored vertices, row 0 max corner, row 1 min corner.
+                                  Vertex lines are ``v x y z`` only, as released: SPD's
+                                  ``load_obj`` reads every number of a ``v`` line as a
+                                  coordinate. A model with vertex colours (kgdata's
+                                  ``v x y z r g b``) carries them in its ``model.mtl``
+                                  instead: each material's ``Kd`` multiplied by the
+                                  area-weighted mean colour of its faces
+                                  (:func:`material_colours`; the per-vertex variation is
+                                  lost, textures are kept as they are)
     assets/mean_points_emb.npy    the run's priors in SPD's frame (mug row body-centred; see
                                   :func:`kgdata.io.priors.spd_mean_points_emb`), when the run
                                   has priors
@@ -60,7 +68,7 @@ from kgdata.export.common import (
 )
 from kgdata.io import nocs
 from kgdata.io.atomic import write_npy, write_text
-from kgdata.io.models import format_bbox, read_meta
+from kgdata.io.models import format_bbox, read_meta, read_obj
 from kgdata.pipeline.units import UnitResult
 
 EXPORT_FORMAT = "kgdata-export-nocs/1"
@@ -109,8 +117,9 @@ def _negate(token: str) -> str:
 def mirror_obj_text(text: str) -> tuple[str, np.ndarray]:
     """The released convention of a NOCS-frame OBJ: every vertex ``(x, y, z)`` -> ``(x, y,
     -z)`` (and every normal), every face's corners reversed so that the mirrored surface still
-    faces outwards; UVs, colours, materials and the order of everything kept. The numbers are
-    negated as text, so flipping z again gives the source's values exactly.
+    faces outwards; UVs, materials and the order of everything kept, vertex colours (``v x y z
+    r g b``) left out (:func:`material_colours` carries them). The numbers are negated as
+    text, so flipping z again gives the source's values exactly.
 
     Returns the OBJ text and the mirrored vertices (V, 3) float64.
     """
@@ -118,7 +127,7 @@ def mirror_obj_text(text: str) -> tuple[str, np.ndarray]:
     for line in text.splitlines():
         parts = line.split()
         if parts and parts[0] in ("v", "vn") and len(parts) >= 4:
-            parts[3] = _negate(parts[3])
+            parts = [*parts[:3], _negate(parts[3])]
             if parts[0] == "v":
                 vertices.append([float(v) for v in parts[1:4]])
             line = " ".join(parts)
@@ -126,6 +135,52 @@ def mirror_obj_text(text: str) -> tuple[str, np.ndarray]:
             line = " ".join(["f", *parts[:0:-1]])
         lines.append(line)
     return "\n".join(lines) + "\n", np.asarray(vertices, np.float64).reshape(-1, 3)
+
+
+def material_colours(vertices: np.ndarray, faces: np.ndarray, colours: np.ndarray,
+                     face_material: list[str | None]) -> dict[str, np.ndarray]:
+    """The area-weighted mean vertex colour of each material's faces.
+
+    vertices: (V, 3); faces: (F, 3) vertex indices; colours: (V, 3) in [0, 1]; face_material:
+    (F,) material names (``None`` before any ``usemtl``). A face's mean colour is the mean of
+    its corners' (the mean of the barycentric interpolation), weighted by its area. Returns
+    ``{name: (3,) float64}`` for the named materials (each has faces of non-zero area: the
+    normalize stage drops degenerate faces).
+    """
+    corners = np.asarray(vertices, np.float64)[faces]
+    area = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0],
+                                         corners[:, 2] - corners[:, 0]), axis=1)
+    face_colour = np.asarray(colours, np.float64)[faces].mean(axis=1)
+    names = np.array([m or "" for m in face_material])
+    weights = {name: area * (names == name) for name in sorted(set(names) - {""})}
+    return {name: w @ face_colour / w.sum() for name, w in weights.items()}
+
+
+def recolour_mtl(text: str, colours: dict[str, np.ndarray]) -> str:
+    """``model.mtl`` text with each listed material's ``Kd`` multiplied by its colour (3,); the
+    other lines and materials as they are."""
+    lines, current = [], None
+    for line in text.splitlines():
+        parts = line.split()
+        if parts and parts[0] == "newmtl":
+            current = " ".join(parts[1:])
+        elif parts and parts[0] == "Kd" and current in colours:
+            kd = np.asarray([float(v) for v in parts[1:4]]) * colours[current]
+            line = "Kd " + " ".join(f"{v:.6f}" for v in kd)
+        lines.append(line)
+    return "\n".join(lines) + "\n"
+
+
+def exported_model(folder: Path) -> dict[str, str]:
+    """The texts of one model's ``obj_models`` files: ``model.obj`` (mirrored), ``bbox.txt``
+    and, for a vertex-coloured model, ``model.mtl`` with the colours in its ``Kd``."""
+    obj, vertices = mirror_obj_text((folder / "model.obj").read_text("utf-8"))
+    texts = {"model.obj": obj, "bbox.txt": format_bbox(vertices)}
+    source_v, faces, extra = read_obj(folder / "model.obj")
+    if extra["colors"] is not None and (folder / "model.mtl").is_file():
+        colours = material_colours(source_v, faces, extra["colors"], extra["face_material"])
+        texts["model.mtl"] = recolour_mtl((folder / "model.mtl").read_text("utf-8"), colours)
+    return texts
 
 
 def _intrinsics_key(camera: dict) -> tuple:
@@ -326,7 +381,7 @@ def write_models(plan: ExportPlan, tmp: Path, link: str) -> dict[str, list[str]]
             if synset is not None and (synset, inst.model_id) in plan.models:
                 used[source.split].add((synset, inst.model_id))
     written: dict[str, list[str]] = {}
-    texts: dict[tuple[str, str], tuple[str, str]] = {}
+    texts: dict[tuple[str, str], dict[str, str]] = {}
     for split in SPLITS:  # SPD's shape preprocessing lists all six synset folders of each split
         for synset in nocs.SYNSETS.values():
             (tmp / "obj_models" / split / synset).mkdir(parents=True, exist_ok=True)
@@ -334,13 +389,13 @@ def write_models(plan: ExportPlan, tmp: Path, link: str) -> dict[str, list[str]]
         for key in sorted(keys):
             source = plan.models[key]
             if key not in texts:
-                obj, vertices = mirror_obj_text((source / "model.obj").read_text("utf-8"))
-                texts[key] = (obj, format_bbox(vertices))
+                texts[key] = exported_model(source)
             folder = tmp / "obj_models" / split / key[0] / key[1]
-            write_text(folder / "model.obj", texts[key][0])
-            write_text(folder / "bbox.txt", texts[key][1])
+            for name, text in texts[key].items():
+                write_text(folder / name, text)
             for extra in sorted([*source.glob("model.mtl"), *source.glob("texture_*.png")]):
-                place_file(extra, folder / extra.name, link)  # appearance, as it is
+                if extra.name not in texts[key]:
+                    place_file(extra, folder / extra.name, link)  # appearance, as it is
         written[split] = [f"{s}/{m}" for s, m in sorted(keys)]
     return written
 

@@ -25,6 +25,11 @@ Per-sample arrays, chunked one sample per chunk; ``rgb`` is stored raw, the othe
     points     (N, P, 3) float32     observed points, camera frame (OpenCV), metres
     nocs       (N, P, 3) float32     their NOCS coordinates, in [-0.5, 0.5]
     graspness  (N, P) float32        per-point graspness s_i in [0, 1]; NaN without grasp labels
+    graspable  (N, P) bool           the frame's graspable label of each point: its graspness
+                                     min-max normalised over the frame's observed points
+                                     exceeds the grasp scenes' ``graspable_threshold``
+                                     (``graspable_map`` of the frame's ``_graspness.npz``,
+                                     :mod:`kgdata.io.grasps`); false without grasp labels
 
 Per-sample metadata, whole arrays (read into memory when a shard is opened)::
 
@@ -96,6 +101,7 @@ ARRAY_FIELDS: dict[str, tuple[Any, str]] = {
     "points": (lambda s, p: (p, 3), "float32"),
     "nocs": (lambda s, p: (p, 3), "float32"),
     "graspness": (lambda s, p: (p,), "float32"),
+    "graspable": (lambda s, p: (p,), "bool"),
 }
 #: Per-sample metadata stored as whole arrays: name -> dtype (``str`` for strings).
 META_FIELDS: dict[str, str] = {

@@ -16,20 +16,25 @@ are random per epoch and the trainer's to add):
     cat_id  int64            class id - 1 (0 bottle ... 5 mug)
     model   (M, 3) float32   the instance's model points
     prior   (Np, 3) float32  the category prior in SPD's frame
-    sRT     (4, 4) float32   ``[[s R', t], [0, 1]]``
+    sRT     (4, 4) float32   ``[[s R', t], [0, 1]]`` (mugs: s and t in SPD's mug frame)
     nocs    (P, 3) float32   the points' NOCS coordinates
 
   with SPD's two frame changes: **mugs** go to SPD's body-centred mug frame (its ``mug_meta``:
   ``nocs = s0 * (nocs + T0)``, the model too; T0 and s0 from the instance's NOCS bbox extents
   ``size`` by :func:`kgdata.io.priors.mug_spd_frame`, the prior by the same function on its own
-  points); **symmetric categories** (bottle, bowl, can) get the canonical rotation about y,
-  ``R' = R S`` with ``S`` the rotation about y by ``atan2(R02 - R20, R00 + R22)``, and
-  ``nocs @ S`` (SPD's ``s_map``). ``R'`` of other categories is ``R``.
+  points), and so does their pose, as SPD's ``pose_data.py`` relabels it
+  (:func:`spd_mug_pose`: ``t' = t - s R T0``, ``s' = s / s0``), so that ``sRT · nocs`` lands
+  on the observed points for every category; **symmetric categories** (bottle, bowl, can)
+  get the canonical rotation about y, ``R' = R S`` with ``S`` the rotation about y by
+  ``atan2(R02 - R20, R00 + R22)``, and ``nocs @ S`` (SPD's ``s_map``). ``R'`` of other
+  categories is ``R``.
 
 ``kgnet`` -- the ``spd`` tuple plus ``dpm`` (2, Np, 3) float32 (the category's deformation
 probability matrix, mean and std rows, scaled with the prior for mugs), ``graspness`` (P,)
-float32 (NaN where the frame had no grasp labels) and ``graspable`` (P,) bool
-(``graspness > graspness_threshold``, default 0.1 as GraspNet-style trainers use).
+float32 (the raw s_i; NaN where the frame had no grasp labels) and ``graspable`` (P,) bool, the
+frame's own label as the shard stores it: the point's graspness min-max normalised over the
+frame's observed points exceeds the grasp scenes' ``graspable_threshold`` (GSNet's targets;
+the frames' ``graspable_map``, :mod:`kgdata.io.grasps`), false without grasp labels.
 
 ``dict`` -- the reader's dict unchanged (``ShardReader.torch()``'s default).
 """
@@ -53,7 +58,7 @@ SPD_FIELDS = ("points", "rgb", "choose", "cat_id", "model", "prior", "sRT", "noc
 KGNET_FIELDS = (*SPD_FIELDS, "dpm", "graspness", "graspable")
 #: Per-sample arrays each format reads from the shards.
 NEEDED = {"dict": None, "spd": ("rgb", "choose", "points", "nocs"),
-          "kgnet": ("rgb", "choose", "points", "nocs", "graspness")}
+          "kgnet": ("rgb", "choose", "points", "nocs", "graspness", "graspable")}
 
 
 #: ``(v / 255 - mean_c) / std_c`` in float32 for every byte value v and channel c: (3, 256).
@@ -85,6 +90,14 @@ def mug_frame_of_size(size: np.ndarray) -> tuple[np.ndarray, float]:
     return mug_spd_frame(np.stack([half, -half]))
 
 
+def spd_mug_pose(scale: float, rotation: np.ndarray, translation: np.ndarray,
+                 shift: np.ndarray, s0: float) -> tuple[float, np.ndarray]:
+    """A mug's pose relabelled into SPD's mug frame ``p' = s0 * (p + shift)``: ``(s / s0,
+    t - s R shift)``, so that ``(s / s0) R p' + t'`` is ``s R p + t`` (metres; rotation
+    (3, 3), translation and shift (3,)). The rotation is unchanged."""
+    return scale / s0, np.asarray(translation, np.float64) - scale * rotation @ shift
+
+
 class TrainerSamples:
     """The samples of a :class:`~kgdata.io.shards.ShardReader` in a trainer's format.
 
@@ -94,14 +107,12 @@ class TrainerSamples:
         A reader opened with ``priors=True``.
     format
         ``spd``, ``kgnet`` or ``dict`` (module docstring).
-    graspness_threshold
-        ``kgnet``: a point is graspable when its graspness exceeds this.
 
     ``samples[i]`` is a tuple in the order of :data:`SPD_FIELDS` (``spd``) or
     :data:`KGNET_FIELDS` (``kgnet``); picklable, so it can go to worker processes.
     """
 
-    def __init__(self, reader, format: str = "spd", graspness_threshold: float = 0.1):
+    def __init__(self, reader, format: str = "spd"):
         if format not in FORMATS:
             raise ValueError(f"format {format!r}: use one of {FORMATS}")
         if format != "dict":
@@ -109,7 +120,7 @@ class TrainerSamples:
             if missing or not reader.priors:
                 raise ValueError(f"format {format!r} needs the fields {sorted(NEEDED[format])} "
                                  "and priors=True in the ShardReader")
-        self.reader, self.format, self.threshold = reader, format, graspness_threshold
+        self.reader, self.format = reader, format
 
     def __len__(self) -> int:
         return len(self.reader)
@@ -129,9 +140,11 @@ class TrainerSamples:
         model = sample["model"].astype(np.float64)
         prior = sample["prior"].astype(np.float64)
         dpm = sample["dpm"].astype(np.float64)
+        translation = np.asarray(sample["sRT"], np.float64)[:3, 3]
         if cat_id == MUG_ROW:
             shift, s0 = mug_frame_of_size(sample["size"])
             nocs, model = s0 * (nocs + shift), s0 * (model + shift)
+            scale, translation = spd_mug_pose(scale, rotation, translation, shift, s0)
             prior_shift, prior_scale = mug_spd_frame(prior)
             prior, dpm = prior_scale * (prior + prior_shift), prior_scale * dpm
         if is_symmetric(SPD_ORDER[cat_id]):
@@ -139,13 +152,11 @@ class TrainerSamples:
             rotation, nocs = rotation @ s_map, nocs @ s_map
         srt = np.eye(4, dtype=np.float32)
         srt[:3, :3] = scale * rotation
-        srt[:3, 3] = np.asarray(sample["sRT"], np.float64)[:3, 3]
+        srt[:3, 3] = translation
         out = (sample["points"].astype(np.float32), normalize_rgb(sample["rgb"]),
                sample["choose"].astype(np.int64), np.int64(cat_id), model.astype(np.float32),
                prior.astype(np.float32), srt, nocs.astype(np.float32))
         if self.format == "kgnet":
-            graspness = sample["graspness"].astype(np.float32)
-            with np.errstate(invalid="ignore"):
-                graspable = graspness > self.threshold
-            out = (*out, dpm.astype(np.float32), graspness, graspable)
+            out = (*out, dpm.astype(np.float32), sample["graspness"].astype(np.float32),
+                   sample["graspable"].astype(bool))
         return out

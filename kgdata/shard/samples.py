@@ -152,6 +152,14 @@ def point_graspness(graspness_map: np.ndarray | None, pixels: np.ndarray) -> np.
     return graspness_map[pixels[:, 0], pixels[:, 1]].astype(np.float32)
 
 
+def point_graspable(graspable_map: np.ndarray | None, pixels: np.ndarray) -> np.ndarray:
+    """The frame's graspable label (P,) bool of the chosen pixels (P, 2) from its (H, W)
+    ``graspable_map``; false without one."""
+    if graspable_map is None:
+        return np.zeros(len(pixels), bool)
+    return graspable_map[pixels[:, 0], pixels[:, 1]].astype(bool)
+
+
 def model_subset(points: np.ndarray, count: int) -> np.ndarray:
     """A farthest point subset of a model's (N, >=3) points, in file order: (count, 3) float32
     NOCS coordinates (N >= count; all N when count >= N)."""

@@ -21,7 +21,12 @@ from kgdata.io.models import read_model
 from kgdata.io.shards import ShardPriors, write_shard
 from kgdata.pipeline.units import UnitResult
 from kgdata.seeding import unit_rng
-from kgdata.shard.samples import model_subset, observed_sample, point_graspness
+from kgdata.shard.samples import (
+    model_subset,
+    observed_sample,
+    point_graspable,
+    point_graspness,
+)
 from kgdata.verify.checks import frame_array_problems, meta_label_problems, not_png
 
 STAGE = "shard"
@@ -61,17 +66,21 @@ def sample_key(scene: str, frame: int, inst_id: int) -> str:
     return f"{scene}/{frame:04d}/{inst_id}"
 
 
-def read_graspness_map(path: Path, shape: tuple[int, int]) -> np.ndarray | None:
-    """The (H, W) ``graspness_map`` of a frame's ``_graspness.npz``, or ``None`` without one."""
+def read_graspness_maps(path: Path, shape: tuple[int, int]
+                        ) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The (H, W) ``graspness_map`` and ``graspable_map`` of a frame's ``_graspness.npz``
+    (:mod:`kgdata.io.grasps`), or ``(None, None)`` without one."""
     if not path.is_file():
-        return None
+        return None, None
     data = read_graspness(path)
-    if "graspness_map" not in data:
-        raise InputError(path, "no graspness_map array")
-    if data["graspness_map"].shape != shape:
-        raise InputError(path, f"graspness_map is {data['graspness_map'].shape}, the frame "
-                         f"is {shape}")
-    return data["graspness_map"]
+    maps = []
+    for name in ("graspness_map", "graspable_map"):
+        if name not in data:
+            raise InputError(path, f"no {name} array")
+        if data[name].shape != shape:
+            raise InputError(path, f"{name} is {data[name].shape}, the frame is {shape}")
+        maps.append(data[name])
+    return maps[0], maps[1]
 
 
 class _Models:
@@ -124,8 +133,8 @@ def frame_samples(unit: ShardUnit, ref: FrameRef, models: _Models,
                 + frame_array_problems(depth, mask, coord, meta_ids, instances))
     if problems:
         raise InputError(scene_dir / f"{ref.frame:04d}_*", "; ".join(problems))
-    graspness = read_graspness_map(unit.grasps_dir / ref.scene / f"{ref.frame:04d}_graspness.npz",
-                                   mask.shape)
+    graspness, graspable = read_graspness_maps(
+        unit.grasps_dir / ref.scene / f"{ref.frame:04d}_graspness.npz", mask.shape)
     samples = []
     for inst_id in ref.inst_ids:
         inst, key = labels[inst_id], sample_key(ref.scene, ref.frame, inst_id)
@@ -139,6 +148,7 @@ def frame_samples(unit: ShardUnit, ref: FrameRef, models: _Models,
         scale = inst.scale
         samples.append({
             **observed, "graspness": point_graspness(graspness, observed["pixels"]),
+            "graspable": point_graspable(graspable, observed["pixels"]),
             "key": key, "scene": int(ref.scene), "frame": ref.frame, "inst_id": inst_id,
             "class_id": inst.class_id, "model_id": inst.model_id, "sRT": inst.sRT,
             "scale": scale, "size": inst.size, "metric_size": inst.size * scale,
