@@ -1,0 +1,3 @@
+"""``kgdata ingest``: released datasets read into kgdata runs (:mod:`kgdata.ingest.stage`)."""
+
+STAGE = "ingest"
