@@ -67,17 +67,19 @@ SCENE_OFFSETS = {"camera/train": (0, 30000), "camera/val": (30000, 10000),
 
 
 def refuse_output_inside(data_root: Path, out_dir: Path) -> None:
-    """Refuse an output folder that is the data root or lies inside it (links resolved).
+    """Refuse an output folder that is the data root or lies inside it, as written or with
+    links resolved (a link in the root leads out of it).
 
     Raises
     ------
     InputError
         Naming the output folder.
     """
-    root, out = Path(data_root).resolve(), Path(out_dir).resolve()
-    if out == root or root in out.parents:
-        raise InputError(out_dir, f"the output lies inside the released data at {root}: "
-                         "choose a folder outside it")
+    for root, out in ((Path(os.path.abspath(data_root)), Path(os.path.abspath(out_dir))),
+                      (Path(data_root).resolve(), Path(out_dir).resolve())):
+        if out == root or root in out.parents:
+            raise InputError(out_dir, f"the output lies inside the released data at {root}: "
+                             "choose a folder outside it")
 
 
 def present_splits(data_root: Path, config: IngestNocsConfig) -> list[ReleaseSplit]:
