@@ -9,6 +9,7 @@ import typer
 import kgdata
 from kgdata_cli.export import app as export_app
 from kgdata_cli.grasp import app as grasp_app
+from kgdata_cli.ingest import app as ingest_app
 from kgdata_cli.normalize import normalize
 from kgdata_cli.prior import app as prior_app
 from kgdata_cli.render import render
@@ -47,6 +48,7 @@ app.command("samples")(samples)
 app.command("normalize")(normalize)
 app.add_typer(prior_app, name="prior")
 app.add_typer(grasp_app, name="grasp")
+app.add_typer(ingest_app, name="ingest")
 app.command("render")(render)
 app.command("verify")(verify)
 app.command("shard")(shard)
