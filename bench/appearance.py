@@ -59,6 +59,7 @@ from sklearn.model_selection import StratifiedKFold, cross_val_predict  # noqa: 
 from sklearn.pipeline import make_pipeline  # noqa: E402
 from sklearn.preprocessing import StandardScaler  # noqa: E402
 
+from kgdata.color import LUMA  # noqa: E402
 from kgdata.config import (  # noqa: E402
     LightConfig,
     NormalizeConfig,
@@ -75,7 +76,6 @@ from kgdata.render.background import (  # noqa: E402
     support_region,
 )
 from kgdata.render.camera import backproject  # noqa: E402
-from kgdata.render.shading import LUMA  # noqa: E402
 from kgdata.render.stage import run_render  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]

@@ -44,7 +44,7 @@ from kgdata.grasp.gripper import PRESETS, gripper_geometry  # noqa: E402
 from kgdata.grasp.labels import label_points, prepare_object  # noqa: E402
 from kgdata.grasp.stage import run_grasp_objects  # noqa: E402
 from kgdata.pipeline.executors import LocalExecutor  # noqa: E402
-from kgdata.synth.shapes import generate_instance  # noqa: E402
+from kgdata.shapes.procedural import generate_instance  # noqa: E402
 from tests.grasp_fixtures import make_model  # noqa: E402
 
 GEOMETRY = gripper_geometry(PRESETS["graspnet"])

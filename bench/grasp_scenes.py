@@ -16,7 +16,7 @@ in a ring on a table, several frames, one process (1 core).
   models, a bounding-sphere broad phase, then ``fcl.collide`` for every (pose, obstacle) pair
   left; the table as an exact half-space test of the gripper's hull.
 - **kgdata** (``collision = "fast"``, the default): distance-field certificates and exact
-  triangle tests in compiled loops (``kgdata/grasp/certificates.py``); and with
+  triangle tests in compiled loops (``kgdata/grasp/scene_collision.py``); and with
   ``collision_scope = "observed"`` only the candidates whose graspness reaches an observed
   point.
 
@@ -52,7 +52,7 @@ from kgdata.grasp.stage import run_grasp_objects, run_grasp_scenes  # noqa: E402
 from kgdata.io import nocs  # noqa: E402
 from kgdata.io.grasps import read_graspness, read_label_grid  # noqa: E402
 from kgdata.pipeline.executors import LocalExecutor  # noqa: E402
-from kgdata.synth.shapes import generate_instance  # noqa: E402
+from kgdata.shapes.procedural import generate_instance  # noqa: E402
 from tests.grasp_fixtures import make_model, on_table, write_scene  # noqa: E402
 
 OBJECTS = (("bottle", 0.2), ("bowl", 0.2), ("can", 0.15), ("mug", 0.14), ("mug", 0.13))

@@ -36,7 +36,7 @@ from kgdata.geometry import axis_aligned_rotations, nocs_normalize_points, rotat
 from kgdata.mesh.load import candidate_files, discover_instances
 from kgdata.mesh.stage import run_normalize
 from kgdata.pipeline.executors import LocalExecutor
-from kgdata.synth.templates import canonical_templates
+from kgdata.shapes.templates import canonical_templates
 
 
 def baseline_instance(source, points: int = 2048) -> None:

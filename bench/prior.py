@@ -1,6 +1,6 @@
 """Benchmark of ``kgdata prior`` on procedural instances: cost against the number of instances.
 
-For n = 10, 50, 200 instances of each category (procedural, :mod:`kgdata.synth.shapes`, 2048
+For n = 10, 50, 200 instances of each category (procedural, :mod:`kgdata.shapes.procedural`, 2048
 surface points each as ``kgdata normalize`` writes them) at Np = 1024, prints the seconds of the
 categorical model (KGM) and of the DPM, the growth per instance, and, in the same run and the
 same unit (seconds on one core), a baseline on the same instances and its ratio to kgdata:
@@ -37,7 +37,7 @@ from kgdata.prior.dpm import instance_deltas
 from kgdata.prior.kgm import KnowledgeGuidedModel, even_subset, lloyd_kmeans, to_unit_box
 from kgdata.prior.registration import fit_similarity
 from kgdata.seeding import unit_rng
-from kgdata.synth.shapes import generate_instance
+from kgdata.shapes.procedural import generate_instance
 
 
 def procedural_clouds(category: str, n: int, points: int = 2048) -> list[np.ndarray]:

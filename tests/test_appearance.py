@@ -481,7 +481,8 @@ def test_noise_level_reads_the_sensor_not_the_table_texture():
 def test_light_colour_is_read_from_the_bright_surfaces_not_the_table():
     """A green table with a few white and grey objects under a warm light: the balance is the
     light's (the objects'), not the table's."""
-    from kgdata.render.shading import LUMA, table_statistics, to_linear
+    from kgdata.color import LUMA, to_linear
+    from kgdata.render.shading import table_statistics
 
     light = np.array([1.08, 1.0, 0.88])
     image = np.zeros((240, 320, 3))
@@ -501,12 +502,12 @@ def test_matched_ambient_light_comes_from_above_with_the_tables_bounce():
     """Matched lights: the table top shows the background's table luminance for the drawn
     table albedo, which is the ambient light's bounce from below: a side gets the mean of sky
     and bounce, an underside the bounce only, the table itself the whole ambient level."""
+    from kgdata.color import to_linear
     from kgdata.render.shading import (
         Lighting,
         irradiance,
         random_lighting,
         table_irradiance,
-        to_linear,
     )
 
     normal = np.array([0.0, -0.6, -0.8])
@@ -535,7 +536,8 @@ def test_metals_reflect_the_ambient_light_they_do_not_scatter():
     """Ambient light only: a dielectric scatters ``ambient(n)``; a metal keeps a fifth of that
     and reflects the rest of its share as ``ambient(r)`` along the mirror direction, so a metal
     top facing the camera half-on is about as bright as the dielectric, not a dark grey."""
-    from kgdata.render.shading import Lighting, shade, to_display, to_linear
+    from kgdata.color import to_display, to_linear
+    from kgdata.render.shading import Lighting, shade
 
     up, ground, ambient = np.array([0.0, -0.6, -0.8]), 0.3, 0.7
     normals = np.array([up, [0.0, 0.6, -0.8], [0.8, 0.0, -0.6]])

@@ -18,7 +18,7 @@ from kgdata.grasp.force_closure import FRICTION_LEVELS
 from kgdata.grasp.gripper import PRESETS
 from kgdata.grasp.scenes import COLD_WORKER_MEMORY_BOUND_MIB, WORKER_MEMORY_BOUND_MIB
 from kgdata.io.grasps import LABEL_FORMAT, LabelGrid, write_grasp_labels, write_label_part
-from kgdata.synth.shapes import generate_instance
+from kgdata.shapes.procedural import generate_instance
 from tests.grasp_fixtures import make_model, on_table, write_scene
 
 POINTS, VIEWS, ANGLES, DEPTHS = 3000, 300, 12, (0.01, 0.02, 0.03, 0.04)

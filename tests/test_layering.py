@@ -32,10 +32,11 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("synth", ("kgdata.synth", "kgdata.synth.*")),
     ("domain", ("kgdata.prior", "kgdata.prior.*", "kgdata.grasp", "kgdata.grasp.*",
                 "kgdata.render", "kgdata.render.*", "kgdata.shard", "kgdata.shard.*",
-                "kgdata.report")),
+                "kgdata.figures")),
     ("io", ("kgdata.io", "kgdata.io.*")),
+    ("shapes", ("kgdata.shapes", "kgdata.shapes.*")),
     ("mesh", ("kgdata.mesh", "kgdata.mesh.*")),
-    ("core", ("kgdata", "kgdata.errors", "kgdata.categories", "kgdata.config",
+    ("core", ("kgdata", "kgdata.errors", "kgdata.categories", "kgdata.color", "kgdata.config",
               "kgdata.geometry", "kgdata.seeding")),
 ]
 RANK = {name: rank for rank, (name, _) in enumerate(reversed(LAYERS))}

@@ -28,7 +28,7 @@ from kgdata.io.models import read_model
 from kgdata.mesh.stage import run_normalize
 from kgdata.pipeline.executors import LocalExecutor
 from kgdata.seeding import unit_rng
-from kgdata.synth.shapes import generate_instance
+from kgdata.shapes.procedural import generate_instance
 from kgdata_cli.main import app
 
 runner = CliRunner()

@@ -23,7 +23,7 @@ from kgdata.prior.kgm import KnowledgeGuidedModel, lloyd_kmeans
 from kgdata.prior.registration import Similarity, fit_similarity
 from kgdata.prior.stage import category_folders, run_prior, run_prior_update
 from kgdata.seeding import unit_rng
-from kgdata.synth.shapes import generate_instance
+from kgdata.shapes.procedural import generate_instance
 from kgdata_cli.prior import app
 
 runner = CliRunner()

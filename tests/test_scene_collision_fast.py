@@ -16,7 +16,7 @@ from kgdata.grasp.model_cache import model_field
 from kgdata.grasp.stage import run_grasp_objects, run_grasp_scenes
 from kgdata.io.grasps import read_graspness
 from kgdata.mesh.distance_field import distance_field, surface_lattice
-from kgdata.synth.shapes import generate_instance
+from kgdata.shapes.procedural import generate_instance
 from tests.grasp_fixtures import make_model, on_table, write_scene
 from tests.test_grasp_scenes import SMALL, random_rotations
 

@@ -16,10 +16,10 @@ from scipy.spatial import cKDTree
 from kgdata.categories import SPD_ORDER, category
 from kgdata.geometry import camera_rays
 from kgdata.seeding import unit_rng
+from kgdata.shapes.procedural import CATEGORIES, generate_instance, generate_parts
+from kgdata.shapes.templates import canonical_templates, has_template
 from kgdata.synth.background import CLUTTER, TABLE_TOP, make_table_background
 from kgdata.synth.samples import FORMATS, UNITS, write_samples
-from kgdata.synth.shapes import CATEGORIES, generate_instance, generate_parts
-from kgdata.synth.templates import canonical_templates, has_template
 
 REPO = Path(__file__).resolve().parents[1]
 SEEDS = (0, 1, 2, 3, 4)

@@ -24,8 +24,8 @@ import numpy as np
 import trimesh
 
 from kgdata.geometry import bvh_model
-from kgdata.grasp.certificates import HIT, UNKNOWN, scene_status
 from kgdata.grasp.gripper import Box, GripperGeometry, bounding_sphere
+from kgdata.grasp.scene_collision import HIT, UNKNOWN, scene_status
 from kgdata.mesh.triangle_grid import triangle_grid
 
 #: Opening step of the cached gripper BVHs in the scene stage (m).
@@ -228,7 +228,7 @@ def _typed_list(arrays) -> numba.typed.List:
 
 def _kernel_inputs(geometry: GripperGeometry, plane, poses: np.ndarray, centres: np.ndarray,
                    radii: np.ndarray, fields: list, grids: list) -> tuple:
-    """The arrays :func:`~kgdata.grasp.certificates.scene_status` takes after the poses."""
+    """The arrays :func:`~kgdata.grasp.scene_collision.scene_status` takes after the poses."""
     boxes = np.asarray([(*b.x, *b.beta, *b.y, *b.alpha, *b.z) for b in geometry.solids],
                        np.float64).reshape(-1, 10)
     hull = np.column_stack([geometry.hull_vertices, geometry.hull_alpha, geometry.hull_beta])
@@ -275,7 +275,7 @@ class SceneCollider:
         normal pointing to the free side, or ``None``.
     fields
         One :class:`~kgdata.mesh.distance_field.DistanceField` per obstacle (its frame): the
-        fast path (:mod:`kgdata.grasp.certificates`); ``None``: FCL for every pair.
+        fast path (:mod:`kgdata.grasp.scene_collision`); ``None``: FCL for every pair.
     grids
         One :class:`~kgdata.mesh.triangle_grid.TriangleGrid` per obstacle for the fast path's
         exact tests; ``None``: built here from the meshes.

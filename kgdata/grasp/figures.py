@@ -1,6 +1,6 @@
 """Pictures of the grasp stages: a gripper, the best grasps on an object, a graspness heat map.
 
-Matplotlib with the Agg backend (:mod:`kgdata.report` selects it); PNGs written atomically.
+Matplotlib with the Agg backend (:mod:`kgdata.figures` selects it); PNGs written atomically.
 """
 
 from __future__ import annotations
@@ -10,10 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
+from kgdata.figures import plt
 from kgdata.grasp.candidates import fibonacci_views, grasp_rotations, inplane_angles
 from kgdata.grasp.gripper import GripperGeometry
 from kgdata.io.atomic import write_bytes
-from kgdata.report import plt
 
 
 def _save(figure, path: Path) -> Path:

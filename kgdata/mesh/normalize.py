@@ -47,7 +47,7 @@ from kgdata.mesh.sample import sample_points_with_normals, sample_surface
 from kgdata.mesh.units import decide_units
 from kgdata.pipeline.units import UnitResult
 from kgdata.seeding import unit_rng
-from kgdata.synth.templates import canonical_templates
+from kgdata.shapes.templates import canonical_templates
 
 STAGE = "normalize"
 #: Surface samples used for the orientation search.

@@ -13,13 +13,13 @@ from pathlib import Path
 from typing import Any
 
 from kgdata.config import NormalizeConfig
+from kgdata.figures import models_overview
 from kgdata.io.atomic import write_json
 from kgdata.mesh.load import discover_instances
 from kgdata.mesh.normalize import STAGE, NormalizeUnit, check_sources, normalize_unit
 from kgdata.pipeline.batch import batch_report, run_batch
 from kgdata.pipeline.executors import Executor
 from kgdata.pipeline.units import UnitResult
-from kgdata.report import models_overview
 
 
 def run_normalize(config: NormalizeConfig, src: Path, out_dir: Path,
@@ -38,7 +38,7 @@ def run_normalize(config: NormalizeConfig, src: Path, out_dir: Path,
     on_result
         Called with each :class:`UnitResult` as it completes.
     figure
-        Also write ``overview.png`` (:func:`kgdata.report.models_overview`).
+        Also write ``overview.png`` (:func:`kgdata.figures.models_overview`).
 
     Returns
     -------

@@ -8,8 +8,8 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
+from kgdata.figures import ORTHOGRAPHIC_VIEWS, nocs_colors
 from kgdata.io.atomic import write_bytes
-from kgdata.report import ORTHOGRAPHIC_VIEWS, nocs_colors
 
 
 def prior_figure(category: str, model: np.ndarray, std: np.ndarray, baseline: np.ndarray,

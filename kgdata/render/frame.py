@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from kgdata.color import to_display, to_linear
 from kgdata.config import RenderConfig
 from kgdata.io.nocs import (
     BACKGROUND_ID,
@@ -40,8 +41,6 @@ from kgdata.render.shading import (
     random_lighting,
     shade,
     table_irradiance,
-    to_display,
-    to_linear,
 )
 from kgdata.render.shadows import receiver_visibility, shadow_map, visibility
 

@@ -62,8 +62,8 @@ from kgdata.render.pool import (
     worker_renderer,
 )
 from kgdata.render.sheet import annotate, contact_sheet, frame_panel
+from kgdata.render.textures import procedural_appearance
 from kgdata.seeding import unit_rng
-from kgdata.synth.textures import procedural_appearance
 
 SCENE_RECORD = "scene.json"
 #: The frames of an unfinished scene that are complete (hidden: a working file).

@@ -1,7 +1,8 @@
 """Shading of the colour image from the normal pass: randomised lights and materials.
 
 In linear light, as a camera sees it: the albedo (display values, sRGB-encoded) is decoded
-(:func:`to_linear`), lit, and the result encoded again (:func:`to_display`), so half the
+(:func:`kgdata.color.to_linear`), lit, and the result encoded again
+(:func:`kgdata.color.to_display`), so half the
 irradiance shows as about 73 % of the display level, not 50 % (shading in display values makes
 every slope and shadow too dark). Blinn-Phong, two-sided (a normal facing away from the camera
 is flipped, so the inside of a bowl is lit): ``colour = albedo · (ambient(n) + Σ E_l v_l max(0,
@@ -29,23 +30,9 @@ import cv2
 import numba
 import numpy as np
 
+from kgdata.color import LUMA, to_linear
 from kgdata.config import LightConfig
 from kgdata.render.background import Plane
-
-
-def to_linear(display: np.ndarray) -> np.ndarray:
-    """sRGB display values in [0, 1] -> linear light (IEC 61966-2-1), same shape and dtype."""
-    display = np.asarray(display)
-    return np.where(display <= 0.04045, display / 12.92,
-                    ((display + 0.055) / 1.055) ** 2.4).astype(display.dtype)
-
-
-def to_display(linear: np.ndarray) -> np.ndarray:
-    """Linear light in [0, 1] -> sRGB display values (the inverse of :func:`to_linear`)."""
-    linear = np.asarray(linear)
-    return np.where(linear <= 0.0031308, linear * 12.92,
-                    1.055 * np.maximum(linear, 0.0031308) ** (1 / 2.4) - 0.055
-                    ).astype(linear.dtype)
 
 
 @dataclass
@@ -78,8 +65,6 @@ class Lighting:
 BRIGHT_SHARE = 0.03
 #: Channel level (8-bit) from which a pixel counts as clipped.
 CLIPPED = 250
-#: Rec. 709 luminance weights of linear or display RGB.
-LUMA = np.array([0.2126, 0.7152, 0.0722])
 
 
 def table_statistics(color: np.ndarray, mask: np.ndarray) -> tuple[float, np.ndarray]:

@@ -8,8 +8,8 @@ Layout written under ``out_dir``::
     backgrounds/table_000/{color.png, depth.png, intrinsics.json, plane.json}
     manifest.json                          the truth about every file (see below)
 
-The meshes are procedural instances (:mod:`kgdata.synth.shapes`) with procedural materials
-(:mod:`kgdata.synth.textures`), stored the way real data arrives: OBJ with an MTL and a PNG
+The meshes are procedural instances (:mod:`kgdata.shapes.procedural`) with procedural materials
+(:mod:`kgdata.render.textures`), stored the way real data arrives: OBJ with an MTL and a PNG
 texture (the split bottle's cap with a plain MTL colour: two materials), GLB with the texture
 embedded, PLY with the texture baked into vertex colours, STL without appearance; in metres,
 centimetres or millimetres, z-up or y-up, with an arbitrary yaw about the up axis and the
@@ -29,10 +29,10 @@ from PIL import Image
 
 from kgdata.geometry import rotation_about_y
 from kgdata.io.atomic import write_bytes, write_json
+from kgdata.render.textures import plausible_albedo, procedural_appearance
 from kgdata.seeding import unit_rng
+from kgdata.shapes.procedural import CATEGORIES, generate_parts
 from kgdata.synth.background import make_table_background
-from kgdata.synth.shapes import CATEGORIES, generate_parts
-from kgdata.synth.textures import plausible_albedo, procedural_appearance
 
 #: Side (px) of the sample textures (small: samples/ stays a few MB).
 SAMPLE_TEXTURE_PX = 128

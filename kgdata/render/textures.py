@@ -26,8 +26,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from kgdata.color import LUMA
 from kgdata.mesh.appearance import Appearance, Material
-from kgdata.render.shading import LUMA
 
 #: Side of the procedural textures (pixels).
 TEXTURE_PX = 256

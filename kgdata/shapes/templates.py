@@ -16,7 +16,7 @@ import numpy as np
 from kgdata.geometry import nocs_normalize_points
 from kgdata.mesh.sample import sample_surface
 from kgdata.seeding import unit_rng
-from kgdata.synth.shapes import CATEGORIES, generate_instance
+from kgdata.shapes.procedural import CATEGORIES, generate_instance
 
 TEMPLATES_PER_CATEGORY = 6
 
