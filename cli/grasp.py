@@ -10,6 +10,7 @@ import typer
 
 from kgdata.config import GraspObjectsConfig, GraspScenesConfig
 from kgdata_cli.progress import (
+    Workers,
     config_fields,
     console,
     exit_codes,
@@ -26,7 +27,6 @@ app.add_typer(gripper_app, name="gripper")
 #: options of GraspObjectsConfig and GraspScenesConfig fields: help and default from the field
 option, default = config_fields(GraspObjectsConfig)
 scene_option, scene_default = config_fields(GraspScenesConfig)
-_WORKERS = typer.Option(help="Worker processes (default: all CPUs).")
 _STRICT = typer.Option("--strict/--keep-going", help="Stop at the first failure instead of going "
                        "on.")
 
@@ -56,7 +56,7 @@ def objects(
         "collision_spacing"),
     block_points: Annotated[int, option("block_points")] = default("block_points"),
     seed: Annotated[int, option("seed")] = default("seed"),
-    workers: Annotated[int | None, _WORKERS] = None,
+    workers: Workers = None,
     strict: Annotated[bool, _STRICT] = False,
 ) -> None:
     """Label every model with GraspNet-1Billion's semantics: per candidate and depth, the jaws
@@ -105,7 +105,7 @@ def scenes(
     collision_scope: Annotated[str, scene_option("collision_scope")] = scene_default(
         "collision_scope"),
     figure: Annotated[bool, scene_option("figure")] = scene_default("figure"),
-    workers: Annotated[int | None, _WORKERS] = None,
+    workers: Workers = None,
     strict: Annotated[bool, _STRICT] = False,
 ) -> None:
     """Scene collision labels (the gripper against the other objects and the table) and

@@ -10,7 +10,14 @@ import typer
 from kgdata.config import NormalizeConfig
 from kgdata.mesh.stage import run_normalize
 from kgdata.pipeline.executors import LocalExecutor
-from kgdata_cli.progress import config_fields, console, make_config, report_table, run_with_progress
+from kgdata_cli.progress import (
+    Workers,
+    config_fields,
+    console,
+    make_config,
+    report_table,
+    run_with_progress,
+)
 
 #: options of NormalizeConfig fields: help and default from the field
 option, default = config_fields(NormalizeConfig)
@@ -32,8 +39,7 @@ def normalize(
     points: Annotated[int, option("points")] = default("points"),
     mesh_glob: Annotated[str | None, option("mesh_glob")] = default("mesh_glob"),
     seed: Annotated[int, option("seed")] = default("seed"),
-    workers: Annotated[int | None, typer.Option(
-        help="Worker processes (default: all CPUs).")] = None,
+    workers: Workers = None,
     strict: Annotated[bool, typer.Option(
         "--strict/--keep-going", help="Stop at the first failure instead of going on.")] = False,
     figure: Annotated[bool, typer.Option(

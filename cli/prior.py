@@ -16,7 +16,14 @@ from typer.core import TyperGroup
 from kgdata.config import PriorConfig
 from kgdata.pipeline.executors import LocalExecutor
 from kgdata.prior.stage import run_prior, run_prior_update
-from kgdata_cli.progress import config_fields, console, make_config, report_table, run_with_progress
+from kgdata_cli.progress import (
+    Workers,
+    config_fields,
+    console,
+    make_config,
+    report_table,
+    run_with_progress,
+)
 
 #: options of PriorConfig fields: help and default from the field
 option, default = config_fields(PriorConfig)
@@ -34,7 +41,6 @@ class _BuildByDefault(TyperGroup):
 app = typer.Typer(cls=_BuildByDefault, no_args_is_help=True,
                   help="Categorical priors: KGM, mean-shape baseline and DPM per category.")
 
-Workers = Annotated[int | None, typer.Option(help="Worker processes (default: all CPUs).")]
 Strict = Annotated[bool, typer.Option("--strict/--keep-going",
                                       help="Stop at the first failed category.")]
 

@@ -8,7 +8,7 @@ import inspect
 import re
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
@@ -28,6 +28,10 @@ from kgdata.io.lock import refuse_if_running
 from kgdata.pipeline.batch import BatchAborted
 
 console = Console(stderr=True)
+
+#: ``--workers``, as every command takes it: at least 1 (typer names the option otherwise).
+Workers = Annotated[int | None, typer.Option(min=1, help="Worker processes, at least 1 "
+                                             "(default: all CPUs).")]
 
 
 @contextlib.contextmanager

@@ -11,7 +11,7 @@ from pydantic import ValidationError
 from kgdata.config import validation_message
 from kgdata.errors import KgdataError
 from kgdata.pipeline.recipe import load_recipe, stage_config
-from kgdata_cli.progress import console, report_table, run_with_progress
+from kgdata_cli.progress import Workers, console, report_table, run_with_progress
 
 
 def render(
@@ -37,8 +37,7 @@ def render(
         help="Fewest visible pixels per object.")] = None,
     depth_noise: Annotated[str | None, typer.Option(help="none or kinect.")] = None,
     seed: Annotated[int | None, typer.Option(help="Recipe seed.")] = None,
-    workers: Annotated[int | None, typer.Option(
-        help="Worker processes (default: all CPUs).")] = None,
+    workers: Workers = None,
     strict: Annotated[bool, typer.Option(
         "--strict/--keep-going", help="Stop at the first failed scene.")] = False,
 ) -> None:

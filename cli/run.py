@@ -10,10 +10,15 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from kgdata.pipeline.executors import DaskExecutor, LocalExecutor, use_executor
+from kgdata.pipeline.executors import (
+    SCHEDULER_TIMEOUT,
+    DaskExecutor,
+    LocalExecutor,
+    use_executor,
+)
 from kgdata.pipeline.recipe import load_recipe
 from kgdata.pipeline.run import run_recipe
-from kgdata_cli.progress import console, exit_codes, unit_progress
+from kgdata_cli.progress import Workers, console, exit_codes, unit_progress
 
 
 def run(
@@ -21,12 +26,12 @@ def run(
                                            show_default=False)],
     out: Annotated[Path | None, typer.Option(
         "--out", "-o", help="Output folder (overrides the recipe's 'out').")] = None,
-    workers: Annotated[int | None, typer.Option(
-        help="Local worker processes (default: all CPUs).")] = None,
+    workers: Workers = None,
     dask_local: Annotated[int | None, typer.Option(
-        help="Run on a local Dask cluster of this many worker processes.")] = None,
+        min=1, help="Run on a local Dask cluster of this many worker processes.")] = None,
     scheduler: Annotated[str | None, typer.Option(
-        help="Run on the Dask cluster of this scheduler, e.g. tcp://HOST:8786.")] = None,
+        help="Run on the Dask cluster of this scheduler, e.g. tcp://HOST:8786 (refused when "
+             f"it does not answer within {SCHEDULER_TIMEOUT:g} s).")] = None,
     strict: Annotated[bool, typer.Option(
         "--strict/--keep-going", help="Stop at the first failure instead of going on.")] = False,
     as_json: Annotated[bool, typer.Option(
@@ -39,7 +44,7 @@ def run(
         raise typer.BadParameter("give --dask-local or --scheduler, not both")
     with exit_codes():
         loaded = load_recipe(recipe, out)
-        if scheduler or dask_local:
+        if scheduler is not None or dask_local is not None:
             executor = DaskExecutor(scheduler, dask_local)
             context = executor
         else:

@@ -8,7 +8,14 @@ from typing import Annotated
 import typer
 
 from kgdata.config import ShardConfig
-from kgdata_cli.progress import config_fields, console, make_config, report_table, run_with_progress
+from kgdata_cli.progress import (
+    Workers,
+    config_fields,
+    console,
+    make_config,
+    report_table,
+    run_with_progress,
+)
 
 #: options of ShardConfig fields: help and default from the field
 option, default = config_fields(ShardConfig)
@@ -34,8 +41,7 @@ def shard(
     val_fraction: Annotated[float, option("val_fraction")] = default("val_fraction"),
     compression: Annotated[str, option("compression")] = default("compression"),
     seed: Annotated[int, option("seed")] = default("seed"),
-    workers: Annotated[int | None, typer.Option(
-        help="Worker processes (default: all CPUs).")] = None,
+    workers: Workers = None,
     strict: Annotated[bool, typer.Option(
         "--strict/--keep-going", help="Stop at the first failed shard.")] = False,
 ) -> None:

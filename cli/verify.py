@@ -11,7 +11,7 @@ from rich.table import Table
 from kgdata.config import VerifyConfig
 from kgdata.pipeline.executors import LocalExecutor
 from kgdata.verify.stage import run_verify
-from kgdata_cli.progress import config_fields, console, make_config, run_with_progress
+from kgdata_cli.progress import Workers, config_fields, console, make_config, run_with_progress
 
 #: options of VerifyConfig fields: help and default from the field
 option, default = config_fields(VerifyConfig)
@@ -26,8 +26,7 @@ def verify(
     max_scale: Annotated[float, option("max_scale")] = default("max_scale"),
     min_iou: Annotated[float, option("min_iou")] = default("min_iou"),
     intrinsics: Annotated[str | None, option("intrinsics")] = default("intrinsics"),
-    workers: Annotated[int | None, typer.Option(
-        help="Worker processes (default: all CPUs).")] = None,
+    workers: Workers = None,
 ) -> None:
     """Check files, encodings, mask/meta/label consistency and the poses recovered from the
     NOCS map and depth (Umeyama); exit code 1 on any failure."""

@@ -13,6 +13,7 @@ import contextvars
 import dataclasses
 import multiprocessing
 import os
+import re
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import PurePath
@@ -20,6 +21,7 @@ from typing import Any, Protocol
 
 from pydantic import BaseModel
 
+from kgdata.errors import ConfigError
 from kgdata.pipeline.units import UnitResult, run_unit
 
 _CURRENT: contextvars.ContextVar[Executor | None] = contextvars.ContextVar(
@@ -27,6 +29,10 @@ _CURRENT: contextvars.ContextVar[Executor | None] = contextvars.ContextVar(
 
 #: Units in flight per worker.
 WINDOW_PER_WORKER = 2
+#: Seconds a Dask scheduler has to answer before its address is refused.
+SCHEDULER_TIMEOUT = 10.0
+#: A scheduler address: ``[PROTOCOL://]HOST:PORT`` (an IPv6 host in brackets).
+_ADDRESS = re.compile(r"(?:(?:tcp|tls|ws|wss|ucx)://)?(?:[\w.\-]+|\[[0-9a-fA-F:]+\]):(\d{1,5})")
 
 
 def default_workers() -> int:
@@ -40,6 +46,34 @@ class Executor(Protocol):
 
     def map(self, fn: Callable[[Any], UnitResult],
             units: Sequence[tuple[str, Any]]) -> Iterator[UnitResult]: ...
+
+
+def check_workers(option: str, workers: int | None) -> None:
+    """Refuse a worker count below 1 (``None``: the default), naming ``option``.
+
+    Raises
+    ------
+    ConfigError
+        ``option: N: ...``.
+    """
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                or workers < 1):
+        raise ConfigError(f"{option}: {workers!r}: give at least 1 worker process")
+
+
+def check_scheduler_address(address: str) -> None:
+    """Refuse what is no scheduler address (``[tcp|tls|ws|wss|ucx://]HOST:PORT``, port 1 to
+    65535), naming it.
+
+    Raises
+    ------
+    ConfigError
+        ``scheduler 'ADDRESS': ...``.
+    """
+    match = _ADDRESS.fullmatch(address)
+    if match is None or not 1 <= int(match.group(1)) <= 65535:
+        raise ConfigError(f"scheduler {address!r}: not a Dask scheduler address (give "
+                          "tcp://HOST:PORT, e.g. tcp://10.0.0.5:8786)")
 
 
 def current_executor() -> Executor | None:
@@ -63,11 +97,13 @@ class LocalExecutor:
     Parameters
     ----------
     workers
-        Processes; 1 runs the units in this process. Default: the usable CPU count.
+        Processes, at least 1 (:class:`ConfigError` otherwise); 1 runs the units in this
+        process. Default: the usable CPU count.
     """
 
     def __init__(self, workers: int | None = None):
-        self.workers = default_workers() if workers is None else max(1, int(workers))
+        check_workers("workers", workers)
+        self.workers = default_workers() if workers is None else workers
 
     def map(self, fn, units):
         workers = min(self.workers, max(1, len(units)))
@@ -105,13 +141,18 @@ class DaskExecutor:
     Parameters
     ----------
     scheduler
-        Address such as ``tcp://HOST:8786``; ``None`` starts a ``LocalCluster``.
+        Address such as ``tcp://HOST:8786``; ``None`` starts a ``LocalCluster``. A malformed
+        address, or a scheduler that does not answer within :data:`SCHEDULER_TIMEOUT` seconds,
+        is a :class:`ConfigError` naming it.
     n_workers
-        Worker processes of the local cluster (one thread each).
+        Worker processes of the local cluster (one thread each), at least 1.
     """
 
     def __init__(self, scheduler: str | None = None, n_workers: int | None = None,
                  retries: int = 2):
+        check_workers("n_workers", n_workers)
+        if scheduler is not None:
+            check_scheduler_address(scheduler)
         from distributed import Client, LocalCluster
 
         self.retries = retries
@@ -122,7 +163,11 @@ class DaskExecutor:
             self.client = Client(self._cluster)
         else:
             self._cluster = None
-            self.client = Client(scheduler)
+            try:
+                self.client = Client(scheduler, timeout=SCHEDULER_TIMEOUT)
+            except (OSError, ValueError) as exc:
+                raise ConfigError(f"scheduler {scheduler!r}: no Dask scheduler answered within "
+                                  f"{SCHEDULER_TIMEOUT:g} s ({exc})") from None
 
     @property
     def workers(self) -> int:
