@@ -34,8 +34,6 @@ ITERATIONS = 128
 SAMPLE = 5
 INLIER_SHARE = 0.1
 CONFIDENCE = 0.99
-#: Hypotheses whose residuals are computed at once (memory: this many × N × 3 float64).
-_CHUNK = 16
 #: A mug's handle counts as visible with this many pixels beyond its body (kgdata's render
 #: rule: NOCS x beyond the body's radius, the largest |z|, plus 0.02).
 HANDLE_MIN_PX = 10
@@ -87,27 +85,18 @@ def ransac_similarity(source: np.ndarray, target: np.ndarray, rng: np.random.Gen
 
     source: (N, 3) NOCS points; target: (N, 3) camera points (m), N >= ``SAMPLE``.
     """
-    count = len(source)
     diameter = 2.0 * float(np.linalg.norm(source - source.mean(axis=0), axis=1).max())
-    draws = rng.integers(count, size=(ITERATIONS, SAMPLE))
+    draws = rng.integers(len(source), size=(ITERATIONS, SAMPLE))
     best_share, best_inliers = 0.0, None
-    for start in range(0, ITERATIONS, _CHUNK):
-        hypotheses = [umeyama(source[d], target[d]) for d in draws[start:start + _CHUNK]]
-        scales = np.array([h[0] for h in hypotheses])
-        rotations = np.stack([h[1] for h in hypotheses])
-        translations = np.stack([h[2] for h in hypotheses])
-        moved = scales[:, None, None] * np.einsum("nj,hij->hni", source, rotations)
-        residuals = np.linalg.norm(moved + translations[:, None, :] - target, axis=2)
-        inliers = residuals < (scales * INLIER_SHARE * diameter)[:, None]
-        for offset, row in enumerate(inliers):
-            share = float(row.mean())
-            if share > best_share:
-                best_share, best_inliers = share, row
-            if 1.0 - (1.0 - best_share ** SAMPLE) ** (start + offset) > CONFIDENCE:
-                break
-        else:
-            continue
-        break
+    for iteration, drawn in enumerate(draws):
+        scale, rotation, translation = umeyama(source[drawn], target[drawn])
+        hypothesis = similarity_matrix(scale, rotation, translation)
+        inliers = point_distances(hypothesis, source, target) < scale * INLIER_SHARE * diameter
+        share = float(inliers.mean())
+        if share > best_share:
+            best_share, best_inliers = share, inliers
+        if 1.0 - (1.0 - best_share ** SAMPLE) ** iteration > CONFIDENCE:
+            break
     if best_inliers is None or best_share < min_inliers or best_inliers.sum() < 3:
         return None
     srt = similarity_matrix(*umeyama(source[best_inliers], target[best_inliers]))
