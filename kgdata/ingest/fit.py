@@ -117,12 +117,11 @@ def pose_difference(srt_true: np.ndarray, srt_est: np.ndarray, symmetric: bool,
 
 def match_ground_truth(instances: list[tuple[int, np.ndarray, np.ndarray]],
                        poses: np.ndarray, class_ids: np.ndarray | None) -> dict[int, int]:
-    """Which ground-truth pose belongs to which instance: ``{inst_id: row of poses}``.
+    """Which ground-truth pose belongs to which instance: ``{place in instances: row of poses}``.
 
-    instances: ``(class_id, nocs (N, 3), points (N, 3) m)`` by inst_id order (a list of
-    ``(inst_id, ...)`` is not needed: the index is the instance's place); poses: (n, 4, 4);
-    class_ids: (n,) or ``None`` (REAL test gives poses only). Each pose goes to the instance it
-    explains best (median distance), one to one, best pairs first, when that distance is under
+    instances: ``(class_id, nocs (N, 3), points (N, 3) m)`` each; poses: (n, 4, 4); class_ids:
+    (n,) or ``None`` (REAL test gives poses only). Each pose goes to the instance it explains
+    best (median distance), one to one, best pairs first, when that distance is under
     ``GT_MATCH_SHARE`` of its scale and the classes agree.
     """
     pairs = []
