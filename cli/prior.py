@@ -91,7 +91,7 @@ def update(
 
 
 def _run(job, title: str, out: Path) -> None:
-    report = run_with_progress("prior", job)
+    report = run_with_progress("prior", job, out=out)
     console.print(report_table(report, title))
     for category, summary in report["summary"].items():
         line = " ".join(f"{name} {summary[name]['symmetric']:.4f}"

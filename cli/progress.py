@@ -24,7 +24,7 @@ from rich.table import Table
 
 from kgdata.config import Config, build_config
 from kgdata.errors import ConfigError, KgdataError
-from kgdata.io.lock import refuse_if_running
+from kgdata.io.lock import refuse_if_running, refuse_unwritable
 from kgdata.pipeline.batch import BatchAborted
 
 console = Console(stderr=True)
@@ -77,23 +77,30 @@ def report_table(report: dict, title: str) -> Table:
 
 @contextlib.contextmanager
 def exit_codes() -> Iterator[None]:
-    """Library errors as exit codes: 1 when ``--strict`` stopped a batch, 2 for bad input."""
+    """Library errors as exit codes: 1 when ``--strict`` stopped a batch, 2 for bad input or an
+    output that cannot be written (an ``OSError`` the library let through is one line naming
+    the file, not a traceback)."""
     try:
         yield
     except BatchAborted as exc:
         console.print(f"[red]stopped (--strict):[/] {exc}")
         raise typer.Exit(1) from None
     except KgdataError as exc:
-        console.print(f"[red]error:[/] {exc}")
+        console.print(f"[red]error:[/] {exc}", highlight=False)
+        raise typer.Exit(2) from None
+    except OSError as exc:
+        where = exc.filename if exc.filename is not None else "output"
+        console.print(f"[red]error:[/] {where}: {exc.strerror or exc}", highlight=False)
         raise typer.Exit(2) from None
 
 
 def run_with_progress(description: str, work: Callable[[Callable, Callable], dict],
                       out: Path | None = None) -> dict:
     """``work(on_start, on_result)`` under a progress bar, with :func:`exit_codes`; refused
-    when a ``kgdata run`` holds ``out`` or a folder above it."""
+    when ``out`` cannot be written or a ``kgdata run`` holds it or a folder above it."""
     with exit_codes():
         if out is not None:
+            refuse_unwritable(out)
             refuse_if_running(out)
         with unit_progress(description) as (on_start, on_result):
             return work(on_start, on_result)

@@ -60,7 +60,7 @@ def shard(
     report = run_with_progress("write shards", lambda on_start, on_result: run_shard(
         config, scenes_dir, priors, out, LocalExecutor(workers), strict=strict,
         on_start=on_start, on_result=on_result, grasps_dir=grasps,
-        models_dir=models))
+        models_dir=models), out=out)
     console.print(report_table(report, f"shard → {out}"))
     counts = report["samples"]
     console.print(f"samples: {counts['train']} train, {counts['val']} val, "

@@ -1,4 +1,5 @@
-"""The lock of an output tree: ``<out>/.kgdata.lock``, held by a running ``kgdata run``.
+"""The lock of an output tree: ``<out>/.kgdata.lock``, held by a running ``kgdata run``; and
+the check that an output folder can be written at all (:func:`refuse_unwritable`).
 
 A run holds the file exclusively (``fcntl.flock``) for its whole life and writes its holder
 (host and pid) into it; its lock covers every folder below ``<out>``. Stage commands and the
@@ -12,7 +13,7 @@ import fcntl
 import os
 from pathlib import Path
 
-from kgdata.errors import KgdataError
+from kgdata.errors import KgdataError, OutputError
 
 LOCK_NAME = ".kgdata.lock"
 
@@ -22,6 +23,26 @@ HELD: set[Path] = set()
 
 class RunLocked(KgdataError):
     """Another kgdata run holds the output folder."""
+
+
+def refuse_unwritable(folder: Path) -> None:
+    """Refuse an output folder that cannot be written, before anything is: the folder, or the
+    nearest folder above it that exists, is a file, on a read-only file system, or not writable
+    by this user.
+
+    Raises
+    ------
+    OutputError
+        Naming the folder and why.
+    """
+    folder = Path(os.path.abspath(folder))
+    existing = next(p for p in (folder, *folder.parents) if p.exists())
+    if not existing.is_dir():
+        raise OutputError(folder, f"cannot be made: {existing} is a file, not a folder")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        read_only = os.statvfs(existing).f_flag & os.ST_RDONLY
+        why = "on a read-only file system" if read_only else "not writable by this user"
+        raise OutputError(folder, f"cannot be written: {existing} is {why}")
 
 
 def refuse_if_running(folder: Path) -> None:

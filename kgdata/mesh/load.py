@@ -4,6 +4,14 @@ Input layout: ``<category>/<instance>/...`` with any nesting below the instance 
 ``meshes/model.obj``), or a mesh file directly under a category folder (an instance named by
 its stem), or a single mesh file.
 
+Symbolic links: a category or instance that is a link to raw meshes elsewhere is followed; one
+that points into the source tree itself (a loop, a second copy) or into a kgdata output tree (a
+folder holding a run's lock, ``run.json`` or a stage's ``report.json``) is skipped with a
+warning. Inside an instance folder, links to folders are never entered and links to files are
+used only when they stay inside the instance folder; the others are listed in ``ignored``
+(:data:`LINK_NOT_FOLLOWED`) with a warning. So a ``..`` link cannot merge a tree into one
+instance, nor a link to the output make a second run read its own models.
+
 An instance folder may hold several mesh files. Collision proxies (V-HACD hulls, ``*_col.obj``)
 are ignored; the remaining files are either *alternatives* of one object (a visual mesh and a
 simplified one: they overlap almost entirely) or *parts* of one object (a bottle body, its cork
@@ -13,7 +21,9 @@ and its label: they do not). Alternatives resolve to the most detailed; parts ar
 from __future__ import annotations
 
 import fnmatch
+import json
 import logging
+import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,6 +40,13 @@ _PROXY_PATTERN = re.compile(r"(collision|vhacd|coacd|convex|(^|[_\-.])(col|coll|
 
 # Two files are alternatives of one object when their bounding boxes overlap this much (IoU).
 ALTERNATIVE_BBOX_IOU = 0.5
+
+#: Why a link inside an instance folder was not followed (its ``ignored`` reason).
+LINK_NOT_FOLLOWED = "symbolic link, not followed"
+#: Files that mark a kgdata output folder: a run's lock and record, a stage's report.
+OUTPUT_MARKERS = (".kgdata.lock", "run.json")
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -78,11 +95,6 @@ class LoadedMesh:
     warnings: list[str] = field(default_factory=list)
 
 
-def is_mesh_file(path: Path) -> bool:
-    """Whether ``path`` has a mesh suffix kgdata loads."""
-    return path.is_file() and path.suffix.lower() in MESH_SUFFIXES
-
-
 def is_collision_proxy(path: Path, root: Path) -> bool:
     """Whether ``path`` (inside ``root``) names a collision proxy by its stem or a folder."""
     parts = [p.lower() for p in path.relative_to(root).parts[:-1]] + [path.stem.lower()]
@@ -111,12 +123,13 @@ def discover_instances(src: Path, category: str | None = None) -> list[InstanceS
     if src.is_file():
         return [InstanceSource(category or src.parent.name, src.stem, src)]
     category_dirs = [(category, src)] if category else [
-        (d.name, d) for d in sorted(src.iterdir()) if d.is_dir() and not d.name.startswith(".")
+        (d.name, d) for d in sorted(src.iterdir())
+        if d.is_dir() and not d.name.startswith(".") and _followed(d, src)
     ]
     instances = []
     for name, folder in category_dirs:
         for entry in sorted(folder.iterdir()):
-            if entry.name.startswith("."):
+            if entry.name.startswith(".") or not _followed(entry, src):
                 continue
             if entry.is_dir():
                 instances.append(InstanceSource(name, entry.name, entry))
@@ -125,6 +138,61 @@ def discover_instances(src: Path, category: str | None = None) -> list[InstanceS
     if not instances:
         raise InputError(src, "no instance folders or mesh files found")
     return sorted(instances, key=lambda s: s.key)
+
+
+def is_kgdata_output(folder: Path) -> bool:
+    """Whether ``folder`` is a kgdata output: a run's lock or ``run.json``, or a stage's
+    ``report.json`` (a JSON object with ``stage`` and ``counts``)."""
+    if any((folder / name).is_file() for name in OUTPUT_MARKERS):
+        return True
+    try:
+        report = json.loads((folder / "report.json").read_text("utf-8"))
+    except (OSError, ValueError):
+        return False
+    return isinstance(report, dict) and {"stage", "counts"} <= set(report)
+
+
+def link_problem(entry: Path, src: Path) -> str | None:
+    """Why the category or instance ``entry`` of the source tree ``src`` is not to be followed,
+    or ``None`` (no link, or a link to raw meshes elsewhere)."""
+    if not entry.is_symlink():
+        return None
+    target, base = entry.resolve(), src.resolve()
+    if not target.exists():
+        return "a broken link"
+    if target.is_relative_to(base) or base.is_relative_to(target):
+        return f"a link into the source tree ({target}): a loop or a second copy"
+    if any(is_kgdata_output(folder) for folder in (target, *target.parents)):
+        return f"a link into the kgdata output {target}"
+    return None
+
+
+def _followed(entry: Path, src: Path) -> bool:
+    problem = link_problem(entry, src)
+    if problem is not None:
+        log.warning("%s: skipped, %s", entry, problem)
+    return problem is None
+
+
+def mesh_files(root: Path) -> tuple[list[Path], dict[str, str]]:
+    """Mesh files under the instance folder ``root`` (sorted), walked without following links
+    to folders; a link to a file is kept only when it resolves inside ``root``. Returns the
+    files and the links skipped, {path relative to ``root``: reason}."""
+    inside = root.resolve()
+    files, skipped = [], {}
+    for folder, dirs, names in os.walk(root):  # linked folders are listed, never entered
+        here = Path(folder)
+        for name in [*dirs, *names]:
+            path = here / name
+            if name in names and path.suffix.lower() not in MESH_SUFFIXES:
+                continue
+            if path.is_symlink() and (name in dirs or not path.resolve().is_relative_to(inside)):
+                skipped[str(path.relative_to(root))] = LINK_NOT_FOLLOWED
+            elif name in names and path.is_file():
+                files.append(path)
+    for name, reason in skipped.items():
+        log.warning("%s: %s skipped (%s)", root, name, reason)
+    return sorted(files), skipped
 
 
 def candidate_files(source: InstanceSource,
@@ -136,14 +204,14 @@ def candidate_files(source: InstanceSource,
     """
     if source.root.is_file():
         return [source.root], {}
-    files = sorted(p for p in source.root.rglob("*") if is_mesh_file(p))
+    files, links = mesh_files(source.root)
     if mesh_glob is not None:
         chosen = [p for p in files if fnmatch.fnmatch(str(p.relative_to(source.root)), mesh_glob)]
         ignored = {str(p.relative_to(source.root)): "mesh-glob" for p in files if p not in chosen}
-        return chosen, ignored
+        return chosen, {**links, **ignored}
     chosen = [p for p in files if not is_collision_proxy(p, source.root)]
     ignored = {str(p.relative_to(source.root)): "collision proxy" for p in files if p not in chosen}
-    return chosen, ignored
+    return chosen, {**links, **ignored}
 
 
 class _CollectWarnings(logging.Handler):
@@ -241,7 +309,9 @@ def load_instance(source: InstanceSource, mesh_glob: str | None = None) -> Loade
     if not files:
         reason = "no mesh files" if not ignored else "only collision proxies or unmatched files"
         raise InputError(source.root, f"{reason} ({', '.join(sorted(MESH_SUFFIXES))})")
-    loaded, warnings, errors = [], [], []
+    loaded, errors = [], []
+    warnings = [f"skipped {name} ({reason})" for name, reason in ignored.items()
+                if reason == LINK_NOT_FOLLOWED]
     for path in files:
         try:
             mesh, mesh_warnings = load_mesh_file(path)

@@ -175,6 +175,7 @@ def load_recipe(path: Path, out: Path | None = None) -> Recipe:
         settings = {name: _stage_settings(name, dict(table.get(name, {})), seed, base, out_dir,
                                           stages, configs) for name in stages}
         _check_inputs(stages, out_dir)
+        _check_out_outside_sources(settings, out_dir)
         _check_references(settings)
         _check_across_stages(settings)
     except ConfigError as exc:
@@ -243,6 +244,29 @@ def _check_inputs(stages: tuple[str, ...], out: Path) -> None:
             if source not in stages and not folder.is_dir():
                 raise ConfigError(f"stages: {name} reads {folder}, which neither exists nor is "
                                   f"made by this recipe (add {source!r} to the stages)")
+
+
+def _source_folders(settings: dict[str, Any]) -> list[tuple[str, Path]]:
+    """The folders the recipe names as inputs: (key, folder). (``render.models`` by default
+    is ``<out>/models``, which cannot hold ``out``.)"""
+    folders = [("normalize.src", settings["normalize"][0])] if "normalize" in settings else []
+    render = settings.get("render")
+    if render is not None:
+        folders += [("render.backgrounds", Path(f)) for f in render.backgrounds]
+        folders += [("render.models", Path(f)) for f in render.models]
+    return folders
+
+
+def _check_out_outside_sources(settings: dict[str, Any], out: Path) -> None:
+    """``out`` is neither a folder the recipe reads nor inside one (links resolved): the run
+    would write its records, lock and outputs into the user's sources. Checked when the recipe
+    is loaded, before anything is written."""
+    target = Path(out).resolve()
+    for key, folder in _source_folders(settings):
+        source = Path(folder).resolve()
+        if target == source or source in target.parents:
+            raise ConfigError(f"out: {out} lies inside {key} {folder}: the run would write into "
+                              "its own inputs; give an output folder outside them")
 
 
 def _check_references(settings: dict[str, Any]) -> None:

@@ -27,7 +27,7 @@ from typing import Any
 import kgdata
 from kgdata.errors import KgdataError
 from kgdata.io.atomic import clean_temp_files, write_json, write_text
-from kgdata.io.lock import HELD, LOCK_NAME, RunLocked, refuse_if_running
+from kgdata.io.lock import HELD, LOCK_NAME, RunLocked, refuse_if_running, refuse_unwritable
 from kgdata.pipeline.batch import BatchAborted
 from kgdata.pipeline.recipe import Recipe
 
@@ -41,8 +41,9 @@ class StageError(KgdataError):
 @contextlib.contextmanager
 def run_lock(out: Path) -> Iterator[None]:
     """Hold the exclusive lock of an output folder for the block (refused while another run
-    holds it or a folder above it)."""
+    holds it or a folder above it, and when it cannot be written: nothing is made then)."""
     out = Path(os.path.abspath(out))
+    refuse_unwritable(out)
     if out.parent != out:
         refuse_if_running(out.parent)
     out.mkdir(parents=True, exist_ok=True)
