@@ -134,6 +134,10 @@ def refuse_missing_models(plan: Plan, scenes_dir: Path, models_dir: Path | None)
     InputError
         Naming the folder the models were looked for in, how many are missing and an example.
     """
+    if "" in plan.models:  # an ingested release without obj_models labels no model
+        raise InputError(scenes_dir, "some labelled instances have no model (model_path is "
+                         "empty: a release ingested without its obj_models); shards carry "
+                         "each instance's model points: ingest the release with obj_models")
     missing = [folder for inst in plan.models.values()
                if not ((folder := nocs.model_folder(scenes_dir, inst, models_dir))
                        / "meta.json").is_file()]

@@ -5,6 +5,7 @@ where the run lies."""
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -67,3 +68,15 @@ def test_missing_models_fail_once_naming_the_folder_before_any_work(original, tm
     assert not (tmp_path / "out").exists()
     with pytest.raises(InputError, match=str(tmp_path / "nowhere")):
         shard(copy, tmp_path / "out", models=tmp_path / "nowhere")
+
+
+def test_instances_labelled_without_a_model_are_refused_as_such(original, tmp_path):
+    copy = tmp_path / "run"
+    shutil.copytree(original / "run", copy)
+    label = copy / "scenes" / "00000" / "0000_label.json"
+    record = json.loads(label.read_text())
+    record["instances"][0]["model_path"] = ""  # as ingest writes a release without obj_models
+    label.write_text(json.dumps(record))
+    with pytest.raises(InputError, match="have no model .* ingest the release with obj_models"):
+        shard(copy, tmp_path / "out", models=original / "elsewhere" / "models")
+    assert not (tmp_path / "out").exists()
