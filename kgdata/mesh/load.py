@@ -160,8 +160,10 @@ def link_problem(entry: Path, src: Path) -> str | None:
     target, base = entry.resolve(), src.resolve()
     if not target.exists():
         return "a broken link"
-    if target.is_relative_to(base) or base.is_relative_to(target):
-        return f"a link into the source tree ({target}): a loop or a second copy"
+    hop = Path(os.path.abspath(entry.parent / os.readlink(entry)))  # before further links
+    for lands, tree in ((target, base), (hop, Path(os.path.abspath(src)))):
+        if lands.is_relative_to(tree) or tree.is_relative_to(lands):
+            return f"a link into the source tree ({lands}): a loop or a second copy"
     if any(is_kgdata_output(folder) for folder in (target, *target.parents)):
         return f"a link into the kgdata output {target}"
     return None
