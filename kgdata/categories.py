@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 
 @dataclass(frozen=True)
 class Category:
@@ -56,3 +58,17 @@ def is_symmetric(name: str) -> bool:
     """Whether category ``name`` is symmetric about y (unknown categories: no)."""
     c = _BY_NAME.get(name)
     return bool(c and c.symmetric)
+
+
+#: A mug's handle counts as seen when at least this many of its pixels are in view ...
+HANDLE_MIN_PX = 10
+#: ... that is, pixels whose NOCS x lies beyond the body's radius (the largest |z| of the body,
+#: the handle pointing to +x) by this margin.
+HANDLE_MARGIN = 0.02
+
+
+def mug_handle_visible(nocs: np.ndarray, body_radius: float) -> bool:
+    """Whether a mug's handle is seen in the (N, 3) NOCS coordinates of its visible pixels: at
+    least ``HANDLE_MIN_PX`` of them beyond x = ``body_radius + HANDLE_MARGIN``. Without its
+    handle in view a mug is symmetric about y (NOCS, SPD)."""
+    return bool((np.asarray(nocs)[:, 0] > body_radius + HANDLE_MARGIN).sum() >= HANDLE_MIN_PX)

@@ -34,10 +34,6 @@ ITERATIONS = 128
 SAMPLE = 5
 INLIER_SHARE = 0.1
 CONFIDENCE = 0.99
-#: A mug's handle counts as visible with this many pixels beyond its body (kgdata's render
-#: rule: NOCS x beyond the body's radius, the largest |z|, plus 0.02).
-HANDLE_MIN_PX = 10
-HANDLE_MARGIN = 0.02
 #: A ground-truth pose belongs to an instance when it explains its points to within this
 #: share of its scale (median distance): far looser than any fit, far tighter than the
 #: distance between two objects.
@@ -138,9 +134,3 @@ def match_ground_truth(instances: list[tuple[int, np.ndarray, np.ndarray]],
         if place not in matched and row not in matched.values():
             matched[place] = row
     return matched
-
-
-def handle_visible(nocs: np.ndarray, body_radius: float) -> bool:
-    """Whether a mug's handle is seen: ``HANDLE_MIN_PX`` of its (N, 3) NOCS points lie beyond
-    x = ``body_radius + HANDLE_MARGIN`` (the handle points to +x)."""
-    return bool((nocs[:, 0] > body_radius + HANDLE_MARGIN).sum() >= HANDLE_MIN_PX)

@@ -29,7 +29,7 @@ explains best, :func:`kgdata.ingest.fit.match_ground_truth`), else the RANSAC Um
 An instance is left out (not labelled, its pixels background) when it has fewer than
 ``min_pixels`` pixels with depth, or, without ground truth, when the fit fails or its median
 residual exceeds ``max_residual`` of its scale. A mug's ``handle_visible`` comes from the
-ground truth where it has it, else from the NOCS map (:func:`kgdata.ingest.fit.handle_visible`,
+ground truth where it has it, else from the NOCS map (:func:`kgdata.categories.mug_handle_visible`,
 body radius from the model, else from the points seen).
 """
 
@@ -43,14 +43,13 @@ from typing import Any
 import numpy as np
 
 import kgdata
-from kgdata.categories import SPD_ORDER, is_symmetric
+from kgdata.categories import SPD_ORDER, is_symmetric, mug_handle_visible
 from kgdata.errors import InputError
 from kgdata.geometry import backproject_pixels
 from kgdata.ingest import STAGE
 from kgdata.ingest.config import IngestNocsConfig
 from kgdata.ingest.fit import (
     Fit,
-    handle_visible,
     match_ground_truth,
     pose_difference,
     ransac_similarity,
@@ -327,7 +326,7 @@ def labelled_instance(row: MetaRow, category: str, nocs_points: np.ndarray, fit:
             handle = bool(ground_truth["handle_visibility"][gt_row])
         else:
             radius = model.body_radius if model else float(np.abs(nocs_points[:, 2]).max())
-            handle = handle_visible(nocs_points, radius)
+            handle = mug_handle_visible(nocs_points, radius)
     return IngestedInstance(
         inst_id=row.inst_id, class_id=row.class_id, category=category, synset=row.synset,
         model_id=row.model_id, sRT=np.asarray(srt, float), size=np.asarray(size, float),

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from kgdata.categories import mug_handle_visible
 from kgdata.color import to_display, to_linear
 from kgdata.config import RenderConfig
 from kgdata.io.nocs import (
@@ -46,8 +47,6 @@ from kgdata.render.shadows import receiver_visibility, shadow_map, visibility
 
 #: Times the objects under ``min_visible_px`` are moved before they are dropped.
 VISIBILITY_ROUNDS = 3
-#: Handle pixels needed for a mug's handle to count as visible.
-HANDLE_MIN_PX = 10
 #: Margin (px) of the shading window around the instance pass's objects: anti-aliasing draws
 #: only pixels next to one (:func:`~kgdata.render.shading.coverage_fill`), 1 px would do.
 WINDOW_MARGIN_PX = 2
@@ -60,7 +59,7 @@ class SceneObject:
     entry: ModelEntry
     spec: ObjectSpec
     size: np.ndarray  # (3,) NOCS-space bbox extents
-    handle_x: float | None  # mugs: NOCS x beyond which a point belongs to the handle
+    body_radius: float | None  # mugs: the body's NOCS radius (beyond it lies the handle)
     appearance: Appearance  # aligned with spec.mesh's faces
     roughness: float
     metallic: float
@@ -239,8 +238,8 @@ def render_frame(renderer: SceneRenderer, background: Background, support: Suppo
     for inst_id, index in enumerate(shown_objects, 1):
         obj, where = objects[index], mask == inst_id
         handle = None
-        if obj.handle_x is not None:
-            handle = bool((coords[where][:, 0] > obj.handle_x).sum() >= HANDLE_MIN_PX)
+        if obj.body_radius is not None:
+            handle = mug_handle_visible(coords[where], obj.body_radius)
         entry = obj.entry
         instances.append(NocsInstance(
             inst_id=inst_id, class_id=entry.class_id, category=entry.category,

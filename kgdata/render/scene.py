@@ -107,12 +107,12 @@ def scene_object(entry: ModelEntry, config: RenderConfig, rng: np.random.Generat
     scale = known.typical_diagonal if config.size == "category" and known else diagonal
     if config.size_jitter > 0:
         scale *= 1.0 + rng.uniform(-config.size_jitter, config.size_jitter)
-    handle_x = None
-    if entry.category == "mug":  # the handle points to +x, beyond the body's radius (|z| max)
-        handle_x = float(np.abs(np.asarray(mesh.vertices)[:, 2]).max()) + 0.02
+    body_radius = None
+    if entry.category == "mug":  # the body's radius: the largest |z| (the handle is at +x)
+        body_radius = float(np.abs(np.asarray(mesh.vertices)[:, 2]).max())
     appearance, roughness, metallic = object_appearance(entry, mesh, config, rng)
     return SceneObject(entry, cached_spec(str(entry.path), float(scale)), bbox[0] - bbox[1],
-                       handle_x, appearance, roughness, metallic,
+                       body_radius, appearance, roughness, metallic,
                        os.path.relpath(entry.path, out_dir))
 
 
