@@ -604,8 +604,13 @@ class GraspNetExportConfig(StageConfig):
         An instance without grasp labels: ``error`` (default), or ``background`` (left out of
         the scene: label 0, no pose).
     annotations
-        Annotations per scene: the frame as annotation 0000, linked again as 0001.. (256 for
-        loaders that read GraspNet's 256 per scene unchanged; the same frame each time).
+        Annotations per scene: the frame as annotation 0000, linked again as 0001.. (256, the
+        default, is what graspnetAPI's ``GraspNet`` and ``GraspNetEval`` read per scene; the
+        same frame each time).
+    any_grid
+        Export labels of a grid other than GraspNet's 300 views x 12 angles x 4 depths (for
+        kgdata's own readers: graspnetAPI's ``loadGrasp`` and evaluation cannot decode them);
+        refused by default.
     scale_tolerance
         Largest relative difference between an instance's rendered scale and the metric size
         its labels were made at.
@@ -617,5 +622,6 @@ class GraspNetExportConfig(StageConfig):
     link: Literal["hardlink", "copy"] = "hardlink"
     unlabelled: Literal["error", "background"] = "error"
     scale_tolerance: float = Field(0.005, gt=0.0, le=0.5)
-    annotations: int = Field(1, ge=1, le=256)
+    annotations: int = Field(256, ge=1, le=256)
+    any_grid: bool = False
     force: bool = False

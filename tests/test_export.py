@@ -411,7 +411,7 @@ def grasp_run(tmp_path_factory) -> Path:
 
 def test_graspnet_export_decodes_to_grasps_on_the_scene(grasp_run, tmp_path):
     out = tmp_path / "graspnet"
-    record = run_export_graspnet(GraspNetExportConfig(), grasp_run, out)
+    record = run_export_graspnet(GraspNetExportConfig(any_grid=True), grasp_run, out)
     assert len(record["scenes"]) == 3 and len(record["objects"]) == 3  # box twice in scene 2
     checked, crossing, surface = 0, 0, []
     for scene in sorted(record["scenes"]):
@@ -485,13 +485,14 @@ def test_graspnet_export_refuses_missing_stages_and_unlabelled_objects(grasp_run
     shutil.copytree(grasp_run, copy, symlinks=True)
     shutil.rmtree(copy / "graspness")
     with pytest.raises(KgdataError, match="grasp scenes"):
-        run_export_graspnet(GraspNetExportConfig(), copy, tmp_path / "a")
+        run_export_graspnet(GraspNetExportConfig(any_grid=True), copy, tmp_path / "a")
     shutil.copytree(grasp_run / "graspness", copy / "graspness")
     (copy / "grasps" / "can" / "can_a.json").unlink()
     with pytest.raises(KgdataError, match="no grasp labels"):
-        run_export_graspnet(GraspNetExportConfig(), copy, tmp_path / "a")
+        run_export_graspnet(GraspNetExportConfig(any_grid=True), copy, tmp_path / "a")
     assert not (tmp_path / "a").exists() and not list(tmp_path.glob(".a*"))
-    record = run_export_graspnet(GraspNetExportConfig(unlabelled="background", annotations=3),
+    record = run_export_graspnet(GraspNetExportConfig(unlabelled="background", annotations=3,
+                                                      any_grid=True),
                                  copy, tmp_path / "a")
     assert record["background_instances"] and list(record["objects"].values()) == \
         ["box/box_a", "box/box_a"]

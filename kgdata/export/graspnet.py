@@ -67,12 +67,15 @@ from scipy.spatial.transform import Rotation
 from kgdata.config import GraspNetExportConfig
 from kgdata.errors import InputError
 from kgdata.export.common import ExportError, place_file, scenes_folder
+from kgdata.grasp.candidates import grasp_rotations
 from kgdata.grasp.objects import label_path
 from kgdata.io import nocs
 from kgdata.io.atomic import write_bytes, write_npy, write_text
 from kgdata.io.grasps import label_grid, read_graspness, read_label_record
 from kgdata.io.models import read_model
 from kgdata.io.npz import Streamed, write_npz
+from kgdata.io.sdf import write_sdf
+from kgdata.mesh.distance_field import surface_lattice
 from kgdata.pipeline.units import UnitResult
 
 EXPORT_FORMAT = "kgdata-export-graspnet/1"
@@ -189,6 +192,14 @@ def plan_export(run: Path, config: GraspNetExportConfig, labels_dir: Path | None
             objects[o.obj_id] = (o.key, o.labels, o.model)
         f.objects.sort(key=lambda o: o.obj_id)
     views, angles, depths = next(iter(grids)) if grids else (0, 0, 0)
+    if grids and (views, angles, depths) != GRASPNET_GRID and not config.any_grid:
+        raise ExportError(
+            f"the grasp labels' grid is {views} views x {angles} angles x {depths} depths (e.g. "
+            f"{next(iter(grids.values()))}); graspnetAPI decodes only {GRASPNET_GRID[0]} x "
+            f"{GRASPNET_GRID[1]} x {GRASPNET_GRID[2]}: relabel with the recipe's "
+            f"grasp_objects.views = {GRASPNET_GRID[0]}, grasp_objects.angles = "
+            f"{GRASPNET_GRID[1]} and {GRASPNET_GRID[2]} depths (grasp_objects.depths, the "
+            "default), or export with any_grid = true for kgdata's own readers")
     return frames, objects, {"views": views, "angles": angles, "depths": depths}
 
 
@@ -300,6 +311,8 @@ def write_scene(unit: SceneWrite) -> UnitResult:
         if o.inst_id not in order:
             raise InputError(plan.collision, f"no collision label of instance {o.inst_id}")
         block = collision[f"arr_{order.index(o.inst_id)}"].astype(bool)
+        with np.load(tmp / "grasp_label" / f"{o.obj_id:03d}_labels.npz") as label:
+            block |= label["collision"]  # graspnetAPI reads the scene's collisions only
         arrays.append(Streamed(f"arr_{index}", np.bool_, block.shape, iter([block])))
     write_npz(tmp / "collision_label" / scene_name / "collision_labels.npz", arrays)
     graspness = read_graspness(plan.graspness)
@@ -319,18 +332,141 @@ def write_scene(unit: SceneWrite) -> UnitResult:
     return UnitResult(f"scene_{number:04d}", "done", info={"files": files})
 
 
+#: The grid graspnetAPI's ``loadGrasp`` and evaluation hard-code: (views, angles, depths).
+GRASPNET_GRID = (300, 12, 4)
+#: Every point of a model's surface lies within this distance (m) of a ``nontextured.ply``
+#: vertex (GraspNet's models are dense point clouds; its evaluation's object points).
+MODEL_POINT_COVER = 0.0015
+#: ``textured.sdf``: nodes across the mesh's longest side (dex-net's default SDF dimension),
+#: no finer than ``SDF_MIN_SPACING`` (m), and nodes of padding around the mesh's box.
+SDF_CELLS = 100
+SDF_MIN_SPACING = 0.001
+SDF_PADDING = 5
+#: graspnetAPI's evaluation gripper (DESIGN 4): finger height, palm depth (m), the voxel (m) its
+#: object points are thinned to, and the fewest of them between the fingers of a grasp.
+EVAL_HEIGHT = 0.02
+EVAL_PALM_DEPTH = 0.02
+EVAL_VOXEL = 0.008
+EVAL_EMPTY_POINTS = 10
+#: Candidates tested at once by :func:`evaluator_empty`.
+EVAL_CHUNK = 2048
+
+
+def dense_model_points(vertices: np.ndarray, faces: np.ndarray, cover: float) -> np.ndarray:
+    """(V + P, 3) the mesh's vertices, in order, then points on its triangles such that every
+    surface point is within ``cover`` of one of the rows (same unit as ``vertices``)."""
+    vertices = np.asarray(vertices, np.float64)
+    lattice = np.unique(surface_lattice(vertices, faces, cover), axis=0)
+    return np.concatenate([vertices, lattice[_rows_not_in(lattice, vertices)]])
+
+
+def _rows_not_in(rows: np.ndarray, others: np.ndarray) -> np.ndarray:
+    """(R,) bool: which of ``rows`` (R, 3) are no row of ``others`` (O, 3) (exact match)."""
+    both = np.concatenate([others, rows])
+    _, first = np.unique(both, axis=0, return_index=True)
+    keep = np.zeros(len(both), bool)
+    keep[first] = True
+    return keep[len(others):]
+
+
+def signed_distance_grid(mesh: trimesh.Trimesh, spacing: float,
+                         padding: int) -> tuple[np.ndarray, np.ndarray]:
+    """The signed distance (negative inside) of a watertight mesh on a regular grid: nodes
+    every ``spacing`` over its bounding box grown by ``padding`` nodes on each side.
+
+    Returns ``values`` (nx, ny, nz) indexed [i, j, k] = node ``origin + spacing * (i, j, k)``
+    and ``origin`` (3,), in the mesh's unit.
+    """
+    import open3d as o3d
+
+    low, high = mesh.bounds
+    origin = low - padding * spacing
+    shape = np.ceil((high - low) / spacing).astype(int) + 2 * padding + 1
+    axes = [origin[d] + spacing * np.arange(shape[d]) for d in range(3)]
+    nodes = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
+                        o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
+    values = scene.compute_signed_distance(o3d.core.Tensor(nodes.astype(np.float32))).numpy()
+    return values.astype(np.float64).reshape(shape), origin
+
+
+def evaluator_points(points: np.ndarray) -> np.ndarray:
+    """graspnetAPI's object points for its collision and empty checks: (P, 3) open3d's voxel
+    down-sampling (one mean point per ``EVAL_VOXEL`` voxel) of the model's (N, 3) points."""
+    import open3d as o3d
+
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, np.float64)))
+    return np.asarray(cloud.voxel_down_sample(EVAL_VOXEL).points)
+
+
+def evaluator_empty(label: dict, points: np.ndarray) -> np.ndarray:
+    """(Np, V, A, D) bool: the label's valid candidates (``scores > 0``, no ``collision``)
+    with fewer than ``EVAL_EMPTY_POINTS`` of ``points`` (P, 3), the evaluation's object points
+    (:func:`evaluator_points`), between the fingers: the box x in (-palm depth, depth), |y| <=
+    width / 2, |z| < height / 2 of the grasp frame, as graspnetAPI's evaluation counts them.
+
+    ``label``: ``points`` (Np, 3), ``offsets`` (Np, V, A, D, 3) [angle, depth, width],
+    ``collision``, ``scores`` (Np, V, A, D), ``views`` (V, 3), ``angles`` (A,).
+    """
+    valid = (label["scores"] > 0) & ~label["collision"]
+    point, view, angle, _ = np.nonzero(valid)
+    offsets = label["offsets"][valid].astype(np.float64)
+    rotations = grasp_rotations(label["views"], label["angles"])[view, angle]  # (K, 3, 3)
+    centres = label["points"][point].astype(np.float64)
+    empty = np.zeros(len(point), bool)
+    for start in range(0, len(point), EVAL_CHUNK):
+        part = slice(start, start + EVAL_CHUNK)
+        local = np.einsum("knd,kde->kne", points[None] - centres[part, None], rotations[part])
+        depth, half = offsets[part, 1, None], offsets[part, 2, None] / 2
+        inside = ((np.abs(local[..., 2]) < EVAL_HEIGHT / 2) & (local[..., 0] > -EVAL_PALM_DEPTH)
+                  & (local[..., 0] < depth) & (np.abs(local[..., 1]) <= half))
+        empty[part] = inside.sum(axis=1) < EVAL_EMPTY_POINTS
+    out = np.zeros(valid.shape, bool)
+    out[valid] = empty
+    return out
+
+
+def evaluator_label(labels: Path, model_points: np.ndarray) -> list[Streamed] | None:
+    """The members of an object's ``grasp_label`` file: kgdata's label with the candidates
+    that graspnetAPI's evaluation finds empty (:func:`evaluator_empty`) marked colliding;
+    None when there are none (the label is exported as it is)."""
+    with np.load(labels) as source:
+        label = {name: source[name] for name in source.files}
+    empty = evaluator_empty(label, evaluator_points(model_points))
+    if not empty.any():
+        return None
+    label["collision"] = label["collision"] | empty
+    return [Streamed(name, array.dtype, array.shape, iter([array]))
+            for name, array in label.items()]
+
+
 def write_objects(objects: dict, tmp: Path, link: str, files: dict[str, int]) -> None:
+    """Each object's metric model (``nontextured.ply``, ``textured.obj``, ``textured.sdf``)
+    and grasp label (:func:`evaluator_label`) under ``tmp``; ``files`` counts the labels
+    linked (``link``) or copied as they are, and rewritten ones as copies."""
     for obj_id, (_key, labels, model_dir) in sorted(objects.items()):
         model = read_model(model_dir)
         nocs_mesh = model.mesh()
         mesh = trimesh.Trimesh(np.asarray(nocs_mesh.vertices) * model.metric_diagonal,
                                nocs_mesh.faces, process=False)
         folder = tmp / "models" / f"{obj_id:03d}"
-        write_bytes(folder / "nontextured.ply", mesh.export(file_type="ply"))
+        points = dense_model_points(mesh.vertices, mesh.faces, MODEL_POINT_COVER)
+        write_bytes(folder / "nontextured.ply", trimesh.Trimesh(points, mesh.faces, process=False)
+                    .export(file_type="ply"))
         write_text(folder / "textured.obj", trimesh.exchange.obj.export_obj(
             mesh, include_normals=False, include_color=False, include_texture=False,
             header=None))
-        files[place_file(labels, tmp / "grasp_label" / f"{obj_id:03d}_labels.npz", link)] += 1
+        spacing = max(float(mesh.extents.max()) / SDF_CELLS, SDF_MIN_SPACING)
+        values, origin = signed_distance_grid(mesh, spacing, SDF_PADDING)
+        write_sdf(folder / "textured.sdf", values, origin, spacing)
+        target = tmp / "grasp_label" / f"{obj_id:03d}_labels.npz"
+        members = evaluator_label(labels, points)
+        if members is None:
+            files[place_file(labels, target, link)] += 1
+        else:
+            write_npz(target, members)
+            files["copy"] += 1
 
 
 __all__ = ["plan_export", "ExportError"]
