@@ -20,8 +20,10 @@ from typer.testing import CliRunner
 
 from kgdata.config import GraspNetExportConfig, NocsExportConfig, PriorConfig, RenderConfig
 from kgdata.errors import KgdataError
+from kgdata.export.nocs import material_colours, recolour_mtl
 from kgdata.export.stage import run_export_graspnet, run_export_nocs
 from kgdata.geometry import backproject_pixels, umeyama
+from kgdata.io.models import read_obj as read_kgdata_obj
 from kgdata.io.priors import CategoryPrior, write_category
 from kgdata.pipeline.executors import LocalExecutor
 from kgdata.prior.stage import write_aggregates
@@ -208,8 +210,17 @@ def test_models_are_mirrored_in_z_as_released(exported, run):
             np.testing.assert_allclose(exported_v * [1, 1, -1], source_v, atol=1e-6)
             assert np.array_equal(exported_f, source_f[:, ::-1])
             source = scenes / "models" / "meshes" / category / model_id
-            for extra in [*source.glob("model.mtl"), *source.glob("texture_*.png")]:
-                assert (obj.parent / extra.name).read_bytes() == extra.read_bytes()
+            assert {len(line.split()) for line in obj.read_text().splitlines()
+                    if line.startswith("v ")} == {4}  # v x y z: SPD reads every number
+            vertices, faces, extra = read_kgdata_obj(source / "model.obj")
+            for file in [*source.glob("model.mtl"), *source.glob("texture_*.png")]:
+                if file.name == "model.mtl" and extra["colors"] is not None:
+                    colours = material_colours(vertices, faces, extra["colors"],
+                                               extra["face_material"])
+                    assert (obj.parent / file.name).read_text() == recolour_mtl(
+                        file.read_text(), colours)  # the vertex colours, carried in Kd
+                else:
+                    assert (obj.parent / file.name).read_bytes() == file.read_bytes()
             bbox = np.loadtxt(obj.parent / "bbox.txt")
             np.testing.assert_allclose(bbox, [exported_v.max(0), exported_v.min(0)], atol=1e-9)
     assert set(models) >= {"camera_000", "mug_000", "laptop_000"}
