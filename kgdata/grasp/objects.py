@@ -21,10 +21,8 @@ from kgdata.config import GraspObjectsConfig
 from kgdata.grasp.candidates import fibonacci_views, inplane_angles
 from kgdata.grasp.force_closure import FRICTION_LEVELS
 from kgdata.grasp.gripper import (
-    GripperConfig,
     gripper_from_dict,
     gripper_geometry,
-    load_gripper,
 )
 from kgdata.grasp.labels import ObjectGeometry, label_points, prepare_object
 from kgdata.io import hashing
@@ -40,7 +38,8 @@ from kgdata.pipeline.units import UnitResult
 from kgdata.seeding import unit_rng
 
 STAGE = "grasp-objects"
-#: Area-weighted samples per collision-spacing cell before voxel thinning; and their cap.
+
+
 @dataclass(frozen=True)
 class ObjectJob:
     """One instance: its model folder, where its labels go, the options."""
@@ -81,11 +80,6 @@ def label_path(out_dir: Path, key: str) -> Path:
     """``<out>/<category>/<instance>.npz`` of an instance key ``category/instance``."""
     category, instance = key.split("/", 1)
     return Path(out_dir) / category / f"{instance}.npz"
-
-
-def resolve_gripper(config: GraspObjectsConfig) -> GripperConfig:
-    """The gripper a config names (preset or TOML file)."""
-    return load_gripper(config.gripper)
 
 
 def input_hash(model_dir: Path, config: GraspObjectsConfig, gripper: dict) -> str:

@@ -23,7 +23,6 @@ from kgdata.grasp.objects import (
     label_block,
     label_path,
     prepared,
-    resolve_gripper,
 )
 from kgdata.grasp.scenes import STAGE as SCENES_STAGE
 from kgdata.grasp.scenes import FrameUnit, label_frame
@@ -50,7 +49,7 @@ def run_grasp_objects(config: GraspObjectsConfig, models_dir: Path, out_dir: Pat
     ``instances`` {key: counts}, ``candidates_per_s``.
     """
     models_dir, out_dir = Path(models_dir), Path(out_dir)
-    gripper = resolve_gripper(config).model_dump(mode="json")
+    gripper = load_gripper(config.gripper).model_dump(mode="json")
     folders = list_models(models_dir)
     if not folders:
         raise InputError(models_dir, "no normalised models (<category>/<instance>/meta.json)")

@@ -214,9 +214,7 @@ def _stage_settings(name: str, table: dict, seed: int, base: Path, out: Path | N
         return build_config(configs.VerifyConfig, {**table, **overrides}, name)
     model = {"prior": configs.PriorConfig, "grasp_objects": configs.GraspObjectsConfig,
              "grasp_scenes": configs.GraspScenesConfig,
-             "shard": getattr(configs, "ShardConfig", None)}[name]
-    if model is None:
-        raise ConfigError(f"{name}: this stage is not available in this version")
+             "shard": configs.ShardConfig}[name]
     if "seed" in model.model_fields:
         table.setdefault("seed", seed)
     # file-valued options, like the folders above, are relative to the recipe
