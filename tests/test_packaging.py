@@ -20,7 +20,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 FIRST_PARTY = {"kgdata", "kgdata_cli"}
 #: Imports an extra provides, and the only modules allowed to import them.
-OPTIONAL = {"torch": ("torch", {"kgdata/io/trainer_torch.py", "kgdata/io/shards.py"})}
+OPTIONAL = {"torch": ("torch", {"kgdata/io/trainer_torch.py"})}
 
 
 def normalized(name: str) -> str:
@@ -76,5 +76,5 @@ def test_every_imported_module_is_a_declared_dependency():
 
 def test_the_check_sees_function_level_imports():
     imports = third_party_imports()
-    assert "kgdata/io/trainer_torch.py" in imports["torch"]  # imported inside a function
+    assert "kgdata/pipeline/executors.py" in imports["distributed"]  # inside a method
     assert {"numpy", "cv2", "trimesh"} <= set(imports)

@@ -220,7 +220,7 @@ def test_values_equal_those_recomputed_from_the_frame_files(sharded, scenes, pri
 def test_split_by_scene_index_and_checksums(sharded, scenes):
     out, report = sharded
     index = read_index(out)
-    assert index["schema_version"] == 1 and index["options"] == CONFIG.fingerprint()
+    assert index["schema_version"] == 2 and index["options"] == CONFIG.fingerprint()
     assert (out / index["provenance"]["scenes"]).resolve() == scenes.resolve()
     assert index["provenance"]["frames"] == 6
     assert set(index["provenance"]["priors_sha256"]) == {"bottle", "bowl", "camera", "can",

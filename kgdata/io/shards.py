@@ -13,7 +13,7 @@ is documented in :mod:`kgdata.shard.samples`). Shard file, schema version 1; N s
 crop side, P the points per sample, M the model points, K the distinct models of the shard,
 Np the prior points:
 
-Root attributes: ``format`` ("kgdata-shard/1"), ``schema_version`` (1), ``split``, ``count``
+Root attributes: ``format`` ("kgdata-shard/1"), ``schema_version`` (2), ``split``, ``count``
 (N), ``kgdata_version``, ``options`` (JSON of the ShardConfig).
 
 Per-sample arrays, chunked one sample per chunk; ``rgb`` is stored raw, the others compressed
@@ -89,7 +89,7 @@ from kgdata.io.hashing import sha256_file
 
 SHARD_FORMAT = "kgdata-shard/1"
 INDEX_FORMAT = "kgdata-shard-index/1"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: graspable per point (the frame's label)
 INDEX_NAME = "index.json"
 SPLITS = ("train", "val")
 
@@ -677,21 +677,21 @@ class ShardReader:
                 shard.h5.close()
         self._open = {}
 
-    def torch(self, format: str = "dict", **options: Any) -> Any:
-        """This reader as a ``torch.utils.data.Dataset`` (imports torch).
+    def torch(self, format: str = "dict") -> Any:
+        """This reader as a ``torch.utils.data.Dataset`` (:mod:`kgdata.io.trainer_torch`,
+        which imports torch).
 
         ``format``: ``"dict"`` (default) the sample dicts with tensors for the arrays; ``"spd"``
         SPD's ``PoseDataset`` tuple, ``"kgnet"`` that tuple plus DPM, graspness and graspable
-        label (:mod:`kgdata.io.trainer`; ``options`` go to
-        :class:`~kgdata.io.trainer.TrainerSamples`).
+        label (:mod:`kgdata.io.trainer`).
         """
-        if format == "dict" and not options:
-            return _torch_dataset_class()(self)
-        from kgdata.io.trainer_torch import TrainerDataset
+        from kgdata.io.trainer_torch import ShardDataset, TrainerDataset
 
-        return TrainerDataset(self.samples(format, **options))
+        if format == "dict":
+            return ShardDataset(self)
+        return TrainerDataset(self.samples(format))
 
-    def samples(self, format: str = "spd", **options: Any) -> Any:
+    def samples(self, format: str = "spd") -> Any:
         """This reader's samples in a trainer's format, as numpy arrays (no torch needed):
         a :class:`~kgdata.io.trainer.TrainerSamples`."""
         from kgdata.io.trainer import NEEDED, TrainerSamples
@@ -700,38 +700,4 @@ class ShardReader:
         if NEEDED.get(format) and set(NEEDED[format]) <= set(self.fields):
             reader = copy.copy(self)  # read only the arrays the format uses
             reader.fields, reader._pid, reader._open = tuple(NEEDED[format]), None, {}
-        return TrainerSamples(reader, format, **options)
-
-
-def _torch_dataset_class() -> type:
-    """``ShardDataset``: built on first use so that torch is imported only then."""
-    cached = globals().get("_ShardDataset")
-    if cached is not None:
-        return cached
-    import torch
-    from torch.utils.data import Dataset
-
-    class ShardDataset(Dataset):
-        """A :class:`ShardReader` as a map-style torch dataset: tensors for the arrays,
-        strings left as they are."""
-
-        def __init__(self, reader: ShardReader):
-            self.reader = reader
-
-        def __len__(self) -> int:
-            return len(self.reader)
-
-        def __getitem__(self, i: int) -> dict[str, Any]:
-            return {k: torch.as_tensor(v) if isinstance(v, np.ndarray | np.number) else v
-                    for k, v in self.reader[i].items()}
-
-    # Picklable as kgdata.io.shards.ShardDataset (spawned DataLoader workers look it up).
-    ShardDataset.__module__, ShardDataset.__qualname__ = __name__, "ShardDataset"
-    globals()["_ShardDataset"] = ShardDataset
-    return ShardDataset
-
-
-def __getattr__(name: str) -> Any:
-    if name == "ShardDataset":
-        return _torch_dataset_class()
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+        return TrainerSamples(reader, format)

@@ -1,4 +1,7 @@
-"""The torch side of :mod:`kgdata.io.trainer` (imports torch; ``pip install kgdata[torch]``)."""
+"""The torch datasets of the shards (imports torch; ``pip install kgdata[torch]``): a
+:class:`~kgdata.io.shards.ShardReader`'s sample dicts (:class:`ShardDataset`) and its samples in a
+trainer's format (:class:`TrainerDataset`, :mod:`kgdata.io.trainer`). Both are picklable, for
+spawned ``DataLoader`` workers."""
 
 from __future__ import annotations
 
@@ -17,6 +20,21 @@ def _tensor(value: Any) -> Any:
     if isinstance(value, np.integer):
         return int(value)
     return value
+
+
+class ShardDataset(Dataset):
+    """A :class:`~kgdata.io.shards.ShardReader` as a map-style torch dataset: tensors for the
+    arrays, strings left as they are."""
+
+    def __init__(self, reader):
+        self.reader = reader
+
+    def __len__(self) -> int:
+        return len(self.reader)
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        return {k: torch.as_tensor(v) if isinstance(v, np.ndarray | np.number) else v
+                for k, v in self.reader[i].items()}
 
 
 class TrainerDataset(Dataset):
