@@ -3,11 +3,13 @@ layout, the one graspnetAPI and GraspNet-style trainers (graspnet-baseline, gras
 
 GraspNet's objects stay put within a scene while the camera moves (256 annotations of one
 arrangement, one collision label per scene); kgdata places its objects anew in every frame, so
-**every kgdata frame becomes one GraspNet scene with one annotation (0000)**. Loaders that
-assume 256 annotations per scene must be told the count (``annotations`` in ``export.json``),
-or the export repeats the frame as annotations 0001.. by hard links (option ``annotations``,
-256 for such loaders unchanged); their fixed scene-id splits (train = scenes 0-99 ...) must
-be replaced by the exported list.
+**every kgdata frame becomes one GraspNet scene**, the frame as annotation 0000 and repeated
+as 0001..0255 by hard links (option ``annotations``, default 256: graspnetAPI's ``GraspNet``
+and ``GraspNetEval`` read 256 per scene; ``export.json`` records the count); their fixed
+scene-id splits (train = scenes 0-99 ...) must be replaced by the exported list
+(``split='custom'``). graspnetAPI decodes only the grid 300 views x 12 angles x 4 depths: labels
+of another grid are refused before anything is written, unless ``any_grid`` (for kgdata's
+own readers).
 
 Layout of ``<out>``::
 
@@ -28,13 +30,29 @@ Layout of ``<out>``::
             camK.npy              (3, 3) intrinsics
             camera_poses.npy      (A, 4, 4) identity (each annotation's camera in world)
             cam0_wrt_table.npy    (4, 4) camera -> table frame (z up, origin on the plane)
-    models/<obj:03d>/nontextured.ply, textured.obj   the metric mesh (NOCS mesh times the
-                                  instance's metric diagonal), the frame of its grasp labels
+    models/<obj:03d>/             the metric mesh (NOCS mesh times the instance's metric
+                                  diagonal), the frame of its grasp labels:
+        textured.obj              the mesh (dex-net's ``ObjFile`` reads it)
+        nontextured.ply           the mesh's faces over dense points: its vertices, then
+                                  points on its triangles, every surface point within
+                                  ``MODEL_POINT_COVER`` of one (no face uses them; graspnetAPI
+                                  reads the vertices as the object's point cloud)
+        textured.sdf              signed distance grid of the mesh, negative inside
+                                  (:mod:`kgdata.io.sdf`, SDFGen's text format), ``SDF_CELLS``
+                                  nodes along its longest side, at most ``SDF_MIN_SPACING``
+                                  apart, ``SDF_PADDING`` nodes beyond its box
     grasp_label/<obj:03d>_labels.npz   kgdata's object label (the same ``points``, ``offsets``,
-                                  ``collision``, ``scores`` layout), linked or copied
+                                  ``collision``, ``scores`` layout), linked or copied; a valid
+                                  candidate that graspnetAPI's evaluation would reject is
+                                  marked colliding (the file rewritten): empty (fewer than 10
+                                  of its 8 mm voxel points of nontextured.ply between the
+                                  fingers), or a jaw meeting the mesh less than the SDF's
+                                  spacing before the centre of its path (dex-net finds no
+                                  contact there)
     collision_label/scene_<n:04d>/collision_labels.npz   ``arr_i`` (Np_i, V, A, D) bool: the
                                   scene collisions of the scene's i-th object (object_id_list
-                                  order), from ``kgdata grasp scenes``
+                                  order), from ``kgdata grasp scenes``, or its grasp_label's
+                                  ``collision`` (graspnetAPI reads only these)
     graspness/scene_<n:04d>/<camera>/0000.npy   (N, 1) float32 graspness of the points
                                   ``depth > 0`` in row-major pixel order (0 off the objects;
                                   a loader that masks further must apply its mask to both):
@@ -43,7 +61,7 @@ Layout of ``<out>``::
                                   labels have no normalised map
     export.json                   written last: source folders, options, ``scenes`` {scene:
                                   source frame}, ``objects`` {id: model key}, ``grid``,
-                                  ``annotations`` (1), ``files``, ``warnings``
+                                  ``annotations``, ``files``, ``warnings``
 
 Object ids: one per (model, occurrence in a frame), so a frame that shows one model twice
 gets two objects; sorted by model key. Grasp decoding (graspnetAPI ``loadGrasp``): candidate
@@ -400,43 +418,75 @@ def evaluator_points(points: np.ndarray) -> np.ndarray:
     return np.asarray(cloud.voxel_down_sample(EVAL_VOXEL).points)
 
 
-def evaluator_empty(label: dict, points: np.ndarray) -> np.ndarray:
-    """(Np, V, A, D) bool: the label's valid candidates (``scores > 0``, no ``collision``)
-    with fewer than ``EVAL_EMPTY_POINTS`` of ``points`` (P, 3), the evaluation's object points
-    (:func:`evaluator_points`), between the fingers: the box x in (-palm depth, depth), |y| <=
-    width / 2, |z| < height / 2 of the grasp frame, as graspnetAPI's evaluation counts them.
+def valid_candidates(label: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The label's valid candidates (``scores > 0``, no ``collision``) as graspnetAPI decodes
+    them, in the object frame: ``valid`` (Np, V, A, D) bool, and for its K true cells the
+    grasp points (K, 3), rotations (K, 3, 3) (columns approach, closing, height) and offsets
+    (K, 3) [angle, depth, width].
 
-    ``label``: ``points`` (Np, 3), ``offsets`` (Np, V, A, D, 3) [angle, depth, width],
-    ``collision``, ``scores`` (Np, V, A, D), ``views`` (V, 3), ``angles`` (A,).
+    ``label``: ``points`` (Np, 3), ``offsets`` (Np, V, A, D, 3), ``collision``, ``scores``
+    (Np, V, A, D), ``views`` (V, 3), ``angles`` (A,).
     """
     valid = (label["scores"] > 0) & ~label["collision"]
     point, view, angle, _ = np.nonzero(valid)
-    offsets = label["offsets"][valid].astype(np.float64)
-    rotations = grasp_rotations(label["views"], label["angles"])[view, angle]  # (K, 3, 3)
-    centres = label["points"][point].astype(np.float64)
-    empty = np.zeros(len(point), bool)
-    for start in range(0, len(point), EVAL_CHUNK):
+    rotations = grasp_rotations(label["views"], label["angles"])[view, angle]
+    return (valid, label["points"][point].astype(np.float64), rotations,
+            label["offsets"][valid].astype(np.float64))
+
+
+def evaluator_empty(centres: np.ndarray, rotations: np.ndarray, offsets: np.ndarray,
+                    points: np.ndarray) -> np.ndarray:
+    """(K,) bool: grasps with fewer than ``EVAL_EMPTY_POINTS`` of ``points`` (P, 3), the
+    evaluation's object points (:func:`evaluator_points`), between the fingers: the box x in
+    (-palm depth, depth), |y| <= width / 2, |z| < height / 2 of the grasp frame, as
+    graspnetAPI's evaluation counts them. Grasps as :func:`valid_candidates` gives them."""
+    empty = np.zeros(len(centres), bool)
+    for start in range(0, len(centres), EVAL_CHUNK):
         part = slice(start, start + EVAL_CHUNK)
         local = np.einsum("knd,kde->kne", points[None] - centres[part, None], rotations[part])
         depth, half = offsets[part, 1, None], offsets[part, 2, None] / 2
         inside = ((np.abs(local[..., 2]) < EVAL_HEIGHT / 2) & (local[..., 0] > -EVAL_PALM_DEPTH)
                   & (local[..., 0] < depth) & (np.abs(local[..., 1]) <= half))
         empty[part] = inside.sum(axis=1) < EVAL_EMPTY_POINTS
-    out = np.zeros(valid.shape, bool)
-    out[valid] = empty
-    return out
+    return empty
 
 
-def evaluator_label(labels: Path, model_points: np.ndarray) -> list[Streamed] | None:
-    """The members of an object's ``grasp_label`` file: kgdata's label with the candidates
-    that graspnetAPI's evaluation finds empty (:func:`evaluator_empty`) marked colliding;
+def jaws_meet_short(mesh: trimesh.Trimesh, centres: np.ndarray, rotations: np.ndarray,
+                    offsets: np.ndarray, margin: float) -> np.ndarray:
+    """(K,) bool: grasps where a jaw, closing from width / 2 towards the centre of its line
+    (grasp point + depth * approach), meets the mesh less than ``margin`` before that centre
+    or not at all. dex-net, which the evaluation re-closes each grasp with, finds a contact
+    only where its signed distance grid sees the surface before the end of the jaw's path, so
+    ``margin`` is that grid's spacing (m). Grasps as :func:`valid_candidates` gives them."""
+    middle = centres + offsets[:, 1, None] * rotations[:, :, 0]
+    closing, half = rotations[:, :, 1], offsets[:, 2] / 2
+    short = np.zeros(len(centres), bool)
+    for side in (1.0, -1.0):
+        start = middle + side * half[:, None] * closing
+        hits, rays, _ = mesh.ray.intersects_location(start, -side * closing,
+                                                     multiple_hits=False)
+        travel = np.full(len(centres), np.inf)
+        travel[rays] = np.linalg.norm(hits - start[rays], axis=1)
+        short |= travel > half - margin
+    return short
+
+
+def evaluator_label(labels: Path, mesh: trimesh.Trimesh, model_points: np.ndarray,
+                    sdf_spacing: float) -> list[Streamed] | None:
+    """The members of an object's ``grasp_label`` file: kgdata's label with the valid
+    candidates graspnetAPI's evaluation would reject marked colliding: empty
+    (:func:`evaluator_empty` on the ``nontextured.ply`` points ``model_points``) or closing on
+    the surface too near the centre for dex-net (:func:`jaws_meet_short`, ``sdf_spacing``);
     None when there are none (the label is exported as it is)."""
     with np.load(labels) as source:
         label = {name: source[name] for name in source.files}
-    empty = evaluator_empty(label, evaluator_points(model_points))
-    if not empty.any():
+    valid, centres, rotations, offsets = valid_candidates(label)
+    rejected = (evaluator_empty(centres, rotations, offsets, evaluator_points(model_points))
+                | jaws_meet_short(mesh, centres, rotations, offsets, sdf_spacing))
+    if not rejected.any():
         return None
-    label["collision"] = label["collision"] | empty
+    label["collision"] = label["collision"].copy()
+    label["collision"][valid] = rejected
     return [Streamed(name, array.dtype, array.shape, iter([array]))
             for name, array in label.items()]
 
@@ -461,7 +511,7 @@ def write_objects(objects: dict, tmp: Path, link: str, files: dict[str, int]) ->
         values, origin = signed_distance_grid(mesh, spacing, SDF_PADDING)
         write_sdf(folder / "textured.sdf", values, origin, spacing)
         target = tmp / "grasp_label" / f"{obj_id:03d}_labels.npz"
-        members = evaluator_label(labels, points)
+        members = evaluator_label(labels, mesh, points, spacing)
         if members is None:
             files[place_file(labels, target, link)] += 1
         else:

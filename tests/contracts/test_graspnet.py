@@ -165,12 +165,37 @@ def api_poses(export: Path, scene: int) -> tuple[list[int], list[np.ndarray]]:
 
 
 @pytest.mark.full_grid
+def test_graspnet_eval_finds_every_decoded_grasp_filled_and_dexnet_closes_on_it(
+        full_grid_export, graspnet_api):
+    from graspnetAPI.utils.eval_utils import collision_detection, voxel_sample_points
+
+    export, ids = full_grid_export, scene_ids(full_grid_export)
+    api = graspnet_api.GraspNet(str(export), CAMERA, split="custom", sceneIds=ids)
+    evaluation = graspnet_api.GraspNetEval(str(export), CAMERA, split="custom")
+    for scene in ids:
+        grasps = api.loadGrasp(scene, 0, "6d", CAMERA)
+        points, dexnet_models, object_ids = evaluation.get_scene_models(scene, 0)
+        _, poses, _, _ = evaluation.get_model_poses(scene, 0)
+        for cloud, dexnet_model, obj_id, pose in zip(points, dexnet_models, object_ids, poses,
+                                                     strict=True):
+            mine = grasps[grasps.object_ids == obj_id].grasp_group_array
+            model = voxel_sample_points(cloud, 0.008) @ pose[:3, :3].T + pose[:3, 3]
+            _, empty, dexnet_grasps = collision_detection([mine], [model], [dexnet_model],
+                                                          [pose], model, return_dexgrasps=True)
+            assert not empty[0].any(), (scene, obj_id, empty[0].sum())
+            sample = np.random.default_rng(obj_id).choice(len(mine), min(30, len(mine)), False)
+            closed = [dexnet_grasps[0][i].close_fingers(dexnet_model, check_approach=False)[0]
+                      for i in sample]
+            assert all(closed), (scene, obj_id, len(closed) - sum(closed))
+
+
+@pytest.mark.full_grid
 def test_graspnet_eval_scores_the_exports_best_grasps_above_90_percent(full_grid_export,
                                                                        graspnet_api, tmp_path):
     export, ids = full_grid_export, scene_ids(full_grid_export)
     api = graspnet_api.GraspNet(str(export), CAMERA, split="custom", sceneIds=ids)
     for scene in ids:  # the best ground truth as the prediction of every annotation
-        grasps = api.loadGrasp(scene, 0, "6d", CAMERA, fric_coef_thresh=0.2)
+        grasps = api.loadGrasp(scene, 0, "6d", CAMERA)  # mu <= 0.4, the loader's default
         grasps.sort_by_score()
         folder = tmp_path / f"scene_{scene:04d}" / CAMERA
         folder.mkdir(parents=True)
