@@ -59,6 +59,7 @@ from sklearn.model_selection import StratifiedKFold, cross_val_predict  # noqa: 
 from sklearn.pipeline import make_pipeline  # noqa: E402
 from sklearn.preprocessing import StandardScaler  # noqa: E402
 
+from kgdata.batch.executors import LocalExecutor  # noqa: E402
 from kgdata.color import LUMA  # noqa: E402
 from kgdata.config import (  # noqa: E402
     LightConfig,
@@ -68,7 +69,6 @@ from kgdata.config import (  # noqa: E402
     SensorConfig,  # noqa: E402
 )
 from kgdata.mesh.stage import run_normalize  # noqa: E402
-from kgdata.pipeline.executors import LocalExecutor  # noqa: E402
 from kgdata.render.background import (  # noqa: E402
     find_backgrounds,
     find_plane,

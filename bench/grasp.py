@@ -37,13 +37,13 @@ from scipy.interpolate import RegularGridInterpolator
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from kgdata.batch.executors import LocalExecutor  # noqa: E402
 from kgdata.config import GraspObjectsConfig  # noqa: E402
 from kgdata.grasp.candidates import fibonacci_views, grasp_rotations, inplane_angles  # noqa: E402
 from kgdata.grasp.collision import SceneCollider  # noqa: E402
 from kgdata.grasp.gripper import PRESETS, gripper_geometry  # noqa: E402
 from kgdata.grasp.labels import label_points, prepare_object  # noqa: E402
 from kgdata.grasp.stage import run_grasp_objects  # noqa: E402
-from kgdata.pipeline.executors import LocalExecutor  # noqa: E402
 from kgdata.shapes.procedural import generate_instance  # noqa: E402
 from tests.grasp_fixtures import make_model  # noqa: E402
 

@@ -43,6 +43,7 @@ import trimesh
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from kgdata.batch.executors import LocalExecutor  # noqa: E402
 from kgdata.config import GraspObjectsConfig, GraspScenesConfig  # noqa: E402
 from kgdata.grasp.candidates import grasp_rotations  # noqa: E402
 from kgdata.grasp.gripper import gripper_from_dict, gripper_geometry  # noqa: E402
@@ -51,7 +52,6 @@ from kgdata.grasp.scenes import load_instances  # noqa: E402
 from kgdata.grasp.stage import run_grasp_objects, run_grasp_scenes  # noqa: E402
 from kgdata.io import nocs  # noqa: E402
 from kgdata.io.grasps import read_graspness, read_label_grid  # noqa: E402
-from kgdata.pipeline.executors import LocalExecutor  # noqa: E402
 from kgdata.shapes.procedural import generate_instance  # noqa: E402
 from tests.grasp_fixtures import make_model, on_table, write_scene  # noqa: E402
 

@@ -25,9 +25,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from kgdata.batch.executors import LocalExecutor
 from kgdata.ingest.config import IngestNocsConfig
 from kgdata.ingest.stage import run_ingest_nocs
-from kgdata.pipeline.executors import LocalExecutor
 
 REPO = Path(__file__).resolve().parents[1]
 SPD = REPO.parent / "shared" / "consumers" / "object-deformnet"

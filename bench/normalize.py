@@ -30,12 +30,12 @@ import open3d as o3d
 import trimesh
 from scipy.spatial import cKDTree
 
+from kgdata.batch.executors import LocalExecutor
 from kgdata.categories import is_symmetric
 from kgdata.config import NormalizeConfig
 from kgdata.geometry import axis_aligned_rotations, nocs_normalize_points, rotation_about_y
 from kgdata.mesh.load import candidate_files, discover_instances
 from kgdata.mesh.stage import run_normalize
-from kgdata.pipeline.executors import LocalExecutor
 from kgdata.shapes.templates import canonical_templates
 
 

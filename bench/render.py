@@ -28,10 +28,10 @@ import numpy as np  # noqa: E402
 import pyrender  # noqa: E402
 import trimesh  # noqa: E402
 
+from kgdata.batch.executors import LocalExecutor  # noqa: E402
 from kgdata.config import NormalizeConfig, RenderConfig  # noqa: E402
 from kgdata.io.nocs import NocsFrame, NocsInstance, depth_to_mm, write_frame  # noqa: E402
 from kgdata.mesh.stage import run_normalize  # noqa: E402
-from kgdata.pipeline.executors import LocalExecutor  # noqa: E402
 from kgdata.render.background import (  # noqa: E402
     find_backgrounds,
     find_plane,

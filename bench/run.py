@@ -14,7 +14,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from kgdata.pipeline.executors import DaskExecutor, LocalExecutor, use_executor
+from kgdata.batch.executors import DaskExecutor, LocalExecutor, use_executor
 from kgdata.pipeline.recipe import load_recipe
 from kgdata.pipeline.run import run_recipe
 

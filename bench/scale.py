@@ -34,10 +34,10 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 from grasp_scenes import labelled_models  # noqa: E402
 
+from kgdata.batch.executors import DaskExecutor, LocalExecutor  # noqa: E402
 from kgdata.categories import category  # noqa: E402
 from kgdata.config import GraspScenesConfig, RenderConfig  # noqa: E402
 from kgdata.grasp.stage import run_grasp_scenes  # noqa: E402
-from kgdata.pipeline.executors import DaskExecutor, LocalExecutor  # noqa: E402
 from kgdata.render.stage import run_render  # noqa: E402
 
 CAMERA25 = tomllib.loads((REPO / "recipes" / "camera25.toml").read_text("utf-8"))

@@ -27,9 +27,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from kgdata.batch.executors import LocalExecutor
 from kgdata.config import PriorConfig, ShardConfig
 from kgdata.io.shards import ShardReader
-from kgdata.pipeline.executors import LocalExecutor
 from kgdata.shard.stage import run_shard
 
 REPO = Path(__file__).resolve().parents[1]

@@ -65,8 +65,8 @@ def objects(
     clears them, and collisions of the gripper with the object (empty grasps too). Writes
     self-describing GraspNet-layout .npz files, summary.json and a picture per instance;
     unchanged instances are skipped. Exit code 1 when any failed."""
+    from kgdata.batch.executors import LocalExecutor
     from kgdata.grasp.stage import run_grasp_objects
-    from kgdata.pipeline.executors import LocalExecutor
 
     try:
         depth_values = tuple(float(v) for v in depths.split(",") if v.strip())
@@ -111,8 +111,8 @@ def scenes(
     """Scene collision labels (the gripper against the other objects and the table) and
     point-wise graspness, carried onto the observed points of each instance; one unit per
     frame, finished frames are skipped. Exit code 1 when any failed."""
+    from kgdata.batch.executors import LocalExecutor
     from kgdata.grasp.stage import run_grasp_scenes
-    from kgdata.pipeline.executors import LocalExecutor
 
     config = make_config(GraspScenesConfig, mu_max=mu_max, gripper=gripper, figure=figure,
                          graspable_threshold=graspable_threshold, collision=collision,

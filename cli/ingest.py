@@ -52,8 +52,8 @@ def nocs(
     config = make_config(IngestNocsConfig, splits=tuple(split) if split else None,
                          min_pixels=min_pixels, max_residual=max_residual,
                          min_inliers=min_inliers, model_points=model_points, seed=seed)
+    from kgdata.batch.executors import LocalExecutor
     from kgdata.ingest.stage import run_ingest_nocs
-    from kgdata.pipeline.executors import LocalExecutor
 
     report = run_with_progress("ingest nocs", lambda on_start, on_result: run_ingest_nocs(
         config, data_root, out, LocalExecutor(workers), strict=strict, on_start=on_start,

@@ -7,9 +7,9 @@ from typing import Annotated
 
 import typer
 
+from kgdata.batch.executors import LocalExecutor
 from kgdata.config import NormalizeConfig
 from kgdata.mesh.stage import run_normalize
-from kgdata.pipeline.executors import LocalExecutor
 from kgdata_cli.progress import (
     Workers,
     config_fields,

@@ -13,8 +13,8 @@ import click
 import typer
 from typer.core import TyperGroup
 
+from kgdata.batch.executors import LocalExecutor
 from kgdata.config import PriorConfig
-from kgdata.pipeline.executors import LocalExecutor
 from kgdata.prior.stage import run_prior, run_prior_update
 from kgdata_cli.progress import (
     Workers,

@@ -22,10 +22,10 @@ from rich.progress import (
 )
 from rich.table import Table
 
+from kgdata.batch.runner import BatchAborted
 from kgdata.config import Config, build_config
 from kgdata.errors import ConfigError, KgdataError
 from kgdata.io.lock import refuse_if_running, refuse_unwritable
-from kgdata.pipeline.batch import BatchAborted
 
 console = Console(stderr=True)
 

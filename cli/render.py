@@ -61,7 +61,7 @@ def render(
         raise typer.BadParameter(str(exc)) from None
     for warning in config.layout_warnings():
         console.print(f"[yellow]warning:[/] {warning}")
-    from kgdata.pipeline.executors import LocalExecutor
+    from kgdata.batch.executors import LocalExecutor
     from kgdata.render.stage import run_render  # pyrender/EGL only when rendering
 
     report = run_with_progress("render scenes", lambda on_start, on_result: run_render(

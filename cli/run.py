@@ -10,7 +10,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from kgdata.pipeline.executors import (
+from kgdata.batch.executors import (
     SCHEDULER_TIMEOUT,
     DaskExecutor,
     LocalExecutor,

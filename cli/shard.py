@@ -54,7 +54,7 @@ def shard(
     config = make_config(ShardConfig, per_shard=per_shard, crop=crop, points=points,
                          model_points=model_points, val_fraction=val_fraction,
                          compression=compression, seed=seed)
-    from kgdata.pipeline.executors import LocalExecutor
+    from kgdata.batch.executors import LocalExecutor
     from kgdata.shard.stage import run_shard
 
     report = run_with_progress("write shards", lambda on_start, on_result: run_shard(

@@ -8,8 +8,8 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
+from kgdata.batch.executors import LocalExecutor
 from kgdata.config import VerifyConfig
-from kgdata.pipeline.executors import LocalExecutor
 from kgdata.verify.stage import run_verify
 from kgdata_cli.progress import Workers, config_fields, console, make_config, run_with_progress
 

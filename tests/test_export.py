@@ -18,6 +18,7 @@ import trimesh
 from scipy.spatial import cKDTree
 from typer.testing import CliRunner
 
+from kgdata.batch.executors import LocalExecutor
 from kgdata.config import GraspNetExportConfig, NocsExportConfig, PriorConfig, RenderConfig
 from kgdata.errors import KgdataError
 from kgdata.export.nocs import material_colours, recolour_mtl
@@ -25,7 +26,6 @@ from kgdata.export.stage import run_export_graspnet, run_export_nocs
 from kgdata.geometry import backproject_pixels, umeyama
 from kgdata.io.models import read_obj as read_kgdata_obj
 from kgdata.io.priors import CategoryPrior, write_category
-from kgdata.pipeline.executors import LocalExecutor
 from kgdata.prior.stage import write_aggregates
 from kgdata.render.stage import run_render
 from tests.conftest import link_sample_meshes

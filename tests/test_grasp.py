@@ -10,6 +10,7 @@ import pytest
 import trimesh
 from typer.testing import CliRunner
 
+from kgdata.batch.executors import LocalExecutor
 from kgdata.config import GraspObjectsConfig
 from kgdata.errors import ConfigError
 from kgdata.grasp.candidates import (
@@ -25,7 +26,6 @@ from kgdata.grasp.gripper import PRESETS, gripper_from_dict, gripper_geometry, l
 from kgdata.grasp.labels import friction_labels, label_points, prepare_object
 from kgdata.grasp.stage import run_grasp_objects
 from kgdata.io.grasps import iter_label_blocks, read_grasp_labels
-from kgdata.pipeline.executors import LocalExecutor
 from kgdata_cli.grasp import app as grasp_app
 from tests.grasp_fixtures import make_model
 

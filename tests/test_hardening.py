@@ -24,11 +24,11 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from kgdata.batch.executors import LocalExecutor, use_executor
 from kgdata.config import ShardConfig, VerifyConfig
 from kgdata.errors import ConfigError, InputError
 from kgdata.io import nocs
 from kgdata.io.shards import ShardReader
-from kgdata.pipeline.executors import LocalExecutor, use_executor
 from kgdata.pipeline.recipe import load_recipe
 from kgdata.pipeline.run import RunLocked, run_recipe
 from kgdata.shard.stage import run_shard
@@ -523,10 +523,10 @@ def test_records_do_not_depend_on_the_output_folder(project, reference, tmp_path
 
 
 def test_units_leave_the_client_with_absolute_paths(tmp_path, monkeypatch):
+    from kgdata.batch.executors import absolute_paths
     from kgdata.config import NormalizeConfig, RenderConfig
     from kgdata.mesh.load import InstanceSource
     from kgdata.mesh.normalize import NormalizeUnit
-    from kgdata.pipeline.executors import absolute_paths
 
     monkeypatch.chdir(tmp_path)
     unit = NormalizeUnit(InstanceSource("mug", "a", Path("raw/mug/a")), Path("out"),

@@ -22,13 +22,13 @@ ROOT = Path(__file__).resolve().parents[1]
 #: packages' wildcards).
 LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("interface", ("kgdata_cli", "kgdata_cli.*", "kgdata.__main__")),
-    ("orchestration", ("kgdata.pipeline.recipe", "kgdata.pipeline.run")),
+    ("orchestration", ("kgdata.pipeline", "kgdata.pipeline.*")),
     ("stages", ("kgdata.*.stage", "kgdata.mesh.normalize", "kgdata.prior.category",
                 "kgdata.grasp.objects", "kgdata.grasp.scenes", "kgdata.render.scene",
                 "kgdata.render.report", "kgdata.shard.writer", "kgdata.verify",
                 "kgdata.verify.*", "kgdata.export", "kgdata.export.*",
                 "kgdata.ingest", "kgdata.ingest.*")),
-    ("execution", ("kgdata.pipeline", "kgdata.pipeline.*")),
+    ("execution", ("kgdata.batch", "kgdata.batch.*")),
     ("synth", ("kgdata.synth", "kgdata.synth.*")),
     ("domain", ("kgdata.prior", "kgdata.prior.*", "kgdata.grasp", "kgdata.grasp.*",
                 "kgdata.render", "kgdata.render.*", "kgdata.shard", "kgdata.shard.*",

@@ -16,6 +16,7 @@ import pytest
 import trimesh
 from typer.testing import CliRunner
 
+from kgdata.batch.executors import LocalExecutor
 from kgdata.config import NormalizeConfig
 from kgdata.geometry import (
     axis_aligned_rotations,
@@ -26,7 +27,6 @@ from kgdata.geometry import (
 )
 from kgdata.io.models import read_model
 from kgdata.mesh.stage import run_normalize
-from kgdata.pipeline.executors import LocalExecutor
 from kgdata.seeding import unit_rng
 from kgdata.shapes.procedural import generate_instance
 from kgdata_cli.main import app

@@ -76,5 +76,5 @@ def test_every_imported_module_is_a_declared_dependency():
 
 def test_the_check_sees_function_level_imports():
     imports = third_party_imports()
-    assert "kgdata/pipeline/executors.py" in imports["distributed"]  # inside a method
+    assert "kgdata/batch/executors.py" in imports["distributed"]  # inside a method
     assert {"numpy", "cv2", "trimesh"} <= set(imports)

@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 import trimesh
 
+from kgdata.batch.executors import LocalExecutor
 from kgdata.config import LightConfig, RenderConfig, VerifyConfig
 from kgdata.errors import ConfigError, InputError
 from kgdata.geometry import bvh_model
 from kgdata.io.models import read_model
-from kgdata.pipeline.executors import LocalExecutor
 from kgdata.render.background import find_backgrounds, load_background
 from kgdata.render.camera import Intrinsics
 from kgdata.render.stage import run_render

@@ -14,9 +14,9 @@ from pathlib import Path
 
 import pytest
 
+from kgdata.batch.executors import LocalExecutor
 from kgdata.config import RenderConfig
 from kgdata.io.nocs import FRAME_SUFFIXES, frame_path
-from kgdata.pipeline.executors import LocalExecutor
 from kgdata.render.scene import FRAME_RECORD, SCENE_RECORD
 from kgdata.render.stage import resolve_models, run_render
 from tests.conftest import link_sample_meshes

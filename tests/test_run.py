@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from kgdata.batch.executors import DaskExecutor, use_executor
+from kgdata.batch.runner import UnitResult, run_batch
 from kgdata.errors import ConfigError
 from kgdata.io.shards import ShardReader
-from kgdata.pipeline.batch import UnitResult, run_batch
-from kgdata.pipeline.executors import DaskExecutor, use_executor
 from kgdata.pipeline.recipe import load_recipe
 from kgdata.pipeline.run import RunLocked, run_lock, run_recipe
 from kgdata_cli.main import app

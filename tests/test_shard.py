@@ -14,13 +14,13 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from kgdata.batch.executors import LocalExecutor
 from kgdata.config import RenderConfig, ShardConfig
 from kgdata.errors import InputError
 from kgdata.io.grasps import write_graspness
 from kgdata.io.hashing import sha256_file
 from kgdata.io.priors import CategoryPrior, write_category
 from kgdata.io.shards import ShardReader, read_index
-from kgdata.pipeline.executors import LocalExecutor
 from kgdata.render.stage import run_render
 from kgdata.shard.samples import crop_window, resize_choose, select_points
 from kgdata.shard.stage import run_shard

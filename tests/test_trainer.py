@@ -12,11 +12,11 @@ import cv2
 import numpy as np
 import pytest
 
+from kgdata.batch.executors import LocalExecutor
 from kgdata.config import RenderConfig, ShardConfig
 from kgdata.io.grasps import write_graspness
 from kgdata.io.priors import CategoryPrior, write_category
 from kgdata.io.shards import ShardReader
-from kgdata.pipeline.executors import LocalExecutor
 from kgdata.render.stage import run_render
 from kgdata.shard.stage import run_shard
 from tests.conftest import link_sample_meshes

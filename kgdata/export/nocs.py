@@ -57,6 +57,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kgdata.batch.units import UnitResult
 from kgdata.categories import SPD_ORDER
 from kgdata.config import NocsExportConfig, ShardConfig
 from kgdata.errors import InputError
@@ -69,7 +70,6 @@ from kgdata.export.common import (
 from kgdata.io import nocs
 from kgdata.io.atomic import write_npy, write_text
 from kgdata.io.models import format_bbox, read_meta, read_obj
-from kgdata.pipeline.units import UnitResult
 
 EXPORT_FORMAT = "kgdata-export-nocs/1"
 #: Frames per scene folder that the released loaders list (NOCS ``load_camera_scenes``,

@@ -18,6 +18,9 @@ from typing import Any
 import numpy as np
 
 import kgdata
+from kgdata.batch.executors import Executor
+from kgdata.batch.runner import BatchAborted, run_batch
+from kgdata.batch.units import UnitResult
 from kgdata.config import GraspNetExportConfig, NocsExportConfig
 from kgdata.errors import InputError
 from kgdata.export.common import ExportError, scenes_folder, stage_folder, staged_output
@@ -41,9 +44,6 @@ from kgdata.export.nocs import (
 from kgdata.export.nocs import EXPORT_FORMAT as NOCS_FORMAT
 from kgdata.export.nocs import plan_export as plan_nocs
 from kgdata.io.atomic import write_json
-from kgdata.pipeline.batch import BatchAborted, run_batch
-from kgdata.pipeline.executors import Executor
-from kgdata.pipeline.units import UnitResult
 
 
 def write_units(fn: Callable[[Any], UnitResult], units: Sequence[tuple[str, Any]],

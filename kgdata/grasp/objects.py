@@ -17,6 +17,7 @@ import numpy as np
 import trimesh
 
 import kgdata
+from kgdata.batch.units import UnitResult
 from kgdata.config import GraspObjectsConfig
 from kgdata.grasp.candidates import fibonacci_views, inplane_angles
 from kgdata.grasp.force_closure import FRICTION_LEVELS
@@ -34,7 +35,6 @@ from kgdata.io.grasps import (
     write_label_part,
 )
 from kgdata.io.models import read_meta, read_model
-from kgdata.pipeline.units import UnitResult
 from kgdata.seeding import unit_rng
 
 STAGE = "grasp-objects"

@@ -34,6 +34,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 import kgdata
+from kgdata.batch.runner import UnitResult
 from kgdata.config import GraspScenesConfig
 from kgdata.errors import InputError
 from kgdata.geometry import backproject_pixels
@@ -54,7 +55,6 @@ from kgdata.io.grasps import (
 from kgdata.io.hashing import input_hash
 from kgdata.io.models import read_model
 from kgdata.io.npz import SparseBool, Streamed, write_npz
-from kgdata.pipeline.batch import UnitResult
 
 STAGE = "grasp-scenes"
 SCALE_TOLERANCE = 0.02

@@ -10,6 +10,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from kgdata.batch.executors import Executor
+from kgdata.batch.runner import batch_report, run_batch
+from kgdata.batch.units import UnitResult
 from kgdata.config import GraspObjectsConfig, GraspScenesConfig
 from kgdata.errors import InputError
 from kgdata.grasp.force_closure import FRICTION_LEVELS
@@ -30,9 +33,6 @@ from kgdata.io import nocs
 from kgdata.io.atomic import write_json
 from kgdata.io.grasps import is_graspnet_label_folder, read_label_record
 from kgdata.io.models import list_models
-from kgdata.pipeline.batch import batch_report, run_batch
-from kgdata.pipeline.executors import Executor
-from kgdata.pipeline.units import UnitResult
 
 
 def run_grasp_objects(config: GraspObjectsConfig, models_dir: Path, out_dir: Path,

@@ -19,6 +19,7 @@ import numpy as np
 import trimesh
 
 import kgdata
+from kgdata.batch.units import UnitResult
 from kgdata.categories import category as lookup_category
 from kgdata.ingest import STAGE
 from kgdata.ingest.config import IngestNocsConfig
@@ -26,7 +27,6 @@ from kgdata.io.hashing import sha256_file
 from kgdata.io.models import MODEL_FORMAT, read_meta, write_model
 from kgdata.io.nocs_release import read_release_model
 from kgdata.mesh.sample import sample_points_with_normals
-from kgdata.pipeline.units import UnitResult
 from kgdata.seeding import unit_rng
 
 

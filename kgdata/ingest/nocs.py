@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 
 import kgdata
+from kgdata.batch.units import UnitResult
 from kgdata.categories import SPD_ORDER, is_symmetric, mug_handle_visible
 from kgdata.errors import InputError
 from kgdata.geometry import backproject_pixels
@@ -70,7 +71,6 @@ from kgdata.io.nocs import (
     write_frame,
 )
 from kgdata.io.nocs_release import MetaRow, read_ground_truth, release_depth, release_meta
-from kgdata.pipeline.units import UnitResult
 from kgdata.render.camera import Intrinsics
 from kgdata.seeding import unit_rng
 

@@ -7,7 +7,7 @@
                                              (``split``, the released scene folder)
     <out>/models/<category>/<model_id>/     the released models the frames use, where the
                                              release has them (:mod:`kgdata.ingest.models`)
-    <out>/report.json                        :func:`kgdata.pipeline.batch.batch_report` of the
+    <out>/report.json                        :func:`kgdata.batch.runner.batch_report` of the
                                              frames, plus ``models`` (its counts and failures),
                                              ``splits``, ``scenes`` {scene: released folder},
                                              ``instances`` (every fitted instance's figures,
@@ -38,6 +38,9 @@ from typing import Any
 import numpy as np
 
 import kgdata
+from kgdata.batch.executors import Executor
+from kgdata.batch.runner import batch_report, failure_record, run_batch
+from kgdata.batch.units import UnitResult
 from kgdata.categories import SPD_ORDER
 from kgdata.errors import InputError
 from kgdata.ingest import STAGE
@@ -56,9 +59,6 @@ from kgdata.io.nocs_release import (
     release_model_files,
     release_scenes,
 )
-from kgdata.pipeline.batch import batch_report, failure_record, run_batch
-from kgdata.pipeline.executors import Executor
-from kgdata.pipeline.units import UnitResult
 from kgdata.verify.checks import NOCS_INTRINSICS
 
 #: First output scene number of each split, and how many folders it may hold.
@@ -165,7 +165,7 @@ def run_ingest_nocs(config: IngestNocsConfig, data_root: Path, out_dir: Path,
     executor
         Where the units run; default: the current one, else local processes on every CPU.
     strict
-        Stop at the first failed unit (:class:`~kgdata.pipeline.batch.BatchAborted`).
+        Stop at the first failed unit (:class:`~kgdata.batch.runner.BatchAborted`).
     on_start, on_result
         Progress callbacks: the number of units (models and frames), each result.
 

@@ -18,6 +18,7 @@ import numpy as np
 import trimesh
 
 import kgdata
+from kgdata.batch.units import UnitResult
 from kgdata.categories import category as lookup_category
 from kgdata.categories import is_symmetric
 from kgdata.config import NormalizeConfig
@@ -45,7 +46,6 @@ from kgdata.mesh.orient import Orientation, orient_to_templates
 from kgdata.mesh.repair import repair_mesh, validate_mesh
 from kgdata.mesh.sample import sample_points_with_normals, sample_surface
 from kgdata.mesh.units import decide_units
-from kgdata.pipeline.units import UnitResult
 from kgdata.seeding import unit_rng
 from kgdata.shapes.templates import canonical_templates
 

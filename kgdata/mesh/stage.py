@@ -12,14 +12,14 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from kgdata.batch.executors import Executor
+from kgdata.batch.runner import batch_report, run_batch
+from kgdata.batch.units import UnitResult
 from kgdata.config import NormalizeConfig
 from kgdata.figures import models_overview
 from kgdata.io.atomic import write_json
 from kgdata.mesh.load import discover_instances
 from kgdata.mesh.normalize import STAGE, NormalizeUnit, check_sources, normalize_unit
-from kgdata.pipeline.batch import batch_report, run_batch
-from kgdata.pipeline.executors import Executor
-from kgdata.pipeline.units import UnitResult
 
 
 def run_normalize(config: NormalizeConfig, src: Path, out_dir: Path,

@@ -1,1 +1,2 @@
-"""Running work units: batches with reports, resume, local processes (and Dask, later)."""
+"""The top of the house: TOML recipes (``recipe``) and running a recipe's stages in order,
+resumably (``run``)."""

@@ -25,10 +25,10 @@ from pathlib import Path
 from typing import Any
 
 import kgdata
+from kgdata.batch.runner import BatchAborted
 from kgdata.errors import KgdataError
 from kgdata.io.atomic import clean_temp_files, write_json, write_text
 from kgdata.io.lock import HELD, LOCK_NAME, RunLocked, refuse_if_running, refuse_unwritable
-from kgdata.pipeline.batch import BatchAborted
 from kgdata.pipeline.recipe import Recipe
 
 log = logging.getLogger("kgdata.run")

@@ -19,6 +19,7 @@ import numpy as np
 from pydantic import ValidationError
 
 import kgdata
+from kgdata.batch.units import UnitResult
 from kgdata.categories import SPD_ORDER, is_symmetric
 from kgdata.config import PriorConfig
 from kgdata.errors import InputError
@@ -31,7 +32,6 @@ from kgdata.io.priors import (
     read_reference,
     write_category,
 )
-from kgdata.pipeline.units import UnitResult
 from kgdata.prior.dpm import DeltaStatistics, instance_deltas
 from kgdata.prior.figures import prior_figure
 from kgdata.prior.kgm import KnowledgeGuidedModel

@@ -15,6 +15,9 @@ from pathlib import Path
 from typing import Any
 
 import kgdata
+from kgdata.batch.executors import Executor
+from kgdata.batch.runner import batch_report, run_batch
+from kgdata.batch.units import UnitResult
 from kgdata.config import PriorConfig
 from kgdata.errors import InputError
 from kgdata.io.atomic import write_json, write_npy
@@ -26,9 +29,6 @@ from kgdata.io.priors import (
     spd_mean_points_emb,
     write_priors_h5,
 )
-from kgdata.pipeline.batch import batch_report, run_batch
-from kgdata.pipeline.executors import Executor
-from kgdata.pipeline.units import UnitResult
 from kgdata.prior.category import STAGE, PriorUnit, build_category, read_prior, update_category
 
 

@@ -2,16 +2,16 @@
 
 from __future__ import annotations
 
+from kgdata.batch.runner import batch_report
+from kgdata.batch.units import UnitResult
 from kgdata.config import RenderConfig
-from kgdata.pipeline.batch import batch_report
-from kgdata.pipeline.units import UnitResult
 from kgdata.render import STAGE
 
 
 def render_report(results: list[UnitResult], config: RenderConfig, seconds: float,
                   backgrounds_skipped: dict, models_failed: list, objects: int,
                   distractors: int) -> dict:
-    """The ``report.json`` content of a render run: :func:`~kgdata.pipeline.batch.batch_report`
+    """The ``report.json`` content of a render run: :func:`~kgdata.batch.runner.batch_report`
     (``timings`` per scene) and
 
     - ``frames_written``, ``frames_skipped`` (frame -> reason), ``frames_resumed`` (per scene

@@ -29,6 +29,7 @@ import numpy as np
 import trimesh
 
 import kgdata
+from kgdata.batch.units import UnitResult
 from kgdata.categories import category as lookup_category
 from kgdata.config import RenderConfig
 from kgdata.errors import InputError
@@ -46,7 +47,6 @@ from kgdata.io.nocs import (
     write_scene_camera,
 )
 from kgdata.mesh.appearance import Appearance, Material
-from kgdata.pipeline.units import UnitResult
 from kgdata.render import STAGE
 from kgdata.render.background import Background
 from kgdata.render.frame import SceneObject, render_frame

@@ -16,15 +16,15 @@ from pathlib import Path
 from typing import Any
 
 import kgdata
+from kgdata.batch.executors import Executor
+from kgdata.batch.runner import run_batch
+from kgdata.batch.units import UnitResult
 from kgdata.config import NormalizeConfig, RenderConfig
 from kgdata.errors import InputError
 from kgdata.io.atomic import write_json
 from kgdata.io.hashing import input_hash
 from kgdata.io.models import list_models
 from kgdata.mesh.stage import run_normalize
-from kgdata.pipeline.batch import run_batch
-from kgdata.pipeline.executors import Executor
-from kgdata.pipeline.units import UnitResult
 from kgdata.render import STAGE
 from kgdata.render.background import find_backgrounds, find_plane, load_background
 from kgdata.render.pool import BackgroundEntry, ModelEntry, model_pool
@@ -106,14 +106,14 @@ def run_render(config: RenderConfig, out_dir: Path, executor: Executor | None = 
     Parameters
     ----------
     executor
-        Where the scenes run (:mod:`kgdata.pipeline.executors`); default: the current one,
+        Where the scenes run (:mod:`kgdata.batch.executors`); default: the current one,
         else local processes on every CPU.
     strict
-        Stop at the first failed scene (:class:`~kgdata.pipeline.batch.BatchAborted`).
+        Stop at the first failed scene (:class:`~kgdata.batch.runner.BatchAborted`).
     on_start
         Called with the number of scenes before they start (for progress bars).
     on_result
-        Called with each scene's :class:`~kgdata.pipeline.units.UnitResult`.
+        Called with each scene's :class:`~kgdata.batch.units.UnitResult`.
 
     Returns
     -------

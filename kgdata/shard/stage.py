@@ -47,6 +47,9 @@ from typing import Any
 import numpy as np
 
 import kgdata
+from kgdata.batch.executors import Executor
+from kgdata.batch.runner import failure_record, run_batch
+from kgdata.batch.units import UnitResult
 from kgdata.categories import SPD_ORDER
 from kgdata.config import ShardConfig
 from kgdata.errors import InputError
@@ -55,9 +58,6 @@ from kgdata.io.atomic import clean_temp_files, write_json
 from kgdata.io.lock import refuse_if_running
 from kgdata.io.priors import list_categories, read_category
 from kgdata.io.shards import INDEX_NAME, ShardPriors, write_index
-from kgdata.pipeline.batch import failure_record, run_batch
-from kgdata.pipeline.executors import Executor
-from kgdata.pipeline.units import UnitResult
 from kgdata.seeding import unit_rng
 from kgdata.shard.writer import STAGE, FrameRef, ShardUnit, sample_key, write_one_shard
 from kgdata.verify.checks import frame_stems, missing_files

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 import kgdata
+from kgdata.batch.units import UnitResult
 from kgdata.config import ShardConfig
 from kgdata.errors import InputError
 from kgdata.io import nocs
@@ -19,7 +20,6 @@ from kgdata.io.grasps import read_graspness
 from kgdata.io.hashing import sha256_file
 from kgdata.io.models import read_model
 from kgdata.io.shards import ShardPriors, write_shard
-from kgdata.pipeline.units import UnitResult
 from kgdata.seeding import unit_rng
 from kgdata.shard.samples import (
     model_subset,

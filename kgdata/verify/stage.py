@@ -10,12 +10,12 @@ from pathlib import Path
 from typing import Any
 
 import kgdata
+from kgdata.batch.executors import Executor
+from kgdata.batch.runner import run_batch
+from kgdata.batch.units import UnitResult
 from kgdata.config import VerifyConfig
 from kgdata.errors import InputError
 from kgdata.io import nocs
-from kgdata.pipeline.batch import run_batch
-from kgdata.pipeline.executors import Executor
-from kgdata.pipeline.units import UnitResult
 from kgdata.render.camera import Intrinsics
 from kgdata.verify.checks import frame_stems, scene_has_labels, scene_intrinsics, verify_frame
 

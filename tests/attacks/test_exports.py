@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 import trimesh
 
+from kgdata.batch.executors import LocalExecutor
 from kgdata.config import (
     GraspNetExportConfig,
     GraspObjectsConfig,
@@ -19,7 +20,6 @@ from kgdata.config import (
 from kgdata.errors import KgdataError
 from kgdata.export.stage import run_export_graspnet, run_export_nocs
 from kgdata.grasp.stage import run_grasp_objects, run_grasp_scenes
-from kgdata.pipeline.executors import LocalExecutor
 from tests.grasp_fixtures import make_model, on_table, write_scene
 from tests.run_fixtures import data_files
 

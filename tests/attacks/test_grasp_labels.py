@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 import trimesh
 
+from kgdata.batch.executors import LocalExecutor
 from kgdata.config import GraspObjectsConfig, GraspScenesConfig
 from kgdata.errors import InputError
 from kgdata.grasp.stage import run_grasp_objects, run_grasp_scenes
-from kgdata.pipeline.executors import LocalExecutor
 from tests.grasp_fixtures import make_model, on_table, write_scene
 from tests.run_fixtures import data_files
 

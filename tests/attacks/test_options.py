@@ -1,6 +1,6 @@
 """Attacks on the execution options: worker counts below 1 for every command that takes them,
 ``--dask-local`` below 1, scheduler addresses that are malformed or do not answer within
-:data:`~kgdata.pipeline.executors.SCHEDULER_TIMEOUT`. Each gives one line naming the option or
+:data:`~kgdata.batch.executors.SCHEDULER_TIMEOUT`. Each gives one line naming the option or
 the address, exit code 2 and no traceback, before anything is written; the user's files are
 byte-identical afterwards."""
 
@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from kgdata.batch.executors import DaskExecutor, LocalExecutor
 from kgdata.errors import ConfigError
-from kgdata.pipeline.executors import DaskExecutor, LocalExecutor
 from kgdata_cli.main import app
 from tests.run_fixtures import make_project
 

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from kgdata.batch.executors import LocalExecutor
 from kgdata.config import ShardConfig, VerifyConfig
 from kgdata.errors import InputError
 from kgdata.ingest.config import IngestNocsConfig
@@ -22,7 +23,6 @@ from kgdata.ingest.stage import run_ingest_nocs
 from kgdata.io.nocs import read_label
 from kgdata.io.nocs_release import read_ground_truth
 from kgdata.io.priors import write_category
-from kgdata.pipeline.executors import LocalExecutor
 from kgdata.shard.stage import run_shard
 from kgdata.verify.stage import run_verify
 from tests import conftest

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 import trimesh
 
+from kgdata.batch.executors import LocalExecutor
 from kgdata.config import GraspObjectsConfig, GraspScenesConfig, NormalizeConfig
 from kgdata.grasp.gripper import gripper_geometry, load_gripper
 from kgdata.grasp.stage import run_grasp_objects, run_grasp_scenes
 from kgdata.io.grasps import read_grasp_labels, read_graspness
 from kgdata.mesh.stage import run_normalize
-from kgdata.pipeline.executors import LocalExecutor
 from tests.grasp_fixtures import FRANKA_TOML, make_model, on_table, write_scene
 
 pytestmark = pytest.mark.real

@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 import trimesh
 
+from kgdata.batch.executors import LocalExecutor
 from kgdata.categories import SPD_ORDER, category, is_symmetric
 from kgdata.config import NormalizeConfig
 from kgdata.geometry import axis_aligned_rotations, chamfer_distance, nocs_normalize_points
 from kgdata.io.models import read_model
 from kgdata.mesh.load import InstanceSource, load_instance
 from kgdata.mesh.stage import run_normalize
-from kgdata.pipeline.executors import LocalExecutor
 
 pytestmark = pytest.mark.real
 

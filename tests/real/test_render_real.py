@@ -9,8 +9,8 @@ import cv2
 import numpy as np
 import pytest
 
+from kgdata.batch.executors import LocalExecutor
 from kgdata.config import PlaneConfig, RenderConfig, VerifyConfig
-from kgdata.pipeline.executors import LocalExecutor
 from kgdata.render.background import find_backgrounds, find_plane, load_background, support_region
 from kgdata.render.camera import backproject
 from kgdata.render.stage import run_render

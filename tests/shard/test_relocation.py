@@ -12,9 +12,9 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from kgdata.batch.executors import LocalExecutor
 from kgdata.config import ShardConfig
 from kgdata.errors import InputError
-from kgdata.pipeline.executors import LocalExecutor
 from kgdata.shard.stage import run_shard
 from tests.run_fixtures import data_files
 

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
+from kgdata.batch.executors import LocalExecutor
 from kgdata.config import ShardConfig
 from kgdata.io.shards import ShardReader
-from kgdata.pipeline.executors import LocalExecutor
 from kgdata.shard.stage import run_shard
 
 

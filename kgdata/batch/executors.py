@@ -1,6 +1,6 @@
 """Where work units run: local processes (the default) or a Dask distributed cluster.
 
-Both run the same units through :func:`kgdata.pipeline.units.run_unit`, so the outputs are the
+Both run the same units through :func:`kgdata.batch.units.run_unit`, so the outputs are the
 same byte for byte: every unit seeds its own generator and writes its own files. An executor
 yields results as units finish and keeps a bounded window of units in flight, so memory stays
 flat on long batches. ``use_executor`` makes one executor serve every stage of a pipeline run.
@@ -21,8 +21,8 @@ from typing import Any, Protocol
 
 from pydantic import BaseModel
 
+from kgdata.batch.units import UnitResult, run_unit
 from kgdata.errors import ConfigError
-from kgdata.pipeline.units import UnitResult, run_unit
 
 _CURRENT: contextvars.ContextVar[Executor | None] = contextvars.ContextVar(
     "kgdata_executor", default=None)

@@ -12,9 +12,9 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from kgdata.batch.executors import Executor, LocalExecutor, current_executor
+from kgdata.batch.units import UnitResult
 from kgdata.errors import KgdataError
-from kgdata.pipeline.executors import Executor, LocalExecutor, current_executor
-from kgdata.pipeline.units import UnitResult
 
 
 class BatchAborted(KgdataError):
@@ -38,7 +38,7 @@ def run_batch(fn: Callable[[Any], UnitResult], units: Sequence[tuple[str, Any]],
         ``(key, unit)`` pairs.
     executor
         Where the units run; default: the one set by
-        :func:`kgdata.pipeline.executors.use_executor` (a Dask cluster under ``kgdata run
+        :func:`kgdata.batch.executors.use_executor` (a Dask cluster under ``kgdata run
         --dask-local``), else local processes on every CPU (``LocalExecutor(1)``: this process).
     strict
         Stop at the first failure and raise :class:`BatchAborted`.
