@@ -79,6 +79,10 @@ UNKNOWN_SYNSET = "00000000"
 FRAME_SUFFIXES = ("color", "depth", "composed", "mask", "coord", "meta", "label")
 _SCENE_NAME = re.compile(r"^\d{5}$")
 _FRAME_NAME = re.compile(r"^(\d{4})_meta\.txt$")
+#: Files every frame has (``_composed.png`` and ``_label.json`` are optional in the format).
+FRAME_FILES: tuple[str, ...] = ("color", "depth", "mask", "coord", "meta")
+_FRAME_FILE = re.compile(r"^(\d{4})_(color|depth|composed|mask|coord|meta|label)\.(png|txt|json)$")
+_PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
 @dataclass
@@ -313,6 +317,33 @@ def frame_indices(scene_dir: Path) -> list[int]:
     """Frames of a scene folder (those with a ``_meta.txt``), sorted."""
     return sorted(int(m.group(1)) for p in Path(scene_dir).iterdir()
                   if (m := _FRAME_NAME.match(p.name)))
+
+
+def frame_stems(scene_dir: Path) -> list[int]:
+    """Every frame of a scene folder: any ``<frame:04d>_<kind>.<ext>`` file makes one."""
+    return sorted({int(m.group(1)) for p in Path(scene_dir).iterdir()
+                   if (m := _FRAME_FILE.match(p.name))})
+
+
+def scene_has_labels(scene_dir: Path) -> bool:
+    """Whether any frame of the folder has a ``_label.json`` (a kgdata scene)."""
+    return any(Path(scene_dir).glob("[0-9][0-9][0-9][0-9]_label.json"))
+
+
+def missing_files(scene_dir: Path, frame: int, labelled: bool) -> list[str]:
+    """File names of ``frame`` that are missing (its label too when ``labelled``)."""
+    kinds = FRAME_FILES + (("label",) if labelled else ())
+    return [frame_path(scene_dir, frame, k).name for k in kinds
+            if not frame_path(scene_dir, frame, k).is_file()]
+
+
+def not_png(path: Path) -> bool:
+    """Whether an existing ``.png`` file lacks the PNG signature (a JPEG or junk so named)."""
+    try:
+        with open(path, "rb") as handle:
+            return handle.read(8) != _PNG_MAGIC
+    except OSError:
+        return True
 
 
 def _imread(path: Path, flags: int) -> np.ndarray:

@@ -17,7 +17,7 @@
    cheap checks of ``kgdata verify`` (:func:`kgdata.verify.checks.frame_array_problems`: mask ids in
    the meta, depth under every visible instance, NOCS inside the box and smooth; files that
    are PNGs), is recorded in the report (the shard goes on without it) and the run counts as
-   failed. A frame is any file stem (:func:`kgdata.verify.checks.frame_stems`): one missing any of
+   failed. A frame is any file stem (:func:`kgdata.io.nocs.frame_stems`): one missing any of
    its files is recorded, never dropped silently.
 
 Files: the stage removes only shards it wrote itself, i.e. those listed by the previous
@@ -60,7 +60,6 @@ from kgdata.io.priors import list_categories, read_category
 from kgdata.io.shards import INDEX_NAME, ShardPriors, write_index
 from kgdata.seeding import unit_rng
 from kgdata.shard.writer import STAGE, FrameRef, ShardUnit, sample_key, write_one_shard
-from kgdata.verify.checks import frame_stems, missing_files
 
 _SHARD_NAME = re.compile(r"^(train|val)-\d{5}\.h5$")
 
@@ -95,9 +94,9 @@ def plan_samples(scenes_dir: Path, config: ShardConfig) -> Plan:
     frames missing any of their files go to ``failed``."""
     plan = Plan()
     for scene_dir in nocs.scene_dirs(scenes_dir):
-        for frame in frame_stems(scene_dir):
+        for frame in nocs.frame_stems(scene_dir):
             label = nocs.frame_path(scene_dir, frame, "label")
-            missing = missing_files(scene_dir, frame, labelled=True)
+            missing = nocs.missing_files(scene_dir, frame, labelled=True)
             if missing:
                 plan.failed.append({"key": f"{scene_dir.name}/{frame:04d}",
                                     "path": str(scene_dir / missing[0]),

@@ -27,7 +27,7 @@ from kgdata.shard.samples import (
     point_graspable,
     point_graspness,
 )
-from kgdata.verify.checks import frame_array_problems, meta_label_problems, not_png
+from kgdata.verify.checks import frame_array_problems, meta_label_problems
 
 STAGE = "shard"
 
@@ -116,7 +116,7 @@ def frame_samples(unit: ShardUnit, ref: FrameRef, models: _Models,
     camera = nocs.read_scene_camera(scene_dir)
     intrinsics = tuple(float(camera[k]) for k in ("fx", "fy", "cx", "cy"))
     for kind in ("color", "depth", "mask", "coord"):
-        if path(kind).is_file() and not_png(path(kind)):
+        if path(kind).is_file() and nocs.not_png(path(kind)):
             raise InputError(path(kind), "not a PNG file")
     color, depth = nocs.read_color(path("color")), nocs.read_depth(path("depth"))
     mask, coord = nocs.read_mask(path("mask")), nocs.read_coord(path("coord"))

@@ -22,7 +22,6 @@ frames that fail them.
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -43,43 +42,12 @@ NOCS_INTRINSICS = {
 }
 
 
-#: Files every frame has (``_composed.png`` and ``_label.json`` are optional in the format).
-FRAME_FILES: tuple[str, ...] = ("color", "depth", "mask", "coord", "meta")
-_FRAME_FILE = re.compile(r"^(\d{4})_(color|depth|composed|mask|coord|meta|label)\.(png|txt|json)$")
-_PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 #: NOCS sanity: share of an instance's pixels allowed outside its box (+ ``NOCS_BOX_MARGIN``),
 #: and the largest median step between neighbouring pixels of one instance (rendered NOCS maps
 #: change by about 1 / the object's size in pixels; noise by about 1/3).
 NOCS_OUTSIDE_SHARE = 0.02
 NOCS_BOX_MARGIN = 0.02
 NOCS_MAX_MEDIAN_STEP = 0.08
-
-
-def frame_stems(scene_dir: Path) -> list[int]:
-    """Every frame of a scene folder: any ``<frame:04d>_<kind>.<ext>`` file makes one."""
-    return sorted({int(m.group(1)) for p in Path(scene_dir).iterdir()
-                   if (m := _FRAME_FILE.match(p.name))})
-
-
-def scene_has_labels(scene_dir: Path) -> bool:
-    """Whether any frame of the folder has a ``_label.json`` (a kgdata scene)."""
-    return any(Path(scene_dir).glob("[0-9][0-9][0-9][0-9]_label.json"))
-
-
-def missing_files(scene_dir: Path, frame: int, labelled: bool) -> list[str]:
-    """File names of ``frame`` that are missing (its label too when ``labelled``)."""
-    kinds = FRAME_FILES + (("label",) if labelled else ())
-    return [nocs.frame_path(scene_dir, frame, k).name for k in kinds
-            if not nocs.frame_path(scene_dir, frame, k).is_file()]
-
-
-def not_png(path: Path) -> bool:
-    """Whether an existing ``.png`` file lacks the PNG signature (a JPEG or junk so named)."""
-    try:
-        with open(path, "rb") as handle:
-            return handle.read(8) != _PNG_MAGIC
-    except OSError:
-        return True
 
 
 def nocs_problems(coord: np.ndarray, where: np.ndarray, size: np.ndarray | None) -> list[str]:
@@ -248,13 +216,13 @@ def verify_frame(scene_dir: Path, frame: int, intrinsics: Intrinsics, config: Ve
     """All checks of one frame (never raises for bad files: they become problems)."""
     check = FrameCheck(f"{Path(scene_dir).name}/{frame:04d}")
     if labelled is None:
-        labelled = scene_has_labels(scene_dir)
-    missing = missing_files(scene_dir, frame, labelled)
+        labelled = nocs.scene_has_labels(scene_dir)
+    missing = nocs.missing_files(scene_dir, frame, labelled)
     if missing:
         check.problems.append(f"incomplete frame: missing {', '.join(missing)}")
     for kind in ("color", "depth", "composed", "mask", "coord"):
         path = nocs.frame_path(scene_dir, frame, kind)
-        if path.is_file() and not_png(path):
+        if path.is_file() and nocs.not_png(path):
             check.problems.append(f"{path.name} is not a PNG file")
     if check.problems:
         return check

@@ -17,7 +17,7 @@ from kgdata.config import VerifyConfig
 from kgdata.errors import InputError
 from kgdata.io import nocs
 from kgdata.render.camera import Intrinsics
-from kgdata.verify.checks import frame_stems, scene_has_labels, scene_intrinsics, verify_frame
+from kgdata.verify.checks import scene_intrinsics, verify_frame
 
 STAGE = "verify"
 
@@ -84,10 +84,10 @@ def run_verify(config: VerifyConfig, scenes_dir: Path, executor: Executor | None
             scene_failures.append(UnitResult(scene_dir.name, "failed", reason=exc.reason,
                                              info={"problems": [exc.reason], "instances": []}))
             continue
-        labelled = scene_has_labels(scene_dir)
+        labelled = nocs.scene_has_labels(scene_dir)
         units += [(f"{scene_dir.name}/{frame:04d}",
                    FrameUnit(scene_dir, frame, camera, config, labelled))
-                  for frame in frame_stems(scene_dir)]
+                  for frame in nocs.frame_stems(scene_dir)]
     if on_start is not None:
         on_start(len(units))
     results = sorted(scene_failures + run_batch(verify_unit, units, executor, strict=strict,
