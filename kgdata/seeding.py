@@ -32,3 +32,12 @@ def unit_rng(seed: int, stage: str, unit: int | str) -> np.random.Generator:
     """
     entropy = [int(seed) & 0xFFFFFFFF, *_key_words(stage), *_key_words(str(unit))]
     return np.random.default_rng(np.random.SeedSequence(entropy))
+
+
+def scene_split(scene: str, seed: int, val_fraction: float) -> str:
+    """``"val"`` or ``"train"`` for a scene folder name: ``"val"`` when the scene's own draw,
+    ``unit_rng(seed, "shard-split", scene).random()``, is below ``val_fraction``. Whole scenes
+    go to one split, and adding scenes never moves old ones; the shards and the NOCS export
+    split alike by this."""
+    draw = unit_rng(seed, "shard-split", scene).random()
+    return "val" if draw < val_fraction else "train"

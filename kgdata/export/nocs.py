@@ -43,7 +43,7 @@ Layout of ``<out>`` (a data root like theirs)::
 
 Frames are re-packed: each split's frames, in (scene, frame) order, fill folders of 10 (a
 source scene of 12 frames is not cut to 10 the way the loaders would cut it). Splits are whole
-source scenes, decided as :func:`kgdata.shard.stage.split_of` decides them (seed and val
+source scenes, decided as :func:`kgdata.seeding.scene_split` decides them (seed and val
 fraction of the run's shards when it has some), so the exported val split is the shard val
 split. The whole export is written to a temporary folder and renamed at the end
 (:mod:`kgdata.export.common`); every check runs before the first file is written.
@@ -70,6 +70,7 @@ from kgdata.export.common import (
 from kgdata.io import nocs
 from kgdata.io.atomic import write_npy, write_text
 from kgdata.io.models import format_bbox, read_meta, read_obj
+from kgdata.seeding import scene_split
 
 EXPORT_FORMAT = "kgdata-export-nocs/1"
 #: Frames per scene folder that the released loaders list (NOCS ``load_camera_scenes``,
@@ -187,8 +188,9 @@ def _intrinsics_key(camera: dict) -> tuple:
     return tuple(round(float(camera[k]), 6) for k in ("fx", "fy", "cx", "cy", "width", "height"))
 
 
-def _split_config(run: Path, config: NocsExportConfig) -> ShardConfig:
-    """The seed and val fraction of the split: the options, else the run's shards', else 0.1."""
+def _split_options(run: Path, config: NocsExportConfig) -> tuple[int, float]:
+    """The seed and val fraction of the split: the options, else the run's shards', else 0
+    and 0.1 (the shard stage's defaults)."""
     seed, fraction = config.seed, config.val_fraction
     index = Path(run) / "shards" / "index.json"
     if (seed is None or fraction is None) and index.is_file():
@@ -198,8 +200,9 @@ def _split_config(run: Path, config: NocsExportConfig) -> ShardConfig:
             options = {}
         seed = options.get("seed", 0) if seed is None else seed
         fraction = options.get("val_fraction", 0.1) if fraction is None else fraction
-    return ShardConfig(seed=0 if seed is None else seed,
-                       val_fraction=0.1 if fraction is None else fraction)
+    defaults = ShardConfig()
+    return (defaults.seed if seed is None else seed,
+            defaults.val_fraction if fraction is None else fraction)
 
 
 def plan_export(run: Path, config: NocsExportConfig) -> ExportPlan:
@@ -213,11 +216,9 @@ def plan_export(run: Path, config: NocsExportConfig) -> ExportPlan:
         frame count without ``repack``, or a split that does not fill its last folder with
         ``remainder`` "error".
     """
-    from kgdata.shard.stage import split_of
-
     scenes_dir = scenes_folder(run)
     synsets = {**nocs.SYNSETS, **config.synsets}
-    split_config = _split_config(run, config)
+    split_seed, val_fraction = _split_options(run, config)
     frames: list[SourceFrame] = []
     intrinsics: dict[tuple, list[str]] = {}
     cameras: dict[tuple, dict] = {}
@@ -236,7 +237,7 @@ def plan_export(run: Path, config: NocsExportConfig) -> ExportPlan:
             raise ExportError(f"{scene_dir}: {len(indices)} frames; the released loaders read "
                               f"exactly {CAMERA_FRAMES} per folder: export with re-packing "
                               "(the default) or render with frames_per_scene = 10")
-        split = split_of(scene_dir.name, split_config)
+        split = scene_split(scene_dir.name, split_seed, val_fraction)
         for frame in indices:
             for suffix in (*FRAME_FILES, "composed", "meta", "label"):
                 path = nocs.frame_path(scene_dir, frame, suffix)

@@ -58,7 +58,7 @@ from kgdata.io.atomic import clean_temp_files, write_json
 from kgdata.io.lock import refuse_if_running
 from kgdata.io.priors import list_categories, read_category
 from kgdata.io.shards import INDEX_NAME, ShardPriors, write_index
-from kgdata.seeding import unit_rng
+from kgdata.seeding import scene_split
 from kgdata.shard.writer import STAGE, FrameRef, ShardUnit, sample_key, write_one_shard
 
 _SHARD_NAME = re.compile(r"^(train|val)-\d{5}\.h5$")
@@ -148,12 +148,6 @@ def refuse_missing_models(plan: Plan, scenes_dir: Path, models_dir: Path | None)
                          "without its models? Name the normalize output with --models")
 
 
-def split_of(scene: str, config: ShardConfig) -> str:
-    """``"val"`` or ``"train"`` for a scene folder name (step 2 of the module docstring)."""
-    draw = unit_rng(config.seed, "shard-split", scene).random()
-    return "val" if draw < config.val_fraction else "train"
-
-
 def load_priors(priors_dir: Path) -> tuple[ShardPriors, dict[str, str]]:
     """The priors of every category under ``priors_dir`` and the sha256 of each one's
     ``model`` and ``dpm`` arrays."""
@@ -175,7 +169,7 @@ def shard_units(plan: Plan, scenes_dir: Path, grasps_dir: Path, out_dir: Path,
     """Cut each split's samples into shards of ``per_shard`` (step 3 of the module docstring)."""
     by_split: dict[str, list[tuple[str, int, int, str]]] = {"train": [], "val": []}
     for sample in plan.samples:
-        by_split[split_of(sample[0], config)].append(sample)
+        by_split[scene_split(sample[0], config.seed, config.val_fraction)].append(sample)
     units = []
     for split, samples in by_split.items():
         for number, start in enumerate(range(0, len(samples), config.per_shard)):
