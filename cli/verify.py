@@ -50,6 +50,6 @@ def verify(
         table.add_row("smallest 3D IoU", f"{worst['iou']:.3f}")
     console.print(table)
     for failure in report["failed"][:50]:
-        console.print(f"[red]{failure['frame']}[/]: " + "; ".join(failure["problems"]))
+        console.print(f"[red]{failure['key']}[/]: " + "; ".join(failure["problems"]))
     if not report["ok"]:
         raise typer.Exit(1)

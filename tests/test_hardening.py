@@ -243,7 +243,7 @@ def test_verify_reports_and_shard_refuses_a_broken_frame(project, reference, tmp
     words = _damage(out / "scenes" / "00000", kind)
     report = run_verify(VerifyConfig(), out / "scenes", LocalExecutor(1))
     assert report["frames"] == 4
-    problems = {f["frame"]: "; ".join(f["problems"]) for f in report["failed"]}
+    problems = {f["key"]: "; ".join(f["problems"]) for f in report["failed"]}
     assert list(problems) == ["00000/0001"] and words in problems["00000/0001"], problems
     shards = run_shard(SHARD, out / "scenes", out / "priors", out / "shards", LocalExecutor(1))
     refused = [f for f in shards["failed"] if f["key"] == "00000/0001"]

@@ -196,7 +196,7 @@ def test_verify_passes_and_catches_damage(rendered, tmp_path):
     cv2.imwrite(str(mask_path), mask)
     (damaged / "00000" / "0001_coord.png").write_bytes(b"not a png")
     report = run_verify(VerifyConfig(), damaged, LocalExecutor(1))
-    problems = {f["frame"]: " ".join(f["problems"]) for f in report["failed"]}
+    problems = {f["key"]: " ".join(f["problems"]) for f in report["failed"]}
     assert "mask ids [17]" in problems["00000/0000"]
     assert "0001_coord.png is not a PNG file" in problems["00000/0001"]
 

@@ -123,9 +123,7 @@ def _shard(recipe: Recipe, callbacks: dict) -> dict:
 def _verify(recipe: Recipe, callbacks: dict) -> dict:
     from kgdata.verify.stage import run_verify
 
-    report = run_verify(recipe.settings["verify"], recipe.output("render"), **callbacks)
-    failed = [{"key": f["frame"], "reason": "; ".join(f["problems"])} for f in report["failed"]]
-    return {**report, "failed": failed}
+    return run_verify(recipe.settings["verify"], recipe.output("render"), **callbacks)
 
 
 STAGES: dict[str, Callable[[Recipe, dict], dict]] = {

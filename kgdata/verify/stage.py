@@ -9,9 +9,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import kgdata
 from kgdata.batch.executors import Executor
-from kgdata.batch.runner import run_batch
+from kgdata.batch.runner import batch_report, run_batch
 from kgdata.batch.units import UnitResult
 from kgdata.config import VerifyConfig
 from kgdata.errors import InputError
@@ -63,9 +62,10 @@ def run_verify(config: VerifyConfig, scenes_dir: Path, executor: Executor | None
 
     Returns
     -------
-    ``stage``, ``root``, ``counts`` (frames passed/failed), ``frames`` (checked), ``failed``
-    [{frame, problems}], ``instances`` (every pose check, with its frame), ``worst`` (largest
-    errors, smallest IoU), ``ok``, ``seconds``.
+    The report every stage returns (:func:`kgdata.batch.runner.batch_report`: ``counts``
+    frames passed/failed, ``failed`` [{key, path, reason}] with the frame's ``problems``), and
+    ``frames`` (checked), ``instances`` (every pose check, with its frame), ``worst`` (largest
+    errors, smallest IoU), ``ok``. Unlike the other stages, it writes no ``report.json``.
 
     Raises
     ------
@@ -93,10 +93,9 @@ def run_verify(config: VerifyConfig, scenes_dir: Path, executor: Executor | None
     results = sorted(scene_failures + run_batch(verify_unit, units, executor, strict=strict,
                                                 on_result=on_result), key=lambda r: r.key)
     instances = [dict(i, frame=r.key) for r in results for i in r.info["instances"]]
-    failed = [{"frame": r.key, "problems": r.info["problems"]} for r in results
-              if r.status == "failed"]
-    return {"stage": STAGE, "root": str(root), "kgdata_version": kgdata.__version__,
-            "counts": {"done": len(results) - len(failed), "skipped": 0, "failed": len(failed)},
-            "frames": len(results), "failed": failed, "instances": instances,
-            "worst": worst_errors(instances), "ok": bool(results) and not failed,
-            "seconds": round(time.perf_counter() - start, 3)}
+    report = batch_report(STAGE, results, root, config, time.perf_counter() - start)
+    problems = {r.key: r.info["problems"] for r in results if r.status == "failed"}
+    for failure in report["failed"]:
+        failure["problems"] = problems[failure["key"]]
+    return {**report, "frames": len(results), "instances": instances,
+            "worst": worst_errors(instances), "ok": bool(results) and not report["failed"]}

@@ -145,7 +145,7 @@ def test_ingested_frames_pass_verify(ingested):
     assert strict["frames"] == 20
     # NOCS's truth of the real test frame is not a depth fit: only it may miss the tight
     # tolerances, and it passes within what real depth allows (7.8 deg, 3.2 cm, 12 %)
-    assert [f["frame"] for f in strict["failed"]] in ([], ["45001/0000"])
+    assert [f["key"] for f in strict["failed"]] in ([], ["45001/0000"])
     real_depth = VerifyConfig(max_rotation=10.0, max_translation=4.0, max_scale=0.15,
                               min_iou=0.5)
     assert run_verify(real_depth, out / "scenes", LocalExecutor(1))["ok"]
