@@ -37,7 +37,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("shapes", ("kgdata.shapes", "kgdata.shapes.*")),
     ("mesh", ("kgdata.mesh", "kgdata.mesh.*")),
     ("core", ("kgdata", "kgdata.errors", "kgdata.categories", "kgdata.color", "kgdata.config",
-              "kgdata.geometry", "kgdata.seeding")),
+              "kgdata.stages", "kgdata.geometry", "kgdata.seeding")),
 ]
 RANK = {name: rank for rank, (name, _) in enumerate(reversed(LAYERS))}
 

@@ -36,8 +36,9 @@ from kgdata.io.grasps import (
 )
 from kgdata.io.models import read_meta, read_model
 from kgdata.seeding import unit_rng
+from kgdata.stages import GRASP_OBJECTS
 
-STAGE = "grasp-objects"
+STAGE = GRASP_OBJECTS.name
 
 
 @dataclass(frozen=True)

@@ -55,8 +55,9 @@ from kgdata.io.grasps import (
 from kgdata.io.hashing import input_hash
 from kgdata.io.models import read_model
 from kgdata.io.npz import SparseBool, Streamed, write_npz
+from kgdata.stages import GRASP_SCENES
 
-STAGE = "grasp-scenes"
+STAGE = GRASP_SCENES.name
 SCALE_TOLERANCE = 0.02
 #: Documented peak memory (MiB) of one worker labelling frames of five objects with full-grid
 #: labels of 3,000 points each (tests/test_grasp_scenes_memory.py measures it) ...

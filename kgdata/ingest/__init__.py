@@ -1,3 +1,5 @@
 """``kgdata ingest``: released datasets read into kgdata runs (:mod:`kgdata.ingest.stage`)."""
 
-STAGE = "ingest"
+from kgdata.stages import INGEST_NOCS
+
+STAGE = INGEST_NOCS.name

@@ -48,8 +48,9 @@ from kgdata.mesh.sample import sample_points_with_normals, sample_surface
 from kgdata.mesh.units import decide_units
 from kgdata.seeding import unit_rng
 from kgdata.shapes.templates import canonical_templates
+from kgdata.stages import NORMALIZE
 
-STAGE = "normalize"
+STAGE = NORMALIZE.name
 #: Surface samples used for the orientation search.
 ORIENTATION_POINTS = 512
 

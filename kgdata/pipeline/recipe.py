@@ -31,14 +31,10 @@ from typing import Any
 
 from kgdata.config import build_config
 from kgdata.errors import ConfigError
+from kgdata.stages import NORMALIZE, PIPELINE, STAGES
 
-#: Stages in the order a pipeline runs them.
-STAGE_ORDER: tuple[str, ...] = ("normalize", "prior", "grasp_objects", "render",
-                                "grasp_scenes", "shard", "verify")
-#: Output sub-folder of each stage under the recipe's ``out``.
-STAGE_OUTPUT: dict[str, str] = {"normalize": "models", "prior": "priors",
-                                "grasp_objects": "grasps", "render": "scenes",
-                                "grasp_scenes": "graspness", "shard": "shards", "verify": "scenes"}
+#: Stages in the order a pipeline runs them (their recipe keys).
+STAGE_ORDER: tuple[str, ...] = tuple(stage.key for stage in PIPELINE)
 _TOP_LEVEL = {"seed", "out", "stages", *STAGE_ORDER}
 
 
@@ -68,8 +64,10 @@ class Recipe:
     settings: dict[str, Any]
 
     def output(self, stage: str) -> Path:
-        """The folder ``stage`` writes to."""
-        return self.out / STAGE_OUTPUT[stage]
+        """The folder ``stage`` writes to (for ``verify``, which writes nothing, the folder it
+        reads)."""
+        entry = STAGES[stage]
+        return self.out / (entry.output or STAGES[entry.inputs[0]].output)
 
 
 def _absolute(path: str | Path) -> Path:
@@ -187,7 +185,7 @@ def _stage_settings(name: str, table: dict, seed: int, base: Path, out: Path | N
                     stages: tuple[str, ...], configs, overrides: dict | None = None) -> Any:
     """Validate one stage table, with the pipeline's defaults for its inputs (``out``: the
     recipe's output folder, when it has one) and ``overrides`` on top of the table."""
-    models = out / STAGE_OUTPUT["normalize"] if out is not None else None
+    models = out / NORMALIZE.output if out is not None else None
     overrides = overrides or {}
     if name == "normalize":
         if "src" not in table:
@@ -226,19 +224,11 @@ def _stage_settings(name: str, table: dict, seed: int, base: Path, out: Path | N
     return build_config(model, {**table, **overrides}, name)
 
 
-#: The outputs each stage reads: (stage that makes it, what it is).
-STAGE_INPUTS: dict[str, tuple[str, ...]] = {
-    "prior": ("normalize",), "grasp_objects": ("normalize",), "render": (),
-    "grasp_scenes": ("render", "grasp_objects"), "shard": ("render", "prior"),
-    "verify": ("render",),
-}
-
-
 def _check_inputs(stages: tuple[str, ...], out: Path) -> None:
     """Every stage's input is made by an earlier stage of the recipe or is already there."""
     for name in stages:
-        for source in STAGE_INPUTS.get(name, ()):
-            folder = out / STAGE_OUTPUT[source]
+        for source in STAGES[name].inputs:
+            folder = out / STAGES[source].output
             if source not in stages and not folder.is_dir():
                 raise ConfigError(f"stages: {name} reads {folder}, which neither exists nor is "
                                   f"made by this recipe (add {source!r} to the stages)")

@@ -30,6 +30,7 @@ from kgdata.errors import KgdataError
 from kgdata.io.atomic import clean_temp_files, write_json, write_text
 from kgdata.io.lock import HELD, LOCK_NAME, RunLocked, refuse_if_running, refuse_unwritable
 from kgdata.pipeline.recipe import Recipe
+from kgdata.stages import GRASP_SCENES, NORMALIZE, SHARD, STAGES, Stage
 
 log = logging.getLogger("kgdata.run")
 
@@ -77,59 +78,21 @@ class _QuietFileHandler(logging.FileHandler):
         pass
 
 
-def _normalize(recipe: Recipe, callbacks: dict) -> dict:
-    from kgdata.mesh.stage import run_normalize
-
-    src, config = recipe.settings["normalize"]
-    return run_normalize(config, src, recipe.output("normalize"), **callbacks)
-
-
-def _prior(recipe: Recipe, callbacks: dict) -> dict:
-    from kgdata.prior.stage import run_prior
-
-    return run_prior(recipe.settings["prior"], recipe.output("normalize"),
-                     recipe.output("prior"), **callbacks)
-
-
-def _grasp_objects(recipe: Recipe, callbacks: dict) -> dict:
-    from kgdata.grasp.stage import run_grasp_objects
-
-    return run_grasp_objects(recipe.settings["grasp_objects"], recipe.output("normalize"),
-                             recipe.output("grasp_objects"), **callbacks)
-
-
-def _render(recipe: Recipe, callbacks: dict) -> dict:
-    from kgdata.render.stage import run_render
-
-    return run_render(recipe.settings["render"], recipe.output("render"), **callbacks)
-
-
-def _grasp_scenes(recipe: Recipe, callbacks: dict) -> dict:
-    from kgdata.grasp.stage import run_grasp_scenes
-
-    return run_grasp_scenes(recipe.settings["grasp_scenes"], recipe.output("render"),
-                            recipe.output("grasp_objects"), recipe.output("grasp_scenes"),
-                            **callbacks)
-
-
-def _shard(recipe: Recipe, callbacks: dict) -> dict:
-    from kgdata.shard.stage import run_shard
-
-    grasps = recipe.output("grasp_scenes") if "grasp_scenes" in recipe.stages else None
-    return run_shard(recipe.settings["shard"], recipe.output("render"), recipe.output("prior"),
-                     recipe.output("shard"), grasps_dir=grasps, **callbacks)
-
-
-def _verify(recipe: Recipe, callbacks: dict) -> dict:
-    from kgdata.verify.stage import run_verify
-
-    return run_verify(recipe.settings["verify"], recipe.output("render"), **callbacks)
-
-
-STAGES: dict[str, Callable[[Recipe, dict], dict]] = {
-    "normalize": _normalize, "prior": _prior, "grasp_objects": _grasp_objects,
-    "render": _render, "grasp_scenes": _grasp_scenes, "shard": _shard, "verify": _verify,
-}
+def run_stage(recipe: Recipe, stage: Stage, callbacks: dict) -> dict:
+    """One stage of the recipe through its entry point: its config, the outputs of the stages
+    it reads (``stage.inputs``, in the entry point's order; normalize reads the recipe's
+    ``src``), then its own output folder when it writes one."""
+    settings = recipe.settings[stage.key]
+    if stage is NORMALIZE:
+        src, config = settings
+        folders = [src]
+    else:
+        config, folders = settings, [recipe.output(key) for key in stage.inputs]
+    if stage.output is not None:
+        folders.append(recipe.output(stage.key))
+    if stage is SHARD and GRASP_SCENES.key in recipe.stages:
+        callbacks = {**callbacks, "grasps_dir": recipe.output(GRASP_SCENES.key)}
+    return stage.entry_point()(config, *folders, **callbacks)
 
 
 def stage_counts(report: dict) -> dict[str, int]:
@@ -189,7 +152,7 @@ def _run_stages(recipe: Recipe, strict: bool, on_stage, on_stage_done) -> dict:
             for path in clean_temp_files(recipe.output(name)):
                 log.info("%s: removed the temporary file %s of an interrupted write", name, path)
         try:
-            report = STAGES[name](recipe, callbacks)
+            report = run_stage(recipe, STAGES[name], callbacks)
         except BatchAborted:
             raise
         except KgdataError as exc:

@@ -36,8 +36,9 @@ from kgdata.prior.dpm import DeltaStatistics, instance_deltas
 from kgdata.prior.figures import prior_figure
 from kgdata.prior.kgm import KnowledgeGuidedModel
 from kgdata.seeding import unit_rng
+from kgdata.stages import PRIOR
 
-STAGE = "prior"
+STAGE = PRIOR.name
 #: Largest bbox centre offset and diagonal error of an instance in the NOCS frame.
 FRAME_TOLERANCE = 1e-3
 

@@ -8,5 +8,7 @@ resumed frame by frame); ``report`` builds the report; ``stage`` is the entry po
 format is documented in :mod:`kgdata.io.nocs`.
 """
 
+from kgdata.stages import RENDER
+
 #: The stage's name: in every generator key (``unit_rng(seed, STAGE, ...)``) and the report.
-STAGE = "render"
+STAGE = RENDER.name

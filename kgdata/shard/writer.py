@@ -27,9 +27,10 @@ from kgdata.shard.samples import (
     point_graspable,
     point_graspness,
 )
+from kgdata.stages import SHARD
 from kgdata.verify.checks import frame_array_problems, meta_label_problems
 
-STAGE = "shard"
+STAGE = SHARD.name
 
 
 @dataclass(frozen=True)

@@ -16,9 +16,10 @@ from kgdata.config import VerifyConfig
 from kgdata.errors import InputError
 from kgdata.io import nocs
 from kgdata.render.camera import Intrinsics
+from kgdata.stages import VERIFY
 from kgdata.verify.checks import scene_intrinsics, verify_frame
 
-STAGE = "verify"
+STAGE = VERIFY.name
 
 
 @dataclass(frozen=True)
