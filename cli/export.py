@@ -31,14 +31,6 @@ def _synsets(values: list[str] | None) -> dict[str, str]:
     return mapping
 
 
-def _refuse_while_running(run: Path, out: Path) -> None:
-    """No export of a run that a ``kgdata run`` is still writing, nor into one."""
-    from kgdata.io.lock import refuse_if_running
-
-    refuse_if_running(run)
-    refuse_if_running(out)
-
-
 def _warnings(record: dict) -> None:
     for warning in record.get("warnings", []):
         console.print(f"[yellow]warning:[/] {warning}")
@@ -70,7 +62,6 @@ def nocs(
     from kgdata.export.stage import run_export_nocs
 
     with exit_codes():
-        _refuse_while_running(run, out)
         record = run_export_nocs(config, run, out)
     for split, info in record["splits"].items():
         console.print(f"{split}: {info['frames']} frames in {info['folders']} folders, "
@@ -108,7 +99,6 @@ def graspnet(
     config = make_config(GraspNetExportConfig, camera=camera, unlabelled=unlabelled, link=link,
                          annotations=annotations, scale_tolerance=scale_tolerance, force=force)
     with exit_codes():
-        _refuse_while_running(run, out)
         record = run_export_graspnet(config, run, out, labels_dir=labels,
                                      graspness_dir=graspness)
     console.print(f"{len(record['scenes'])} scenes (one per frame), {len(record['objects'])} "

@@ -28,9 +28,10 @@ from kgdata.batch.executors import LocalExecutor, use_executor
 from kgdata.config import ShardConfig, VerifyConfig
 from kgdata.errors import ConfigError, InputError
 from kgdata.io import nocs
+from kgdata.io.lock import RunLocked
 from kgdata.io.shards import ShardReader
 from kgdata.pipeline.recipe import load_recipe
-from kgdata.pipeline.run import RunLocked, run_recipe
+from kgdata.pipeline.run import run_recipe
 from kgdata.shard.stage import run_shard
 from kgdata.verify.stage import run_verify
 from kgdata_cli.main import app
@@ -447,11 +448,46 @@ def test_prior_update_names_nan_and_malformed_models(project, reference, tmp_pat
 LOCKED = "a kgdata run is writing"
 
 
+def library_stage_calls(project: Path, out: Path) -> list:
+    """Every stage's library entry point, writing into ``out`` (a run's tree)."""
+    from kgdata.config import (
+        GraspNetExportConfig,
+        GraspObjectsConfig,
+        GraspScenesConfig,
+        NocsExportConfig,
+        NormalizeConfig,
+        PriorConfig,
+        RenderConfig,
+        ShardConfig,
+    )
+    from kgdata.export.stage import run_export_graspnet, run_export_nocs
+    from kgdata.grasp.stage import run_grasp_objects, run_grasp_scenes
+    from kgdata.mesh.stage import run_normalize
+    from kgdata.prior.stage import run_prior
+    from kgdata.render.stage import run_render
+    from kgdata.shard.stage import run_shard
+
+    one = LocalExecutor(1)
+    render = RenderConfig(models=[out / "models"], backgrounds=[project / "backgrounds"],
+                          frames=1)
+    return [
+        lambda: run_normalize(NormalizeConfig(), project / "raw", out / "models", one),
+        lambda: run_prior(PriorConfig(points=64), out / "models", out / "priors", one),
+        lambda: run_grasp_objects(GraspObjectsConfig(), out / "models", out / "grasps", one),
+        lambda: run_render(render, out / "scenes", one),
+        lambda: run_grasp_scenes(GraspScenesConfig(), out / "scenes", out / "grasps",
+                                 out / "graspness", one),
+        lambda: run_shard(ShardConfig(), out / "scenes", out / "priors", out / "shards", one),
+        lambda: run_export_nocs(NocsExportConfig(), out, out.parent / "nocs-export", one),
+        lambda: run_export_graspnet(GraspNetExportConfig(), out, out.parent / "gn-export", one),
+    ]
+
+
 def test_stage_commands_are_refused_inside_a_running_run(project, reference, tmp_path):
     out = copy_tree(project, tmp_path)
     holder = subprocess.Popen(
         [sys.executable, "-c", "import sys, time\nfrom pathlib import Path\n"
-         "from kgdata.pipeline.run import run_lock\n"
+         "from kgdata.io.lock import run_lock\n"
          "with run_lock(Path(sys.argv[1])):\n    print('locked', flush=True)\n"
          "    time.sleep(120)\n", str(out)], stdout=subprocess.PIPE, text=True)
     try:
@@ -463,11 +499,11 @@ def test_stage_commands_are_refused_inside_a_running_run(project, reference, tmp
         result = runner.invoke(app, ["normalize", str(project / "raw"), "--out",
                                      str(out / "models")])
         assert result.exit_code == 2 and LOCKED in " ".join(result.output.split())
-        from kgdata.config import PriorConfig
-        from kgdata.prior.stage import run_prior
-
-        with pytest.raises(RunLocked):
-            run_prior(PriorConfig(points=64), out / "models", out / "priors", LocalExecutor(1))
+        before = {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()}
+        for stage_call in library_stage_calls(project, out):  # the library checks it too
+            with pytest.raises(RunLocked):
+                stage_call()
+        assert {p: p.stat().st_mtime_ns for p in out.rglob("*") if p.is_file()} == before
         second = runner.invoke(app, ["run", str(project / "recipes" / "small.toml"), "--out",
                                      str(out / "nested")])
         assert second.exit_code == 2 and LOCKED in " ".join(second.output.split())

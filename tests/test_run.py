@@ -18,9 +18,10 @@ from typer.testing import CliRunner
 from kgdata.batch.executors import DaskExecutor, use_executor
 from kgdata.batch.runner import UnitResult, run_batch
 from kgdata.errors import ConfigError
+from kgdata.io.lock import RunLocked, run_lock
 from kgdata.io.shards import ShardReader
 from kgdata.pipeline.recipe import load_recipe
-from kgdata.pipeline.run import RunLocked, run_lock, run_recipe
+from kgdata.pipeline.run import run_recipe
 from kgdata_cli.main import app
 from tests.run_fixtures import data_files, make_project
 

@@ -44,6 +44,13 @@ from kgdata.export.nocs import (
 from kgdata.export.nocs import EXPORT_FORMAT as NOCS_FORMAT
 from kgdata.export.nocs import plan_export as plan_nocs
 from kgdata.io.atomic import write_json
+from kgdata.io.lock import refuse_if_running
+
+
+def refuse_while_running(run: Path, out: Path) -> None:
+    """No export of a run that a ``kgdata run`` is still writing, nor into one."""
+    refuse_if_running(run)
+    refuse_if_running(out)
 
 
 def write_units(fn: Callable[[Any], UnitResult], units: Sequence[tuple[str, Any]],
@@ -87,6 +94,7 @@ def run_export_nocs(config: NocsExportConfig, run_dir: Path, out_dir: Path,
     """
     start = time.perf_counter()
     run, out = Path(run_dir), Path(out_dir)
+    refuse_while_running(run, out)
     plan = plan_nocs(run, config)
     files = {"link": 0, "copy": 0}
     inputs = [run, plan.scenes_dir, stage_folder(run, "priors"), *plan.models.values()]
@@ -132,6 +140,7 @@ def run_export_graspnet(config: GraspNetExportConfig, run_dir: Path, out_dir: Pa
     """
     start = time.perf_counter()
     run, out = Path(run_dir), Path(out_dir)
+    refuse_while_running(run, out)
     frames, objects, grid = plan_graspnet(run, config, labels_dir, graspness_dir)
     scenes_dir = scenes_folder(run)
     files = {"link": 0, "copy": 0}

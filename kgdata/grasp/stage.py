@@ -32,6 +32,7 @@ from kgdata.grasp.scenes import FrameUnit, label_frame
 from kgdata.io import nocs
 from kgdata.io.atomic import write_json
 from kgdata.io.grasps import is_graspnet_label_folder, read_label_record
+from kgdata.io.lock import refuse_if_running
 from kgdata.io.models import list_models
 
 
@@ -49,6 +50,7 @@ def run_grasp_objects(config: GraspObjectsConfig, models_dir: Path, out_dir: Pat
     ``instances`` {key: counts}, ``candidates_per_s``.
     """
     models_dir, out_dir = Path(models_dir), Path(out_dir)
+    refuse_if_running(out_dir)
     gripper = load_gripper(config.gripper).model_dump(mode="json")
     folders = list_models(models_dir)
     if not folders:
@@ -126,6 +128,7 @@ def run_grasp_scenes(config: GraspScenesConfig, scenes_dir: Path, labels_dir: Pa
     ``failed``, ``warnings`` and ``frames`` {key: candidates, FCL checks, certified, seconds}.
     """
     scenes_dir, labels_dir, out_dir = Path(scenes_dir), Path(labels_dir), Path(out_dir)
+    refuse_if_running(out_dir)
     if not scenes_dir.is_dir():
         raise InputError(scenes_dir, "not a folder of scenes")
     if is_graspnet_label_folder(labels_dir):

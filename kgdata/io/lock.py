@@ -9,8 +9,11 @@ tree another process's run is writing.
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import os
+import time
+from collections.abc import Iterator
 from pathlib import Path
 
 from kgdata.errors import KgdataError, OutputError
@@ -72,3 +75,34 @@ def refuse_if_running(folder: Path) -> None:
                 raise RunLocked(f"{folder}: a kgdata run is writing {where} ({holder}); wait "
                                 "for it to finish or stop it, then run again") from None
             fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+@contextlib.contextmanager
+def run_lock(out: Path) -> Iterator[None]:
+    """Hold the exclusive lock of an output folder for the block (refused while another run
+    holds it or a folder above it, and when it cannot be written: nothing is made then)."""
+    out = Path(os.path.abspath(out))
+    refuse_unwritable(out)
+    if out.parent != out:
+        refuse_if_running(out.parent)
+    out.mkdir(parents=True, exist_ok=True)
+    handle = open(out / LOCK_NAME, "a+")
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        handle.seek(0)
+        holder = handle.read().strip() or "another process"
+        handle.close()
+        raise RunLocked(f"{out}: another kgdata run is writing here ({holder}); wait for it "
+                        "to finish or stop it, then run again") from None
+    handle.seek(0)
+    handle.truncate()
+    handle.write(f"pid {os.getpid()} since {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
+    handle.flush()
+    HELD.add(out / LOCK_NAME)
+    try:
+        yield
+    finally:
+        HELD.discard(out / LOCK_NAME)
+        fcntl.flock(handle, fcntl.LOCK_UN)
+        handle.close()

@@ -18,6 +18,7 @@ from kgdata.batch.units import UnitResult
 from kgdata.config import NormalizeConfig
 from kgdata.figures import models_overview
 from kgdata.io.atomic import write_json
+from kgdata.io.lock import refuse_if_running
 from kgdata.mesh.load import discover_instances
 from kgdata.mesh.normalize import STAGE, NormalizeUnit, check_sources, normalize_unit
 
@@ -46,6 +47,7 @@ def run_normalize(config: NormalizeConfig, src: Path, out_dir: Path,
     options, timings. ``report["failed"]`` is empty when everything succeeded.
     """
     src, out_dir = Path(src), Path(out_dir)
+    refuse_if_running(out_dir)
     sources = discover_instances(src, config.category)
     check_sources(src, out_dir, sources)
     units = [(s.key, NormalizeUnit(s, out_dir, config)) for s in sources]

@@ -13,14 +13,11 @@ its outputs are; ``<out>/run.log`` its log; ``<out>/index.html`` the pictures it
 
 from __future__ import annotations
 
-import contextlib
-import fcntl
 import html
 import logging
-import os
 import time
 import traceback
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +25,7 @@ import kgdata
 from kgdata.batch.runner import BatchAborted
 from kgdata.errors import KgdataError
 from kgdata.io.atomic import clean_temp_files, write_json, write_text
-from kgdata.io.lock import HELD, LOCK_NAME, RunLocked, refuse_if_running, refuse_unwritable
+from kgdata.io.lock import run_lock
 from kgdata.pipeline.recipe import Recipe
 from kgdata.stages import GRASP_SCENES, NORMALIZE, SHARD, STAGES, Stage
 
@@ -37,37 +34,6 @@ log = logging.getLogger("kgdata.run")
 
 class StageError(KgdataError):
     """A stage of a run stopped as a whole (its message names the stage, the file and why)."""
-
-
-@contextlib.contextmanager
-def run_lock(out: Path) -> Iterator[None]:
-    """Hold the exclusive lock of an output folder for the block (refused while another run
-    holds it or a folder above it, and when it cannot be written: nothing is made then)."""
-    out = Path(os.path.abspath(out))
-    refuse_unwritable(out)
-    if out.parent != out:
-        refuse_if_running(out.parent)
-    out.mkdir(parents=True, exist_ok=True)
-    handle = open(out / LOCK_NAME, "a+")
-    try:
-        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        handle.seek(0)
-        holder = handle.read().strip() or "another process"
-        handle.close()
-        raise RunLocked(f"{out}: another kgdata run is writing here ({holder}); wait for it "
-                        "to finish or stop it, then run again") from None
-    handle.seek(0)
-    handle.truncate()
-    handle.write(f"pid {os.getpid()} since {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
-    handle.flush()
-    HELD.add(out / LOCK_NAME)
-    try:
-        yield
-    finally:
-        HELD.discard(out / LOCK_NAME)
-        fcntl.flock(handle, fcntl.LOCK_UN)
-        handle.close()
 
 
 class _QuietFileHandler(logging.FileHandler):

@@ -23,6 +23,7 @@ from kgdata.config import NormalizeConfig, RenderConfig
 from kgdata.errors import InputError
 from kgdata.io.atomic import write_json
 from kgdata.io.hashing import input_hash
+from kgdata.io.lock import refuse_if_running
 from kgdata.io.models import list_models
 from kgdata.mesh.stage import run_normalize
 from kgdata.render import STAGE
@@ -125,6 +126,7 @@ def run_render(config: RenderConfig, out_dir: Path, executor: Executor | None = 
         A model folder is missing or holds no usable model, or no background is usable.
     """
     out_dir = Path(out_dir)
+    refuse_if_running(out_dir)
     start = time.perf_counter()
     folders, models_failed = resolve_models(config, out_dir, executor)
     objects, distractors = model_pool(folders, config)
