@@ -24,7 +24,7 @@ from tests.grasp_fixtures import make_model, on_table, write_scene
 from tests.run_fixtures import data_files
 
 NOCS = NocsExportConfig(val_fraction=0.0, seed=0)
-GRASPNET = GraspNetExportConfig(annotations=1)
+GRASPNET = GraspNetExportConfig(annotations=1, any_grid=True)  # a coarse grid, quick
 
 
 @pytest.fixture(scope="module")
