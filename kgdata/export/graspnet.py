@@ -82,6 +82,7 @@ import scipy.io
 import trimesh
 from scipy.spatial.transform import Rotation
 
+from kgdata.batch.units import UnitResult
 from kgdata.config import GraspNetExportConfig
 from kgdata.errors import InputError
 from kgdata.export.common import ExportError, place_file, scenes_folder
@@ -94,7 +95,6 @@ from kgdata.io.models import read_model
 from kgdata.io.npz import Streamed, write_npz
 from kgdata.io.sdf import write_sdf
 from kgdata.mesh.distance_field import surface_lattice
-from kgdata.pipeline.units import UnitResult
 
 EXPORT_FORMAT = "kgdata-export-graspnet/1"
 ANNOTATION = 0

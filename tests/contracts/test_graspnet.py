@@ -225,9 +225,9 @@ def test_export_refuses_the_demo_grid_before_writing_anything(demo_run, tmp_path
 @pytest.fixture(scope="module")
 def demo_export(demo_run, tmp_path_factory) -> Path:
     """The demo's coarse grid exported anyway (``any_grid``, for kgdata's own readers)."""
+    from kgdata.batch.executors import LocalExecutor
     from kgdata.config import GraspNetExportConfig
     from kgdata.export.stage import run_export_graspnet
-    from kgdata.pipeline.executors import LocalExecutor
 
     out = tmp_path_factory.mktemp("demo_export") / "graspnet"
     run_export_graspnet(GraspNetExportConfig(any_grid=True, annotations=1), demo_run, out,
