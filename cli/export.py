@@ -88,6 +88,8 @@ def graspnet(
         "annotations"),
     scale_tolerance: Annotated[float, graspnet_option("scale_tolerance")] = graspnet_default(
         "scale_tolerance"),
+    any_grid: Annotated[bool, graspnet_option("any_grid", "--any-grid")] = graspnet_default(
+        "any_grid"),
     link: Annotated[str, graspnet_option("link")] = graspnet_default("link"),
     force: Annotated[bool, graspnet_option("force", "--force")] = graspnet_default("force"),
 ) -> None:
@@ -97,7 +99,8 @@ def graspnet(
     from kgdata.export.stage import run_export_graspnet
 
     config = make_config(GraspNetExportConfig, camera=camera, unlabelled=unlabelled, link=link,
-                         annotations=annotations, scale_tolerance=scale_tolerance, force=force)
+                         annotations=annotations, scale_tolerance=scale_tolerance,
+                         any_grid=any_grid, force=force)
     with exit_codes():
         record = run_export_graspnet(config, run, out, labels_dir=labels,
                                      graspness_dir=graspness)

@@ -90,8 +90,14 @@ from kgdata.grasp.candidates import grasp_rotations
 from kgdata.grasp.objects import label_path
 from kgdata.io import nocs
 from kgdata.io.atomic import write_bytes, write_npy, write_text
-from kgdata.io.grasps import label_grid, read_graspness, read_label_record
-from kgdata.io.models import read_model
+from kgdata.io.grasps import (
+    is_graspnet_label_folder,
+    label_grid,
+    label_identity_problem,
+    read_graspness,
+    read_label_record,
+)
+from kgdata.io.models import read_meta, read_model
 from kgdata.io.npz import Streamed, write_npz
 from kgdata.io.sdf import write_sdf
 from kgdata.mesh.distance_field import surface_lattice
@@ -154,6 +160,9 @@ def plan_export(run: Path, config: GraspNetExportConfig, labels_dir: Path | None
         if not folder.is_dir():
             raise InputError(folder, f"missing: the {stage} stage has not run (run kgdata "
                              f"{stage} first, or name its output folder)")
+    if is_graspnet_label_folder(labels_dir):
+        raise InputError(labels_dir, "a GraspNet layout's grasp_label folder, not the output of "
+                         "kgdata grasp objects: name that folder with --labels")
     frames: list[FramePlan] = []
     grids: dict[tuple, str] = {}
     for scene_dir in nocs.scene_dirs(scenes_dir):
@@ -181,6 +190,11 @@ def plan_export(run: Path, config: GraspNetExportConfig, labels_dir: Path | None
                             "objects, or export with --unlabelled background")
                     background.append(inst.inst_id)
                     continue
+                folder = nocs.model_folder(scenes_dir, inst)
+                problem = label_identity_problem(labels, record, key, folder,
+                                                 (read_meta(folder) or {}).get("input_hash"))
+                if problem:
+                    raise ExportError(f"{nocs.frame_path(scene_dir, frame, 'label')}: {problem}")
                 ratio = inst.scale / float(record["metric_diagonal"])
                 if abs(ratio - 1) > config.scale_tolerance:
                     raise ExportError(
@@ -193,7 +207,7 @@ def plan_export(run: Path, config: GraspNetExportConfig, labels_dir: Path | None
                 pose[:3, 3] = inst.sRT[:3, 3]
                 seen[key] = seen.get(key, -1) + 1
                 objects.append(SceneObject(inst.inst_id, key, seen[key], pose, labels,
-                                           nocs.model_folder(scenes_dir, inst)))
+                                           folder))
             frames.append(FramePlan(scene_dir.name, frame, objects, background, collision,
                                     graspness))
     if not frames:
@@ -217,7 +231,7 @@ def plan_export(run: Path, config: GraspNetExportConfig, labels_dir: Path | None
             f"{GRASPNET_GRID[1]} x {GRASPNET_GRID[2]}: relabel with the recipe's "
             f"grasp_objects.views = {GRASPNET_GRID[0]}, grasp_objects.angles = "
             f"{GRASPNET_GRID[1]} and {GRASPNET_GRID[2]} depths (grasp_objects.depths, the "
-            "default), or export with any_grid = true for kgdata's own readers")
+            "default), or export with --any-grid for kgdata's own readers")
     return frames, objects, {"views": views, "angles": angles, "depths": depths}
 
 

@@ -5,6 +5,7 @@ before anything is written, and the run's files are byte-identical afterwards.""
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -134,3 +135,37 @@ def test_force_replaces_an_export_of_the_same_kind_and_refuses_the_other_kind(ru
     with pytest.raises(KgdataError, match=f"this folder is an export of {first['format']}"):
         export(other, run, out, force=True)
     assert data_files(out) == before
+
+
+def bowl_label_in_the_cans_place(run: Path) -> tuple[Path, Path]:
+    for suffix in (".npz", ".json"):
+        shutil.copyfile(run / "grasps" / "bowl" / f"box_a{suffix}",
+                        run / "grasps" / "can" / f"can_a{suffix}")
+    return run / "grasps", run / "graspness"
+
+
+def graspnet_label_folder(run: Path) -> tuple[Path, Path]:
+    folder = run.parent / "elsewhere" / "grasp_label"
+    folder.mkdir(parents=True)
+    shutil.copyfile(run / "grasps" / "can" / "can_a.npz", folder / "000_labels.npz")
+    return folder, run / "graspness"
+
+
+@pytest.mark.parametrize(("case", "spoil", "words"), [
+    ("a bowl's label in the can's place", bowl_label_in_the_cans_place,
+     "the label of bowl/box_a, not of can/can_a"),
+    ("a GraspNet grasp_label folder as the labels", graspnet_label_folder,
+     "GraspNet layout's grasp_label folder"),
+])
+def test_graspnet_export_refuses_labels_that_are_not_the_models(run, tmp_path, case, spoil,
+                                                                words):
+    copy = tmp_path / "run"
+    shutil.copytree(run, copy)
+    for label in (copy / "scenes").rglob("*_label.json"):  # models of the copy
+        label.write_text(label.read_text().replace(str(run), str(copy)))
+    labels, graspness = spoil(copy)
+    out = tmp_path / "export"
+    with pytest.raises(KgdataError, match=words):
+        run_export_graspnet(GRASPNET, copy, out, LocalExecutor(1), labels_dir=labels,
+                            graspness_dir=graspness)
+    assert not out.exists() and not list(tmp_path.glob(".export.*"))
