@@ -355,11 +355,33 @@ def frame_copies(plan: ExportPlan, tmp: Path, link: str) -> list[tuple[str, Fram
     return units
 
 
+#: How each placed image is decoded, as the loaders will decode it.
+_DECODERS = {"color": nocs.read_color, "coord": nocs.read_coord, "depth": nocs.read_depth,
+             "mask": nocs.read_mask, "composed": nocs.read_depth}
+
+
+def check_frame_images(scene_dir: Path, frame: int) -> None:
+    """Every image the export places decodes and all have one size: a truncated or lying PNG
+    is not linked into the released layout.
+
+    Raises
+    ------
+    InputError
+        Naming the image that cannot be decoded, or the colour image when sizes differ.
+    """
+    sizes = {suffix: decode(nocs.frame_path(scene_dir, frame, suffix)).shape[:2]
+             for suffix, decode in _DECODERS.items()}
+    if len(set(sizes.values())) != 1:
+        raise InputError(nocs.frame_path(scene_dir, frame, "color"),
+                         f"the frame's images differ in size: {sizes}")
+
+
 def write_frame(unit: FrameCopy) -> UnitResult:
-    """Place one frame's images and write its ``_meta.txt``; ``info["files"]`` counts the
-    files linked and copied."""
+    """Place one frame's images (each checked to decode first) and write its ``_meta.txt``;
+    ``info["files"]`` counts the files linked and copied."""
     source, files = unit.source, {"link": 0, "copy": 0}
     scene_dir = unit.scenes_dir / source.scene
+    check_frame_images(scene_dir, source.frame)
     folder, frame = source.target
     target_dir = unit.tmp / "CAMERA" / source.split / f"{folder:05d}"
     for suffix in FRAME_FILES:
@@ -417,6 +439,8 @@ def write_priors(run: Path, tmp: Path, warnings: list[str]) -> str | None:
 
     priors_dir = stage_folder(run, "priors")
     if priors_dir is None or not list_categories(priors_dir):
+        warnings.append(f"{Path(run) / 'priors'}: no priors, so no assets/mean_points_emb.npy "
+                        "(SPD's PoseDataset loads it): run kgdata prior and export again")
         return None
     models = {}
     for folder in list_categories(priors_dir):

@@ -169,3 +169,34 @@ def test_graspnet_export_refuses_labels_that_are_not_the_models(run, tmp_path, c
         run_export_graspnet(GRASPNET, copy, out, LocalExecutor(1), labels_dir=labels,
                             graspness_dir=graspness)
     assert not out.exists() and not list(tmp_path.glob(".export.*"))
+
+
+def truncate(path: Path) -> None:
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+
+
+def junk(path: Path) -> None:
+    path.write_bytes(b"GIF89a not a png at all")
+
+
+@pytest.mark.parametrize("image", ["coord", "mask", "depth", "color", "composed"])
+@pytest.mark.parametrize("spoil", [truncate, junk], ids=["truncated", "not a png"])
+def test_nocs_export_refuses_an_image_that_does_not_decode(run, tmp_path, image, spoil):
+    copy = tmp_path / "run"
+    shutil.copytree(run, copy)
+    bad = copy / "scenes" / "00000" / f"0003_{image}.png"
+    spoil(bad)
+    out = tmp_path / "export"
+    with pytest.raises(KgdataError) as error:
+        export("nocs", copy, out, force=False)
+    assert str(bad) in str(error.value)
+    assert not out.exists() and not list(tmp_path.glob(".export.*"))
+
+
+def test_nocs_export_of_a_run_without_priors_says_what_is_missing(run, tmp_path):
+    record = export("nocs", run, tmp_path / "export", force=False)
+    assert not (tmp_path / "export" / "assets").exists()
+    assert any("no priors" in w and "mean_points_emb.npy" in w for w in record["warnings"])
+    exported = json.loads((tmp_path / "export" / "export.json").read_text())
+    assert exported["warnings"] == record["warnings"]
