@@ -68,7 +68,7 @@ from kgdata.config import (  # noqa: E402
     RenderConfig,
     SensorConfig,  # noqa: E402
 )
-from kgdata.mesh.stage import run_normalize  # noqa: E402
+from kgdata.normalize.stage import run_normalize  # noqa: E402
 from kgdata.render.background import (  # noqa: E402
     find_backgrounds,
     find_plane,

@@ -35,7 +35,7 @@ from kgdata.categories import is_symmetric
 from kgdata.config import NormalizeConfig
 from kgdata.geometry import axis_aligned_rotations, nocs_normalize_points, rotation_about_y
 from kgdata.mesh.load import candidate_files, discover_instances
-from kgdata.mesh.stage import run_normalize
+from kgdata.normalize.stage import run_normalize
 from kgdata.shapes.templates import canonical_templates
 
 

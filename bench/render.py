@@ -31,7 +31,7 @@ import trimesh  # noqa: E402
 from kgdata.batch.executors import LocalExecutor  # noqa: E402
 from kgdata.config import NormalizeConfig, RenderConfig  # noqa: E402
 from kgdata.io.nocs import NocsFrame, NocsInstance, depth_to_mm, write_frame  # noqa: E402
-from kgdata.mesh.stage import run_normalize  # noqa: E402
+from kgdata.normalize.stage import run_normalize  # noqa: E402
 from kgdata.render.background import (  # noqa: E402
     find_backgrounds,
     find_plane,

@@ -9,7 +9,7 @@ import typer
 
 from kgdata.batch.executors import LocalExecutor
 from kgdata.config import NormalizeConfig
-from kgdata.mesh.stage import run_normalize
+from kgdata.normalize.stage import run_normalize
 from kgdata_cli.progress import (
     Workers,
     config_fields,

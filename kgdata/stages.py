@@ -44,7 +44,7 @@ class Stage:
 
 
 NORMALIZE = Stage("normalize", "normalize", "normalize", "models", (),
-                  "kgdata.mesh.stage:run_normalize")
+                  "kgdata.normalize.stage:run_normalize")
 PRIOR = Stage("prior", "prior", "prior", "priors", ("normalize",),
               "kgdata.prior.stage:run_prior")
 GRASP_OBJECTS = Stage("grasp_objects", "grasp-objects", "grasp objects", "grasps",

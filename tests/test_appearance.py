@@ -17,7 +17,7 @@ from PIL import Image
 from kgdata.batch.executors import LocalExecutor
 from kgdata.config import LightConfig, NormalizeConfig, PlaneConfig, RenderConfig, SensorConfig
 from kgdata.io.models import read_model
-from kgdata.mesh.stage import run_normalize
+from kgdata.normalize.stage import run_normalize
 from kgdata.render.background import Background, Plane, support_region
 from kgdata.render.camera import Intrinsics
 from kgdata.render.stage import run_render

@@ -309,7 +309,7 @@ def test_a_stage_without_its_input_is_refused_before_any_work(project, tmp_path)
 
 def test_bad_meshes_are_named(tmp_path):
     from kgdata.config import NormalizeConfig
-    from kgdata.mesh.stage import run_normalize
+    from kgdata.normalize.stage import run_normalize
 
     raw = tmp_path / "raw"
     obj = (REPO / "samples" / "meshes" / "bowl" / "bowl_001" / "model.obj").read_bytes()
@@ -462,7 +462,7 @@ def library_stage_calls(project: Path, out: Path) -> list:
     )
     from kgdata.export.stage import run_export_graspnet, run_export_nocs
     from kgdata.grasp.stage import run_grasp_objects, run_grasp_scenes
-    from kgdata.mesh.stage import run_normalize
+    from kgdata.normalize.stage import run_normalize
     from kgdata.prior.stage import run_prior
     from kgdata.render.stage import run_render
     from kgdata.shard.stage import run_shard
@@ -562,7 +562,7 @@ def test_units_leave_the_client_with_absolute_paths(tmp_path, monkeypatch):
     from kgdata.batch.executors import absolute_paths
     from kgdata.config import NormalizeConfig, RenderConfig
     from kgdata.mesh.load import InstanceSource
-    from kgdata.mesh.normalize import NormalizeUnit
+    from kgdata.normalize.instance import NormalizeUnit
 
     monkeypatch.chdir(tmp_path)
     unit = NormalizeUnit(InstanceSource("mug", "a", Path("raw/mug/a")), Path("out"),

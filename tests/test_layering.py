@@ -1,4 +1,5 @@
-"""The layering of ARCHITECTURE.md, checked on the source: no import climbs a layer, no cycles.
+"""The layering of ARCHITECTURE.md, checked on the source: no import climbs a layer, no cycles
+of modules or of folders. The layer table is read from ARCHITECTURE.md, where it is written once.
 
 Imports are read with :mod:`ast` (never executed), function-level imports included: an import
 deferred into a function is still a dependency. Also checked here: every package folder is
@@ -17,28 +18,22 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
-#: Bottom to top; a module may import its own layer and the layers below. The first pattern
+ARCHITECTURE = ROOT / "ARCHITECTURE.md"
+
+
+def read_layers(text: str) -> list[tuple[str, tuple[str, ...]]]:
+    """The layer table of ARCHITECTURE.md (between its ``layers`` markers), top to bottom:
+    (layer, module patterns)."""
+    block = text.split("<!-- layers: top to bottom -->", 1)[1].split("<!-- /layers -->", 1)[0]
+    rows = [line.strip().strip("|").split("|") for line in block.strip().splitlines()[2:]]
+    return [(name.strip(), tuple(p.strip("` ") for p in patterns.split())) for name, patterns
+            in rows]
+
+
+#: Top to bottom; a module may import its own layer and the layers below. The first pattern
 #: that matches a module decides its layer (so the stage entry points come before their
 #: packages' wildcards).
-LAYERS: list[tuple[str, tuple[str, ...]]] = [
-    ("interface", ("kgdata_cli", "kgdata_cli.*", "kgdata.__main__")),
-    ("orchestration", ("kgdata.pipeline", "kgdata.pipeline.*")),
-    ("stages", ("kgdata.*.stage", "kgdata.mesh.normalize", "kgdata.prior.category",
-                "kgdata.grasp.objects", "kgdata.grasp.scenes", "kgdata.render.scene",
-                "kgdata.render.report", "kgdata.shard.writer", "kgdata.verify",
-                "kgdata.verify.*", "kgdata.export", "kgdata.export.*",
-                "kgdata.ingest", "kgdata.ingest.*")),
-    ("execution", ("kgdata.batch", "kgdata.batch.*")),
-    ("synth", ("kgdata.synth", "kgdata.synth.*")),
-    ("domain", ("kgdata.prior", "kgdata.prior.*", "kgdata.grasp", "kgdata.grasp.*",
-                "kgdata.render", "kgdata.render.*", "kgdata.shard", "kgdata.shard.*",
-                "kgdata.figures")),
-    ("io", ("kgdata.io", "kgdata.io.*")),
-    ("shapes", ("kgdata.shapes", "kgdata.shapes.*")),
-    ("mesh", ("kgdata.mesh", "kgdata.mesh.*")),
-    ("core", ("kgdata", "kgdata.errors", "kgdata.categories", "kgdata.color", "kgdata.config",
-              "kgdata.stages", "kgdata.geometry", "kgdata.seeding")),
-]
+LAYERS: list[tuple[str, tuple[str, ...]]] = read_layers(ARCHITECTURE.read_text("utf-8"))
 RANK = {name: rank for rank, (name, _) in enumerate(reversed(LAYERS))}
 
 #: Climbs that remain, each in a file whose owner moves it (then delete the entry here):
@@ -134,8 +129,7 @@ def test_every_module_has_a_layer():
 
 
 def test_no_module_imports_a_layer_above_it():
-    climbs = {(name, target) for name, targets in graph().items() for target in targets
-              if RANK[layer_of(target)] > RANK[layer_of(name)]}
+    climbs = climbs_of(graph())
     new = sorted(climbs - ALLOWED_CLIMBS)
     assert not new, "imports that climb a layer (ARCHITECTURE.md):\n" + "\n".join(
         f"  {a} ({layer_of(a)}) imports {b} ({layer_of(b)})" for a, b in new)
@@ -149,6 +143,46 @@ def test_no_import_cycles():
     assert not new, f"import cycles: {new}"
     fixed = sorted(ALLOWED_CYCLES - cycles)
     assert not fixed, f"no longer a cycle, delete from ALLOWED_CYCLES: {fixed}"
+
+
+def folder_of(name: str) -> str:
+    """The folder a module lives in (``kgdata.render`` for ``kgdata.render.frame``); a module at
+    the top of the package is a room of its own (``kgdata.geometry``)."""
+    parts = name.split(".")
+    return "kgdata_cli" if parts[0] == "kgdata_cli" else ".".join(parts[:2])
+
+
+def folder_graph(edges: dict[str, set[str]]) -> dict[str, set[str]]:
+    """Folder -> the other folders its modules import."""
+    folders: dict[str, set[str]] = {}
+    for name, targets in edges.items():
+        folders.setdefault(folder_of(name), set()).update(
+            folder_of(t) for t in targets if folder_of(t) != folder_of(name))
+    return folders
+
+
+def climbs_of(edges: dict[str, set[str]]) -> set[tuple[str, str]]:
+    return {(name, target) for name, targets in edges.items() for target in targets
+            if RANK[layer_of(target)] > RANK[layer_of(name)]}
+
+
+def test_no_folder_imports_itself_round():
+    cycles = strongly_connected(folder_graph(graph()))
+    assert not cycles, f"folders that import each other (move a module): {cycles}"
+
+
+def test_the_layer_table_is_read_from_architecture_md():
+    assert [name for name, _ in LAYERS] == ["interface", "orchestration", "stages", "execution",
+                                            "synth", "domain", "io", "shapes", "mesh", "core"]
+    assert "kgdata.geometry" in dict(LAYERS)["core"]
+
+
+def test_a_deliberate_climb_and_a_folder_cycle_are_caught():
+    real = graph()
+    climbing = {**real, "kgdata.io.nocs": real["kgdata.io.nocs"] | {"kgdata.render.frame"}}
+    assert climbs_of(climbing) - climbs_of(real) == {("kgdata.io.nocs", "kgdata.render.frame")}
+    looping = {**real, "kgdata.mesh.sample": real["kgdata.mesh.sample"] | {"kgdata.shapes"}}
+    assert ["kgdata.mesh", "kgdata.shapes"] in strongly_connected(folder_graph(looping))
 
 
 def test_the_checker_sees_a_climb_and_a_cycle():

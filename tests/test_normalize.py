@@ -26,7 +26,7 @@ from kgdata.geometry import (
     rotation_from_up_front,
 )
 from kgdata.io.models import read_model
-from kgdata.mesh.stage import run_normalize
+from kgdata.normalize.stage import run_normalize
 from kgdata.seeding import unit_rng
 from kgdata.shapes.procedural import generate_instance
 from kgdata_cli.main import app

@@ -16,7 +16,7 @@ from kgdata.categories import SPD_ORDER
 from kgdata.config import NormalizeConfig, PriorConfig
 from kgdata.geometry import rotation_about_y
 from kgdata.io.priors import read_category, read_priors_h5
-from kgdata.mesh.stage import run_normalize
+from kgdata.normalize.stage import run_normalize
 from kgdata.prior.category import load_instances
 from kgdata.prior.dpm import DeltaStatistics, instance_deltas
 from kgdata.prior.kgm import KnowledgeGuidedModel, lloyd_kmeans

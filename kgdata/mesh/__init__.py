@@ -1,1 +1,2 @@
-"""Mesh loading, repair, units, canonical orientation, NOCS normalisation and point sampling."""
+"""Meshes in memory: loading, repair, units, canonical orientation, appearance, point
+sampling, distance fields and triangle grids (the normalize stage is :mod:`kgdata.normalize`)."""

@@ -25,7 +25,7 @@ from kgdata.io.atomic import write_json
 from kgdata.io.hashing import input_hash
 from kgdata.io.lock import refuse_if_running
 from kgdata.io.models import list_models
-from kgdata.mesh.stage import run_normalize
+from kgdata.normalize.stage import run_normalize
 from kgdata.render import STAGE
 from kgdata.render.background import find_backgrounds, find_plane, load_background
 from kgdata.render.pool import BackgroundEntry, ModelEntry, model_pool

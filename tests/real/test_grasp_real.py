@@ -11,7 +11,7 @@ from kgdata.config import GraspObjectsConfig, GraspScenesConfig, NormalizeConfig
 from kgdata.grasp.gripper import gripper_geometry, load_gripper
 from kgdata.grasp.stage import run_grasp_objects, run_grasp_scenes
 from kgdata.io.grasps import read_grasp_labels, read_graspness
-from kgdata.mesh.stage import run_normalize
+from kgdata.normalize.stage import run_normalize
 from tests.grasp_fixtures import FRANKA_TOML, make_model, on_table, write_scene
 
 pytestmark = pytest.mark.real

@@ -14,7 +14,7 @@ from kgdata.config import NormalizeConfig
 from kgdata.geometry import axis_aligned_rotations, chamfer_distance, nocs_normalize_points
 from kgdata.io.models import read_model
 from kgdata.mesh.load import InstanceSource, load_instance
-from kgdata.mesh.stage import run_normalize
+from kgdata.normalize.stage import run_normalize
 
 pytestmark = pytest.mark.real
 

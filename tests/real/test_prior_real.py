@@ -16,7 +16,7 @@ from kgdata.config import NormalizeConfig, PriorConfig
 from kgdata.geometry import bbox_center_extents, chamfer_distance, nocs_normalize_points
 from kgdata.io.priors import read_category
 from kgdata.mesh.sample import farthest_point_indices
-from kgdata.mesh.stage import run_normalize
+from kgdata.normalize.stage import run_normalize
 from kgdata.prior.category import load_instances
 from kgdata.prior.dpm import DeltaStatistics, instance_deltas
 from kgdata.prior.kgm import KnowledgeGuidedModel

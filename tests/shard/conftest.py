@@ -10,7 +10,7 @@ import pytest
 from kgdata.batch.executors import LocalExecutor
 from kgdata.config import NormalizeConfig, RenderConfig
 from kgdata.io.priors import write_category
-from kgdata.mesh.stage import run_normalize
+from kgdata.normalize.stage import run_normalize
 from kgdata.render.stage import run_render
 from tests.conftest import REPO, link_sample_meshes
 from tests.test_export import synthetic_prior

@@ -1,6 +1,6 @@
 """The normalize stage's entry point: every instance of a source tree to canonical NOCS models.
 
-One unit per instance (:func:`kgdata.mesh.normalize.normalize_unit`); an instance whose
+One unit per instance (:func:`kgdata.normalize.instance.normalize_unit`); an instance whose
 ``meta.json`` records the current input hash is skipped. Writes ``report.json`` and the
 ``overview.png`` contact sheet of the models.
 """
@@ -20,7 +20,7 @@ from kgdata.figures import models_overview
 from kgdata.io.atomic import write_json
 from kgdata.io.lock import refuse_if_running
 from kgdata.mesh.load import discover_instances
-from kgdata.mesh.normalize import STAGE, NormalizeUnit, check_sources, normalize_unit
+from kgdata.normalize.instance import STAGE, NormalizeUnit, check_sources, normalize_unit
 
 
 def run_normalize(config: NormalizeConfig, src: Path, out_dir: Path,
