@@ -1,2 +1,2 @@
 """Category knowledge: the knowledge-guided categorical model (KGM) and the deformation
-probability matrix (DPM), with a mean-shape baseline beside them (DESIGN.md §4 "prior")."""
+probability matrix (DPM), with a mean-shape baseline beside them (the method: :mod:`kgdata.prior.kgm` and :mod:`kgdata.prior.dpm`)."""

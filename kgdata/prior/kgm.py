@@ -1,6 +1,6 @@
 """Knowledge-guided categorical model (KGM) of one category, and its mean-shape baseline.
 
-Method (KGNet; DESIGN.md §4 "prior"):
+Method (the KGNet paper's, as this module implements it):
 
 1. per instance, ``points * oversample`` NOCS surface points (farthest point sampling), made
    dimensionless (bbox centred, each axis scaled to extent 1) unless turned off;
