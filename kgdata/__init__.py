@@ -1,7 +1,7 @@
 """kgdata: training data and prior knowledge for category-level 6D pose and graspability.
 
 The library computes; the ``kgdata`` command line (package ``cli``) only parses arguments and
-shows progress. See README.md for the pipeline and DESIGN notes for the conventions.
+shows progress. See README.md for the pipeline and ARCHITECTURE.md for the design.
 """
 
 from importlib.metadata import PackageNotFoundError, version

@@ -374,7 +374,7 @@ MODEL_POINT_COVER = 0.0015
 SDF_CELLS = 100
 SDF_MIN_SPACING = 0.001
 SDF_PADDING = 5
-#: graspnetAPI's evaluation gripper (DESIGN 4): finger height, palm depth (m), the voxel (m) its
+#: graspnetAPI's evaluation gripper: finger height, palm depth (m), the voxel (m) its
 #: object points are thinned to, and the fewest of them between the fingers of a grasp.
 EVAL_HEIGHT = 0.02
 EVAL_PALM_DEPTH = 0.02

@@ -1,2 +1,3 @@
 """Category knowledge: the knowledge-guided categorical model (KGM) and the deformation
-probability matrix (DPM), with a mean-shape baseline beside them (the method: :mod:`kgdata.prior.kgm` and :mod:`kgdata.prior.dpm`)."""
+probability matrix (DPM), with a mean-shape baseline beside them (the methods:
+:mod:`kgdata.prior.kgm` and :mod:`kgdata.prior.dpm`)."""

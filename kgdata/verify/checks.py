@@ -35,7 +35,7 @@ from kgdata.io import nocs
 from kgdata.render.camera import Intrinsics, backproject
 from kgdata.render.sheet import box_corners
 
-#: Intrinsics of the NOCS data (DESIGN §5), for folders without ``scene_camera.json``.
+#: Intrinsics of the NOCS data (CAMERA and REAL275), for folders without ``scene_camera.json``.
 NOCS_INTRINSICS = {
     "camera": Intrinsics(577.5, 577.5, 319.5, 239.5, 640, 480),
     "real": Intrinsics(591.0125, 590.16775, 322.525, 244.11084, 640, 480),
