@@ -21,10 +21,7 @@ from kgdata.batch.units import UnitResult
 from kgdata.config import GraspObjectsConfig
 from kgdata.grasp.candidates import fibonacci_views, inplane_angles
 from kgdata.grasp.force_closure import FRICTION_LEVELS
-from kgdata.grasp.gripper import (
-    gripper_from_dict,
-    gripper_geometry,
-)
+from kgdata.grasp.gripper import GripperConfig, gripper_geometry
 from kgdata.grasp.labels import ObjectGeometry, label_points, prepare_object
 from kgdata.io import hashing
 from kgdata.io.atomic import write_json
@@ -48,7 +45,7 @@ class ObjectJob:
     model_dir: Path
     out_dir: Path
     config: GraspObjectsConfig
-    gripper: dict
+    gripper: GripperConfig
 
     @property
     def key(self) -> str:
@@ -83,10 +80,11 @@ def label_path(out_dir: Path, key: str) -> Path:
     return Path(out_dir) / category / f"{instance}.npz"
 
 
-def input_hash(model_dir: Path, config: GraspObjectsConfig, gripper: dict) -> str:
+def input_hash(model_dir: Path, config: GraspObjectsConfig, gripper: GripperConfig) -> str:
     """Hash of the model files, options, gripper and format (the resume check)."""
     return hashing.input_hash({"format": LABEL_FORMAT, "kgdata_version": kgdata.__version__,
-                               "options": config.fingerprint(), "gripper": gripper},
+                               "options": config.fingerprint(),
+                               "gripper": gripper.model_dump(mode="json")},
                               [model_dir / "model.obj", model_dir / "meta.json"])
 
 
@@ -105,7 +103,7 @@ def _prepared(model_dir: str, config_json: str, empty_voxel: float) -> ObjectGeo
 def prepared(job: ObjectJob) -> ObjectGeometry:
     """The instance's :class:`~kgdata.grasp.labels.ObjectGeometry` (cached per process)."""
     return _prepared(str(job.model_dir), job.config.model_dump_json(),
-                     float(job.gripper["empty_voxel"]))
+                     job.gripper.empty_voxel)
 
 
 def label_block(unit: BlockUnit) -> UnitResult:
@@ -114,7 +112,7 @@ def label_block(unit: BlockUnit) -> UnitResult:
     if unit.part_path.is_file():
         return UnitResult(key, "skipped")
     obj = prepared(unit.job)
-    geometry = gripper_geometry(gripper_from_dict(unit.job.gripper))
+    geometry = gripper_geometry(unit.job.gripper)
     clock = time.perf_counter()
     labels = label_points(obj, obj.grasp_points[unit.start:unit.stop], unit.job.config, geometry)
     seconds = time.perf_counter() - clock
@@ -159,7 +157,7 @@ def finish_object(job: ObjectJob, blocks: list[BlockUnit], digest: str,
         best.append(best_candidates(scores, collision, offsets, block.start))
     write_grasp_labels(job.label_path, obj.grasp_points, parts, LabelGrid(
         fibonacci_views(config.views), inplane_angles(config.angles), np.asarray(config.depths),
-        FRICTION_LEVELS, job.gripper))
+        FRICTION_LEVELS, job.gripper.model_dump(mode="json")))
     grid = {"views": config.views, "angles": config.angles, "depths": list(config.depths),
             "friction_levels": FRICTION_LEVELS.tolist()}
     candidates = len(obj.grasp_points) * config.views * config.angles * len(config.depths)
@@ -169,7 +167,7 @@ def finish_object(job: ObjectJob, blocks: list[BlockUnit], digest: str,
         "category": job.model_dir.parent.name, "instance": job.model_dir.name,
         "model_input_hash": (read_meta(job.model_dir) or {}).get("input_hash"),
         "metric_diagonal": obj.metric_diagonal,
-        "gripper": job.gripper, "grid": grid,
+        "gripper": job.gripper.model_dump(mode="json"), "grid": grid,
         "counts": {"points": len(obj.grasp_points), "candidates": candidates,
                    "collision_free": free, "per_mu": per_mu},
         "warnings": obj.warnings, "input_hash": digest, "kgdata_version": kgdata.__version__,
@@ -179,7 +177,7 @@ def finish_object(job: ObjectJob, blocks: list[BlockUnit], digest: str,
         best = best[np.lexsort((best[:, 0], best[:, 5]))]
         best = best[:: max(1, len(best) // figure_grasps)][:figure_grasps]
     best_grasps_figure(job.label_path.with_suffix(".png"), obj.surface_points, obj.grasp_points,
-                       best, grid, gripper_geometry(gripper_from_dict(job.gripper)),
+                       best, grid, gripper_geometry(job.gripper),
                        f"{job.key}: {len(best)} of the best collision-free grasps "
                        f"({free} of {candidates} candidates)")
     write_json(job.label_path.with_suffix(".json"), record)

@@ -41,7 +41,7 @@ from kgdata.geometry import backproject_pixels
 from kgdata.grasp.candidates import grasp_rotations
 from kgdata.grasp.collision import SceneCollider
 from kgdata.grasp.graspness import carry_to_observed, table_graspness
-from kgdata.grasp.gripper import gripper_from_dict, gripper_geometry
+from kgdata.grasp.gripper import GripperConfig, gripper_from_dict, gripper_geometry
 from kgdata.grasp.model_cache import CandidateTable, ModelCache
 from kgdata.grasp.objects import label_path
 from kgdata.io import nocs
@@ -201,10 +201,11 @@ def worker_cache(out_dir: Path, max_models: int) -> ModelCache:
 
 
 def frame_hash(label_file: Path, instances: list[SceneInstance], config: GraspScenesConfig,
-               gripper: dict | None) -> str:
+               gripper: GripperConfig | None) -> str:
     """Hash of the frame's labels, the label records used, the options and the format."""
     payload = {"kgdata_version": kgdata.__version__, "options": config.model_dump(mode="json"),
-               "gripper": gripper, "labels": [i.record.get("input_hash") if i.record else None
+               "gripper": None if gripper is None else gripper.model_dump(mode="json"),
+               "labels": [i.record.get("input_hash") if i.record else None
                                               for i in instances]}
     return input_hash(payload, [label_file])
 
@@ -218,7 +219,7 @@ class FrameUnit:
     labels_dir: Path
     out_dir: Path
     config: GraspScenesConfig
-    gripper: dict | None  # an override of the labels' gripper
+    gripper: GripperConfig | None  # an override of the labels' gripper
 
 
 def frame_outputs(unit: FrameUnit) -> tuple[Path, Path]:
@@ -282,8 +283,8 @@ def label_frame(unit: FrameUnit) -> UnitResult:
             tested[nearest_label_points(label_points[item.inst_id],
                                         observed[item.inst_id][2])] = True
             table = table.subset(tested[table.point])
-        spec = unit.gripper or item.record["gripper"]
-        geometry = gripper_geometry(gripper_from_dict(spec))
+        gripper = unit.gripper or gripper_from_dict(item.record["gripper"])
+        geometry = gripper_geometry(gripper)
         others = [o for o in instances if o is not item]
         collider = SceneCollider(geometry, [(o.mesh, o.pose) for o in others], plane,
                                  fields=[fields[id(o)] for o in others] if fast else None,

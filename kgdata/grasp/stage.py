@@ -51,7 +51,7 @@ def run_grasp_objects(config: GraspObjectsConfig, models_dir: Path, out_dir: Pat
     """
     models_dir, out_dir = Path(models_dir), Path(out_dir)
     refuse_if_running(out_dir)
-    gripper = load_gripper(config.gripper).model_dump(mode="json")
+    gripper = load_gripper(config.gripper)
     folders = list_models(models_dir)
     if not folders:
         raise InputError(models_dir, "no normalised models (<category>/<instance>/meta.json)")
@@ -96,7 +96,7 @@ def run_grasp_objects(config: GraspObjectsConfig, models_dir: Path, out_dir: Pat
                                   info={"timings": {"label": seconds}})
     report = batch_report(STAGE, sorted(results.values(), key=lambda r: r.key), models_dir,
                           config, time.perf_counter() - start_clock)
-    report["gripper"] = gripper
+    report["gripper"] = gripper.model_dump(mode="json")
     for key in report["done"] + report["skipped"]:
         record = records.get(key) or read_label_record(label_path(out_dir, key))
         if record:
@@ -135,8 +135,7 @@ def run_grasp_scenes(config: GraspScenesConfig, scenes_dir: Path, labels_dir: Pa
         raise InputError(labels_dir, "a GraspNet layout's grasp_label folder (<obj>_labels.npz, "
                          "no <category>/<instance>.json records), not the output of kgdata "
                          "grasp objects: name that folder with --labels")
-    gripper = None if config.gripper is None else \
-        load_gripper(config.gripper).model_dump(mode="json")
+    gripper = None if config.gripper is None else load_gripper(config.gripper)
     units = [(f"{scene.name}/{frame:04d}",
               FrameUnit(scene, frame, labels_dir, out_dir, config, gripper))
              for scene in nocs.scene_dirs(scenes_dir) for frame in nocs.frame_indices(scene)]
