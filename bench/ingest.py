@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 
 from kgdata.batch.executors import LocalExecutor
-from kgdata.ingest.config import IngestNocsConfig
+from kgdata.config import IngestNocsConfig
 from kgdata.ingest.stage import run_ingest_nocs
 
 REPO = Path(__file__).resolve().parents[1]

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from kgdata.ingest.config import IngestNocsConfig
+from kgdata.config import IngestNocsConfig
 from kgdata_cli.progress import (
     Workers,
     config_fields,

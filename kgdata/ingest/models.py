@@ -21,8 +21,8 @@ import trimesh
 import kgdata
 from kgdata.batch.units import UnitResult
 from kgdata.categories import category as lookup_category
+from kgdata.config import IngestNocsConfig
 from kgdata.ingest import STAGE
-from kgdata.ingest.config import IngestNocsConfig
 from kgdata.io.hashing import sha256_file
 from kgdata.io.models import MODEL_FORMAT, read_meta, write_model
 from kgdata.io.nocs_release import read_release_model

@@ -45,10 +45,10 @@ import numpy as np
 import kgdata
 from kgdata.batch.units import UnitResult
 from kgdata.categories import SPD_ORDER, is_symmetric, mug_handle_visible
+from kgdata.config import IngestNocsConfig
 from kgdata.errors import InputError
 from kgdata.geometry import backproject_pixels
 from kgdata.ingest import STAGE
-from kgdata.ingest.config import IngestNocsConfig
 from kgdata.ingest.fit import (
     Fit,
     match_ground_truth,

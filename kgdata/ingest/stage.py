@@ -42,9 +42,9 @@ from kgdata.batch.executors import Executor
 from kgdata.batch.runner import batch_report, failure_record, run_batch
 from kgdata.batch.units import UnitResult
 from kgdata.categories import SPD_ORDER
+from kgdata.config import IngestNocsConfig
 from kgdata.errors import InputError
 from kgdata.ingest import STAGE
-from kgdata.ingest.config import IngestNocsConfig
 from kgdata.ingest.models import ModelUnit, ingest_model
 from kgdata.ingest.nocs import FrameUnit, ModelRef, ingest_frame
 from kgdata.io.atomic import write_json

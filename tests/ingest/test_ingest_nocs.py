@@ -15,9 +15,8 @@ import pytest
 import trimesh
 
 from kgdata.batch.executors import LocalExecutor
-from kgdata.config import ShardConfig, VerifyConfig
+from kgdata.config import IngestNocsConfig, ShardConfig, VerifyConfig
 from kgdata.errors import InputError
-from kgdata.ingest.config import IngestNocsConfig
 from kgdata.ingest.fit import pose_difference, similarity_matrix
 from kgdata.ingest.stage import run_ingest_nocs
 from kgdata.io.nocs import read_label

@@ -1,4 +1,4 @@
-"""Options of ``kgdata ingest nocs`` (kept beside the stage, not in :mod:`kgdata.config`)."""
+"""``kgdata ingest nocs``'s options."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import Field
 
-from kgdata.config import StageConfig
+from kgdata.config.validation import StageConfig
 
 SplitName = Literal["camera/train", "camera/val", "real/train", "real/test"]
 
