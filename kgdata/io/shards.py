@@ -110,6 +110,10 @@ META_FIELDS: dict[str, str] = {
     "size": "float32", "metric_size": "float32", "bbox": "int32", "window": "int32",
     "intrinsics": "float64", "handle_visible": "int8",
 }
+#: Per-sample source name (N,) str, stored by a run of several sources only; a shard without
+#: it holds samples of :data:`DEFAULT_SOURCE`.
+SOURCE_FIELD = "source"
+DEFAULT_SOURCE = "kgdata"
 _STR = h5py.string_dtype("utf-8")
 
 
@@ -162,14 +166,14 @@ def _filters(compression: str) -> dict[str, Any]:
 
 
 def _meta_array(name: str, values: list) -> np.ndarray:
-    if META_FIELDS[name] == "str":
+    if name == SOURCE_FIELD or META_FIELDS[name] == "str":
         return np.array(values, dtype=object)
     return np.asarray(values, dtype=META_FIELDS[name])
 
 
 def write_shard(path: Path, samples: Iterable[dict[str, Any]], capacity: int, crop: int,
                 points: int, priors: ShardPriors, attrs: dict[str, Any],
-                compression: str = "gzip") -> int:
+                compression: str = "gzip", record_source: bool = False) -> int:
     """Write one shard atomically from a stream of samples (one decoded sample in memory at a
     time; the compressed file is built in memory and written in one go).
 
@@ -182,12 +186,17 @@ def write_shard(path: Path, samples: Iterable[dict[str, Any]], capacity: int, cr
         Most samples expected (the arrays are cut to the number that came).
     attrs
         ``split``, ``kgdata_version``, ``options`` (a dict).
+    record_source
+        Store each sample's ``source`` (str, in the samples) as :data:`SOURCE_FIELD` (a run
+        of several sources; a run of the default source alone stores none).
 
     Returns
     -------
     The number of samples written.
     """
     meta: dict[str, list] = {name: [] for name in META_FIELDS}
+    if record_source:
+        meta[SOURCE_FIELD] = []
     models: dict[str, int] = {}
     model_arrays: list[np.ndarray] = []
     count = 0
@@ -219,7 +228,8 @@ def write_shard(path: Path, samples: Iterable[dict[str, Any]], capacity: int, cr
             dataset.resize(count, axis=0)
         for name, values in meta.items():
             data = _meta_array(name, values)
-            h5.create_dataset(name, data=data, dtype=_STR if META_FIELDS[name] == "str" else None,
+            is_str = name == SOURCE_FIELD or META_FIELDS[name] == "str"
+            h5.create_dataset(name, data=data, dtype=_STR if is_str else None,
                               shape=data.shape if count else (0,), track_times=False)
         stack = np.stack(model_arrays) if model_arrays else np.zeros((0, 0, 3), np.float32)
         h5.create_dataset("models", data=stack, track_times=False)
@@ -294,6 +304,7 @@ def check_index_shards(path: Path, index: dict[str, Any]) -> None:
         count = shard.get("count")
         if not isinstance(count, int) or isinstance(count, bool) or count < 0:
             raise InputError(path, f"{where}.count {count!r}: not a non-negative integer")
+    check_index_sources(path, index)
     splits, counts = index.get("splits", {}), index.get("counts", {})
     for key, table in (("splits", splits), ("counts", counts)):
         if not isinstance(table, dict) or not all(isinstance(splits.get(s, {}), dict)
@@ -306,6 +317,47 @@ def check_index_shards(path: Path, index: dict[str, Any]) -> None:
             if stated != total:
                 raise InputError(path, f"{key} {stated!r}: the {split} shards listed hold "
                                  f"{total}")
+
+
+def _count(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+
+
+def check_index_sources(path: Path, index: dict[str, Any]) -> None:
+    """An index's ``sources`` (a run of several sources; absent otherwise) are untrusted: each a
+    plain name with a finite ``weight`` > 0 and ``counts`` per split; each shard's ``sources``
+    counts name listed sources and add up to its ``count``, and per split to the source's.
+    Raises :class:`InputError` naming the file and the field."""
+    sources, shards = index.get("sources"), index["shards"]
+    if sources is None:
+        if any("sources" in shard for shard in shards):
+            raise InputError(path, "shards[].sources: given, but the index has no sources")
+        return
+    if not isinstance(sources, dict) or not sources:
+        raise InputError(path, "sources: not an object of source names")
+    for name, entry in sources.items():
+        weight = entry.get("weight") if isinstance(entry, dict) else None
+        if (isinstance(weight, bool) or not isinstance(weight, int | float)
+                or not np.isfinite(weight) or weight <= 0):
+            raise InputError(path, f"sources.{name}.weight {weight!r}: not a finite number > 0")
+        if not isinstance(entry.get("counts"), dict):
+            raise InputError(path, f"sources.{name}.counts: not an object of splits")
+    for number, shard in enumerate(shards):
+        held = shard.get("sources")
+        if not isinstance(held, dict) or not all(_count(v) for v in held.values()):
+            raise InputError(path, f"shards[{number}].sources: not an object of counts")
+        unknown = sorted(set(held) - set(sources))
+        if unknown:
+            raise InputError(path, f"shards[{number}].sources: {unknown[0]!r} is no source")
+        if sum(held.values()) != shard["count"]:
+            raise InputError(path, f"shards[{number}].sources: add up to {sum(held.values())}, "
+                             f"the shard holds {shard['count']}")
+    for name, entry in sources.items():
+        for split in SPLITS:
+            total = sum(s["sources"].get(name, 0) for s in shards if s["split"] == split)
+            if entry["counts"].get(split, total) != total:
+                raise InputError(path, f"sources.{name}.counts.{split} "
+                                 f"{entry['counts'][split]!r}: the shards listed hold {total}")
 
 
 #: Per-sample shape of the metadata datasets (after their N rows); the others are (N,).
@@ -488,6 +540,7 @@ class _OpenShard:
         self.h5 = open_hdf5(path)
         try:
             self._load(path, listed)
+            self._load_source(path, listed)
         except InputError:
             self.h5.close()
             raise
@@ -566,6 +619,26 @@ class _OpenShard:
             raise InputError(path, f"model_index: {index[bad[0]]} at row {bad[0]} is not a row "
                              f"of models (0..{len(self.models) - 1})")
 
+    def _load_source(self, path: Path, listed: dict[str, Any]) -> None:
+        """``meta["source"]``: the :data:`SOURCE_FIELD` dataset, each name one of the index
+        entry's ``sources`` with the count it says; :data:`DEFAULT_SOURCE` for a shard of a
+        run of one source, which stores none (and whose index entry lists none)."""
+        rows, held = len(self.meta["key"]), listed.get("sources")
+        if held is None:
+            if SOURCE_FIELD in self.h5:
+                raise InputError(path, f"{SOURCE_FIELD}: stored, but the index lists no sources")
+            self.meta[SOURCE_FIELD] = np.full(rows, DEFAULT_SOURCE, dtype=object)
+            return
+        dataset = self._dataset(path, SOURCE_FIELD)
+        check_layout(path, SOURCE_FIELD, dataset, "str", (rows,))
+        names = dataset.asstr()[()]
+        for name in sorted(set(names) | set(held)):
+            have = int(np.count_nonzero(names == name))
+            if have != held.get(name, 0):
+                raise InputError(path, f"{SOURCE_FIELD}: {have} samples of {name!r}, the index "
+                                 f"says {held.get(name, 0)}")
+        self.meta[SOURCE_FIELD] = names
+
     def read(self, row: int, fields: Iterable[str]) -> dict[str, np.ndarray]:
         """The per-sample arrays ``fields`` of sample ``row``, checked against their documented
         ranges (:func:`check_sample_values`); an unreadable chunk is an :class:`InputError`."""
@@ -575,6 +648,19 @@ class _OpenShard:
             raise InputError(self.path, f"sample {row}: cannot be read ({exc})") from None
         check_sample_values(self.path, row, arrays, self.crop)
         return arrays
+
+
+def source_quotas(n: int, weights: list[float]) -> np.ndarray:
+    """``n`` draws shared in proportion to ``weights`` (each > 0): (len(weights),) int64 summing
+    to ``n``, the floors of ``n * w / sum(w)`` plus one for the largest remainders (first
+    ones on ties)."""
+    if not weights:
+        return np.zeros(0, np.int64)
+    exact = n * np.asarray(weights, np.float64) / float(np.sum(weights))
+    quotas = np.floor(exact).astype(np.int64)
+    extra = np.argsort(-(exact - quotas), kind="stable")[:n - int(quotas.sum())]
+    quotas[extra] += 1
+    return quotas
 
 
 class ShardReader:
@@ -663,6 +749,59 @@ class ShardReader:
     def __iter__(self) -> Iterator[dict[str, Any]]:
         for i in range(len(self)):
             yield self[i]
+
+    @property
+    def sources(self) -> dict[str, float]:
+        """Source name -> weight, from the index (:data:`DEFAULT_SOURCE` of weight 1 for a run
+        of one source)."""
+        listed = self.index.get("sources") or {DEFAULT_SOURCE: {"weight": 1.0}}
+        return {name: float(entry["weight"]) for name, entry in listed.items()}
+
+    def sample_sources(self) -> np.ndarray:
+        """(N,) str: the source of each sample of this reader, in index order (from the index's
+        per-shard counts, checked against the files when each shard is opened)."""
+        parts = []
+        for shard in self.shards:
+            held = shard.get("sources") or {DEFAULT_SOURCE: shard["count"]}
+            parts.append(self._shard(self.shards.index(shard)).meta[SOURCE_FIELD]
+                         if len(held) > 1 else np.full(shard["count"], next(iter(held)),
+                                                       dtype=object))
+        return np.concatenate(parts) if parts else np.zeros(0, dtype=object)
+
+    def weighted_indices(self, n: int, seed: int) -> np.ndarray:
+        """``n`` sample indices in which the sources appear in proportion to their weights
+        (SPD's CAMERA : Real = 3 : 1 per epoch): (n,) int64, deterministic per ``seed``.
+
+        Each source with samples in this reader gets ``n * weight / total`` draws (largest
+        remainders round; sources without samples here are left out and the others share
+        their weight); its indices are a random permutation of its samples, drawn without
+        replacement while it lasts and then from a fresh permutation (cycling). The sources'
+        draws are interleaved in a random order.
+        """
+        if n < 0:
+            raise ValueError(f"n {n}: not a number of samples >= 0")
+        rng = np.random.default_rng(seed)
+        of_sample = self.sample_sources()
+        present = [name for name in self.sources if np.any(of_sample == name)]
+        if n and not present:
+            raise ValueError("no samples to draw from")
+        quotas = source_quotas(n, [self.sources[name] for name in present])
+        order = rng.permutation(np.repeat(np.arange(len(present)), quotas))
+        drawn = np.empty(n, np.int64)
+        for number, name in enumerate(present):
+            members = np.flatnonzero(of_sample == name)
+            cycles = -(-quotas[number] // len(members))
+            draws = np.concatenate([rng.permutation(members) for _ in range(cycles)] or
+                                   [np.zeros(0, np.int64)])
+            drawn[order == number] = draws[:quotas[number]]
+        return drawn
+
+    def torch_sampler(self, n: int, seed: int) -> Any:
+        """A torch ``Sampler`` of :meth:`weighted_indices` (:class:`kgdata.io.trainer_torch.
+        SourceWeightedSampler`; ``set_epoch`` draws anew per epoch)."""
+        from kgdata.io.trainer_torch import SourceWeightedSampler
+
+        return SourceWeightedSampler(self, n, seed)
 
     def verify(self) -> list[str]:
         """Shards whose sha256 differs from the index (empty when every file is intact)."""

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import re
 import time
@@ -57,9 +58,16 @@ from kgdata.io import nocs
 from kgdata.io.atomic import clean_temp_files, write_json
 from kgdata.io.lock import refuse_if_running
 from kgdata.io.priors import list_categories, read_category
-from kgdata.io.shards import INDEX_NAME, ShardPriors, write_index
+from kgdata.io.shards import DEFAULT_SOURCE, INDEX_NAME, SPLITS, ShardPriors, write_index
 from kgdata.seeding import scene_split
-from kgdata.shard.writer import STAGE, FrameRef, ShardUnit, sample_key, write_one_shard
+from kgdata.shard.writer import (
+    STAGE,
+    FrameRef,
+    SceneSource,
+    ShardUnit,
+    sample_key,
+    write_one_shard,
+)
 
 _SHARD_NAME = re.compile(r"^(train|val)-\d{5}\.h5$")
 
@@ -163,23 +171,92 @@ def load_priors(priors_dir: Path) -> tuple[ShardPriors, dict[str, str]]:
         raise InputError(priors_dir, str(exc)) from None
 
 
-def shard_units(plan: Plan, scenes_dir: Path, grasps_dir: Path, out_dir: Path,
-                priors: ShardPriors, config: ShardConfig, strict: bool = False,
-                models_dir: Path | None = None) -> list[tuple[str, ShardUnit]]:
-    """Cut each split's samples into shards of ``per_shard`` (step 3 of the module docstring)."""
-    by_split: dict[str, list[tuple[str, int, int, str]]] = {"train": [], "val": []}
-    for sample in plan.samples:
-        by_split[scene_split(sample[0], config.seed, config.val_fraction)].append(sample)
+#: What a source may be called: it prefixes sample keys (``<source>/<scene>/...``).
+_SOURCE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+#: Released splits (``scene_camera.json`` ``source.split`` of an ingested scene) -> shard split.
+RELEASE_SPLITS = {"camera/train": "train", "real/train": "train", "camera/val": "val",
+                  "real/test": "val"}
+
+
+def scene_sources(scenes_dir: Path | None, grasps_dir: Path | None,
+                  sources: list[tuple[str, Path, float]]) -> list[SceneSource]:
+    """The run's sources: ``scenes_dir`` (when given) as :data:`DEFAULT_SOURCE` of weight 1
+    with its graspness in ``grasps_dir``, then ``sources`` (name, scenes folder, weight), each
+    with its graspness in its own scenes folder.
+
+    Raises
+    ------
+    InputError
+        Before any work, naming the source: no source, a name that is not a plain word
+        (letters, digits, ``_.-``) or is given twice, a weight that is not a finite number
+        > 0, a folder without scene folders.
+    """
+    given = ([] if scenes_dir is None else [(DEFAULT_SOURCE, Path(scenes_dir), 1.0)]) + [
+        (name, Path(folder), weight) for name, folder, weight in sources]
+    if not given:
+        raise InputError(Path("."), "no scenes: give a scenes folder or sources")
+    seen: set[str] = set()
+    resolved = []
+    for name, folder, weight in given:
+        where = f"source {name!r}"
+        if not isinstance(name, str) or not _SOURCE_NAME.match(name):
+            raise InputError(folder, f"{where}: not a plain name (letters, digits, _ . -)")
+        if name in seen:
+            raise InputError(folder, f"{where}: given twice (source names must differ)")
+        seen.add(name)
+        if isinstance(weight, bool) or not isinstance(weight, int | float) \
+                or not math.isfinite(weight) or weight <= 0:
+            raise InputError(folder, f"{where}: weight {weight!r} is not a finite number > 0")
+        if not folder.is_dir() or not nocs.scene_dirs(folder):
+            raise InputError(folder, f"{where}: no scene folders (<scene:05d>/; run kgdata "
+                             "render or kgdata ingest nocs first)")
+        grasps = grasps_dir if name == DEFAULT_SOURCE and grasps_dir is not None else folder
+        resolved.append(SceneSource(name, folder, Path(grasps), float(weight)))
+    return resolved
+
+
+def release_split(scene_dir: Path) -> str | None:
+    """The shard split of an ingested scene from its released split (:data:`RELEASE_SPLITS`,
+    as ``scene_camera.json`` records it); ``None`` for a scene without one (kgdata's own)."""
+    try:
+        released = nocs.read_scene_camera(scene_dir).get("source", {})
+    except InputError:
+        return None  # the frame itself fails when it is read
+    return RELEASE_SPLITS.get(released.get("split")) if isinstance(released, dict) else None
+
+
+def scene_splits(source: SceneSource, plan: Plan, config: ShardConfig,
+                 tagged: bool) -> dict[str, str]:
+    """Scene -> split of every sampled scene of ``source`` (step 2 of the module docstring):
+    in a run of several sources the released split where there is one, else the scene rule."""
+    splits = {}
+    for scene in dict.fromkeys(s[0] for s in plan.samples):
+        released = release_split(source.scenes_dir / scene) if tagged else None
+        splits[scene] = released or scene_split(scene, config.seed, config.val_fraction)
+    return splits
+
+
+def shard_units(plans: list[tuple[SceneSource, Plan]], out_dir: Path, priors: ShardPriors,
+                config: ShardConfig, strict: bool = False, models_dir: Path | None = None,
+                tagged: bool = False) -> list[tuple[str, ShardUnit]]:
+    """Cut each split's samples, source after source, into shards of ``per_shard`` (step 3 of
+    the module docstring)."""
+    by_split: dict[str, list[tuple[str, str, int, int]]] = {"train": [], "val": []}
+    for source, plan in plans:
+        splits = scene_splits(source, plan, config, tagged)
+        for scene, frame, inst_id, _ in plan.samples:
+            by_split[splits[scene]].append((source.name, scene, frame, inst_id))
+    sources = {source.name: source for source, _ in plans}
     units = []
     for split, samples in by_split.items():
         for number, start in enumerate(range(0, len(samples), config.per_shard)):
-            frames: dict[tuple[str, int], list[int]] = {}
-            for scene, frame, inst_id, _ in samples[start:start + config.per_shard]:
-                frames.setdefault((scene, frame), []).append(inst_id)
-            name = f"{split}-{number:05d}.h5"
-            refs = tuple(FrameRef(s, f, tuple(ids)) for (s, f), ids in frames.items())
-            units.append((name, ShardUnit(name, split, refs, scenes_dir, grasps_dir, out_dir,
-                                          priors, config, strict, models_dir)))
+            frames: dict[tuple[str, str, int], list[int]] = {}
+            for name, scene, frame, inst_id in samples[start:start + config.per_shard]:
+                frames.setdefault((name, scene, frame), []).append(inst_id)
+            shard = f"{split}-{number:05d}.h5"
+            refs = tuple(FrameRef(s, f, tuple(ids), n) for (n, s, f), ids in frames.items())
+            units.append((shard, ShardUnit(shard, split, refs, sources, tagged, out_dir, priors,
+                                           config, strict, models_dir)))
     return units
 
 
@@ -203,30 +280,47 @@ def owned_shards(out_dir: Path) -> set[str]:
     return names
 
 
+def source_table(sources: list[SceneSource], shards: list[dict[str, Any]]
+                 ) -> dict[str, dict[str, Any]]:
+    """``index.json``'s ``sources``: per source its ``weight`` and ``counts`` {split: samples}."""
+    return {source.name: {"weight": source.weight,
+                          "counts": {split: sum(s["sources"].get(source.name, 0) for s in shards
+                                                if s["split"] == split) for split in SPLITS}}
+            for source in sources}
+
+
 def _relative(path: Path, start: Path) -> str:
     """``path`` relative to ``start`` (POSIX separators)."""
     return Path(os.path.relpath(os.path.abspath(path), os.path.abspath(start))).as_posix()
 
 
-def run_shard(config: ShardConfig, scenes_dir: Path, priors_dir: Path, out_dir: Path,
+def run_shard(config: ShardConfig, scenes_dir: Path | None, priors_dir: Path, out_dir: Path,
               executor: Executor | None = None, *, strict: bool = False,
               on_start: Callable[[int], None] | None = None,
               on_result: Callable[[UnitResult], None] | None = None,
               grasps_dir: Path | None = None,
-              models_dir: Path | None = None) -> dict[str, Any]:
-    """Shard every frame of ``scenes_dir`` into ``out_dir`` (see the module docstring).
+              models_dir: Path | None = None,
+              sources: list[tuple[str, Path, float]] = ()) -> dict[str, Any]:
+    """Shard every frame of ``scenes_dir`` and of ``sources`` into ``out_dir`` (see the module
+    docstring).
 
     Parameters
     ----------
     scenes_dir
-        Output of ``kgdata render`` (``<scene:05d>/<frame:04d>_*``).
+        Output of ``kgdata render`` (``<scene:05d>/<frame:04d>_*``): the source named
+        ``"kgdata"`` of weight 1; ``None`` when ``sources`` names every folder.
     priors_dir
         Output of ``kgdata prior`` (``<category>/{model,dpm}.npy``).
     grasps_dir
-        Where ``<scene>/<frame>_graspness.npz`` lie (default ``scenes_dir``).
+        Where ``scenes_dir``'s ``<scene>/<frame>_graspness.npz`` lie (default ``scenes_dir``;
+        each of ``sources`` has its own in its scenes folder).
     models_dir
         The normalize output the labels' models are in (default: as the labels' ``model_path``
         says, else ``<scenes_dir>/../models``: :func:`kgdata.io.nocs.model_folder`).
+    sources
+        More scene folders, ``(name, folder, weight)``: the run then writes each sample's source,
+        prefixes its key with it and splits ingested scenes as released (module docstring).
+        ``scenes_dir`` alone (or one source named ``"kgdata"``) writes the shards as before.
     on_start, on_result
         Progress callbacks (number of shards; each :class:`UnitResult`).
 
@@ -238,29 +332,28 @@ def run_shard(config: ShardConfig, scenes_dir: Path, priors_dir: Path, out_dir: 
     Raises
     ------
     InputError
-        No frames, no priors, a sampled category without a prior, or models missing (before
-        any work).
+        No frames, a bad source (:func:`scene_sources`), no priors, a sampled category without
+        a prior, or models missing (before any work).
     """
     start = time.perf_counter()
-    scenes_dir, priors_dir, out_dir = Path(scenes_dir), Path(priors_dir), Path(out_dir)
-    grasps_dir = scenes_dir if grasps_dir is None else Path(grasps_dir)
+    priors_dir, out_dir = Path(priors_dir), Path(out_dir)
+    resolved = scene_sources(scenes_dir, grasps_dir, list(sources))
+    tagged = [s.name for s in resolved] != [DEFAULT_SOURCE]
     refuse_if_running(out_dir)
-    if not scenes_dir.is_dir() or not nocs.scene_dirs(scenes_dir):
-        raise InputError(scenes_dir, "no scene folders (<scene:05d>/; run kgdata render first)")
     priors, digests = load_priors(priors_dir)
     if not priors.categories:
         raise InputError(priors_dir, "no category priors (run kgdata prior first)")
-    plan = plan_samples(scenes_dir, config)
-    needed = {c for *_, c in plan.samples} - set(priors.categories)
+    plans = [(source, plan_samples(source.scenes_dir, config)) for source in resolved]
+    needed = {c for _, plan in plans for *_, c in plan.samples} - set(priors.categories)
     if needed:
         raise InputError(priors_dir, f"no prior for {', '.join(sorted(needed))} (the scenes "
                          "have instances of it); build it with kgdata prior")
     models_dir = None if models_dir is None else Path(models_dir).absolute()
-    refuse_missing_models(plan, scenes_dir, models_dir)
+    for source, plan in plans:
+        refuse_missing_models(plan, source.scenes_dir, models_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     clean_temp_files(out_dir)
-    units = shard_units(plan, scenes_dir, grasps_dir, out_dir, priors, config, strict,
-                        models_dir)
+    units = shard_units(plans, out_dir, priors, config, strict, models_dir, tagged)
     owned = owned_shards(out_dir) | {name for name, _ in units}
     write_json(out_dir / OWNED_NAME, {"shards": sorted(owned)})
     (out_dir / INDEX_NAME).unlink(missing_ok=True)  # the folder is complete when it is back
@@ -268,25 +361,36 @@ def run_shard(config: ShardConfig, scenes_dir: Path, priors_dir: Path, out_dir: 
         on_start(len(units))
     results = run_batch(write_one_shard, units, executor, strict=strict, on_result=on_result)
     written = [r for r in results if r.status == "done" and r.info["count"]]
-    shards = [{"name": r.key, **{k: r.info[k] for k in ("split", "count", "sha256", "bytes",
-                                                         "scenes")}} for r in written]
+    shard_keys = ("split", "count", "sha256", "bytes", "scenes", *(("sources",) if tagged else ()))
+    shards = [{"name": r.key, **{k: r.info[k] for k in shard_keys}} for r in written]
     splits = {split: {"count": sum(s["count"] for s in shards if s["split"] == split),
                       "shards": [s["name"] for s in shards if s["split"] == split],
                       "scenes": sorted({sc for s in shards if s["split"] == split
                                         for sc in s["scenes"]})} for split in ("train", "val")}
-    left_out = dict(plan.left_out)
+    left_out = {reason: keys for _, plan in plans for reason, keys in plan.left_out.items()}
+    if tagged:
+        left_out = {}
+        for source, plan in plans:
+            for reason, keys in plan.left_out.items():
+                left_out.setdefault(reason, []).extend(f"{source.name}/{k}" for k in keys)
     window_short = [k for r in results for k in r.info.get("left_out", [])]
     if window_short:
         left_out[f"fewer than {config.min_points} valid pixels in the crop window"] = window_short
     counts = {"samples": sum(s["count"] for s in shards), "train": splits["train"]["count"],
               "val": splits["val"]["count"], "left_out": sum(map(len, left_out.values()))}
-    provenance = {"scenes": _relative(scenes_dir, out_dir),
+    scenes_record: Any = {s.name: _relative(s.scenes_dir, out_dir) for s in resolved}
+    grasps_record: Any = {s.name: _relative(s.grasps_dir, out_dir) for s in resolved}
+    if not tagged:
+        scenes_record, grasps_record = (scenes_record[DEFAULT_SOURCE],
+                                        grasps_record[DEFAULT_SOURCE])
+    provenance = {"scenes": scenes_record,
                   "priors": _relative(priors_dir, out_dir),
-                  "grasps": _relative(grasps_dir, out_dir), "frames": plan.frames,
+                  "grasps": grasps_record, "frames": sum(p.frames for _, p in plans),
                   "priors_sha256": digests}
+    extra = {"sources": source_table(resolved, shards)} if tagged else {}
     write_index(out_dir, {"kgdata_version": kgdata.__version__,
                           "options": config.fingerprint(), "provenance": provenance,
-                          "shards": shards, "splits": splits, "counts": counts})
+                          "shards": shards, "splits": splits, "counts": counts, **extra})
     for stale in sorted(owned - {s["name"] for s in shards}):
         (out_dir / stale).unlink(missing_ok=True)  # a shard of an earlier, larger run
     (out_dir / OWNED_NAME).unlink(missing_ok=True)  # index.json lists what is ours now
@@ -296,6 +400,7 @@ def run_shard(config: ShardConfig, scenes_dir: Path, priors_dir: Path, out_dir: 
               "kgdata_version": kgdata.__version__,
               "counts": {"done": len(written), "skipped": 0, "failed": len(failed)},
               "samples": counts, "failed": failed, "left_out": left_out,
-              "provenance": provenance, "seconds": round(time.perf_counter() - start, 3)}
+              "provenance": provenance, **extra,
+              "seconds": round(time.perf_counter() - start, 3)}
     write_json(out_dir / "report.json", report)
     return report

@@ -19,7 +19,7 @@ from kgdata.io import nocs
 from kgdata.io.grasps import read_graspness
 from kgdata.io.hashing import sha256_file
 from kgdata.io.models import read_model
-from kgdata.io.shards import ShardPriors, write_shard
+from kgdata.io.shards import DEFAULT_SOURCE, ShardPriors, write_shard
 from kgdata.seeding import unit_rng
 from kgdata.shard.samples import (
     model_subset,
@@ -34,23 +34,46 @@ STAGE = SHARD.name
 
 
 @dataclass(frozen=True)
+class SceneSource:
+    """One scenes folder of a shard run.
+
+    Attributes
+    ----------
+    name
+        What the samples record as their ``source`` (and, in a run of several sources, the
+        prefix of their keys).
+    scenes_dir, grasps_dir
+        Its frames and its ``<scene>/<frame>_graspness.npz``.
+    weight
+        Its share when sampling by source (:meth:`kgdata.io.shards.ShardReader.weighted_indices`).
+    """
+
+    name: str
+    scenes_dir: Path
+    grasps_dir: Path
+    weight: float = 1.0
+
+
+@dataclass(frozen=True)
 class FrameRef:
-    """The samples one shard takes from one frame."""
+    """The samples one shard takes from one frame of source ``source``."""
 
     scene: str
     frame: int
     inst_ids: tuple[int, ...]
+    source: str = DEFAULT_SOURCE
 
 
 @dataclass
 class ShardUnit:
-    """One shard to write (a work unit)."""
+    """One shard to write (a work unit). ``tagged``: the run has sources other than the one
+    default source, so samples record their source and their keys carry its name."""
 
     name: str
     split: str
     frames: tuple[FrameRef, ...]
-    scenes_dir: Path
-    grasps_dir: Path
+    sources: dict[str, SceneSource]
+    tagged: bool
     out_dir: Path
     priors: ShardPriors
     config: ShardConfig
@@ -62,9 +85,10 @@ class ShardUnit:
         return sum(len(f.inst_ids) for f in self.frames)
 
 
-def sample_key(scene: str, frame: int, inst_id: int) -> str:
-    """``"<scene>/<frame:04d>/<inst_id>"``."""
-    return f"{scene}/{frame:04d}/{inst_id}"
+def sample_key(scene: str, frame: int, inst_id: int, source: str | None = None) -> str:
+    """``"<scene>/<frame:04d>/<inst_id>"``, after ``"<source>/"`` when a source is given."""
+    key = f"{scene}/{frame:04d}/{inst_id}"
+    return key if source is None else f"{source}/{key}"
 
 
 def read_graspness_maps(path: Path, shape: tuple[int, int]
@@ -102,14 +126,15 @@ class _Models:
         return self.cache[instance.model_path]
 
 
-def frame_samples(unit: ShardUnit, ref: FrameRef, models: _Models,
+def frame_samples(unit: ShardUnit, ref: FrameRef, models: dict[str, _Models],
                   left_out: list[str]) -> list[dict[str, Any]]:
     """The samples of one frame (``ref.inst_ids``), as :func:`write_shard` takes them.
 
     Keys of instances with fewer than ``min_points`` valid pixels in their window go to
     ``left_out``. Raises :class:`InputError` naming the first file that cannot be used.
     """
-    config, scene_dir = unit.config, unit.scenes_dir / ref.scene
+    source = unit.sources[ref.source]
+    config, scene_dir = unit.config, source.scenes_dir / ref.scene
 
     def path(suffix: str) -> Path:
         return nocs.frame_path(scene_dir, ref.frame, suffix)
@@ -135,10 +160,11 @@ def frame_samples(unit: ShardUnit, ref: FrameRef, models: _Models,
     if problems:
         raise InputError(scene_dir / f"{ref.frame:04d}_*", "; ".join(problems))
     graspness, graspable = read_graspness_maps(
-        unit.grasps_dir / ref.scene / f"{ref.frame:04d}_graspness.npz", mask.shape)
+        source.grasps_dir / ref.scene / f"{ref.frame:04d}_graspness.npz", mask.shape)
     samples = []
     for inst_id in ref.inst_ids:
-        inst, key = labels[inst_id], sample_key(ref.scene, ref.frame, inst_id)
+        inst = labels[inst_id]
+        key = sample_key(ref.scene, ref.frame, inst_id, ref.source if unit.tagged else None)
         observed = observed_sample(color, depth, mask, coord, inst_id, inst.bbox, intrinsics,
                                    unit_rng(config.seed, STAGE, key), config.crop,
                                    config.points, config.min_points, config.window_step,
@@ -155,16 +181,26 @@ def frame_samples(unit: ShardUnit, ref: FrameRef, models: _Models,
             "scale": scale, "size": inst.size, "metric_size": inst.size * scale,
             "bbox": inst.bbox, "intrinsics": intrinsics,
             "handle_visible": -1 if inst.handle_visible is None else int(inst.handle_visible),
-            "model_key": inst.model_path, "model": models(inst)})
+            "model_key": inst.model_path, "model": models[ref.source](inst),
+            **({"source": ref.source} if unit.tagged else {})})
     return samples
+
+
+def frame_key(ref: FrameRef, tagged: bool) -> str:
+    """``"<scene>/<frame:04d>"``, after ``"<source>/"`` in a run of several sources."""
+    key = f"{ref.scene}/{ref.frame:04d}"
+    return f"{ref.source}/{key}" if tagged else key
 
 
 def write_one_shard(unit: ShardUnit) -> UnitResult:
     """Write one shard (a work unit); unreadable frames are left out and listed in ``info``
     (with ``unit.strict`` the first one fails the unit instead)."""
-    models = _Models(unit.scenes_dir, unit.config.model_points, unit.models_dir)
+    models = {name: _Models(source.scenes_dir, unit.config.model_points, unit.models_dir)
+              for name, source in unit.sources.items()}
     failed: list[dict[str, str]] = []
     left_out: list[str] = []
+
+    per_source: dict[str, int] = {}
 
     def stream() -> Iterator[dict[str, Any]]:
         for ref in unit.frames:
@@ -173,17 +209,20 @@ def write_one_shard(unit: ShardUnit) -> UnitResult:
             except InputError as exc:
                 if unit.strict:
                     raise
-                failed.append({"key": f"{ref.scene}/{ref.frame:04d}", "path": exc.path,
+                failed.append({"key": frame_key(ref, unit.tagged), "path": exc.path,
                                "reason": exc.reason})
                 continue
+            per_source[ref.source] = per_source.get(ref.source, 0) + len(samples)
             yield from samples
 
     path = unit.out_dir / unit.name
     count = write_shard(path, stream(), unit.capacity, unit.config.crop, unit.config.points,
                         unit.priors, {"split": unit.split, "kgdata_version": kgdata.__version__,
                                       "options": unit.config.fingerprint()},
-                        unit.config.compression)
+                        unit.config.compression, record_source=unit.tagged)
     info = {"split": unit.split, "count": count, "sha256": sha256_file(path),
-            "bytes": path.stat().st_size, "scenes": sorted({f.scene for f in unit.frames}),
-            "failed_frames": failed, "left_out": left_out}
+            "bytes": path.stat().st_size,
+            "scenes": sorted({frame_key(f, unit.tagged).rsplit("/", 1)[0] for f in unit.frames}),
+            "failed_frames": failed, "left_out": left_out,
+            **({"sources": {k: v for k, v in per_source.items() if v}} if unit.tagged else {})}
     return UnitResult(unit.name, "done", info=info)
