@@ -2,11 +2,30 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Literal
 
 from pydantic import Field
 
 from kgdata.config.validation import StageConfig
+
+
+class ShardSource(StageConfig):
+    """One more scenes folder of a shard run (a recipe's ``[shard] sources`` entry).
+
+    Attributes
+    ----------
+    name
+        The samples' ``source`` (and their keys' prefix).
+    scenes
+        A ``scenes/`` folder: kgdata's render output or ``kgdata ingest nocs``'s.
+    weight
+        Its share when sampling by source (> 0).
+    """
+
+    name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+    scenes: Path
+    weight: float = Field(1.0, gt=0, allow_inf_nan=False)
 
 
 # --- shard stage --------------------------------------------------------------------------
@@ -40,6 +59,10 @@ class ShardConfig(StageConfig):
         across runs), or ``none``.
     seed
         Recipe seed: each sample's point subset comes from (seed, "shard", sample key).
+    sources
+        Scenes folders sharded beside the stage's own (``kgdata.shard.stage.run_shard``'s
+        ``sources``). Not part of :meth:`fingerprint`: the index records them, with paths
+        relative to the shards.
     """
 
     per_shard: int = Field(1000, ge=1, le=1_000_000)
@@ -52,7 +75,9 @@ class ShardConfig(StageConfig):
     val_fraction: float = Field(0.1, ge=0.0, le=1.0)
     compression: Literal["gzip", "lzf", "none"] = "gzip"
     seed: int = Field(0, ge=0)
+    sources: tuple[ShardSource, ...] = ()
 
     def fingerprint(self) -> dict:
-        """The options that change the shards (what the resume check compares)."""
-        return self.model_dump(mode="json")
+        """The options that change the shards (what the resume check compares), ``sources``
+        left out (the index records them)."""
+        return self.model_dump(mode="json", exclude={"sources"})

@@ -47,6 +47,8 @@ Per-sample metadata, whole arrays (read into memory when a shard is opened)::
     window         (N, 4) int32  crop window [rmin, rmax, cmin, cmax], exclusive ends
     intrinsics     (N, 4) float64   fx, fy, cx, cy
     handle_visible (N,) int8     mugs: 1 handle visible, 0 not; -1 other categories
+    source         (N,) str      the sample's scene source (a run of several sources only;
+                                 without it every sample is of the source ``kgdata``)
 
 Stored once per shard::
 
@@ -64,7 +66,10 @@ name and renamed into place.
 ``options``, ``provenance`` (``scenes``, ``priors``, ``grasps`` folders, ``frames``,
 ``priors_sha256`` {category: sha256 of model.npy + dpm.npy bytes}), ``shards`` [{``name``,
 ``split``, ``count``, ``sha256``, ``bytes``, ``scenes``}], ``splits`` {split: {``count``,
-``shards``, ``scenes``}}, ``counts`` {``samples``, ``train``, ``val``, ``left_out``}.
+``shards``, ``scenes``}}, ``counts`` {``samples``, ``train``, ``val``, ``left_out``}. A run of
+several sources adds ``sources`` {name: {``weight``, ``counts`` {split: samples}}} and each
+shard's ``sources`` {name: samples}; its ``provenance`` ``scenes`` and ``grasps`` are then
+{source: folder}, and its scenes (in ``shards`` and ``splits``) ``<source>/<scene>``.
 """
 
 from __future__ import annotations

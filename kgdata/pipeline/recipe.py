@@ -12,7 +12,8 @@
     [grasp_objects]               # GraspObjectsConfig fields
     [render]                      # RenderConfig fields; models default to <out>/models
     [grasp_scenes]                # GraspScenesConfig fields
-    [shard]                       # ShardConfig fields
+    [shard]                       # ShardConfig fields; more scene folders, weighted:
+    sources = [{name = "camera", scenes = "../nocs-run/scenes", weight = 3}]
     [verify]                      # tolerances of kgdata verify
 
 Paths are relative to the recipe file. Every stage writes under ``<out>``: ``models/``,
@@ -218,6 +219,10 @@ def _stage_settings(name: str, table: dict, seed: int, base: Path, out: Path | N
     # file-valued options, like the folders above, are relative to the recipe
     if isinstance(table.get("reference"), str):
         table["reference"] = str(_resolve(base, table["reference"]))
+    if name == "shard" and isinstance(table.get("sources"), list):
+        table["sources"] = [{**entry, "scenes": str(_resolve(base, entry["scenes"]))}
+                            if isinstance(entry, dict) and isinstance(entry.get("scenes"), str)
+                            else entry for entry in table["sources"]]
     gripper = table.get("gripper")
     if isinstance(gripper, str) and (gripper.endswith(".toml") or "/" in gripper):
         table["gripper"] = str(_resolve(base, gripper))

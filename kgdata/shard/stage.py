@@ -6,8 +6,11 @@
    pixels (``visible_px``: mask and depth > 0). Distractors and smaller instances are left out
    and counted in the report. A category without a prior fails the run before any work.
 2. **Split by scene**: scene ``name`` goes to ``val`` when ``unit_rng(seed, "shard-split",
-   name).random() < val_fraction``, else to ``train``; adding scenes never moves old ones.
-3. **Shards**: each split's samples in (scene, frame, inst_id) order, cut into ``per_shard``
+   name).random() < val_fraction``, else to ``train``; adding scenes never moves old ones. In a
+   run of several sources, an ingested scene follows its released split instead
+   (``scene_camera.json`` ``source.split``: camera/val and real/test -> val, camera/train and
+   real/train -> train).
+3. **Shards**: each split's samples in (source, scene, frame, inst_id) order, cut into ``per_shard``
    runs; one work unit per shard (run in parallel), which reads its frames one at a time and
    streams the samples into ``<split>-<n:05d>.h5`` (:func:`kgdata.io.shards.write_shard`), so
    memory stays at one frame, the models and the compressed bytes of the shard. Each sample's
@@ -26,6 +29,12 @@ the old index is withdrawn, so a killed run still knows them); other ``*.h5`` fi
 folder are left alone. Temporary files of interrupted writes (``.*.tmp.h5``) are removed when
 the stage starts. Provenance paths in ``index.json`` are relative to the shard folder, so the
 bytes do not depend on where the output tree lies.
+
+Sources: ``scenes_dir`` alone is the source ``kgdata`` and is written as before sources
+existed. With more (``sources``, ``config.sources``: name, scenes folder, weight), each
+sample stores its ``source``, its key is ``<source>/<scene>/<frame>/<inst_id>``, each
+shard's ``index.json`` entry counts its samples per source, and the index's ``sources`` holds
+each one's weight and counts per split (:mod:`kgdata.io.shards`).
 
 Graspness: ``<grasps>/<scene>/<frame>_graspness.npz`` (:mod:`kgdata.io.grasps`; ``grasps``
 defaults to the scenes folder) gives each point the ``graspness_map`` value of its pixel; frames
@@ -318,8 +327,9 @@ def run_shard(config: ShardConfig, scenes_dir: Path | None, priors_dir: Path, ou
         The normalize output the labels' models are in (default: as the labels' ``model_path``
         says, else ``<scenes_dir>/../models``: :func:`kgdata.io.nocs.model_folder`).
     sources
-        More scene folders, ``(name, folder, weight)``: the run then writes each sample's source,
-        prefixes its key with it and splits ingested scenes as released (module docstring).
+        More scene folders, ``(name, folder, weight)``, after ``config.sources``: the run then
+        writes each sample's source, prefixes its key with it and splits ingested scenes as
+        released (module docstring).
         ``scenes_dir`` alone (or one source named ``"kgdata"``) writes the shards as before.
     on_start, on_result
         Progress callbacks (number of shards; each :class:`UnitResult`).
@@ -337,7 +347,8 @@ def run_shard(config: ShardConfig, scenes_dir: Path | None, priors_dir: Path, ou
     """
     start = time.perf_counter()
     priors_dir, out_dir = Path(priors_dir), Path(out_dir)
-    resolved = scene_sources(scenes_dir, grasps_dir, list(sources))
+    given = [(s.name, s.scenes, s.weight) for s in config.sources] + list(sources)
+    resolved = scene_sources(scenes_dir, grasps_dir, given)
     tagged = [s.name for s in resolved] != [DEFAULT_SOURCE]
     refuse_if_running(out_dir)
     priors, digests = load_priors(priors_dir)

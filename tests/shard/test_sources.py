@@ -12,9 +12,11 @@ import pytest
 from kgdata.batch.executors import LocalExecutor
 from kgdata.categories import SPD_ORDER
 from kgdata.config import IngestNocsConfig, ShardConfig
+from kgdata.config.shard import ShardSource
 from kgdata.errors import InputError
 from kgdata.io.priors import write_category
 from kgdata.io.shards import ShardReader, read_index
+from kgdata.pipeline.recipe import load_recipe
 from kgdata.shard.stage import run_shard
 from tests import conftest
 from tests.prior_fixtures import synthetic_prior
@@ -141,3 +143,27 @@ def test_a_bad_source_is_refused_naming_it_before_anything_is_written(original, 
         run_shard(CONFIG, scenes, original / "run" / "priors", tmp_path / "out",
                   LocalExecutor(1), sources=[(name, folder, weight)])
     assert not (tmp_path / "out").exists()
+
+
+def test_sources_in_the_config_write_the_same_shards_as_the_sources_argument(
+        mixed, original, camera_val, all_priors, tmp_path):
+    config = CONFIG.model_copy(update={"sources": (
+        ShardSource(name="camera", scenes=camera_val, weight=3.0),)})
+    run_shard(config, original / "run" / "scenes", all_priors, tmp_path / "shards",
+              LocalExecutor(1))
+    names = sorted(p.name for p in mixed.glob("*.h5")) + ["index.json"]
+    assert names == sorted(p.name for p in (tmp_path / "shards").glob("*.h5")) + ["index.json"]
+    for name in names:
+        assert (mixed / name).read_bytes() == (tmp_path / "shards" / name).read_bytes()
+
+
+def test_a_recipes_shard_sources_are_relative_to_the_recipe(tmp_path):
+    recipe = tmp_path / "recipes" / "mix.toml"
+    recipe.parent.mkdir()
+    recipe.write_text('out = "../out"\nstages = ["shard"]\n[shard]\n'
+                      'sources = [{name = "real", scenes = "../nocs-real/scenes", weight = 1}]\n')
+    (tmp_path / "out" / "scenes").mkdir(parents=True)
+    (tmp_path / "out" / "priors").mkdir()
+    sources = load_recipe(recipe).settings["shard"].sources
+    assert [(s.name, s.scenes, s.weight) for s in sources] == [
+        ("real", tmp_path / "nocs-real" / "scenes", 1.0)]
