@@ -1,4 +1,5 @@
-"""Shared fixtures: the third-party test data set and small temporary inputs."""
+"""Shared fixtures: the third-party test data set and small temporary inputs; the expensive inputs
+of tests in several folders come from the fixture modules listed in :data:`pytest_plugins`."""
 
 from __future__ import annotations
 
@@ -8,6 +9,20 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+#: The sample background most tests render on.
+TABLE = REPO / "samples" / "backgrounds" / "table_000"
+
+#: Expensive inputs that tests in several folders share, each built once per session (a module
+#: another one imports comes first, so that its asserts are rewritten).
+pytest_plugins = [
+    "tests.prior_fixtures",
+    "tests.appearance_fixtures",
+    "tests.export_fixtures",
+    "tests.render_fixtures",
+    "tests.run_fixtures",
+    "tests.shard_fixtures",
+    "tests.trainer_fixtures",
+]
 
 
 def test_data_root() -> Path:

@@ -8,6 +8,8 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from kgdata.config import GraspObjectsConfig
+from kgdata.grasp.gripper import PRESETS, gripper_geometry
 from kgdata.io import nocs
 from kgdata.io.models import MODEL_FORMAT, write_model
 
@@ -105,3 +107,14 @@ def write_scene(root: Path, placements: list[tuple[Path, np.ndarray]], scene: in
     nocs.write_frame(scene_dir, frame, frame_data)
     nocs.write_scene_camera(scene_dir, {**INTRINSICS, "plane": PLANE})
     return scene_dir
+
+
+GRASPNET = gripper_geometry(PRESETS["graspnet"])
+SMALL = GraspObjectsConfig(views=24, angles=6, voxel_size=0.02, collision_spacing=0.004)
+
+
+def random_rotations(rng: np.random.Generator, n: int) -> np.ndarray:
+    q, r = np.linalg.qr(rng.normal(size=(n, 3, 3)))
+    q *= np.sign(np.diagonal(r, axis1=1, axis2=2))[:, None, :]
+    q[np.linalg.det(q) < 0, :, 2] *= -1
+    return q

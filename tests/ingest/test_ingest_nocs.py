@@ -25,7 +25,7 @@ from kgdata.io.priors import write_category
 from kgdata.shard.stage import run_shard
 from kgdata.verify.stage import run_verify
 from tests import conftest
-from tests.test_export import synthetic_prior
+from tests.prior_fixtures import synthetic_prior
 
 RELEASED = conftest.test_data_root() / "nocs_released"
 SPD = conftest.test_data_root().parent / "consumers" / "object-deformnet"

@@ -13,7 +13,7 @@ from kgdata.io.priors import write_category
 from kgdata.normalize.stage import run_normalize
 from kgdata.render.stage import run_render
 from tests.conftest import REPO, link_sample_meshes
-from tests.test_export import synthetic_prior
+from tests.prior_fixtures import synthetic_prior
 
 
 @pytest.fixture(scope="package")

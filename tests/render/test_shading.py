@@ -1,0 +1,105 @@
+"""``kgdata.render.shading``: light colour read from the bright surfaces, matched ambient light
+with the table's bounce, metals reflecting the ambient light."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from kgdata.config import LightConfig
+from kgdata.render.background import Plane
+
+
+def test_light_colour_is_read_from_the_bright_surfaces_not_the_table():
+    """A green table with a few white and grey objects under a warm light: the balance is the
+    light's (the objects'), not the table's."""
+    from kgdata.color import LUMA, to_linear
+    from kgdata.render.shading import table_statistics
+
+    light = np.array([1.08, 1.0, 0.88])
+    image = np.zeros((240, 320, 3))
+    image[:] = np.array([40, 110, 90]) * light  # the cloth
+    image[40:80, 40:100] = 200 * light  # a white box
+    image[150:200, 200:260] = 150 * light  # a grey one
+    image[10:14, 10:14] = 255  # a clipped highlight
+    table = np.ones((240, 320), bool)
+    table[40:80, 40:100] = table[150:200, 200:260] = False
+    luminance, balance = table_statistics(np.round(image).astype(np.uint8), table)
+    cloth = np.round(np.array([40, 110, 90]) * light) / 255
+    assert luminance == pytest.approx(float(to_linear(cloth) @ LUMA), abs=1e-3)  # + highlight
+    assert np.allclose(balance, light / light.mean(), atol=0.01)
+
+
+def test_matched_ambient_light_comes_from_above_with_the_tables_bounce():
+    """Matched lights: the table top shows the background's table luminance for the drawn
+    table albedo, which is the ambient light's bounce from below: a side gets the mean of sky
+    and bounce, an underside the bounce only, the table itself the whole ambient level."""
+    from kgdata.color import to_linear
+    from kgdata.render.shading import (
+        Lighting,
+        irradiance,
+        random_lighting,
+        table_irradiance,
+    )
+
+    normal = np.array([0.0, -0.6, -0.8])
+    plane = Plane(tuple(normal), 0.7)
+    config = LightConfig(table_albedo=(0.4, 0.4))
+    lighting = random_lighting(np.random.default_rng(4), plane, config, (0.07, np.ones(3)))
+    assert np.allclose(lighting.up, normal)
+    assert lighting.ground == pytest.approx(float(to_linear(np.float64(0.4))))
+    on_table, _ = table_irradiance(lighting, plane)
+    assert lighting.ground * on_table == pytest.approx(0.07)
+    ambient_only = Lighting(lighting.ambient, (lighting.sun[0], 0.0, np.ones(3)), [],
+                            lighting.up, lighting.ground)
+    point = -plane.offset * normal
+    side = np.cross(normal, [1.0, 0.0, 0.0])
+    side /= np.linalg.norm(side)
+    top, flank, under = (irradiance(ambient_only, point, n)[0] for n in (normal, side, -normal))
+    assert top == pytest.approx(lighting.ambient)
+    assert flank == pytest.approx(lighting.ambient * (1 + lighting.ground) / 2)
+    assert under == pytest.approx(lighting.ambient * lighting.ground)
+    uniform = random_lighting(np.random.default_rng(4), plane, config)
+    assert irradiance(Lighting(uniform.ambient, (normal, 0.0, np.ones(3)), []), point,
+                      -normal)[0] == pytest.approx(uniform.ambient)
+
+
+def test_metals_reflect_the_ambient_light_they_do_not_scatter():
+    """Ambient light only: a dielectric scatters ``ambient(n)``; a metal keeps a fifth of that
+    and reflects the rest of its share as ``ambient(r)`` along the mirror direction, so a metal
+    top facing the camera half-on is about as bright as the dielectric, not a dark grey."""
+    from kgdata.color import to_display, to_linear
+    from kgdata.render.shading import Lighting, shade
+
+    up, ground, ambient = np.array([0.0, -0.6, -0.8]), 0.3, 0.7
+    normals = np.array([up, [0.0, 0.6, -0.8], [0.8, 0.0, -0.6]])
+    rgba = np.zeros((1, 3, 4), np.uint8)
+    rgba[0, :, :3] = np.round((normals + 1.0) * 127.5)
+    rgba[0, :, 3] = 255
+    decoded = rgba[0, :, :3] * (2.0 / 255.0) - 1.0
+    decoded /= np.linalg.norm(decoded, axis=1, keepdims=True)
+    albedo = np.zeros((1, 3, 4), np.uint8)
+    albedo[..., :3], albedo[..., 3] = (200, 120, 60), 255
+    rays = np.zeros((1, 3, 3), np.float32)
+    rays[..., 2] = 1.0  # every pixel looks along the optical axis: v = (0, 0, -1)
+    lighting = Lighting(ambient, (np.array([0.0, 1.0, 0.0]), 0.0, np.ones(3)), [], up, ground)
+
+    def sky(direction):
+        facing = direction @ up
+        return ambient * ((1.0 + facing) + ground * (1.0 - facing)) / 2.0
+
+    base = to_linear(np.array([200, 120, 60]) / 255.0)
+    view = np.array([0.0, 0.0, -1.0])
+    for metallic in (0.0, 1.0):
+        out = shade(rgba, albedo, np.ones((1, 3), np.uint8), np.ones((1, 3), np.float32),
+                    np.eye(3)[None], np.ones((1, 3)), np.array([1.0]), np.array([metallic]),
+                    lighting, rays)
+        for pixel, n in enumerate(decoded):
+            mirror = 2.0 * (n @ view) * n - view
+            expected = base * ((1.0 - 0.8 * metallic) * sky(n) + 0.8 * metallic * sky(mirror))
+            assert np.allclose(out[0, pixel], to_display(expected), atol=2e-3), (metallic, pixel)
+        if metallic == 1.0:
+            top = out[0, 0] @ [0.2126, 0.7152, 0.0722]
+        else:
+            dielectric_top = out[0, 0] @ [0.2126, 0.7152, 0.0722]
+    assert top > 0.9 * dielectric_top
