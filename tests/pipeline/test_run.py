@@ -45,7 +45,6 @@ def _boom(unit):
 
 def test_unexpected_errors_keep_their_traceback_in_the_records(project, reference, tmp_path,
                                                                  monkeypatch):
-    import kgdata.pipeline.run as run_module
     import kgdata.prior.stage as prior_stage
 
     out = copy_tree(project, tmp_path, ("models",))
@@ -61,10 +60,10 @@ def test_unexpected_errors_keep_their_traceback_in_the_records(project, referenc
     assert "_boom" in json.loads((out / "priors" / "report.json").read_text()
                                  )["failed"][0]["traceback"]
 
-    def broken_stage(recipe, callbacks):
+    def broken_stage(*args, **kwargs):
         raise KeyError("a bug in a stage")
 
-    monkeypatch.setitem(run_module.STAGES, "prior", broken_stage)
+    monkeypatch.setattr(prior_stage, "run_prior", broken_stage)  # the registry's entry point
     result = runner.invoke(app, ["run", str(recipe), "--out", str(out)])
     assert result.exit_code == 2 and "Traceback" not in result.output
     assert "stage prior: unexpected KeyError" in " ".join(result.output.split())
