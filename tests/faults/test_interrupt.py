@@ -40,7 +40,7 @@ def test_ctrl_c_stops_a_batch_without_a_traceback_from_the_workers():
     _, errors = process.communicate(timeout=60)
     # the parent's own KeyboardInterrupt (a bare script has no CLI to turn it into one line)
     assert errors.count("Traceback") == 1 and errors.rstrip().endswith("KeyboardInterrupt")
-    assert "concurrent.futures" not in errors and "process.py" not in errors
+    assert "ForkServerProcess" not in errors  # how a worker process heads its own traceback
 
 
 def test_the_cli_turns_ctrl_c_into_exit_code_130(tmp_path):
