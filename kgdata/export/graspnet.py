@@ -508,13 +508,26 @@ def evaluator_label(labels: Path, mesh: trimesh.Trimesh, model_points: np.ndarra
 def write_objects(objects: dict, tmp: Path, link: str, files: dict[str, int]) -> None:
     """Each object's metric model (``nontextured.ply``, ``textured.obj``, ``textured.sdf``)
     and grasp label (:func:`evaluator_label`) under ``tmp``; ``files`` counts the labels
-    linked (``link``) or copied as they are, and rewritten ones as copies."""
+    linked (``link``) or copied as they are, and rewritten ones as copies.
+
+    A model shown twice in a frame is two objects of the same files: they are computed for its
+    first object and hard-linked for the others (the SDF and the label check are the cost)."""
+    first: dict[Path, int] = {}  # label file -> the object id its files were written for
     for obj_id, (_key, labels, model_dir) in sorted(objects.items()):
+        folder = tmp / "models" / f"{obj_id:03d}"
+        target = tmp / "grasp_label" / f"{obj_id:03d}_labels.npz"
+        if labels in first:
+            done = first[labels]
+            for name in ("nontextured.ply", "textured.obj", "textured.sdf"):
+                place_file(tmp / "models" / f"{done:03d}" / name, folder / name, "hardlink")
+            files[place_file(tmp / "grasp_label" / f"{done:03d}_labels.npz", target,
+                             link)] += 1
+            continue
+        first[labels] = obj_id
         model = read_model(model_dir)
         nocs_mesh = model.mesh()
         mesh = trimesh.Trimesh(np.asarray(nocs_mesh.vertices) * model.metric_diagonal,
                                nocs_mesh.faces, process=False)
-        folder = tmp / "models" / f"{obj_id:03d}"
         points = dense_model_points(mesh.vertices, mesh.faces, MODEL_POINT_COVER)
         write_bytes(folder / "nontextured.ply", trimesh.Trimesh(points, mesh.faces, process=False)
                     .export(file_type="ply"))
@@ -524,7 +537,6 @@ def write_objects(objects: dict, tmp: Path, link: str, files: dict[str, int]) ->
         spacing = max(float(mesh.extents.max()) / SDF_CELLS, SDF_MIN_SPACING)
         values, origin = signed_distance_grid(mesh, spacing, SDF_PADDING)
         write_sdf(folder / "textured.sdf", values, origin, spacing)
-        target = tmp / "grasp_label" / f"{obj_id:03d}_labels.npz"
         members = evaluator_label(labels, mesh, points, spacing)
         if members is None:
             files[place_file(labels, target, link)] += 1
