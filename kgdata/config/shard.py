@@ -9,6 +9,9 @@ from pydantic import Field
 
 from kgdata.config.validation import StageConfig
 
+#: What a source may be called: it prefixes sample keys (``<source>/<scene>/...``).
+SOURCE_NAME = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
+
 
 class ShardSource(StageConfig):
     """One more scenes folder of a shard run (a recipe's ``[shard] sources`` entry).
@@ -23,7 +26,7 @@ class ShardSource(StageConfig):
         Its share when sampling by source (> 0).
     """
 
-    name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+    name: str = Field(pattern=SOURCE_NAME)
     scenes: Path
     weight: float = Field(1.0, gt=0, allow_inf_nan=False)
 

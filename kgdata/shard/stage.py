@@ -62,6 +62,7 @@ from kgdata.batch.runner import failure_record, run_batch
 from kgdata.batch.units import UnitResult
 from kgdata.categories import SPD_ORDER
 from kgdata.config import ShardConfig
+from kgdata.config.shard import SOURCE_NAME
 from kgdata.errors import InputError
 from kgdata.io import nocs
 from kgdata.io.atomic import clean_temp_files, write_json
@@ -180,8 +181,7 @@ def load_priors(priors_dir: Path) -> tuple[ShardPriors, dict[str, str]]:
         raise InputError(priors_dir, str(exc)) from None
 
 
-#: What a source may be called: it prefixes sample keys (``<source>/<scene>/...``).
-_SOURCE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+_SOURCE_NAME = re.compile(SOURCE_NAME)
 #: Released splits (``scene_camera.json`` ``source.split`` of an ingested scene) -> shard split.
 RELEASE_SPLITS = {"camera/train": "train", "real/train": "train", "camera/val": "val",
                   "real/test": "val"}
