@@ -118,3 +118,15 @@ def random_rotations(rng: np.random.Generator, n: int) -> np.ndarray:
     q *= np.sign(np.diagonal(r, axis1=1, axis2=2))[:, None, :]
     q[np.linalg.det(q) < 0, :, 2] *= -1
     return q
+
+
+def write_box_hand(folder: Path) -> trimesh.Trimesh:
+    """``hand.stl`` and ``finger.stl`` of a box-shaped mesh gripper in ``folder`` (the finger
+    on the -x side of the closing axis x, approach +z); returns the finger mesh."""
+    hand = trimesh.creation.box((0.2, 0.06, 0.06))
+    hand.apply_translation([0.0, 0.0, -0.03])
+    finger = trimesh.creation.box((0.02, 0.02, 0.05))
+    finger.apply_translation([-0.01, 0.0, 0.025])
+    hand.export(folder / "hand.stl")
+    finger.export(folder / "finger.stl")
+    return finger

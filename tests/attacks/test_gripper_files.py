@@ -9,12 +9,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-import trimesh
 from typer.testing import CliRunner
 
 from kgdata.errors import ConfigError
 from kgdata.grasp.gripper import gripper_geometry, load_gripper
 from kgdata_cli.grasp import app as grasp_app
+from tests.grasp_fixtures import write_box_hand
 
 #: A mesh gripper shaped like the Franka hand: approach +z, closing +x, fingers below z = 0.05.
 MESH = '''kind = "mesh"
@@ -64,12 +64,7 @@ CASES = [
 @pytest.fixture
 def folder(tmp_path) -> Path:
     """A folder with the hand and finger meshes of :data:`MESH`."""
-    hand = trimesh.creation.box((0.2, 0.06, 0.06))
-    hand.apply_translation([0.0, 0.0, -0.03])
-    finger = trimesh.creation.box((0.02, 0.02, 0.05))
-    finger.apply_translation([-0.01, 0.0, 0.025])  # on the -x side of the closing axis x
-    hand.export(tmp_path / "hand.stl")
-    finger.export(tmp_path / "finger.stl")
+    write_box_hand(tmp_path)
     return tmp_path
 
 

@@ -5,11 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import trimesh
 
 from kgdata.errors import ConfigError
 from kgdata.grasp.gripper import gripper_from_dict, gripper_geometry, load_gripper
-from tests.grasp_fixtures import GRASPNET
+from tests.grasp_fixtures import GRASPNET, write_box_hand
 
 # --- gripper configs --------------------------------------------------------------------------
 
@@ -40,12 +39,7 @@ def test_graspnet_presets_and_unknown_fields(tmp_path):
 # --- bad gripper configs ----------------------------------------------------------------------
 
 def test_mesh_gripper_errors_name_the_file_and_key(tmp_path):
-    hand = trimesh.creation.box((0.2, 0.06, 0.06))
-    hand.apply_translation([0.0, 0.0, -0.03])
-    finger = trimesh.creation.box((0.02, 0.02, 0.05))
-    finger.apply_translation([-0.01, 0.0, 0.025])  # on the -x side of the closing axis x
-    hand.export(tmp_path / "hand.stl")
-    finger.export(tmp_path / "finger.stl")
+    finger = write_box_hand(tmp_path)
     base = 'kind = "mesh"\nhand = "hand.stl"\nfinger = "{finger}"\nmax_width = 0.08\n{extra}'
     good = tmp_path / "good.toml"
     good.write_text(base.format(finger="finger.stl", extra=""))
