@@ -328,6 +328,12 @@ def _count(value: Any) -> bool:
     return isinstance(value, int) and not isinstance(value, bool) and value >= 0
 
 
+def is_weight(value: Any) -> bool:
+    """Whether ``value`` is a source weight: a finite number > 0 (a bool is not one)."""
+    return (isinstance(value, int | float) and not isinstance(value, bool)
+            and bool(np.isfinite(value)) and value > 0)
+
+
 def check_index_sources(path: Path, index: dict[str, Any]) -> None:
     """An index's ``sources`` (a run of several sources; absent otherwise) are untrusted: each a
     plain name with a finite ``weight`` > 0 and ``counts`` per split; each shard's ``sources``
@@ -342,8 +348,7 @@ def check_index_sources(path: Path, index: dict[str, Any]) -> None:
         raise InputError(path, "sources: not an object of source names")
     for name, entry in sources.items():
         weight = entry.get("weight") if isinstance(entry, dict) else None
-        if (isinstance(weight, bool) or not isinstance(weight, int | float)
-                or not np.isfinite(weight) or weight <= 0):
+        if not is_weight(weight):
             raise InputError(path, f"sources.{name}.weight {weight!r}: not a finite number > 0")
         if not isinstance(entry.get("counts"), dict):
             raise InputError(path, f"sources.{name}.counts: not an object of splits")
@@ -403,7 +408,7 @@ def check_shard_header(path: Path, attrs: Any, listed: dict[str, Any]) -> None:
                          "the shards with this kgdata")
     if split not in SPLITS:
         raise InputError(path, f"split {split!r}: not one of {SPLITS}")
-    if not isinstance(count, int) or isinstance(count, bool) or count < 0:
+    if not _count(count):
         raise InputError(path, f"count {count!r}: not a non-negative integer")
     if split != listed["split"]:
         raise InputError(path, f"split: the file is a {split} shard, the index lists it as "

@@ -45,7 +45,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import os
 import re
 import time
@@ -68,7 +67,14 @@ from kgdata.io import nocs
 from kgdata.io.atomic import clean_temp_files, write_json
 from kgdata.io.lock import refuse_if_running
 from kgdata.io.priors import list_categories, read_category
-from kgdata.io.shards import DEFAULT_SOURCE, INDEX_NAME, SPLITS, ShardPriors, write_index
+from kgdata.io.shards import (
+    DEFAULT_SOURCE,
+    INDEX_NAME,
+    SPLITS,
+    ShardPriors,
+    is_weight,
+    write_index,
+)
 from kgdata.seeding import scene_split
 from kgdata.shard.writer import (
     STAGE,
@@ -213,8 +219,7 @@ def scene_sources(scenes_dir: Path | None, grasps_dir: Path | None,
         if name in seen:
             raise InputError(folder, f"{where}: given twice (source names must differ)")
         seen.add(name)
-        if isinstance(weight, bool) or not isinstance(weight, int | float) \
-                or not math.isfinite(weight) or weight <= 0:
+        if not is_weight(weight):
             raise InputError(folder, f"{where}: weight {weight!r} is not a finite number > 0")
         if not folder.is_dir() or not nocs.scene_dirs(folder):
             raise InputError(folder, f"{where}: no scene folders (<scene:05d>/; run kgdata "
