@@ -23,6 +23,7 @@ from pathlib import Path
 
 from kgdata.errors import InputError, KgdataError
 from kgdata.io import nocs
+from kgdata.io.lock import tree_relation
 
 LINK_MODES = ("hardlink", "copy")
 
@@ -62,10 +63,6 @@ def place_file(source: Path, target: Path, mode: str) -> str:
     return "copy"
 
 
-def _real(path: Path) -> Path:
-    return Path(os.path.realpath(path))
-
-
 def refuse_overlap(out: Path, inputs: Iterable[Path]) -> None:
     """Refuse an output folder that is, contains or lies inside an input tree (links resolved):
     writing or replacing it would destroy the input.
@@ -75,14 +72,11 @@ def refuse_overlap(out: Path, inputs: Iterable[Path]) -> None:
     ExportError
         Naming both folders.
     """
-    target = _real(out)
     for source in inputs:
         if source is None or not Path(source).exists():
             continue
-        real = _real(source)
-        if target == real or real in target.parents or target in real.parents:
-            relation = ("is" if target == real else
-                        "lies inside" if real in target.parents else "contains")
+        relation = tree_relation(out, source)
+        if relation is not None:
             raise ExportError(f"{out}: the export's output {relation} its input {source}; "
                               "write the export to a folder outside the run")
 

@@ -49,7 +49,7 @@ from kgdata.ingest.models import ModelUnit, ingest_model
 from kgdata.ingest.nocs import FrameUnit, ModelRef, ingest_frame
 from kgdata.io.atomic import write_json
 from kgdata.io.hashing import input_hash
-from kgdata.io.lock import refuse_if_running
+from kgdata.io.lock import refuse_if_running, tree_relation
 from kgdata.io.nocs import write_scene_camera
 from kgdata.io.nocs_release import (
     SPLITS,
@@ -75,11 +75,9 @@ def refuse_output_inside(data_root: Path, out_dir: Path) -> None:
     InputError
         Naming the output folder.
     """
-    for root, out in ((Path(os.path.abspath(data_root)), Path(os.path.abspath(out_dir))),
-                      (Path(data_root).resolve(), Path(out_dir).resolve())):
-        if out == root or root in out.parents:
-            raise InputError(out_dir, f"the output lies inside the released data at {root}: "
-                             "choose a folder outside it")
+    if tree_relation(out_dir, data_root, as_written=True) in ("is", "lies inside"):
+        raise InputError(out_dir, f"the output lies inside the released data at {data_root}: "
+                         "choose a folder outside it")
 
 
 def present_splits(data_root: Path, config: IngestNocsConfig) -> list[ReleaseSplit]:

@@ -106,3 +106,21 @@ def run_lock(out: Path) -> Iterator[None]:
         HELD.discard(out / LOCK_NAME)
         fcntl.flock(handle, fcntl.LOCK_UN)
         handle.close()
+
+
+def tree_relation(out: Path, source: Path, as_written: bool = False) -> str | None:
+    """How the folder ``out`` stands to the tree ``source``, with links resolved: ``"is"``,
+    ``"lies inside"``, ``"contains"``, or ``None`` when they are apart. With ``as_written``
+    the absolute paths as given are compared too (a link inside ``source`` that leads out of
+    it still counts as inside). What a command may not write over is its own input."""
+    pairs = [(Path(os.path.realpath(out)), Path(os.path.realpath(source)))]
+    if as_written:
+        pairs.insert(0, (Path(os.path.abspath(out)), Path(os.path.abspath(source))))
+    for target, tree in pairs:
+        if target == tree:
+            return "is"
+        if tree in target.parents:
+            return "lies inside"
+        if target in tree.parents:
+            return "contains"
+    return None

@@ -26,6 +26,7 @@ from kgdata.errors import InputError
 from kgdata.geometry import bbox_center_extents, rotation_from_up_front, transform_points
 from kgdata.io import hashing
 from kgdata.io.hashing import sha256_file
+from kgdata.io.lock import tree_relation
 from kgdata.io.models import MODEL_FORMAT, read_meta, write_model
 from kgdata.mesh.appearance import (
     TEXTURE_SUFFIXES,
@@ -130,8 +131,7 @@ def check_volume(mesh: trimesh.Trimesh, category: str, path: Path) -> None:
 def check_sources(src: Path, out_dir: Path, sources: list[InstanceSource]) -> None:
     """Refuse a run that would read its own output (``--out`` inside SRC) or give two
     instances one model id (``a b`` and ``a_b``: meta.txt fields are space-separated)."""
-    src_abs, out_abs = Path(src).resolve(), Path(out_dir).resolve()
-    if out_abs == src_abs or src_abs in out_abs.parents:
+    if tree_relation(out_dir, src) in ("is", "lies inside"):
         raise InputError(out_dir, f"inside the source folder {src}: the models written there "
                          "would be read as raw meshes; write them elsewhere")
     seen: dict[tuple[str, str], str] = {}

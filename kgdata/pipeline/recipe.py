@@ -32,6 +32,7 @@ from typing import Any
 
 from kgdata.config import build_config
 from kgdata.errors import ConfigError
+from kgdata.io.lock import tree_relation
 from kgdata.stages import NORMALIZE, PIPELINE, STAGES
 
 #: Stages in the order a pipeline runs them (their recipe keys).
@@ -254,10 +255,8 @@ def _check_out_outside_sources(settings: dict[str, Any], out: Path) -> None:
     """``out`` is neither a folder the recipe reads nor inside one (links resolved): the run
     would write its records, lock and outputs into the user's sources. Checked when the recipe
     is loaded, before anything is written."""
-    target = Path(out).resolve()
     for key, folder in _source_folders(settings):
-        source = Path(folder).resolve()
-        if target == source or source in target.parents:
+        if tree_relation(out, folder) in ("is", "lies inside"):
             raise ConfigError(f"out: {out} lies inside {key} {folder}: the run would write into "
                               "its own inputs; give an output folder outside them")
 
