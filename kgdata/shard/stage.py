@@ -67,14 +67,8 @@ from kgdata.io import nocs
 from kgdata.io.atomic import clean_temp_files, write_json
 from kgdata.io.lock import refuse_if_running
 from kgdata.io.priors import list_categories, read_category
-from kgdata.io.shards import (
-    DEFAULT_SOURCE,
-    INDEX_NAME,
-    SPLITS,
-    ShardPriors,
-    is_weight,
-    write_index,
-)
+from kgdata.io.shard_schema import DEFAULT_SOURCE, INDEX_NAME, SPLITS, is_weight
+from kgdata.io.shards import ShardPriors, write_index
 from kgdata.seeding import scene_split
 from kgdata.shard.writer import (
     STAGE,

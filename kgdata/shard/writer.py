@@ -19,7 +19,8 @@ from kgdata.io import nocs
 from kgdata.io.grasps import read_graspness
 from kgdata.io.hashing import sha256_file
 from kgdata.io.models import read_model
-from kgdata.io.shards import DEFAULT_SOURCE, ShardPriors, write_shard
+from kgdata.io.shard_schema import DEFAULT_SOURCE
+from kgdata.io.shards import ShardPriors, write_shard
 from kgdata.seeding import unit_rng
 from kgdata.shard.samples import (
     model_subset,

@@ -1,8 +1,8 @@
-"""Attacks on :class:`kgdata.io.shards.ShardReader`: shards off the documented schema (dtypes,
-shapes, non-finite values, values out of their documented ranges, another schema version) and
-index files that lie about the shards. Every case is one :class:`InputError` naming the shard
-(or index) file and the dataset, from the reader and from the trainer formats, and the files
-are byte-identical afterwards."""
+"""``kgdata.io.shard_schema`` through :class:`kgdata.io.shards.ShardReader`: shards off the
+documented schema (dtypes, shapes, non-finite values, values out of their documented ranges,
+another schema version) and index files that lie about the shards. Every case is one
+:class:`InputError` naming the shard (or index) file and the dataset, from the reader and from
+the trainer formats, and the files are byte-identical afterwards."""
 
 from __future__ import annotations
 
@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 
 from kgdata.errors import InputError
-from kgdata.io.shards import ARRAY_FIELDS, ShardPriors, ShardReader, write_index, write_shard
+from kgdata.io.shard_schema import ARRAY_FIELDS
+from kgdata.io.shards import ShardPriors, ShardReader, write_index, write_shard
 
 CROP, POINTS, MODEL_POINTS, PRIOR_POINTS, SAMPLES = 8, 16, 32, 16, 3
 
