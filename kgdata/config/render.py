@@ -57,6 +57,14 @@ class LightConfig(StageConfig):
     from its brightest unclipped pixels (:func:`kgdata.render.shading.table_statistics`; not the
     table's own colour, which a green cloth would give every object).
     ``sun_radius_deg``: angular radius of the sun (soft shadows; 0 = hard).
+
+    Exposure: with ``match_background`` the drawn table albedo is raised where needed so that
+    a surface of albedo ``white_albedo`` (linear) lit as the table is comes out no brighter
+    than the frame's brightest real surfaces (:func:`kgdata.render.background.white_level`).
+    ``tone``: ``shoulder`` rolls highlights off above ``knee`` times that level towards the
+    display's white (:func:`kgdata.render.shading.tone_curve`); ``clip`` clips at 1 (before
+    issue 23). ``contact``: strength (0 = off, 1 = the modelled occlusion) of the ambient
+    occlusion between each object and the table (:mod:`kgdata.render.contact`).
     """
 
     ambient: tuple[float, float] = (0.4, 0.8)
@@ -68,6 +76,10 @@ class LightConfig(StageConfig):
     table_albedo: tuple[float, float] = (0.25, 0.55)
     white_balance: float = Field(0.3, ge=0.0, le=1.0)
     sun_radius_deg: float = Field(1.5, ge=0.0, le=20.0)
+    white_albedo: float = Field(0.8, gt=0.0, le=1.0)
+    tone: Literal["shoulder", "clip"] = "shoulder"
+    knee: float = Field(0.8, gt=0.0, lt=1.0)
+    contact: float = Field(1.0, ge=0.0, le=1.0)
 
 
 class SensorConfig(StageConfig):

@@ -28,6 +28,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from kgdata.color import LUMA, to_linear
 from kgdata.config import PlaneConfig
 from kgdata.errors import InputError
 from kgdata.geometry import fit_plane
@@ -42,6 +43,9 @@ _TABLE_SHARE = 0.25
 _RANSAC_BATCH = 64
 #: RANSAC stops once missing a plane with more inliers than the best one is this unlikely.
 _RANSAC_CONFIDENCE = 0.9999
+#: Percentile of a frame's linear luminance read as its white level (:func:`white_level`): the
+#: brightest surfaces, not single hot pixels.
+WHITE_PERCENTILE = 99.9
 _COLOR_NAME = re.compile(r"^(?P<stem>.*?)(?P<sep>^|[-_.])?color\.(png|jpg|jpeg)$", re.IGNORECASE)
 
 
@@ -239,6 +243,21 @@ def fit_to_size(color: np.ndarray, depth: np.ndarray, intrinsics: Intrinsics, wi
     color = np.ascontiguousarray(color[y0 : y0 + height, x0 : x0 + width])
     depth = np.ascontiguousarray(depth[y0 : y0 + height, x0 : x0 + width])
     return color, depth, fitted
+
+
+def white_level(color: np.ndarray) -> float:
+    """Where the brightest real surfaces of a frame come out: the ``WHITE_PERCENTILE``
+    percentile of its linear luminance, in (0, 1].
+
+    color: (H, W, 3) uint8 RGB. The brightest surfaces of a tabletop frame are white objects,
+    paper and walls (in the shared tabletop frames the labelled white mugs and bowls peak
+    within a few percent of it): a white object under the frame's light comes out there, not
+    at the sensor's 255, so it is the level rendered whites are exposed to
+    (:func:`kgdata.render.shading.random_lighting`) and the shoulder of the tone curve
+    approaches (:func:`kgdata.render.shading.tone_curve`).
+    """
+    luminance = to_linear(color.reshape(-1, 3).astype(np.float32) / np.float32(255.0)) @ LUMA
+    return float(np.clip(np.percentile(luminance, WHITE_PERCENTILE), 1e-3, 1.0))
 
 
 def ransac_plane(points: np.ndarray, distance: float, iterations: int,

@@ -19,6 +19,7 @@ import numpy as np
 from kgdata.categories import mug_handle_visible
 from kgdata.color import to_display, to_linear
 from kgdata.config import RenderConfig
+from kgdata.geometry import transform_points
 from kgdata.io.nocs import (
     BACKGROUND_ID,
     SYNSETS,
@@ -32,6 +33,7 @@ from kgdata.mesh.appearance import Appearance
 from kgdata.render.background import Background, Support
 from kgdata.render.camera import pixel_rays
 from kgdata.render.composite import Composite, composite, nocs_map, visible_ids
+from kgdata.render.contact import footprint, object_visibility, reach_box, table_visibility
 from kgdata.render.noise import kinect_noise
 from kgdata.render.placement import ObjectSpec, PlacementError, Placer
 from kgdata.render.pool import BackgroundLook, ModelEntry, background_look
@@ -133,15 +135,37 @@ def shade_and_composite(renderer: SceneRenderer, background: Background, support
         alpha = np.where(visible_ids(ids_b, depth_b, backdrop_depth) > 0, 255, 0).astype(np.uint8)
         fill_ids, fill_depth = ids_b, depth_b
     backdrop = background.color
-    sun_seen = None
+    sun_seen = ambient_seen = None
+    on_object = fill_ids > 0
+    visible = np.zeros(ids.shape, bool)
+    visible[box] = visible_ids(ids_b, depth_b, backdrop_depth) > 0
+    total, sun = table_irradiance(lighting, support.plane)
+    kept = np.ones(ids.shape, np.float32)  # share of the table's irradiance each pixel keeps
+    if config.lights.contact > 0 and shown:
+        feet = [None] * len(objects)
+        for i in shown:
+            spec = objects[i].spec
+            feet[i] = footprint(transform_points(poses[i], spec.footprint),
+                                float(spec.corners[:, 1].max() - spec.bottom), support.plane)
+        ambient_seen = np.ones(ids_b.shape, np.float32)
+        ambient_seen[on_object] = object_visibility(
+            rays[on_object] * fill_depth[on_object][:, None], fill_ids[on_object] - 1, feet,
+            support.plane, config.lights.contact)
+        reach = [reach_box(feet[i], support.plane, k) for i in shown]
+        near = (slice(min(r.start for r, _ in reach), max(r.stop for r, _ in reach)),
+                slice(min(c.start for _, c in reach), max(c.stop for _, c in reach)))
+        points = pixel_rays(k)[near] * background.depth[near][..., None]
+        table = ((background.depth[near] > 0) & ~visible[near]
+                 & (np.abs(support.plane.signed_distance(points)) < config.plane.distance_m))
+        if table.any():
+            share = np.float32(lighting.ambient / max(total, 1e-6))
+            kept[near][table] -= share * (1.0 - table_visibility(
+                points[table], feet, support.plane, config.lights.contact))
     if shadow is not None:
         radius = np.radians(config.lights.sun_radius_deg)
         sun_seen = np.ones(ids_b.shape, np.float32)
-        on_object = fill_ids > 0
         sun_seen[on_object] = visibility(rays[on_object] * fill_depth[on_object][:, None],
                                          shadow, radius)
-        visible = np.zeros(ids.shape, bool)
-        visible[box] = visible_ids(ids_b, depth_b, backdrop_depth) > 0
         lit = np.ones(ids.size, np.float32)
         if look.receivers is not None:
             lit[look.receivers.pixels] = receiver_visibility(look.receivers, shadow, radius)
@@ -152,19 +176,20 @@ def shade_and_composite(renderer: SceneRenderer, background: Background, support
             table = (~visible) & (background.depth > 0)
             lit[table] = visibility(pixel_rays(k)[table] * background.depth[table][:, None],
                                     shadow, radius)
-        total, sun = table_irradiance(lighting, support.plane)
-        dark = lit < 1
-        if sun > 0 and dark.any():
-            # the irradiance the table keeps, applied in linear light
-            ratio = 1.0 - (sun / max(total, 1e-6)) * (1.0 - lit[dark])
-            backdrop = background.color.copy()
-            kept = to_display(to_linear(background.color[dark] / np.float32(255.0))
-                              * ratio[:, None])
-            backdrop[dark] = np.clip(np.round(kept * 255.0), 0, 255).astype(np.uint8)
+        if sun > 0:
+            kept -= np.float32(sun / max(total, 1e-6)) * (1.0 - lit)
+    dark = kept < 1
+    if dark.any():
+        # the irradiance the table keeps (sun shadow, contact occlusion), in linear light
+        backdrop = background.color.copy()
+        darkened = to_display(to_linear(background.color[dark] / np.float32(255.0))
+                              * np.maximum(kept[dark], 0.0)[:, None])
+        backdrop[dark] = np.clip(np.round(darkened * 255.0), 0, 255).astype(np.uint8)
     rotations = np.stack([np.eye(3) if p is None else p[:3, :3] for p in poses])
     shaded = shade(normals, albedo, fill_ids, fill_depth, rotations, tints,
                    np.array([o.roughness for o in objects]),
-                   np.array([o.metallic for o in objects]), lighting, rays, sun_seen)
+                   np.array([o.metallic for o in objects]), lighting, rays, sun_seen,
+                   ambient_seen)
     part = composite(backdrop[box], backdrop_depth, shaded, alpha, ids_b, depth_b,
                      fill_ids if config.antialias else None,
                      fill_depth if config.antialias else None)

@@ -20,11 +20,22 @@ the albedo sees ``ambient(r)``, the ambient light along the mirror direction ``r
 top mirrors the bright sky and a flank the mix of sky and table, instead of turning dark
 grey). The light set is drawn per frame and, optionally, scaled to the background's table
 (:func:`random_lighting`).
+
+Exposure: a white surface lit as the table comes out no brighter than the frame's brightest
+real surfaces (:func:`kgdata.render.background.white_level`), and the linear colour goes
+through a tone curve (:func:`tone_curve`) instead of a clip: linear up to a knee (``knee`` of
+that white level), then a Reinhard shoulder ``k + (1 − k) t / (1 + t)``, ``t = (v − k) / (1 −
+k)`` (slope 1 at the knee, approaching the display's white only as ``v → ∞``), applied to the
+largest channel and the others scaled alike, so a highlight keeps its hue and a lit white flank
+its gradient (a clip turned every white or light object under a bright light into a flat 255
+silhouette). The ambient terms are scaled by a per-pixel ambient visibility (the contact
+occlusion of :mod:`kgdata.render.contact`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import cv2
 import numba
@@ -32,7 +43,7 @@ import numpy as np
 
 from kgdata.color import LUMA, to_linear
 from kgdata.config import LightConfig
-from kgdata.render.background import Plane
+from kgdata.render.background import Plane, white_level
 
 
 @dataclass
@@ -51,6 +62,9 @@ class Lighting:
         (3,) the table's unit up normal and its linear albedo: the ambient light of a surface
         facing ``n`` is ``ambient · ((1 + n·up) / 2 + ground · (1 − n·up) / 2)``; the defaults
         (0, 1) make it uniform.
+    knee
+        Linear level where the tone curve leaves the identity (:func:`tone_curve`); 1 or more
+        clips at 1 instead.
     """
 
     ambient: float
@@ -58,6 +72,16 @@ class Lighting:
     points: list[tuple[np.ndarray, float, np.ndarray]]
     up: np.ndarray = field(default_factory=lambda: np.zeros(3))
     ground: float = 1.0
+    knee: float = 1.0
+
+
+class TableStatistics(NamedTuple):
+    """What :func:`table_statistics` reads of a frame: the table's mean linear luminance, the
+    light's white balance (3,) and the frame's white level (linear, :func:`white_level`)."""
+
+    luminance: float
+    balance: np.ndarray
+    white: float = 1.0
 
 
 #: Share of the frame's pixels, the brightest, that :func:`table_statistics` reads the
@@ -67,9 +91,9 @@ BRIGHT_SHARE = 0.03
 CLIPPED = 250
 
 
-def table_statistics(color: np.ndarray, mask: np.ndarray) -> tuple[float, np.ndarray]:
-    """Mean linear luminance (in [0, 1]) of the table and white balance (3,) of the light (mean
-    RGB / its mean) as the camera recorded it.
+def table_statistics(color: np.ndarray, mask: np.ndarray) -> TableStatistics:
+    """Mean linear luminance (in [0, 1]) of the table, white balance (3,) of the light (mean
+    RGB / its mean) as the camera recorded it and the frame's white level.
 
     color: (H, W, 3) uint8 RGB background; mask: (H, W) bool table pixels. The light's colour
     is the mean colour of the brightest ``BRIGHT_SHARE`` of the frame's unclipped pixels (the
@@ -78,17 +102,19 @@ def table_statistics(color: np.ndarray, mask: np.ndarray) -> tuple[float, np.nda
     highlights, are mostly neutral); not the table's colour: a green cloth is not a green light
     (and a camera that white-balances makes the light look neutral). The luminance is averaged
     in linear light, as the lights are matched (the display values' mean, linearised, reads a
-    grained or patterned table darker than the light it reflects).
+    grained or patterned table darker than the light it reflects). The white level is where
+    the frame's brightest surfaces come out (:func:`white_level`).
     """
     pixels = color[mask] if mask.any() else color.reshape(-1, 3)
     luminance = float(to_linear(pixels.astype(np.float64) / 255.0).mean(axis=0) @ LUMA)
     flat = color.reshape(-1, 3)
     unclipped = flat[flat.max(axis=1) < CLIPPED].astype(np.float64)
+    white = white_level(color)
     if len(unclipped) == 0:
-        return luminance, np.ones(3)
+        return TableStatistics(luminance, np.ones(3), white)
     level = unclipped @ LUMA
     bright = unclipped[level >= np.quantile(level, 1.0 - BRIGHT_SHARE)].mean(axis=0)
-    return luminance, bright / max(float(bright.mean()), 1e-6)
+    return TableStatistics(luminance, bright / max(float(bright.mean()), 1e-6), white)
 
 
 def irradiance(lighting: Lighting, point: np.ndarray, normal: np.ndarray) -> tuple[float, float]:
@@ -111,7 +137,8 @@ def table_irradiance(lighting: Lighting, plane: Plane) -> tuple[float, float]:
 
 
 def random_lighting(rng: np.random.Generator, plane: Plane, config: LightConfig,
-                    table: tuple[float, np.ndarray] | None = None) -> Lighting:
+                    table: TableStatistics | tuple[float, np.ndarray] | None = None,
+                    ) -> Lighting:
     """Ambient, a sun from above the table and ``config.point_lights`` lights over it.
 
     With ``table`` (:func:`table_statistics`) and ``config.match_background``, every level is
@@ -120,8 +147,12 @@ def random_lighting(rng: np.random.Generator, plane: Plane, config: LightConfig,
     linear light: objects neither glow nor sink), the ambient light comes from above with the
     table's bounce from below (``Lighting.up``, ``Lighting.ground``: that albedo), and the
     light colours lean towards the light's white balance measured in the frame by
-    ``config.white_balance`` (at most ±15 % per channel). Without them the ambient light is
-    uniform.
+    ``config.white_balance`` (at most ±15 % per channel). The drawn albedo is raised to at
+    least ``luminance · white_albedo / white``: a white surface (``config.white_albedo``)
+    lit as the table then comes out no brighter than the frame's white level (its brightest
+    real surfaces; a table bright beside them is a light table, not a strong light). Without
+    them the ambient light is uniform and the white level 1. With ``config.tone`` =
+    ``shoulder`` the tone curve's knee is ``config.knee`` times the white level.
     """
     normal = np.asarray(plane.normal)
     table_point = -plane.offset * normal  # the plane point nearest the camera
@@ -131,13 +162,15 @@ def random_lighting(rng: np.random.Generator, plane: Plane, config: LightConfig,
     for _ in range(config.point_lights):
         position = table_point + normal * rng.uniform(0.3, 1.2) + rng.uniform(-0.6, 0.6, 3)
         points.append((position, float(rng.uniform(*config.point)), 1.0 - rng.uniform(0, 0.2, 3)))
+    knee = config.knee if config.tone == "shoulder" else 1.0
     lighting = Lighting(float(rng.uniform(*config.ambient)),
                         (sun, float(rng.uniform(*config.sun)), 1.0 - rng.uniform(0, 0.15, 3)),
-                        points)
+                        points, knee=knee)
     if table is None or not config.match_background:
         return lighting
-    luminance, balance = table
+    luminance, balance, white = TableStatistics(*table)
     albedo = float(to_linear(np.float64(rng.uniform(*config.table_albedo))))
+    albedo = max(albedo, min(luminance * config.white_albedo / white, config.white_albedo))
     target = luminance / albedo
     total, _ = table_irradiance(lighting, plane)
     gain = target / max(total, 1e-6)
@@ -145,7 +178,7 @@ def random_lighting(rng: np.random.Generator, plane: Plane, config: LightConfig,
     return Lighting(lighting.ambient * gain,
                     (sun, lighting.sun[1] * gain, lighting.sun[2] * lean),
                     [(p, e * gain, tone * lean) for p, e, tone in lighting.points], normal,
-                    albedo)
+                    albedo, knee * white if config.tone == "shoulder" else 1.0)
 
 
 def coverage_fill(ids: np.ndarray, depth: np.ndarray, alpha: np.ndarray,
@@ -168,7 +201,8 @@ def coverage_fill(ids: np.ndarray, depth: np.ndarray, alpha: np.ndarray,
 def shade(normals_rgba: np.ndarray, albedo_rgba: np.ndarray, ids: np.ndarray,
           depth: np.ndarray, rotations: np.ndarray, tints: np.ndarray, roughness: np.ndarray,
           metallic: np.ndarray, lighting: Lighting, rays: np.ndarray,
-          sun_visibility: np.ndarray | None = None) -> np.ndarray:
+          sun_visibility: np.ndarray | None = None,
+          ambient_visibility: np.ndarray | None = None) -> np.ndarray:
     """Shaded colour of the object pixels.
 
     Parameters
@@ -188,6 +222,9 @@ def shade(normals_rgba: np.ndarray, albedo_rgba: np.ndarray, ids: np.ndarray,
         a window of them: all the per-pixel inputs may be the same window of the frame).
     sun_visibility
         (H, W) fraction of the sun each pixel sees (shadows), or ``None`` (fully lit).
+    ambient_visibility
+        (H, W) fraction of the ambient light each pixel receives (contact occlusion), or
+        ``None`` (all of it).
 
     Returns
     -------
@@ -197,6 +234,8 @@ def shade(normals_rgba: np.ndarray, albedo_rgba: np.ndarray, ids: np.ndarray,
     sun_direction, sun_irradiance, sun_tone = lighting.sun
     visible = (np.ones(ids.shape, f32) if sun_visibility is None
                else np.ascontiguousarray(sun_visibility, f32))
+    ambient_seen = (np.ones(ids.shape, f32) if ambient_visibility is None
+                    else np.ascontiguousarray(ambient_visibility, f32))
     points = lighting.points
     out = np.zeros(ids.shape + (3,), f32)
     _shade_pixels(np.ascontiguousarray(normals_rgba), np.ascontiguousarray(albedo_rgba),
@@ -205,7 +244,7 @@ def shade(normals_rgba: np.ndarray, albedo_rgba: np.ndarray, ids: np.ndarray,
                   roughness.astype(f32), metallic.astype(f32), f32(lighting.ambient),
                   np.asarray(lighting.up, f32), f32(lighting.ground),
                   (-np.asarray(sun_direction)).astype(f32), f32(sun_irradiance),
-                  np.asarray(sun_tone, f32), visible,
+                  np.asarray(sun_tone, f32), visible, ambient_seen, f32(lighting.knee),
                   np.array([p for p, _, _ in points], f32).reshape(-1, 3),
                   np.array([e for _, e, _ in points], f32),
                   np.array([t for _, _, t in points], f32).reshape(-1, 3), out)
@@ -224,6 +263,21 @@ def _srgb_encode(v):
         np.float32(1.055) * v ** np.float32(1 / 2.4) - np.float32(0.055))
 
 
+@numba.njit(cache=True)
+def tone_curve(value, knee):
+    """Display-referred linear level of the linear level ``value`` (float32 scalars): the
+    identity up to ``knee``, then the Reinhard shoulder ``k + (1 − k) t / (1 + t)``, ``t = (v −
+    k) / (1 − k)`` (slope 1 at the knee, below 1 for every finite value); a knee of 1 or more
+    clips at 1."""
+    if value <= knee:
+        return value
+    if knee >= np.float32(1.0):
+        return np.float32(1.0)
+    room = np.float32(1.0) - knee
+    t = (value - knee) / room
+    return knee + room * t / (np.float32(1.0) + t)
+
+
 @numba.njit(cache=True, inline="always")
 def _hemisphere(ambient, up, ground, direction):
     """The ambient light arriving along the unit ``direction`` (:class:`Lighting`)."""
@@ -235,7 +289,8 @@ def _hemisphere(ambient, up, ground, direction):
 @numba.njit(cache=True)
 def _shade_pixels(normals_rgba, albedo_rgba, ids, depth, rays, rotations, tints, roughness,
                   metallic, ambient, up, ground, sun_toward, sun_irradiance, sun_tone,
-                  sun_visibility, point_positions, point_irradiance, point_tones, out):
+                  sun_visibility, ambient_visibility, knee, point_positions, point_irradiance,
+                  point_tones, out):
     """:func:`shade`'s loop over the pixels (float32 throughout); writes ``out``."""
     height, width = ids.shape
     lights = 1 + len(point_irradiance)
@@ -270,11 +325,12 @@ def _shade_pixels(normals_rgba, albedo_rgba, ids, depth, rays, rotations, tints,
                 base[i] = _srgb_decode(min(max(value * tints[k, i], np.float32(0.0)),
                                            np.float32(1.0)))
             rough, metal = roughness[k], metallic[k]
-            sky = _hemisphere(ambient, up, ground, normal)
+            occlusion = ambient_visibility[y, x]
+            sky = _hemisphere(ambient, up, ground, normal) * occlusion
             seen = normal[0] * view[0] + normal[1] * view[1] + normal[2] * view[2]
             for i in range(3):
                 mirror[i] = np.float32(2.0) * seen * normal[i] - view[i]
-            mirrored_sky = _hemisphere(ambient, up, ground, mirror)
+            mirrored_sky = _hemisphere(ambient, up, ground, mirror) * occlusion
             exponent = np.float32(8.0) + np.float32(120.0) * (np.float32(1.0) - rough)
             for i in range(3):  # the material's response, the same for every light
                 diffuse[i] = base[i] * (np.float32(1.0) - np.float32(0.8) * metal)
@@ -308,5 +364,10 @@ def _shade_pixels(normals_rgba, albedo_rgba, ids, depth, rays, rotations, tints,
                 for i in range(3):
                     color[i] += tone[i] * irradiance * (diffuse[i] * cosine
                                                         + specular[i] * highlight)
+            peak = max(color[0], color[1], color[2])
+            scale = np.float32(1.0)
+            if knee < np.float32(1.0) and peak > knee:  # else a clip, per channel
+                scale = tone_curve(peak, knee) / peak
             for i in range(3):
-                out[y, x, i] = _srgb_encode(min(max(color[i], np.float32(0.0)), np.float32(1.0)))
+                out[y, x, i] = _srgb_encode(min(max(color[i] * scale, np.float32(0.0)),
+                                                np.float32(1.0)))

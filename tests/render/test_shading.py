@@ -24,7 +24,7 @@ def test_light_colour_is_read_from_the_bright_surfaces_not_the_table():
     image[10:14, 10:14] = 255  # a clipped highlight
     table = np.ones((240, 320), bool)
     table[40:80, 40:100] = table[150:200, 200:260] = False
-    luminance, balance = table_statistics(np.round(image).astype(np.uint8), table)
+    luminance, balance, _ = table_statistics(np.round(image).astype(np.uint8), table)
     cloth = np.round(np.array([40, 110, 90]) * light) / 255
     assert luminance == pytest.approx(float(to_linear(cloth) @ LUMA), abs=1e-3)  # + highlight
     assert np.allclose(balance, light / light.mean(), atol=0.01)
@@ -103,3 +103,58 @@ def test_metals_reflect_the_ambient_light_they_do_not_scatter():
         else:
             dielectric_top = out[0, 0] @ [0.2126, 0.7152, 0.0722]
     assert top > 0.9 * dielectric_top
+
+
+def test_tone_curve_leaves_the_identity_at_the_knee_and_never_reaches_white():
+    """Identity up to the knee, slope 1 there, rising below 1 for any finite level; a knee of
+    1 clips."""
+    from kgdata.render.shading import tone_curve
+
+    knee = np.float32(0.7)
+    assert tone_curve(np.float32(0.5), knee) == np.float32(0.5)
+    levels = np.linspace(0.7, 20.0, 200, dtype=np.float32)
+    out = np.array([tone_curve(v, knee) for v in levels])
+    assert (np.diff(out) > 0).all() and out.max() < 1.0
+    assert (tone_curve(np.float32(0.701), knee) - knee) / 0.001 == pytest.approx(1.0, abs=0.02)
+    assert tone_curve(np.float32(3.0), np.float32(1.0)) == 1.0
+
+
+def test_a_white_object_under_a_bright_light_keeps_its_shading_gradient():
+    """A white sphere's lit half under a light three times brighter than white: clipped, the
+    lit half is one flat 255; with the shoulder every step of the normal's angle shows and no
+    pixel reaches 250."""
+    from kgdata.render.shading import Lighting, shade
+
+    angles = np.linspace(0.0, 1.2, 40)
+    normals = np.stack([np.sin(angles), np.zeros_like(angles), -np.cos(angles)], axis=1)
+    rgba = np.zeros((1, 40, 4), np.uint8)
+    rgba[0, :, :3] = np.round((normals + 1.0) * 127.5)
+    rgba[0, :, 3] = 255
+    albedo = np.full((1, 40, 4), 255, np.uint8)
+    rays = np.zeros((1, 40, 3), np.float32)
+    rays[..., 2] = 1.0
+    args = (rgba, albedo, np.ones((1, 40), np.uint8),
+            np.full((1, 40), 0.6, np.float32), np.eye(3)[None], np.ones((1, 3)),
+            np.array([1.0]), np.array([0.0]))
+    sun = (np.array([0.0, 0.0, 1.0]), 3.0, np.ones(3))
+    clipped = shade(*args, Lighting(0.2, sun, []), rays)[0, :, 0]
+    rolled = shade(*args, Lighting(0.2, sun, [], knee=0.6), rays)[0, :, 0]
+    assert (np.round(clipped * 255) >= 250).mean() > 0.8
+    assert rolled.max() * 255 < 250 and (np.diff(rolled) < 0).all()
+
+
+def test_matched_light_puts_a_white_surface_at_the_frames_white_level():
+    """A bright table (luminance 0.3) in a frame whose brightest surfaces reach only 0.45: the
+    drawn table albedo is raised so a white surface lit as the table comes out at 0.45."""
+    from kgdata.render.shading import TableStatistics, random_lighting, table_irradiance
+
+    normal = np.array([0.0, -0.6, -0.8])
+    plane = Plane(tuple(normal), 0.7)
+    config = LightConfig(table_albedo=(0.3, 0.3), white_albedo=0.8)
+    lighting = random_lighting(np.random.default_rng(1), plane, config,
+                               TableStatistics(0.3, np.ones(3), 0.45))
+    total, _ = table_irradiance(lighting, plane)
+    assert 0.8 * total == pytest.approx(0.45, rel=1e-6)
+    assert lighting.knee == pytest.approx(config.knee * 0.45)
+    assert random_lighting(np.random.default_rng(1), plane,
+                           LightConfig(tone="clip")).knee == 1.0

@@ -1,0 +1,147 @@
+"""Contact occlusion between the placed objects and the table: the ambient light an object
+takes from the table around its foot, and the table from the object's foot.
+
+An object standing on the table hides part of the sky (the room's ambient light, which comes
+from above: :class:`kgdata.render.shading.Lighting`) from the table next to it, so a real
+object sits in a soft dark ring that the sun's shadow does not explain (under a diffuse
+light it is the only shadow there is). Each object is taken as an upright cylinder of its
+footprint's area (radius ``r``) and height ``h``; a table point at distance ``d`` from the
+footprint outline sees the cylinder over an azimuth of ``2 asin(r / (r + d))`` and up to the
+elevation ``atan(h / d)``, and a cosine-weighted sky loses ``sin²`` of the elevation in each
+azimuth it hides, so the share of the ambient light it loses is
+
+    occlusion(d) = asin(r / (r + d)) / π · h² / (h² + d²)
+
+(one half at the foot, falling off over about the footprint's radius). The crevice is
+symmetric: an object point at height ``d`` above the table loses the same share (the
+table and the darkened ring hide and dim its lower sky). Distances to the outline are read
+from a distance transform of the footprint rasterised on the plane (``CELL_M`` cells), so a
+mug's handle or a box's corner shapes its ring. Only the colour changes: masks, depth and
+NOCS maps never see it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from kgdata.render.background import Plane
+from kgdata.render.camera import Intrinsics, project
+
+#: Finest cell (m) of the plane grid the footprint is rasterised on.
+CELL_M = 0.002
+#: Most cells per side of that grid (coarser cells for large footprints).
+GRID_CELLS = 256
+#: The ring is computed up to this many footprint radii from the outline (occlusion there
+#: is about 1 % of the ambient light).
+REACH_RADII = 4.0
+
+
+def occlusion(distance: np.ndarray, radius: float, height: float) -> np.ndarray:
+    """Share (N,) float32 in [0, 0.5] of the ambient light hidden by an upright cylinder of
+    ``radius`` and ``height`` (m) from points at ``distance`` (N,) m from its outline (0 at
+    the outline)."""
+    d = np.maximum(np.asarray(distance, np.float32), np.float32(0.0))
+    r, h = np.float32(max(radius, 1e-4)), np.float32(max(height, 1e-4))
+    return (np.arcsin(r / (r + d)) / np.float32(np.pi) * (h * h) / (h * h + d * d)
+            ).astype(np.float32)
+
+
+@dataclass
+class Footprint:
+    """An object's foot on the table.
+
+    Attributes
+    ----------
+    outline
+        (K, 2) plane coordinates (m, :meth:`Plane.to_plane_coords`) of the convex outline.
+    radius
+        Radius (m) of the disk of the outline's area.
+    height
+        Height (m) of the object above the table.
+    """
+
+    outline: np.ndarray
+    radius: float
+    height: float
+
+
+def footprint(outline_points: np.ndarray, top: float, plane: Plane) -> Footprint:
+    """The :class:`Footprint` of an object whose outline (K, 3) camera-frame points lie on
+    the plane, ``top`` m high."""
+    outline = plane.to_plane_coords(np.asarray(outline_points, np.float64))
+    hull = cv2.convexHull(outline.astype(np.float32)).reshape(-1, 2)
+    area = float(cv2.contourArea(hull)) if len(hull) >= 3 else 0.0
+    return Footprint(hull.astype(np.float64), float(np.sqrt(area / np.pi)), float(top))
+
+
+def table_occlusion(points: np.ndarray, foot: Footprint) -> np.ndarray:
+    """:func:`occlusion` (N,) float32 of table points at plane coordinates ``points`` (N, 2)
+    by one object; 0 beyond ``REACH_RADII`` radii of its outline."""
+    out = np.zeros(len(points), np.float32)
+    if foot.radius <= 0 or len(points) == 0:
+        return out
+    reach = REACH_RADII * foot.radius
+    lo = foot.outline.min(axis=0) - reach
+    extent = float((foot.outline.max(axis=0) + reach - lo).max())
+    cell = max(CELL_M, extent / GRID_CELLS)
+    size = int(np.ceil(extent / cell)) + 1
+    inside = np.ones((size, size), np.uint8)
+    corners = np.round((foot.outline - lo) / cell).astype(np.int32)
+    cv2.fillConvexPoly(inside, corners, 0)
+    distance = cv2.distanceTransform(inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * cell
+    index = np.floor((np.asarray(points) - lo) / cell).astype(np.int64)
+    near = ((index >= 0) & (index < size)).all(axis=1)
+    d = distance[index[near, 1], index[near, 0]]
+    out[near] = np.where(d < reach, occlusion(d, foot.radius, foot.height), 0.0)
+    return out
+
+
+def reach_box(foot: Footprint, plane: Plane, intrinsics: Intrinsics) -> tuple[slice, slice]:
+    """(rows, columns) slices of the image box holding the table within reach of a
+    footprint (``REACH_RADII`` radii of its outline)."""
+    centre = foot.outline.mean(axis=0)
+    spread = float(np.linalg.norm(foot.outline - centre, axis=1).max())
+    angle = np.linspace(0.0, 2 * np.pi, 16, endpoint=False)
+    ring = centre + (spread + REACH_RADII * foot.radius) * np.column_stack(
+        [np.cos(angle), np.sin(angle)])
+    frame = plane.frame()
+    origin = -plane.offset * np.asarray(plane.normal)
+    points = origin + ring[:, :1] * frame[:, 0] + ring[:, 1:] * frame[:, 2]
+    points = points[points[:, 2] > 0.05]
+    if len(points) == 0:
+        return slice(0, 0), slice(0, 0)
+    uv = project(points, intrinsics)
+    x0, y0 = np.floor(uv.min(axis=0)).astype(int)
+    x1, y1 = np.ceil(uv.max(axis=0)).astype(int) + 1
+    return (slice(max(y0, 0), max(min(y1, intrinsics.height), 0)),
+            slice(max(x0, 0), max(min(x1, intrinsics.width), 0)))
+
+
+def object_visibility(points: np.ndarray, owners: np.ndarray, feet: list[Footprint | None],
+                      plane: Plane, strength: float) -> np.ndarray:
+    """Ambient visibility (M,) float32 of object points (M, 3) (camera frame) of objects
+    ``owners`` (M,) (indices into ``feet``; ``None``: not shown): ``1 − strength ·
+    occlusion(height above the table)``."""
+    out = np.ones(len(points), np.float32)
+    height = plane.signed_distance(np.asarray(points, np.float64)).astype(np.float32)
+    for k, foot in enumerate(feet):
+        mine = owners == k
+        if foot is not None and mine.any():
+            out[mine] -= np.float32(strength) * occlusion(height[mine], foot.radius,
+                                                           foot.height)
+    return out
+
+
+def table_visibility(table_points: np.ndarray, feet: list[Footprint | None], plane: Plane,
+                     strength: float) -> np.ndarray:
+    """Ambient visibility (N,) float32 of table points (N, 3) (camera frame) under all the
+    objects: ``1 − strength · (1 − Π (1 − occlusion_k))``."""
+    coords = plane.to_plane_coords(np.asarray(table_points, np.float64))
+    open_sky = np.ones(len(coords), np.float32)
+    for foot in feet:
+        if foot is not None:
+            open_sky *= np.float32(1.0) - table_occlusion(coords, foot)
+    return np.float32(1.0) - np.float32(strength) * (np.float32(1.0) - open_sky)
