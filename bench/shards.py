@@ -10,7 +10,7 @@ builds the same tuple from the frames ``kgdata export nocs`` wrote (PNG decode, 
 normalised CHW colour, mug frame, symmetric rotation; no shard read inside its timed loop),
 in one process. Goal: >= 20x. Without torch that part is skipped.
 
-Without ``--scenes`` it renders ``recipes/demo_render.toml`` (20 frames, 5 objects) and builds
+Without ``--scenes`` it runs ``recipes/demo_render.toml`` (20 frames, 5 objects) and builds
 small priors first, in a temporary folder.
 
     .venv/bin/python bench/shards.py [--scenes DIR --priors DIR] [--samples 1000] [--repeat 3]
@@ -103,15 +103,18 @@ def spd_sample(prefix: str, inst_id: int, intrinsics, n_pts: int = 1024, img_siz
 
 def make_inputs(work: Path) -> tuple[Path, Path]:
     """Render the demo recipe and build small priors into ``work``."""
+    from kgdata.normalize.stage import run_normalize
     from kgdata.pipeline.recipe import stage_config
     from kgdata.prior.stage import run_prior
     from kgdata.render.stage import run_render
 
-    scenes = work / "scenes"
-    run_render(stage_config(REPO / "recipes" / "demo_render.toml", "render",
+    scenes, models = work / "scenes", work / "models"
+    src, normalize = stage_config(REPO / "recipes" / "demo_render.toml", "normalize")
+    run_normalize(normalize, src, models, LocalExecutor(2))
+    run_render(stage_config(REPO / "recipes" / "demo_render.toml", "render", models=[models],
                             contact_sheet=False), scenes, LocalExecutor(2))
     run_prior(PriorConfig(points=1024, icp_iterations=5, kmeans_iterations=5),
-              scenes / "models" / "meshes", work / "priors", LocalExecutor(2))
+              models, work / "priors", LocalExecutor(2))
     return scenes, work / "priors"
 
 

@@ -21,7 +21,8 @@ def render(
     recipe: Annotated[Path | None, typer.Option(
         help="TOML recipe; its [render] table gives the settings (options override it).")] = None,
     models: Annotated[list[Path] | None, typer.Option(
-        help="Folder of normalised models or raw meshes (<category>/<instance>); repeatable.",
+        help="Folder of normalised models (<category>/<instance>, from kgdata normalize); "
+        "repeatable.",
         show_default=False)] = None,
     backgrounds: Annotated[list[Path] | None, typer.Option(
         help="Background folder (intrinsics.json + colour/depth pairs); repeatable.",

@@ -46,3 +46,17 @@ def link_sample_meshes(root: Path, names) -> Path:
         (root / name).parent.mkdir(parents=True, exist_ok=True)
         (root / name).symlink_to(REPO / "samples" / "meshes" / name)
     return root
+
+
+def normalized_models(raw: Path, out: Path, seed: int = 0) -> Path:
+    """The meshes of ``raw`` normalised (default options, ``seed``) into
+    ``out/models/<raw folder name>``, for a render into ``out``: a copy of the render's folder
+    then takes its models along (frames name their model by a path relative to the folder)."""
+    from kgdata.batch.executors import LocalExecutor
+    from kgdata.config import NormalizeConfig
+    from kgdata.normalize.stage import run_normalize
+
+    models = out / "models" / raw.name
+    report = run_normalize(NormalizeConfig(seed=seed), raw, models, LocalExecutor(1))
+    assert not report["failed"], report["failed"]
+    return models

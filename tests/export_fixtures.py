@@ -13,7 +13,7 @@ from kgdata.batch.executors import LocalExecutor
 from kgdata.config import RenderConfig
 from kgdata.io.priors import write_category
 from kgdata.render.stage import run_render
-from tests.conftest import TABLE, link_sample_meshes
+from tests.conftest import TABLE, link_sample_meshes, normalized_models
 from tests.prior_fixtures import mug_points, synthetic_prior
 
 SUBSET = ("bottle/bottle_001", "bowl/bowl_000", "camera/camera_000", "can/can_001",
@@ -30,7 +30,8 @@ def run(tmp_path_factory) -> tuple[Path, dict]:
     """A run folder: 24 frames rendered 6 per scene (not CAMERA's 10), and priors."""
     raw = link_sample_meshes(tmp_path_factory.mktemp("raw") / "meshes", SUBSET)
     root = tmp_path_factory.mktemp("run")
-    config = RenderConfig(models=[raw], backgrounds=[TABLE], frames=24, frames_per_scene=6,
+    config = RenderConfig(models=[normalized_models(raw, root / "scenes", seed=4)],
+                          backgrounds=[TABLE], frames=24, frames_per_scene=6,
                           objects=4, min_visible_px=150, seed=4, contact_sheet=False)
     report = run_render(config, root / "scenes", LocalExecutor(2))
     assert report["frames_written"] == 24

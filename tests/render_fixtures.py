@@ -14,7 +14,7 @@ import pytest
 from kgdata.batch.executors import LocalExecutor
 from kgdata.config import LightConfig, RenderConfig, SensorConfig
 from kgdata.render.stage import run_render
-from tests.conftest import TABLE, link_sample_meshes
+from tests.conftest import TABLE, link_sample_meshes, normalized_models
 
 FLAT = LightConfig(ambient=(1.0, 1.0), sun=(0.0, 0.0), point=(0.0, 0.0), point_lights=0, tint=0.0,
                    match_background=False)
@@ -45,9 +45,15 @@ def make_config(models: Path, **options) -> RenderConfig:
 
 
 @pytest.fixture(scope="session")
+def sample_models(raw_models, tmp_path_factory) -> Path:
+    """:data:`SUBSET` normalised."""
+    return normalized_models(raw_models, tmp_path_factory.mktemp("normalized"), seed=7)
+
+
+@pytest.fixture(scope="session")
 def rendered(raw_models, tmp_path_factory) -> tuple[Path, RenderConfig, dict]:
     out = tmp_path_factory.mktemp("scenes")
-    config = make_config(raw_models)
+    config = make_config(normalized_models(raw_models, out, seed=7))
     report = run_render(config, out, LocalExecutor(1))
     return out, config, report
 

@@ -16,7 +16,7 @@ from kgdata.io.grasps import write_graspness
 from kgdata.io.priors import CategoryPrior, write_category
 from kgdata.render.stage import run_render
 from kgdata.shard.stage import run_shard
-from tests.conftest import REPO, link_sample_meshes
+from tests.conftest import REPO, link_sample_meshes, normalized_models
 
 SAMPLES = REPO / "samples"
 SUBSET = ("bottle/bottle_001", "bowl/bowl_000", "camera/camera_000", "can/can_001",
@@ -30,7 +30,8 @@ GRASP_FRAME = ("00000", 1)
 def scenes(tmp_path_factory) -> Path:
     raw = link_sample_meshes(tmp_path_factory.mktemp("raw") / "meshes", SUBSET)
     out = tmp_path_factory.mktemp("scenes")
-    config = RenderConfig(models=[raw], backgrounds=[SAMPLES / "backgrounds" / "table_000"],
+    config = RenderConfig(models=[normalized_models(raw, out, seed=11)],
+                          backgrounds=[SAMPLES / "backgrounds" / "table_000"],
                           frames=6, frames_per_scene=2, objects=4, min_visible_px=150, seed=11,
                           contact_sheet=False)
     report = run_render(config, out, LocalExecutor(1))

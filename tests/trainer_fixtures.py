@@ -19,7 +19,7 @@ from kgdata.io.priors import CategoryPrior, write_category
 from kgdata.io.shards import ShardReader
 from kgdata.render.stage import run_render
 from kgdata.shard.stage import run_shard
-from tests.conftest import TABLE, link_sample_meshes
+from tests.conftest import TABLE, link_sample_meshes, normalized_models
 
 SUBSET = ("bottle/bottle_001", "bowl/bowl_000", "camera/camera_000", "can/can_001",
           "laptop/laptop_000", "mug/mug_000", "mug/mug_001")
@@ -32,7 +32,8 @@ GRASP_FRAME = ("00000", 2)
 def data(tmp_path_factory) -> dict:
     raw = link_sample_meshes(tmp_path_factory.mktemp("raw") / "meshes", SUBSET)
     scenes = tmp_path_factory.mktemp("scenes")
-    run_render(RenderConfig(models=[raw], backgrounds=[TABLE], frames=5, frames_per_scene=5,
+    run_render(RenderConfig(models=[normalized_models(raw, scenes, seed=21)],
+                            backgrounds=[TABLE], frames=5, frames_per_scene=5,
                             objects=5, min_visible_px=150, seed=21, contact_sheet=False),
                scenes, LocalExecutor(2))
     priors = tmp_path_factory.mktemp("priors")

@@ -113,8 +113,8 @@ class RenderConfig(StageConfig):
     Attributes
     ----------
     models
-        Folders of normalised models (``<category>/<instance>/meta.json``) or of raw meshes
-        (``<category>/<instance>/...``), which are normalised first into ``<out>/models``.
+        Folders of normalised models (``<category>/<instance>/meta.json``, written by
+        ``kgdata normalize``).
     backgrounds
         Folders with an ``intrinsics.json`` and colour/depth pairs (``color.png`` +
         ``depth.png`` or ``<stem>-color.png`` + ``<stem>-depth.png``).

@@ -9,7 +9,7 @@ from kgdata.render import STAGE
 
 
 def render_report(results: list[UnitResult], config: RenderConfig, seconds: float,
-                  backgrounds_skipped: dict, models_failed: list, objects: int,
+                  backgrounds_skipped: dict, objects: int,
                   distractors: int) -> dict:
     """The ``report.json`` content of a render run: :func:`~kgdata.batch.runner.batch_report`
     (``timings`` per scene) and
@@ -17,7 +17,7 @@ def render_report(results: list[UnitResult], config: RenderConfig, seconds: floa
     - ``frames_written``, ``frames_skipped`` (frame -> reason), ``frames_resumed`` (per scene
       finished by this run, the frames a killed run had completed: kept, not rendered again);
     - ``step_seconds``: seconds per step summed over the scenes rendered;
-    - ``backgrounds_skipped`` (key -> reason), ``models`` (counts, failures to normalise);
+    - ``backgrounds_skipped`` (key -> reason), ``models`` (counts);
     - ``warnings["layout"]``: what the released loaders would read wrongly in these options.
     """
     report = batch_report(STAGE, results, ", ".join(str(m) for m in config.models), config,
@@ -37,6 +37,5 @@ def render_report(results: list[UnitResult], config: RenderConfig, seconds: floa
         "frames_resumed": {r.key: r.info["resumed"] for r in results if r.info.get("resumed")},
         "step_seconds": {k: round(v, 4) for k, v in totals.items()},
         "backgrounds_skipped": backgrounds_skipped,
-        "models": {"objects": objects, "distractors": distractors,
-                   "failed_to_normalise": models_failed},
+        "models": {"objects": objects, "distractors": distractors},
     }

@@ -1,6 +1,6 @@
 """The render stage's entry point: plan the scenes, run them as a batch, write the report.
 
-The models are resolved (raw mesh folders normalised first), split into objects and
+The normalised models are listed (:func:`resolve_models`), split into objects and
 distractors (:mod:`kgdata.render.pool`), every background's table is found once, and each
 scene becomes a :class:`~kgdata.render.scene.SceneUnit` whose input hash covers everything its
 frames depend on (options, model and background bytes, its index and frames): the resume
@@ -19,13 +19,13 @@ import kgdata
 from kgdata.batch.executors import Executor
 from kgdata.batch.runner import run_batch
 from kgdata.batch.units import UnitResult
-from kgdata.config import NormalizeConfig, RenderConfig
+from kgdata.config import RenderConfig
 from kgdata.errors import InputError
 from kgdata.io.atomic import write_json
 from kgdata.io.hashing import input_hash
 from kgdata.io.lock import refuse_if_running
 from kgdata.io.models import list_models
-from kgdata.normalize.stage import run_normalize
+from kgdata.mesh.load import MESH_SUFFIXES
 from kgdata.render import STAGE
 from kgdata.render.background import find_backgrounds, find_plane, load_background
 from kgdata.render.pool import BackgroundEntry, ModelEntry, model_pool
@@ -34,29 +34,33 @@ from kgdata.render.scene import SceneUnit, render_scene
 from kgdata.seeding import unit_rng
 
 
-def resolve_models(config: RenderConfig, out_dir: Path, executor: Executor | None = None,
-                   ) -> tuple[list[Path], list[dict]]:
-    """Normalised model folders of the recipe, normalising raw mesh folders into
-    ``<out>/models/<folder name>`` first (unchanged instances are skipped on rerun).
+def resolve_models(config: RenderConfig) -> list[Path]:
+    """The normalised model folders (``<category>/<instance>`` with ``meta.json``) under the
+    config's model folders, in order.
 
-    Returns the model folders and the instances that failed to normalise.
+    Raises
+    ------
+    InputError
+        A folder is missing, or holds no normalised model: raw meshes are named as such, with
+        the command that normalises them (render reads the NOCS frame and metric size that
+        ``kgdata normalize`` writes, and does not make them itself).
     """
-    folders, failed = [], []
+    folders = []
     for folder in config.models:
         folder = Path(folder)
         if not folder.is_dir():
             raise InputError(folder, "model folder not found")
         found = list_models(folder)
         if not found:
-            cache = out_dir / "models" / folder.name
-            report = run_normalize(NormalizeConfig(seed=config.seed), folder, cache, executor)
-            failed += report["failed"]
-            found = list_models(cache)
-        if not found:
-            raise InputError(folder, "holds neither normalised models nor meshes that "
-                             "normalise")
+            raw = any(path.suffix.lower() in MESH_SUFFIXES for path in folder.rglob("*"))
+            raise InputError(folder, (
+                "holds raw meshes, not normalised models: normalise them first "
+                f"(`kgdata normalize {folder} --out MODELS`, then render MODELS; or a recipe "
+                "whose stages start with normalize, as recipes/demo_render.toml)") if raw else
+                "holds no normalised models (<category>/<instance>/meta.json from kgdata "
+                "normalize)")
         folders += found
-    return folders, failed
+    return folders
 
 
 def prepare_backgrounds(config: RenderConfig) -> tuple[list[BackgroundEntry], dict[str, str]]:
@@ -101,8 +105,7 @@ def run_render(config: RenderConfig, out_dir: Path, executor: Executor | None = 
                on_result: Callable[[UnitResult], None] | None = None) -> dict[str, Any]:
     """Render ``config.frames`` frames into ``out_dir`` and write ``report.json``.
 
-    The models and backgrounds are the config's (raw mesh folders are normalised first into
-    ``<out_dir>/models``).
+    The models (normalised by ``kgdata normalize``) and the backgrounds are the config's.
 
     Parameters
     ----------
@@ -123,12 +126,12 @@ def run_render(config: RenderConfig, out_dir: Path, executor: Executor | None = 
     Raises
     ------
     InputError
-        A model folder is missing or holds no usable model, or no background is usable.
+        A model folder is missing or holds no normalised model, or no background is usable.
     """
     out_dir = Path(out_dir)
     refuse_if_running(out_dir)
     start = time.perf_counter()
-    folders, models_failed = resolve_models(config, out_dir, executor)
+    folders = resolve_models(config)
     objects, distractors = model_pool(folders, config)
     backgrounds, backgrounds_skipped = prepare_backgrounds(config)
     digest = base_hash(config, objects, distractors, backgrounds)
@@ -144,6 +147,6 @@ def run_render(config: RenderConfig, out_dir: Path, executor: Executor | None = 
         on_start(len(units))
     results = run_batch(render_scene, units, executor, strict=strict, on_result=on_result)
     report = render_report(results, config, time.perf_counter() - start, backgrounds_skipped,
-                           models_failed, len(objects), len(distractors))
+                           len(objects), len(distractors))
     write_json(out_dir / "report.json", report)
     return report

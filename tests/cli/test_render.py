@@ -3,8 +3,13 @@ recipe's normalize stage."""
 
 from __future__ import annotations
 
+import shutil
+
 import typer
 
+from kgdata.batch.executors import LocalExecutor
+from kgdata.config import NormalizeConfig
+from kgdata.normalize.stage import run_normalize
 from tests.conftest import REPO, TABLE
 
 
@@ -28,13 +33,20 @@ def test_render_takes_a_pipeline_recipes_models_from_its_normalize_stage(tmp_pat
                "--workers", "1"]
     result = runner.invoke(app, command)
     assert result.exit_code == 2 and "normalize stage" in result.output, result.output
-    link_sample_meshes(tmp_path / "run" / "models", ("can/can_001",))  # as if normalised
+    link_sample_meshes(tmp_path / "raw", ("can/can_001",))
+    link_sample_meshes(tmp_path / "run" / "models", ("can/can_001",))  # raw, not normalised
+    result = runner.invoke(app, command)
+    words = " ".join(result.output.split())
+    assert result.exit_code == 1 and "holds raw meshes, not normalised models" in words, words
+    shutil.rmtree(tmp_path / "run" / "models")
+    run_normalize(NormalizeConfig(), tmp_path / "raw", tmp_path / "run" / "models",
+                  LocalExecutor(1))
     result = runner.invoke(app, command)
     assert result.exit_code == 0, result.output
     assert len(list((tmp_path / "out").glob("00000/*_label.json"))) == 1
 
 
-def test_render_and_verify_commands(raw_models, tmp_path):
+def test_render_and_verify_commands(sample_models, tmp_path):
     import typer
     from typer.testing import CliRunner
 
@@ -47,12 +59,12 @@ def test_render_and_verify_commands(raw_models, tmp_path):
     runner = CliRunner()
     out = tmp_path / "out"
     result = runner.invoke(app, ["render", "--recipe", str(REPO / "recipes" / "demo_render.toml"),
-                                 "--models", str(raw_models), "--out", str(out), "--frames", "2",
+                                 "--models", str(sample_models), "--out", str(out), "--frames", "2",
                                  "--workers", "1"])
     assert result.exit_code == 0, result.output
     assert len(list(out.glob("00000/*_label.json"))) == 2
     result = runner.invoke(app, ["verify", str(out)])
     assert result.exit_code == 0, result.output
-    result = runner.invoke(app, ["render", "--out", str(out), "--models", str(raw_models),
+    result = runner.invoke(app, ["render", "--out", str(out), "--models", str(sample_models),
                                  "--backgrounds", str(TABLE), "--objects", "25"])
     assert result.exit_code == 2 and "objects" in result.output and "19" in result.output

@@ -18,8 +18,8 @@ from kgdata.batch.executors import LocalExecutor
 from kgdata.config import RenderConfig
 from kgdata.io.nocs import FRAME_SUFFIXES, frame_path
 from kgdata.render.scene import FRAME_RECORD, SCENE_RECORD
-from kgdata.render.stage import resolve_models, run_render
-from tests.conftest import TABLE, link_sample_meshes
+from kgdata.render.stage import run_render
+from tests.conftest import TABLE, link_sample_meshes, normalized_models
 
 BIN = Path(sys.executable).parent
 FRAMES = 6
@@ -34,10 +34,7 @@ def models(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("resume")
     raw = link_sample_meshes(root / "meshes", ("bottle/bottle_001", "bowl/bowl_000",
                                                "can/can_001", "mug/mug_000"))
-    config = RenderConfig(models=[raw], backgrounds=[TABLE], **OPTIONS)
-    folders, failed = resolve_models(config, root / "prep", LocalExecutor(1))
-    assert folders and not failed
-    return root / "prep" / "models" / "meshes"
+    return normalized_models(raw, root / "prep", seed=OPTIONS["seed"])
 
 
 def complete_frames(scene: Path) -> list[str]:

@@ -55,10 +55,6 @@ def test_shipped_recipes_validate(name, tmp_path):
     # a background folder must hold intrinsics.json and colour/depth pairs
     shutil.copytree(REPO / "samples" / "backgrounds" / "table_000",
                     tmp_path / "data" / "backgrounds")
-    if name == "demo_render.toml":
-        from kgdata.pipeline.recipe import stage_config
-        assert stage_config(recipes / name, "render").frames > 0
-        return
     recipe = load_recipe(recipes / name, tmp_path / "out")
     assert recipe.stages and all(stage in recipe.settings for stage in recipe.stages)
 

@@ -15,6 +15,7 @@ from kgdata.render.background import find_backgrounds, find_plane, load_backgrou
 from kgdata.render.camera import backproject
 from kgdata.render.stage import run_render
 from kgdata.verify.stage import run_verify
+from tests.conftest import normalized_models
 
 pytestmark = pytest.mark.real
 SAMPLE_MESHES = Path(__file__).resolve().parents[2] / "samples" / "meshes"
@@ -38,7 +39,8 @@ def test_planes_found_on_real_tabletops(test_data, folder):
 
 
 def test_render_on_real_tables(test_data, tmp_path):
-    config = RenderConfig(models=[SAMPLE_MESHES], backgrounds=[
+    models = normalized_models(SAMPLE_MESHES, tmp_path, seed=3)
+    config = RenderConfig(models=[models], backgrounds=[
         test_data / "rgbd" / "uoc_tabletop_demo"], frames=3, frames_per_scene=3, objects=3,
         min_visible_px=300, placement_tries=400, seed=3)
     report = run_render(config, tmp_path, LocalExecutor(1))

@@ -17,14 +17,15 @@ from tests.render_fixtures import QUIET, frames_of, load_frame, similarity
 # --- anti-aliasing and labels ------------------------------------------------------------------
 
 def test_antialiasing_touches_only_silhouettes_and_labels_stay_exact(tmp_path):
-    from tests.conftest import link_sample_meshes
+    from tests.conftest import link_sample_meshes, normalized_models
 
     raw = link_sample_meshes(tmp_path / "raw" / "meshes",
                              ("bottle/bottle_001", "bowl/bowl_000", "camera/camera_000",
                               "can/can_001", "laptop/laptop_000", "mug/mug_001"))
+    models = normalized_models(raw, tmp_path, seed=11)
     outs = {}
     for aa in (True, False):
-        config = RenderConfig(models=[raw], backgrounds=[TABLE], frames=2, frames_per_scene=2,
+        config = RenderConfig(models=[models], backgrounds=[TABLE], frames=2, frames_per_scene=2,
                               objects=4, min_visible_px=300, seed=11, antialias=aa,
                               sensor=QUIET)
         outs[aa] = tmp_path / f"aa_{aa}"

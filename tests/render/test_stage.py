@@ -133,10 +133,10 @@ def test_objects_rest_on_the_plane_without_intersecting(rendered):
                                        fcl.CollisionResult()), f"{prefix}: {i} hits {j}"
 
 
-def test_nocs_map_unchanged_by_lighting(raw_models, rendered, tmp_path):
+def test_nocs_map_unchanged_by_lighting(sample_models, rendered, tmp_path):
     out, _, _ = rendered
     dark = LightConfig(ambient=(0.02, 0.05), sun=(0.05, 0.1), point=(0.0, 0.01), tint=0.5)
-    run_render(make_config(raw_models, frames=2, lights=dark), tmp_path, LocalExecutor(1))
+    run_render(make_config(sample_models, frames=2, lights=dark), tmp_path, LocalExecutor(1))
     for name in ("0000", "0001"):
         for suffix in ("coord.png", "mask.png", "depth.png"):
             assert (tmp_path / "00000" / f"{name}_{suffix}").read_bytes() == (
@@ -145,9 +145,9 @@ def test_nocs_map_unchanged_by_lighting(raw_models, rendered, tmp_path):
             out / "00000" / f"{name}_color.png").read_bytes()
 
 
-def test_same_seed_same_bytes_any_workers_and_resume(raw_models, rendered, tmp_path):
+def test_same_seed_same_bytes_any_workers_and_resume(sample_models, rendered, tmp_path):
     out, config, _ = rendered
-    config = make_config(raw_models, frames=6, frames_per_scene=2)
+    config = make_config(sample_models, frames=6, frames_per_scene=2)
     first = tmp_path / "a"
     run_render(config, first, LocalExecutor(1))
     second = tmp_path / "b"
@@ -165,8 +165,8 @@ def test_same_seed_same_bytes_any_workers_and_resume(raw_models, rendered, tmp_p
     assert (first / "00001" / "0001_color.png").read_bytes() == before
 
 
-def test_depth_noise_is_deterministic_and_small(raw_models, tmp_path):
-    config = make_config(raw_models, frames=1, depth_noise="kinect")
+def test_depth_noise_is_deterministic_and_small(sample_models, tmp_path):
+    config = make_config(sample_models, frames=1, depth_noise="kinect")
     run_render(config, tmp_path / "a", LocalExecutor(1))
     run_render(config, tmp_path / "b", LocalExecutor(1))
     a = cv2.imread(str(tmp_path / "a" / "00000" / "0000_depth.png"), -1).astype(int)
@@ -186,7 +186,7 @@ def background_copy(tmp_path: Path, name: str) -> Path:
     return folder
 
 
-def test_bad_backgrounds_are_reported(raw_models, tmp_path):
+def test_bad_backgrounds_are_reported(sample_models, tmp_path):
     no_depth = background_copy(tmp_path, "no_depth")
     (no_depth / "depth.png").unlink()
     wrong_size = background_copy(tmp_path, "wrong_size")
@@ -196,25 +196,25 @@ def test_bad_backgrounds_are_reported(raw_models, tmp_path):
     rng = np.random.default_rng(0)
     cv2.imwrite(str(no_plane / "depth.png"), rng.integers(300, 5000, (480, 640), np.uint16))
     with pytest.raises(InputError) as error:
-        run_render(make_config(raw_models, backgrounds=[no_depth, wrong_size, no_plane]),
+        run_render(make_config(sample_models, backgrounds=[no_depth, wrong_size, no_plane]),
                    tmp_path / "out", LocalExecutor(1))
     text = str(error.value)
     assert "no depth image" in text
     assert "depth is 320x240 but the colour image is 640x480" in text
     assert "no usable table plane" in text
     # a usable background among them: the others are skipped with their reasons
-    report = run_render(make_config(raw_models, frames=1, backgrounds=[no_depth, TABLE]),
+    report = run_render(make_config(sample_models, frames=1, backgrounds=[no_depth, TABLE]),
                         tmp_path / "out2", LocalExecutor(1))
     assert report["frames_written"] == 1
     assert "no depth image" in report["backgrounds_skipped"]["no_depth"]
 
 
-def test_missing_models_and_impossible_placement(raw_models, tmp_path):
+def test_missing_models_and_impossible_placement(sample_models, tmp_path):
     with pytest.raises(InputError, match="model folder not found"):
         run_render(make_config(tmp_path / "nowhere"), tmp_path / "out", LocalExecutor(1))
     with pytest.raises(ConfigError, match="no distractor model"):
-        run_render(make_config(raw_models, distractors=2), tmp_path / "out", LocalExecutor(1))
-    crowded = make_config(raw_models, frames=1, objects=19, size="category",
+        run_render(make_config(sample_models, distractors=2), tmp_path / "out", LocalExecutor(1))
+    crowded = make_config(sample_models, frames=1, objects=19, size="category",
                           size_jitter=0.0, placement_tries=20, min_objects=19)
     report = run_render(crowded, tmp_path / "out", LocalExecutor(1))
     assert report["counts"]["failed"] == 1 and report["frames_written"] == 0
