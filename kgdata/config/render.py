@@ -58,12 +58,12 @@ class LightConfig(StageConfig):
     table's own colour, which a green cloth would give every object).
     ``sun_radius_deg``: angular radius of the sun (soft shadows; 0 = hard).
 
-    Exposure: with ``match_background`` the drawn table albedo is raised where needed so that
-    a surface of albedo ``white_albedo`` (linear) lit as the table is comes out no brighter
-    than the frame's brightest real surfaces (:func:`kgdata.render.background.white_level`).
-    ``tone``: ``shoulder`` rolls highlights off above ``knee`` times that level towards the
-    display's white (:func:`kgdata.render.shading.tone_curve`); ``clip`` clips at 1 (before
-    issue 23). ``contact``: strength (0 = off, 1 = the modelled occlusion) of the ambient
+    Exposure, ``tone = "shoulder"``: with ``match_background`` the drawn table albedo is
+    raised where needed so that a surface of albedo ``white_albedo`` (linear) lit as the table
+    comes out no brighter than the frame's brightest real surfaces
+    (:func:`kgdata.render.background.white_level`), and highlights roll off above ``knee``
+    times that level towards the display's white (:func:`kgdata.render.shading.tone_curve`);
+    ``clip``: neither, colours clip at 1 (before issue 23). ``contact``: strength (0 = off, 1 = the modelled occlusion) of the ambient
     occlusion between each object and the table (:mod:`kgdata.render.contact`).
     """
 
@@ -148,9 +148,12 @@ class RenderConfig(StageConfig):
     contact_sheet
         Write ``<scene>/contact_sheet.png`` with projected 3D boxes and axes.
     textures
-        ``source``: the model's own appearance, procedural materials (per category, drawn per
-        instance) where it has none; ``procedural``: procedural for every model; ``flat``: one
-        random albedo per instance.
+        ``auto``: the model's own appearance where it is known, procedural materials (per
+        category, drawn per instance) where it has none or where it is unknown (a texture the
+        model's files name but lack, a default white or grey colour, one vertex colour: the
+        ``kind`` normalize records in ``meta.json``); ``source``: the model's own appearance
+        even where it is unknown, procedural only where it has none; ``procedural``:
+        procedural for every model; ``flat``: one random albedo per instance.
     shadows
         Objects cast shadows of the sun on the table and on each other.
     antialias
@@ -178,7 +181,7 @@ class RenderConfig(StageConfig):
     depth_noise: Literal["none", "kinect"] = "none"
     placement_tries: int = Field(200, ge=1, le=100_000)
     contact_sheet: bool = True
-    textures: Literal["source", "procedural", "flat"] = "source"
+    textures: Literal["auto", "source", "procedural", "flat"] = "auto"
     shadows: bool = True
     antialias: bool = True
     sensor: SensorConfig = SensorConfig()

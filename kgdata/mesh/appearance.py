@@ -11,8 +11,27 @@ glTF's top-left origin on load); texture images are (H, W, 3|4) uint8 RGB(A) wit
 top row; colours are in [0, 1] display (sRGB-encoded) values, used as they are by the shading.
 
 Problems with textures never fail an instance: a missing, corrupt or unsupported texture file
-falls back to the material colour, a texture over ``TEXTURE_MAX_PX`` on a side is downscaled to
-``TEXTURE_FALLBACK_PX``, UVs outside [0, 1] repeat; each case is a warning naming the file.
+leaves its material without a texture, a texture over ``TEXTURE_MAX_PX`` on a side is downscaled
+to ``TEXTURE_FALLBACK_PX``, UVs outside [0, 1] repeat; each case is a warning naming the file.
+
+Provenance. An appearance that carries no information is ``unknown`` (:attr:`Appearance.kind`),
+and the render stage draws the category's procedural materials for it (``textures = "auto"``):
+
+- a material whose texture is named but cannot be used (missing, unsupported, undecodable);
+- a material without a texture whose colour is an exporter's default grey (``DEFAULT_GREYS``:
+  MTL/glTF white, Blender's 0.8 and 0.64, trimesh's 0.4, kgdata's 0.6) or that has no ``Kd``;
+- a material whose colour is not a number or lies outside [0, 1] (trimesh would clip or zero it);
+- a vertex-colour set whose colours are all equal (within ``CONSTANT_COLOR_LEVELS``).
+
+Albedo. Known appearance keeps its colours, but every albedo the renderer draws (material colour
+times texel, material colour alone, vertex colour) is moved into ``ALBEDO_RANGE``
+(:func:`clamp_albedo`). The bound applies to the luma of the sRGB-encoded values (``LUMA`` ·
+display RGB), the values the files hold and the albedo pass multiplies, and is the one the
+procedural materials are drawn within (:mod:`kgdata.render.textures`): 0.16-0.94, that is
+41-240 of 255, the sRGB bounds the physically based texturing guides give for non-metals
+(charcoal 30-50, fresh snow 240), or linear albedo 0.022-0.87 for a grey. Scaling the encoded
+values keeps hue and saturation; a texel already within half an 8-bit level of the range is
+left as it is, so textures drawn within it (the committed samples) come through unchanged.
 """
 
 from __future__ import annotations
@@ -28,6 +47,8 @@ import trimesh
 from PIL import Image, UnidentifiedImageError
 from scipy.spatial import cKDTree
 
+from kgdata.color import LUMA
+
 #: Textures larger than this on a side are downscaled (GPU limits, memory).
 TEXTURE_MAX_PX = 8192
 #: The long side a too-large texture is downscaled to.
@@ -35,6 +56,14 @@ TEXTURE_FALLBACK_PX = 4096
 #: Image suffixes a texture file may have.
 TEXTURE_SUFFIXES = frozenset({".png", ".jpg", ".jpeg", ".bmp", ".tga", ".tif", ".tiff"})
 _MAP_KD = re.compile(r"^\s*map_Kd\s+(?:-\S+\s+\S+\s+)*(.+?)\s*$", re.M)
+#: Luma of sRGB-encoded albedo (in [0, 1]) real non-metal materials lie between (module
+#: docstring); the procedural materials are drawn within it and known appearance is clamped to it.
+ALBEDO_RANGE = (0.16, 0.94)
+#: Grey levels exporters write as a material colour when none was chosen: MTL and glTF white,
+#: Blender 2.8+'s 0.8, Blender 2.7's 0.64 (0.8 x 0.8 intensity), kgdata's 0.6, trimesh's 0.4.
+DEFAULT_GREYS = (1.0, 0.8, 0.64, 0.6, 0.4)
+#: Largest spread (8-bit levels, per channel) of a vertex-colour set that counts as one colour.
+CONSTANT_COLOR_LEVELS = 2
 
 
 @dataclass
@@ -54,6 +83,11 @@ class Material:
         PBR parameters in [0, 1].
     source_texture
         Name of the texture in the source (file name or ``embedded``), for ``meta.json``.
+    unknown
+        Why the source's material carries no information, found while reading it (a texture
+        named but unusable, a colour that is not a valid albedo), naming the file; ``None``
+        when nothing was found (the colour rules of :meth:`Appearance.unknown_reasons` still
+        apply).
     """
 
     name: str
@@ -62,6 +96,7 @@ class Material:
     roughness: float = 0.6
     metallic: float = 0.0
     source_texture: str | None = None
+    unknown: str | None = None
 
 
 @dataclass
@@ -80,6 +115,9 @@ class Appearance:
         (F, 3, 4) uint8 per-corner RGBA vertex colours, or ``None``.
     warnings
         What went wrong while reading it (files named).
+    clamped
+        What :func:`clamp_albedo` moved into ``ALBEDO_RANGE`` (``materials``, ``texels``,
+        ``vertex_colors``: counts), or ``None`` when it was not applied.
     """
 
     materials: list[Material]
@@ -87,33 +125,147 @@ class Appearance:
     uv: np.ndarray | None = None
     colors: np.ndarray | None = None
     warnings: list[str] = field(default_factory=list)
+    clamped: dict[str, int] | None = None
+
+    def _used(self) -> list[Material]:
+        used = np.unique(self.face_material)
+        return [self.materials[i] for i in used if 0 <= i < len(self.materials)]
+
+    def unknown_reasons(self) -> list[str]:
+        """Why each material or colour set that faces use carries no information (module
+        docstring), empty when all of them do (or there is no appearance at all)."""
+        reasons = []
+        for material in self._used():
+            if material.unknown:
+                reasons.append(material.unknown)
+            elif (material.texture is None and self.colors is None
+                  and material.source_texture != "default" and is_default_grey(material.color)):
+                reasons.append(f"material {material.name} has the default colour "
+                               f"{_rgb_text(material.color)} and no texture")
+        if self.colors is not None and constant_colors(self.colors):
+            rgb = " ".join(str(int(c)) for c in self.colors[0, 0, :3])
+            reasons.append(f"every vertex colour is {rgb}")
+        return reasons
 
     @property
     def kind(self) -> str:
-        """``texture``, ``vertex_colors``, ``material`` (colours only) or ``none``."""
-        textured = self.uv is not None and any(m.texture is not None for m in self.materials)
-        if textured:
+        """``texture``, ``vertex_colors``, ``material`` (colours only), ``unknown`` (what there
+        is carries no information: :meth:`unknown_reasons`) or ``none``."""
+        used = self._used()
+        if self.uv is not None and any(m.texture is not None for m in used):
             return "texture"
+        reasons = self.unknown_reasons()
         if self.colors is not None:
-            return "vertex_colors"
-        if any(m.source_texture != "default" for m in self.materials):
+            return "unknown" if constant_colors(self.colors) else "vertex_colors"
+        if len(reasons) < sum(m.source_texture != "default" for m in used):
             return "material"
-        return "none"
+        return "unknown" if reasons else "none"
 
     def summary(self) -> dict:
-        """The ``appearance`` record of ``meta.json``."""
-        record = {"kind": self.kind, "materials": [
+        """The ``appearance`` record of ``meta.json``: ``kind``; ``unknown`` (the reasons) and
+        ``drawn`` (what ``textures = "auto"`` renders: ``source`` or ``procedural``); the
+        ``albedo_clamp`` counts when the clamp ran; per material its colour, roughness, metallic
+        and texture; the UV range."""
+        kind = self.kind
+        record = {"kind": kind, "drawn": "procedural" if kind in ("unknown", "none")
+                  else "source"}
+        if kind == "unknown":
+            record["unknown"] = self.unknown_reasons()
+        if self.clamped is not None:
+            record["albedo_clamp"] = {"range": list(ALBEDO_RANGE), "of": "luma of sRGB values",
+                                      **self.clamped}
+        record["materials"] = [
             {"name": m.name, "color": [round(float(c), 4) for c in m.color],
              "roughness": round(float(m.roughness), 4), "metallic": round(float(m.metallic), 4),
              "texture": (None if m.texture is None else
                          {"source": m.source_texture,
                           "size": [int(m.texture.shape[1]), int(m.texture.shape[0])]})}
-            for m in self.materials]}
+            for m in self.materials]
         if self.uv is not None:
             finite = self.uv[np.isfinite(self.uv[:, 0, 0])]
             if len(finite):
                 record["uv_range"] = [float(finite.min()), float(finite.max())]
         return record
+
+
+def is_default_grey(color: np.ndarray) -> bool:
+    """Whether an RGB(A) colour in [0, 1] is one of ``DEFAULT_GREYS`` (within an 8-bit level)."""
+    rgb = np.asarray(color, float)[:3]
+    return bool(np.ptp(rgb) <= 1 / 255 and np.abs(np.asarray(DEFAULT_GREYS) - rgb.mean()).min()
+                <= 1 / 255)
+
+
+def constant_colors(colors: np.ndarray) -> bool:
+    """Whether (..., 4) uint8 vertex colours are one colour (``CONSTANT_COLOR_LEVELS``)."""
+    rgb = np.asarray(colors).reshape(-1, np.asarray(colors).shape[-1])[:, :3].astype(np.int16)
+    return bool(len(rgb) and (np.ptp(rgb, axis=0) <= CONSTANT_COLOR_LEVELS).all())
+
+
+# --- albedo bounds ---------------------------------------------------------------------------
+
+def plausible_albedo(image: np.ndarray) -> np.ndarray:
+    """(..., 3) display RGB in [0, 1] with its luma moved into ``ALBEDO_RANGE`` (hue and
+    saturation kept; black becomes the darkest grey), channels clipped to [0, 1]."""
+    luminance = image @ LUMA
+    scale = np.clip(luminance, *ALBEDO_RANGE) / np.maximum(luminance, 1e-6)
+    moved = np.clip(image * scale[..., None], 0.0, 1.0)
+    return np.where((luminance < 1e-6)[..., None], ALBEDO_RANGE[0], moved)
+
+
+def _clamp_levels(values: np.ndarray, factor: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3) uint8 colours times (3,) ``factor``, clamped: (N, 3) uint8 and (N,) changed.
+
+    Only colours whose luma lies more than half a level outside ``ALBEDO_RANGE`` move.
+    """
+    albedo = values.astype(np.float64) / 255.0 * factor
+    luma = albedo @ LUMA
+    margin = 0.5 / 255.0
+    outside = (luma < ALBEDO_RANGE[0] - margin) | (luma > ALBEDO_RANGE[1] + margin)
+    out = values.copy()
+    out[outside] = np.round(plausible_albedo(albedo[outside]) * 255.0).astype(np.uint8)
+    return out, outside & (out != values).any(axis=1)
+
+
+def clamp_albedo(appearance: Appearance) -> Appearance:
+    """The appearance with every albedo it draws moved into ``ALBEDO_RANGE``, counts in
+    :attr:`Appearance.clamped`.
+
+    A textured material's colour multiplies its texels; where that moves any texel, the colour
+    is multiplied into the texture (and becomes white) so the bound holds for what is drawn.
+    Alpha is kept. The input is not modified.
+    """
+    counts = {"materials": 0, "texels": 0, "vertex_colors": 0}
+    materials = []
+    for material in appearance.materials:
+        color = np.asarray(material.color, float).copy()
+        texture = material.texture
+        if texture is not None:
+            rgb = texture[..., :3].reshape(-1, 3)
+            clamped, changed = _clamp_levels(rgb, color[:3])
+            if changed.any():
+                if (color[:3] != 1.0).any():  # fold the colour into the texels, then clamp
+                    folded = np.round(np.clip(rgb / 255.0 * color[:3], 0.0, 1.0) * 255.0)
+                    clamped, _ = _clamp_levels(folded.astype(np.uint8), np.ones(3))
+                    color[:3] = 1.0
+                texture = texture.copy()
+                texture[..., :3] = clamped.reshape(texture.shape[:2] + (3,))
+                counts["texels"] += int(changed.sum())
+        elif appearance.colors is None:
+            luma = color[:3] @ LUMA
+            if not ALBEDO_RANGE[0] <= luma <= ALBEDO_RANGE[1]:
+                color[:3] = plausible_albedo(color[:3])
+                counts["materials"] += 1
+        materials.append(Material(material.name, color, texture, material.roughness,
+                                  material.metallic, material.source_texture, material.unknown))
+    colors = appearance.colors
+    if colors is not None:
+        rgb = colors[..., :3].reshape(-1, 3)
+        clamped, changed = _clamp_levels(rgb, np.ones(3))
+        colors = colors.copy()
+        colors[..., :3] = clamped.reshape(colors.shape[:-1] + (3,))
+        counts["vertex_colors"] = int(changed.sum())
+    return Appearance(materials, appearance.face_material, appearance.uv, colors,
+                      list(appearance.warnings), counts)
 
 
 def default_material() -> Material:
@@ -154,9 +306,29 @@ def check_texture_file(path: Path) -> tuple[bool, str | None]:
     return True, None
 
 
-def obj_texture_files(path: Path) -> dict[str, Path]:
-    """``map_Kd`` names of an OBJ's material libraries and the files they point to."""
-    found: dict[str, Path] = {}
+@dataclass(frozen=True)
+class MtlMaterial:
+    """A material as an OBJ's material library writes it (before trimesh reads it).
+
+    ``kd``: the ``Kd`` values as written (NaN where one is not a number), ``None`` without a
+    ``Kd`` line; ``texture``: the ``map_Kd`` name or ``None``; ``file``: the ``.mtl`` file.
+    """
+
+    file: Path
+    kd: tuple[float, ...] | None
+    texture: str | None
+
+
+def _number(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        return float("nan")
+
+
+def obj_materials(path: Path) -> dict[str, MtlMaterial]:
+    """The materials of an OBJ's material libraries by name (unreadable libraries left out)."""
+    found: dict[str, MtlMaterial] = {}
     try:
         with open(path, "rb") as handle:
             head = handle.read(1 << 16).decode("utf-8", "replace")
@@ -164,10 +336,48 @@ def obj_texture_files(path: Path) -> dict[str, Path]:
         return found
     for mtl_name in re.findall(r"^mtllib\s+(.+?)\s*$", head, flags=re.M):
         mtl_path = path.parent / mtl_name
-        if mtl_path.is_file():
-            for name in _MAP_KD.findall(mtl_path.read_text("utf-8", "replace")):
-                found[name] = mtl_path.parent / name
+        try:
+            text = mtl_path.read_text("utf-8", "replace")
+        except OSError:
+            continue
+        name, kd, texture = None, None, None
+        for line in text.splitlines() + ["newmtl"]:
+            parts = line.split()
+            if parts and parts[0] == "newmtl":
+                if name is not None:
+                    found[name] = MtlMaterial(mtl_path, kd, texture)
+                name, kd, texture = " ".join(parts[1:]), None, None
+            elif parts and parts[0] == "Kd":
+                kd = tuple(_number(v) for v in parts[1:4])
+            elif match := _MAP_KD.match(line):
+                texture = match.group(1)
     return found
+
+
+def obj_texture_files(path: Path) -> dict[str, Path]:
+    """``map_Kd`` names of an OBJ's material libraries and the files they point to."""
+    return {m.texture: m.file.parent / m.texture for m in obj_materials(path).values()
+            if m.texture is not None}
+
+
+def mtl_unknown(name: str, record: MtlMaterial, texture_failed: str | None) -> str | None:
+    """Why an MTL material carries no information (module docstring), naming the file, or
+    ``None``; ``texture_failed`` says what went wrong with its ``map_Kd`` texture, if it did."""
+    where = f"{record.file.name}: material {name}"
+    if record.kd is not None and (len(record.kd) < 3 or not np.isfinite(record.kd).all()
+                                  or min(record.kd) < 0.0 or max(record.kd) > 1.0):
+        return f"{where} has Kd {_rgb_text(record.kd)}, not an albedo in [0, 1]"
+    if texture_failed:
+        return f"{where}: {texture_failed}"
+    if record.texture is None and record.kd is None:
+        return f"{where} has neither a colour (Kd) nor a texture"
+    if record.texture is None and is_default_grey(np.asarray(record.kd)):
+        return f"{where} has the default colour {_rgb_text(record.kd)} and no texture"
+    return None
+
+
+def _rgb_text(color) -> str:
+    return " ".join(f"{float(c):.4g}" for c in np.asarray(color)[:3])
 
 
 def _image_array(image, name: str, warnings: list[str]) -> np.ndarray | None:
@@ -247,12 +457,15 @@ def load_appearance(path: Path) -> SourceAppearance | None:
     path = Path(path)
     warnings: list[str] = []
     is_obj = path.suffix.lower() == ".obj"
+    mtl_records = obj_materials(path) if is_obj else {}
     texture_files = obj_texture_files(path) if is_obj else {}
     has_mtl = is_obj and _names_mtllib(path)
-    usable_files = {}
+    usable_files, failures = {}, {}
     for name, file in texture_files.items():
         usable, warning = check_texture_file(file)
         usable_files[name] = usable
+        if not usable:
+            failures[name] = warning.split(";")[0]
         if warning and "missing" not in warning:  # missing ones are reported by the loader
             warnings.append(f"{path.name}: {warning}")
     trimesh_logger = logging.getLogger("trimesh")
@@ -290,6 +503,15 @@ def load_appearance(path: Path) -> SourceAppearance | None:
                 material = default_material()  # trimesh's stand-in material, not the file's
             else:
                 material = _material(visual, name, texture_name, usable, warnings)
+                record = mtl_records.get(name)
+                if record is not None:
+                    failed = None
+                    if record.texture is not None and material.texture is None:
+                        failed = failures.get(record.texture,
+                                              f"texture {record.texture} cannot be decoded")
+                    material.unknown = mtl_unknown(name, record, failed)
+                elif usable and material.texture is None and texture_name:
+                    material.unknown = f"{path.name}: texture {texture_name} cannot be decoded"
             if visual.uv is not None and len(visual.uv) == len(geometry.vertices):
                 uv = np.asarray(visual.uv, np.float32)[faces]
         elif isinstance(visual, trimesh.visual.color.ColorVisuals) and visual.kind is not None:

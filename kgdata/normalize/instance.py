@@ -29,8 +29,12 @@ from kgdata.io.hashing import sha256_file
 from kgdata.io.lock import tree_relation
 from kgdata.io.models import MODEL_FORMAT, read_meta, write_model
 from kgdata.mesh.appearance import (
+    ALBEDO_RANGE,
+    CONSTANT_COLOR_LEVELS,
+    DEFAULT_GREYS,
     TEXTURE_SUFFIXES,
     Appearance,
+    clamp_albedo,
     load_appearance,
     merge_sources,
     no_appearance,
@@ -78,6 +82,8 @@ def input_hash(source: InstanceSource, config: NormalizeConfig) -> str:
         # Material and texture files change the appearance written with the model.
         "appearance_files": [[str(p.relative_to(base)), sha256_file(p)]
                              for p in appearance_inputs(source, files)],
+        # what counts as unknown appearance and the albedo bounds change the recorded appearance
+        "appearance_rules": [ALBEDO_RANGE, DEFAULT_GREYS, CONSTANT_COLOR_LEVELS],
         # the templates an automatic orientation matches (they change with their generators)
         "templates": [hashing.array_digest(t)
                       for t in canonical_templates(source.category, ORIENTATION_POINTS)]
@@ -99,12 +105,31 @@ def appearance_inputs(source: InstanceSource, files: list[Path]) -> list[Path]:
 
 def carry_appearance(files: list[Path], vertices: np.ndarray, faces: np.ndarray,
                      ) -> tuple[Appearance, list[str]]:
-    """The appearance of the source files carried onto the repaired mesh, and warnings."""
+    """The appearance of the source files carried onto the repaired mesh, and warnings.
+
+    Unknown appearance (:attr:`Appearance.kind`) is kept as the files give it, with a warning
+    naming them; known appearance has its albedo clamped (:func:`clamp_albedo`, counted in
+    ``meta.json``'s ``appearance.albedo_clamp``)."""
     sources = [load_appearance(path) for path in files]
     if any(source is None for source in sources):
         return no_appearance(len(faces)), ["appearance could not be read; none is kept"]
     appearance = transfer(merge_sources(sources), vertices, faces)
-    return appearance, list(appearance.warnings)
+    warnings = list(appearance.warnings)
+    if appearance.kind == "unknown":
+        names = ", ".join(path.name for path in files)
+        warnings.append(f"{names}: the appearance carries no information ("
+                        f"{'; '.join(appearance.unknown_reasons())}): recorded as unknown, "
+                        "rendered with the category's procedural materials (textures = auto)")
+        return appearance, warnings
+    if appearance.kind == "none":
+        return appearance, warnings
+    clamped = clamp_albedo(appearance)
+    if any(clamped.clamped.values()):
+        counts = ", ".join(f"{n} {what.replace('_', ' ')}" for what, n in clamped.clamped.items()
+                           if n)
+        warnings.append(f"{files[0].name}: albedo outside the range of real materials moved "
+                        f"into it ({counts})")
+    return clamped, warnings
 
 
 #: A NOCS category's object spans at least this share of its longest side in every axis

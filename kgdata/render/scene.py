@@ -34,6 +34,7 @@ from kgdata.categories import category as lookup_category
 from kgdata.config import RenderConfig
 from kgdata.errors import InputError
 from kgdata.io.atomic import write_bytes, write_json
+from kgdata.io.models import read_meta
 from kgdata.io.nocs import (
     FRAME_SUFFIXES,
     encode_coord,
@@ -87,12 +88,23 @@ class SceneUnit:
 def object_appearance(entry: ModelEntry, mesh: trimesh.Trimesh, config: RenderConfig,
                       rng: np.random.Generator) -> tuple[Appearance, float, float]:
     """The appearance an object is drawn with (``config.textures``), its roughness and
-    metallic share."""
+    metallic share.
+
+    ``auto`` treats a model as unknown when its ``meta.json`` records so or when what its
+    files hold is (:attr:`Appearance.kind`: models normalised before the record existed), and
+    draws the category's procedural materials for it, as for a model without appearance.
+    """
     if config.textures == "flat":
         roughness = float(rng.uniform(0.3, 1.0))
         flat = Material("flat", np.append(rng.uniform(0.1, 0.95, 3), 1.0), roughness=roughness)
         return Appearance([flat], np.zeros(len(mesh.faces), np.int32)), roughness, 0.0
-    appearance = cached_appearance(str(entry.path)) if config.textures == "source" else None
+    appearance = None
+    if config.textures in ("auto", "source"):
+        appearance = cached_appearance(str(entry.path))
+    if config.textures == "auto" and appearance is not None and (
+            appearance.kind == "unknown"
+            or (read_meta(entry.path) or {}).get("appearance", {}).get("kind") == "unknown"):
+        appearance = None
     if appearance is None or appearance.kind == "none":
         appearance = procedural_appearance(mesh.vertices, mesh.faces, entry.category, rng)
     roughness, metallic = surface_finish(mesh, appearance)

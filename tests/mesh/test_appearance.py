@@ -7,11 +7,20 @@ import os
 
 import numpy as np
 import pytest
+import trimesh
 from PIL import Image
 
 from kgdata.batch.executors import LocalExecutor
+from kgdata.color import LUMA
 from kgdata.config import NormalizeConfig
 from kgdata.io.models import read_model
+from kgdata.mesh.appearance import (
+    ALBEDO_RANGE,
+    Appearance,
+    Material,
+    clamp_albedo,
+    load_appearance,
+)
 from kgdata.normalize.stage import run_normalize
 from tests.appearance_fixtures import checker, cylinder_with_uv, write_obj_with_texture
 from tests.conftest import REPO
@@ -62,8 +71,12 @@ def test_bad_textures_warn_name_the_file_and_fall_back(tmp_path):
     assert "UVs outside [0, 1]" in warnings["uv_range"] and "repeat" in warnings["uv_range"]
     for name in ("missing", "corrupt", "unsupported"):
         meta = read_model(out / "can" / name).meta
-        assert meta["appearance"]["kind"] == "material", name
+        assert meta["appearance"]["kind"] == "unknown", name
+        assert meta["appearance"]["drawn"] == "procedural", name
         assert meta["appearance"]["materials"][0]["texture"] is None
+        assert any(r.startswith("model.mtl: material mat: texture ")
+                   for r in meta["appearance"]["unknown"]), meta["appearance"]
+        assert "model.obj: the appearance carries no information" in warnings[name]
     huge = read_model(out / "can" / "huge").meta["appearance"]["materials"][0]["texture"]
     assert huge["size"] == [4096, 4]
     assert read_model(out / "can" / "uv_range").meta["appearance"]["kind"] == "texture"
@@ -93,3 +106,143 @@ def test_multi_material_parts_keep_their_materials(tmp_path):
     centres = mesh.triangles_center
     cap = appearance.face_material == cap_index
     assert cap.sum() > 0 and centres[cap, 1].min() > centres[~cap, 1].mean()
+
+
+def write_plain_obj(folder, mesh, mtl: str | None) -> None:
+    """An OBJ of ``mesh`` using material ``mat`` of ``model.mtl`` (written when ``mtl``)."""
+    folder.mkdir(parents=True)
+    lines = ["mtllib model.mtl", "usemtl mat"] + [f"v {x:.6f} {y:.6f} {z:.6f}"
+                                                  for x, y, z in mesh.vertices]
+    lines += [f"f {a} {b} {c}" for a, b, c in mesh.faces + 1]
+    (folder / "model.obj").write_text("\n".join(lines) + "\n")
+    if mtl is not None:
+        (folder / "model.mtl").write_text(f"newmtl mat\n{mtl}\n")
+
+
+def write_colored_ply(folder, colors: np.ndarray) -> None:
+    mesh = trimesh.creation.cylinder(0.04, 0.12, sections=24)
+    rgba = np.column_stack([np.broadcast_to(colors, (len(mesh.vertices), 3)),
+                            np.full(len(mesh.vertices), 255)]).astype(np.uint8)
+    mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=rgba)
+    folder.mkdir(parents=True)
+    (folder / "model.ply").write_bytes(trimesh.exchange.ply.export_ply(mesh))
+
+
+@pytest.fixture(scope="module")
+def colour_cases(tmp_path_factory):
+    """Cans whose only appearance is a colour: defaults, bad values, real colours; normalised."""
+    raw = tmp_path_factory.mktemp("colours") / "raw" / "can"
+    mesh = trimesh.creation.cylinder(0.04, 0.12, sections=24)
+    for name, mtl in {"kd_white": "Kd 1 1 1", "kd_blender_grey": "Kd 0.64 0.64 0.64",
+                      "kd_blender_28": "Kd 0.800000 0.800000 0.800000", "no_kd": "Ns 10",
+                      "kd_nan": "Kd nan nan nan", "kd_over": "Kd 1.5 0.2 0.2",
+                      "kd_negative": "Kd -0.2 0.5 0.5", "kd_red": "Kd 0.7 0.1 0.1",
+                      "kd_black": "Kd 0 0 0"}.items():
+        write_plain_obj(raw / name, mesh, mtl)
+    write_colored_ply(raw / "ply_constant", np.array([200, 200, 200]))
+    rng = np.random.default_rng(1)
+    varied = trimesh.creation.cylinder(0.04, 0.12, sections=24)
+    write_colored_ply(raw / "ply_varied", rng.integers(40, 220, (len(varied.vertices), 3)))
+    out = raw.parent.parent / "models"
+    report = run_normalize(NormalizeConfig(), raw.parent, out, LocalExecutor(1), figure=False)
+    assert not report["failed"], report["failed"]
+    warnings = {key.split("/")[1]: " | ".join(w) for key, w in report["warnings"].items()}
+    return out / "can", warnings
+
+
+UNKNOWN = {"kd_white": "model.mtl: material mat has the default colour 1 1 1",
+           "kd_blender_grey": "model.mtl: material mat has the default colour 0.64 0.64 0.64",
+           "kd_blender_28": "model.mtl: material mat has the default colour 0.8 0.8 0.8",
+           "no_kd": "model.mtl: material mat has neither a colour (Kd) nor a texture",
+           "kd_nan": "model.mtl: material mat has Kd nan nan nan, not an albedo in [0, 1]",
+           "kd_over": "model.mtl: material mat has Kd 1.5 0.2 0.2, not an albedo in [0, 1]",
+           "kd_negative": "model.mtl: material mat has Kd -0.2 0.5 0.5",
+           "ply_constant": "every vertex colour is 200 200 200"}
+
+
+@pytest.mark.parametrize("name", sorted(UNKNOWN))
+def test_a_colour_that_carries_no_information_is_unknown_warned_and_recorded(colour_cases,
+                                                                            name):
+    models, warnings = colour_cases
+    record = read_model(models / name).meta["appearance"]
+    assert record["kind"] == "unknown" and record["drawn"] == "procedural", record
+    assert any(UNKNOWN[name] in reason for reason in record["unknown"]), record["unknown"]
+    source = "model.ply" if name.startswith("ply") else "model.obj"
+    assert f"{source}: the appearance carries no information" in warnings[name]
+    assert UNKNOWN[name] in warnings[name]
+    assert "albedo_clamp" not in record  # unknown appearance is kept as the file gives it
+
+
+def test_real_colours_are_known_and_clamped_into_the_albedo_range(colour_cases):
+    models, warnings = colour_cases
+    red = read_model(models / "kd_red").meta["appearance"]
+    assert red["kind"] == "material" and red["drawn"] == "source"
+    assert red["albedo_clamp"]["materials"] == 0 and "kd_red" not in warnings
+    black = read_model(models / "kd_black").meta["appearance"]
+    assert black["kind"] == "material" and black["albedo_clamp"]["materials"] == 1
+    assert np.asarray(black["materials"][0]["color"][:3]) @ LUMA == pytest.approx(
+        ALBEDO_RANGE[0], abs=1e-3)
+    assert "albedo outside the range of real materials moved into it (1 materials)" \
+        in warnings["kd_black"]
+    varied = read_model(models / "ply_varied")
+    assert varied.meta["appearance"]["kind"] == "vertex_colors"
+    assert varied.meta["appearance"]["albedo_clamp"]["vertex_colors"] == 0
+
+
+def test_clamp_moves_only_albedo_outside_the_range_and_counts_it():
+    texture = np.array([[[255, 255, 255], [0, 0, 0], [128, 90, 60], [5, 5, 5]]], np.uint8)
+    material = Material("m", np.ones(4), texture, source_texture="t.png")
+    colors = np.array([[[250, 250, 250, 255], [120, 80, 200, 255], [2, 2, 2, 255]]], np.uint8)
+    appearance = Appearance([material, Material("plain", np.array([0.99, 0.99, 0.99, 1.0]))],
+                            np.zeros(1, np.int32), np.zeros((1, 3, 2), np.float32), colors)
+    clamped = clamp_albedo(appearance)
+    assert clamped.clamped == {"materials": 0, "texels": 3, "vertex_colors": 2}
+    luma = clamped.materials[0].texture.reshape(-1, 3) / 255.0 @ LUMA
+    margin = 0.5 / 255
+    assert (luma >= ALBEDO_RANGE[0] - margin).all() and (luma <= ALBEDO_RANGE[1] + margin).all()
+    assert (clamped.materials[0].texture[0, 2] == texture[0, 2]).all()  # inside: untouched
+    assert (clamped.colors[0, 1] == colors[0, 1]).all()
+    assert clamped.colors[0, 0, :3] @ LUMA / 255 == pytest.approx(ALBEDO_RANGE[1], abs=margin)
+    assert (appearance.materials[0].texture == texture).all()  # the input is not modified
+    # hue kept: the bright texel stays grey, a coloured texel keeps its channel ratios
+    warm = clamp_albedo(Appearance([Material("w", np.ones(4), np.array(
+        [[[255, 250, 120]]], np.uint8), source_texture="t")], np.zeros(1, np.int32),
+        np.zeros((1, 3, 2), np.float32)))
+    moved = warm.materials[0].texture[0, 0].astype(float)
+    assert moved[0] / moved[2] == pytest.approx(255 / 120, rel=0.02)
+
+
+def test_a_textured_materials_colour_is_folded_in_where_the_clamp_moves_texels():
+    texture = np.full((2, 2, 3), 250, np.uint8)
+    material = Material("m", np.array([0.1, 0.1, 0.1, 1.0]), texture, source_texture="t.png")
+    clamped = clamp_albedo(Appearance([material], np.zeros(1, np.int32),
+                                      np.zeros((1, 3, 2), np.float32)))
+    drawn = clamped.materials[0].texture[..., :3] / 255.0 * clamped.materials[0].color[:3]
+    assert (drawn @ LUMA == pytest.approx(ALBEDO_RANGE[0], abs=1 / 255))
+    assert clamped.clamped["texels"] == 4
+
+
+SAMPLE_FILES = sorted(p for p in (REPO / "samples" / "meshes").rglob("*")
+                      if p.suffix in (".obj", ".glb", ".ply"))
+
+
+@pytest.mark.parametrize("path", SAMPLE_FILES, ids=lambda p: p.relative_to(REPO).as_posix())
+def test_the_samples_baked_materials_are_known_and_already_within_the_range(path):
+    appearance = load_appearance(path).appearance
+    assert appearance.kind in ("texture", "vertex_colors", "material"), \
+        appearance.unknown_reasons()
+    assert clamp_albedo(appearance).clamped == {"materials": 0, "texels": 0,
+                                                "vertex_colors": 0}
+
+
+def test_scans_without_their_texture_are_unknown_and_complete_scans_known(test_data):
+    meshes = test_data / "meshes"
+    soup = meshes / "can" / "ycb_YcbTomatoSoupCan" / "textured_simple_reoriented.obj"
+    bowl = meshes / "bowl" / "gso_Room_Essentials_Bowl_Turquiose" / "model_0.obj"
+    if not (soup.is_file() and bowl.is_file()):
+        pytest.skip("the YCB soup can or the GSO bowl is not in the test data")
+    unknown = load_appearance(soup).appearance
+    assert unknown.kind == "unknown"
+    assert unknown.unknown_reasons() == ["textured_simple_reoriented.mtl: material "
+                                         "material_0: texture texture_map.png is missing"]
+    assert load_appearance(bowl).appearance.kind == "texture"
