@@ -219,46 +219,51 @@ def plane_collisions(geometry: GripperGeometry, plane: tuple[np.ndarray, float] 
     return heights.min(axis=1) + origins @ normal + offset < 0.0
 
 
-def _typed_list(arrays) -> numba.typed.List:
-    out = numba.typed.List()
-    for array in arrays:
-        out.append(array)
-    return out
+def _concatenated(arrays: list[np.ndarray], dtype, width: int | None = None
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Arrays stacked along their first axis (flattened when ``width`` is None, else as rows
+    of ``width``) and the (len + 1,) int64 offsets of each in the result."""
+    parts = [np.ascontiguousarray(a, dtype).reshape((-1,) if width is None else (-1, width))
+             for a in arrays]
+    start = np.zeros(len(parts) + 1, np.int64)
+    start[1:] = np.cumsum([len(p) for p in parts])
+    empty = np.zeros((0,) if width is None else (0, width), dtype)
+    return (np.concatenate(parts) if parts else empty), start
 
 
 def _kernel_inputs(geometry: GripperGeometry, plane, poses: np.ndarray, centres: np.ndarray,
                    radii: np.ndarray, fields: list, grids: list) -> tuple:
-    """The arrays :func:`~kgdata.grasp.scene_collision.scene_status` takes after the poses."""
+    """The arrays :func:`~kgdata.grasp.scene_collision.scene_status` takes after the poses
+    (the obstacles' fields and grids concatenated: plain arrays, whatever their number, so
+    one compiled signature serves every frame)."""
     boxes = np.asarray([(*b.x, *b.beta, *b.y, *b.alpha, *b.z) for b in geometry.solids],
                        np.float64).reshape(-1, 10)
     hull = np.column_stack([geometry.hull_vertices, geometry.hull_alpha, geometry.hull_beta])
     plane_row = np.zeros(4) if plane is None else np.append(plane[0], plane[1])
     spheres = np.column_stack([centres, radii]).reshape(-1, 4)
-    if not fields:  # numba needs a typed element even for an empty scene
-        fields = grids = []
-        empty = np.zeros((1, 1, 1), np.float32)
-        field_values = _typed_list([empty])
-        grid_lists = [_typed_list([np.zeros((1, 3))]), _typed_list([np.zeros((1, 3), np.int32)]),
-                      _typed_list([np.zeros((1, 6))]), _typed_list([np.zeros(2, np.int64)]),
-                      _typed_list([np.zeros(1, np.int32)])]
-    else:
-        field_values = _typed_list([f.values for f in fields])
-        grid_lists = [_typed_list([np.ascontiguousarray(g.vertices, np.float64) for g in grids]),
-                      _typed_list([np.ascontiguousarray(g.faces, np.int32) for g in grids]),
-                      _typed_list([np.ascontiguousarray(g.bounds, np.float64) for g in grids]),
-                      _typed_list([g.start for g in grids]), _typed_list([g.items for g in grids])]
-    vertices, faces, bounds, starts, items = grid_lists
+    values, field_start = _concatenated([f.values for f in fields], np.float32)
+    vertices, vertex_start = _concatenated([g.vertices for g in grids], np.float64, 3)
+    faces, face_start = _concatenated([g.faces for g in grids], np.int32, 3)
+    bounds, _ = _concatenated([g.bounds for g in grids], np.float64, 6)
+    cells, cell_start = _concatenated([g.start for g in grids], np.int64)
+    items, item_start = _concatenated([g.items for g in grids], np.int32)
+    # grid rows are read even without grids (the kernel then tests no triangle)
+    grid_rows = grids or [None]
     return (boxes, np.ascontiguousarray(hull, np.float64), plane_row, poses, spheres,
-            field_values,
+            values, field_start,
+            np.asarray([f.values.shape for f in fields], np.int64).reshape(-1, 3),
             np.asarray([f.origin for f in fields], np.float64).reshape(-1, 3),
             np.asarray([f.spacing for f in fields], np.float64),
             np.asarray([(f.slack_low, f.slack_high) for f in fields], np.float64).reshape(-1, 2),
             np.asarray([f.surface_bounds for f in fields], np.float64).reshape(-1, 2, 3),
             np.asarray([f.value_scale for f in fields], np.float64),
-            vertices, faces, bounds,
-            np.asarray([g.origin for g in grids], np.float64).reshape(-1, 3),
-            np.asarray([g.spacing for g in grids], np.float64),
-            np.asarray([g.shape for g in grids], np.int64).reshape(-1, 3), starts, items)
+            vertices, vertex_start, faces, bounds, face_start,
+            np.asarray([np.zeros(3) if g is None else g.origin for g in grid_rows],
+                       np.float64).reshape(-1, 3),
+            np.asarray([1.0 if g is None else g.spacing for g in grid_rows], np.float64),
+            np.asarray([np.ones(3) if g is None else g.shape for g in grid_rows],
+                       np.int64).reshape(-1, 3),
+            cells, cell_start, items, item_start)
 
 
 class SceneCollider:

@@ -323,12 +323,44 @@ def _obstacle_map(pose, rot, org, turn, shift):
             turn[i, j] = acc
 
 
+@numba.njit(cache=True, inline="always")
+def _segment_gap(px, py, pz, ax, ay, az, x_lo, x_hi, cx, cy, cz):
+    """Distance from the point c to the segment p + x a, x in [x_lo, x_hi] (a a unit vector)."""
+    t = min(max((cx - px) * ax + (cy - py) * ay + (cz - pz) * az, x_lo), x_hi)
+    dx, dy, dz = cx - (px + t * ax), cy - (py + t * ay), cz - (pz + t * az)
+    return np.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+@numba.njit(cache=True)
+def _sweep_reach(boxes, hull, w_lo, w_hi, d_lo, d_hi, centres, halves, mid):
+    """The cylinder about the approach axis (grasp frame x) holding the gripper's boxes and hull
+    at every turn about that axis, opening in [w_lo, w_hi] and depth in [d_lo, d_hi]:
+    ``(x_lo, x_hi, radius)``."""
+    _boxes_over(boxes, w_lo, w_hi, d_lo, d_hi, centres, halves, mid)
+    x_lo, x_hi, r2 = np.inf, -np.inf, 0.0
+    for b in range(boxes.shape[0]):
+        x_lo = min(x_lo, centres[b, 0] - halves[b, 0])
+        x_hi = max(x_hi, centres[b, 0] + halves[b, 0])
+        y = abs(centres[b, 1]) + halves[b, 1]
+        z = abs(centres[b, 2]) + halves[b, 2]
+        r2 = max(r2, y * y + z * z)
+    for v in range(hull.shape[0]):
+        for d in (d_lo, d_hi):
+            x = hull[v, 0] + hull[v, 4] * d
+            x_lo, x_hi = min(x_lo, x), max(x_hi, x)
+        for w in (w_lo, w_hi):
+            y = hull[v, 1] + hull[v, 3] * w / 2.0
+            r2 = max(r2, y * y + hull[v, 2] * hull[v, 2])
+    return x_lo, x_hi, np.sqrt(r2)
+
+
 @numba.njit(cache=True)
 def scene_status(rotations, rotation_index, origins, origin_index, widths, depths, boxes, hull,
-                 plane, obstacle_poses,
-                 obstacle_spheres, field_values, field_origin, field_spacing, field_slack,
-                 field_bounds, field_scale, mesh_vertices, mesh_faces, mesh_bounds, grid_origin,
-                 grid_spacing, grid_shape, grid_start, grid_items, levels, solid):
+                 plane, obstacle_poses, obstacle_spheres, field_values, field_start, field_shape,
+                 field_origin, field_spacing, field_slack, field_bounds, field_scale,
+                 mesh_vertices, vertex_start, mesh_faces, mesh_bounds, face_start, grid_origin,
+                 grid_spacing, grid_shape, grid_start, cell_start, grid_items, item_start,
+                 levels, solid):
     """Collision status of C poses against a plane and M obstacles.
 
     Parameters
@@ -347,19 +379,34 @@ def scene_status(rotations, rotation_index, origins, origin_index, widths, depth
         (4,) normal and offset; a zero normal means no plane.
     obstacle_poses, obstacle_spheres
         (M, 4, 4) obstacle -> scene; (M, 4) bounding sphere centre (scene) and radius.
-    field_values, field_origin, field_spacing, field_slack, field_bounds, field_scale
-        Each obstacle's field: a typed list of (X, Y, Z) float32 values, (M, 3) origins,
-        (M,) spacings, (M, 2) slack low/high, (M, 2, 3) surface bounds, (M,) value scales.
-    mesh_vertices, mesh_faces, mesh_bounds, grid_origin, grid_spacing, grid_shape, grid_start,
-    grid_items
-        Each obstacle's :class:`~kgdata.mesh.triangle_grid.TriangleGrid` (typed lists of its
-        arrays, (M, 3), (M,), (M, 3)), for the exact test of the boxes left open by the
-        bounds; empty lists: those pairs are left ``UNKNOWN`` instead.
+    field_values, field_start, field_shape, field_origin, field_spacing, field_slack,
+    field_bounds, field_scale
+        Each obstacle's field, concatenated: obstacle m's (X, Y, Z) float32 values are
+        ``field_values[field_start[m]:field_start[m + 1]]`` ((M + 1,) offsets) shaped
+        ``field_shape[m]`` ((M, 3)); (M, 3) origins, (M,) spacings, (M, 2) slack low/high,
+        (M, 2, 3) surface bounds, (M,) value scales.
+    mesh_vertices, vertex_start, mesh_faces, mesh_bounds, face_start, grid_origin,
+    grid_spacing, grid_shape, grid_start, cell_start, grid_items, item_start
+        Each obstacle's :class:`~kgdata.mesh.triangle_grid.TriangleGrid`, concatenated the same
+        way (rows ``vertex_start[m]:vertex_start[m + 1]`` of the (V, 3) vertices,
+        ``face_start`` of the (F, 3) int32 faces (indices into the obstacle's own vertices) and
+        (F, 6) bounds, ``cell_start`` of the int64 cell offsets, ``item_start`` of the int32
+        items; (M, 3), (M,), (M, 3)), for the exact test of the boxes left open by the bounds;
+        ``vertex_start`` of length 1: no grids, those pairs are left ``UNKNOWN`` instead.
+    levels, solid
+        Halvings of the boxes before the exact test; whether the boxes are the gripper's solid.
 
     Returns
     -------
     (C,) int8 status per pose and (C, M) int8 status per pose and obstacle (``UNKNOWN``
     where the exact test must decide; the pose is not a collision yet).
+
+    Sweeps: consecutive poses at one grasp point and one approach axis (a candidate's angles
+    and depths at a view) lie in one cylinder about that axis (:func:`_sweep_reach`, for the
+    openings and depths of all C poses). A sweep whose cylinder lies above the plane, outside
+    an obstacle's bounding sphere or, in balls along its axis, farther from the obstacle's
+    surface than the balls' radius, is free of it: one bound per (point, view) decides all
+    its poses, none is looked at.
     """
     n_poses, n_obstacles = len(origin_index), len(obstacle_poses)
     status = np.zeros(n_poses, np.int8)
@@ -367,27 +414,94 @@ def scene_status(rotations, rotation_index, origins, origin_index, widths, depth
     n_boxes = boxes.shape[0]
     stack = np.empty((n_boxes + 2 * levels + 2, 7))
     corners = np.empty((3, 3))
-    exact = solid and len(mesh_vertices) == n_obstacles
+    exact = solid and len(vertex_start) == n_obstacles + 1
     centres = np.empty((n_boxes, 3))
     halves = np.empty((n_boxes, 3))
     mid, world = np.empty(3), np.empty(3)
     turn, shift = np.empty((3, 3)), np.empty(3)
     found = np.empty(4)
-    if plane[0] != 0.0 or plane[1] != 0.0 or plane[2] != 0.0:
-        ln = np.empty(3)
+    # the sweeps: poses sweep_start[s] .. sweep_start[s + 1] - 1
+    sweep_start = np.empty(n_poses + 1, np.int64)
+    n_sweeps = 0
+    for c in range(n_poses):
+        if c > 0 and origin_index[c] == origin_index[c - 1]:
+            now, before = rotations[rotation_index[c]], rotations[rotation_index[c - 1]]
+            if now[0, 0] == before[0, 0] and now[1, 0] == before[1, 0] \
+                    and now[2, 0] == before[2, 0]:
+                continue
+        sweep_start[n_sweeps] = c
+        n_sweeps += 1
+    sweep_start[n_sweeps] = n_poses
+    # free[s, m]: sweep s clears obstacle m (m < M) or the plane (m = M)
+    free = np.zeros((n_sweeps, n_obstacles + 1), np.bool_)
+    has_plane = plane[0] != 0.0 or plane[1] != 0.0 or plane[2] != 0.0
+    if n_poses > 0:
+        w_lo, w_hi, d_lo, d_hi = np.inf, -np.inf, np.inf, -np.inf
         for c in range(n_poses):
+            w_lo, w_hi = min(w_lo, widths[c]), max(w_hi, widths[c])
+            d_lo, d_hi = min(d_lo, depths[c]), max(d_hi, depths[c])
+        x_lo, x_hi, reach = _sweep_reach(boxes, hull, w_lo, w_hi, d_lo, d_hi, centres, halves,
+                                         mid)
+        n2 = plane[0] * plane[0] + plane[1] * plane[1] + plane[2] * plane[2]
+        balls = 4
+        piece = (x_hi - x_lo) / balls
+        ball = np.sqrt((piece / 2.0) ** 2 + reach * reach)
+        for s in range(n_sweeps):
+            c = sweep_start[s]
             rot, org = rotations[rotation_index[c]], origins[origin_index[c]]
-            w, d = widths[c], depths[c]
-            for k in range(3):
-                ln[k] = rot[0, k] * plane[0] + rot[1, k] * plane[1] + rot[2, k] * plane[2]
-            lowest = np.inf
-            for v in range(hull.shape[0]):
-                x = hull[v, 0] + hull[v, 4] * d
-                y = hull[v, 1] + hull[v, 3] * w / 2.0
-                lowest = min(lowest, ln[0] * x + ln[1] * y + ln[2] * hull[v, 2])
-            if lowest + org[0] * plane[0] + org[1] * plane[1] + org[2] * plane[2] \
-                    + plane[3] < 0.0:
-                status[c] = HIT
+            ax, ay, az = rot[0, 0], rot[1, 0], rot[2, 0]
+            if has_plane:
+                along = plane[0] * ax + plane[1] * ay + plane[2] * az
+                base = plane[0] * org[0] + plane[1] * org[1] + plane[2] * org[2] + plane[3]
+                lowest = base + min(x_lo * along, x_hi * along) \
+                    - reach * np.sqrt(max(n2 - along * along, 0.0))
+                free[s, n_obstacles] = lowest > 1e-9
+            else:
+                free[s, n_obstacles] = True
+            for m in range(n_obstacles):
+                sphere = obstacle_spheres[m]
+                if _segment_gap(org[0], org[1], org[2], ax, ay, az, x_lo, x_hi, sphere[0],
+                                sphere[1], sphere[2]) > reach + sphere[3] + 1e-9:
+                    free[s, m] = True
+                    continue
+                pose = obstacle_poses[m]
+                values = field_values[field_start[m]:field_start[m + 1]].reshape(
+                    (field_shape[m, 0], field_shape[m, 1], field_shape[m, 2]))
+                clear = True
+                for k in range(balls):
+                    x = x_lo + (k + 0.5) * piece
+                    # the ball's centre in the obstacle's frame: pose^T (p - t)
+                    qx, qy, qz = org[0] + x * ax - pose[0, 3], org[1] + x * ay - pose[1, 3], \
+                        org[2] + x * az - pose[2, 3]
+                    lower, _, _ = _field_bounds(
+                        values, field_origin[m], field_spacing[m], field_slack[m, 0],
+                        field_slack[m, 1], field_bounds[m, 0], field_bounds[m, 1],
+                        field_scale[m],
+                        pose[0, 0] * qx + pose[1, 0] * qy + pose[2, 0] * qz,
+                        pose[0, 1] * qx + pose[1, 1] * qy + pose[2, 1] * qz,
+                        pose[0, 2] * qx + pose[1, 2] * qy + pose[2, 2] * qz)
+                    if not lower > ball + 1e-9:
+                        clear = False
+                        break
+                free[s, m] = clear
+    if has_plane:
+        ln = np.empty(3)
+        for s in range(n_sweeps):
+            if free[s, n_obstacles]:
+                continue
+            for c in range(sweep_start[s], sweep_start[s + 1]):
+                rot, org = rotations[rotation_index[c]], origins[origin_index[c]]
+                w, d = widths[c], depths[c]
+                for k in range(3):
+                    ln[k] = rot[0, k] * plane[0] + rot[1, k] * plane[1] + rot[2, k] * plane[2]
+                lowest = np.inf
+                for v in range(hull.shape[0]):
+                    x = hull[v, 0] + hull[v, 4] * d
+                    y = hull[v, 1] + hull[v, 3] * w / 2.0
+                    lowest = min(lowest, ln[0] * x + ln[1] * y + ln[2] * hull[v, 2])
+                if lowest + org[0] * plane[0] + org[1] * plane[1] + org[2] * plane[2] \
+                        + plane[3] < 0.0:
+                    status[c] = HIT
     # consecutive poses at one grasp point and rotation (the depths of a candidate) form a
     # group, poses c .. group_end[c] - 1 from c on
     group_end = np.empty(n_poses, np.int64)
@@ -398,17 +512,23 @@ def scene_status(rotations, rotation_index, origins, origin_index, widths, depth
     unknown = np.zeros(n_poses, np.bool_)
     swept_centres, swept_halves, swept_mid = np.empty((n_boxes, 3)), np.empty((n_boxes, 3)), \
         np.empty(3)
-    # obstacle by obstacle (its arrays taken out of the typed lists once), each pose tested
+    # obstacle by obstacle (its arrays taken out of the concatenations once), each pose tested
     # until its first hit: the obstacles in order, as pose by pose
     for m in range(n_obstacles):
-        values, origin, spacing = field_values[m], field_origin[m], field_spacing[m]
+        values = field_values[field_start[m]:field_start[m + 1]].reshape(
+            (field_shape[m, 0], field_shape[m, 1], field_shape[m, 2]))
+        origin, spacing = field_origin[m], field_spacing[m]
         slack_low, slack_high = field_slack[m, 0], field_slack[m, 1]
         low, high, scale = field_bounds[m, 0], field_bounds[m, 1], field_scale[m]
         g = m if exact else 0
-        vertices, faces, bounds = mesh_vertices[g], mesh_faces[g], mesh_bounds[g]
+        g1 = g + 1 if exact else 0
+        vertices = mesh_vertices[vertex_start[g]:vertex_start[g1]]
+        faces = mesh_faces[face_start[g]:face_start[g1]]
+        bounds = mesh_bounds[face_start[g]:face_start[g1]]
         cells_origin, cells_spacing, cells_shape = grid_origin[g], grid_spacing[g], \
             grid_shape[g]
-        cells_start, cells_items = grid_start[g], grid_items[g]
+        cells_start = grid_start[cell_start[g]:cell_start[g1]]
+        cells_items = grid_items[item_start[g]:item_start[g1]]
         # per triangle the last exact test that looked at it (the last entry counts the tests)
         tested = np.zeros(len(faces) + 1, np.int64)
         pose, sphere = obstacle_poses[m], obstacle_spheres[m]
@@ -419,61 +539,66 @@ def scene_status(rotations, rotation_index, origins, origin_index, widths, depth
         # once a pose of a group is clear of the obstacle, the boxes swept over the openings
         # and depths of the rest of the group are tried, once: clear, they clear all of them
         tried_group, cleared_until = -1, -1
-        for c in range(n_poses):
-            if status[c] == HIT or c < cleared_until:
+        for s in range(n_sweeps):
+            if free[s, m]:
                 continue
-            rot, org = rotations[rotation_index[c]], origins[origin_index[c]]
-            w, d = widths[c], depths[c]
-            radius = _boxes_over(boxes, w, w, d, d, centres, halves, mid)
-            gap = 0.0
-            for k in range(3):
-                world[k] = org[k] + rot[k, 0] * mid[0] + rot[k, 1] * mid[1] \
-                    + rot[k, 2] * mid[2]
-                gap += (world[k] - sphere[k]) ** 2
-            if np.sqrt(gap) >= radius + sphere[3]:
-                continue
-            _obstacle_map(pose, rot, org, turn, shift)
-            # the sphere around all boxes first: most far pairs end here
-            sx, sy, sz = _to_obstacle(turn, shift, mid[0], mid[1], mid[2])
-            lower, _, _ = _field_bounds(values, origin, spacing, slack_low, slack_high, low,
-                                        high, scale, sx, sy, sz)
-            if lower > radius:
-                continue
-            if _holds_witness(witnesses, min(known, WITNESSES), turn, shift, centres, halves):
-                pair[c, m] = HIT
-                status[c] = HIT
-                continue
-            result = _pair_status(values, origin, spacing, slack_low, slack_high, low, high,
-                                  scale, turn, shift, centres, halves, levels, solid, stack,
-                                  exact, vertices, faces, bounds, cells_origin, cells_spacing,
-                                  cells_shape, cells_start, cells_items, corners, tested, found)
-            pair[c, m] = result
-            if result == HIT:
-                if solid:  # only solid boxes' hits hold a point of the obstacle
-                    witnesses[known % WITNESSES] = found
-                    known += 1
-                status[c] = HIT
-            elif result == UNKNOWN:
-                unknown[c] = True
-            elif group_end[c] - c > 2 and tried_group != group_end[c]:
-                tried_group = group_end[c]
-                w_lo, w_hi = widths[c + 1], widths[c + 1]
-                d_lo, d_hi = depths[c + 1], depths[c + 1]
-                for later in range(c + 2, group_end[c]):
-                    w_lo, w_hi = min(w_lo, widths[later]), max(w_hi, widths[later])
-                    d_lo, d_hi = min(d_lo, depths[later]), max(d_hi, depths[later])
-                _boxes_over(boxes, w_lo, w_hi, d_lo, d_hi, swept_centres, swept_halves,
-                            swept_mid)
-                swept = _pair_status(values, origin, spacing, slack_low, slack_high, low, high,
-                                     scale, turn, shift, swept_centres, swept_halves, levels,
-                                     solid, stack, exact, vertices, faces, bounds, cells_origin,
-                                     cells_spacing, cells_shape, cells_start, cells_items,
-                                     corners, tested, found)
-                if swept == FREE:
-                    cleared_until = group_end[c]
-                elif swept == HIT and solid:  # says nothing of a pose; the witness holds a
-                    witnesses[known % WITNESSES] = found  # point of the obstacle
-                    known += 1
+            for c in range(sweep_start[s], sweep_start[s + 1]):
+                if status[c] == HIT or c < cleared_until:
+                    continue
+                rot, org = rotations[rotation_index[c]], origins[origin_index[c]]
+                w, d = widths[c], depths[c]
+                radius = _boxes_over(boxes, w, w, d, d, centres, halves, mid)
+                gap = 0.0
+                for k in range(3):
+                    world[k] = org[k] + rot[k, 0] * mid[0] + rot[k, 1] * mid[1] \
+                        + rot[k, 2] * mid[2]
+                    gap += (world[k] - sphere[k]) ** 2
+                if np.sqrt(gap) >= radius + sphere[3]:
+                    continue
+                _obstacle_map(pose, rot, org, turn, shift)
+                # the sphere around all boxes first: most far pairs end here
+                sx, sy, sz = _to_obstacle(turn, shift, mid[0], mid[1], mid[2])
+                lower, _, _ = _field_bounds(values, origin, spacing, slack_low, slack_high, low,
+                                            high, scale, sx, sy, sz)
+                if lower > radius:
+                    continue
+                if _holds_witness(witnesses, min(known, WITNESSES), turn, shift, centres,
+                                  halves):
+                    pair[c, m] = HIT
+                    status[c] = HIT
+                    continue
+                result = _pair_status(values, origin, spacing, slack_low, slack_high, low,
+                                      high, scale, turn, shift, centres, halves, levels, solid,
+                                      stack, exact, vertices, faces, bounds, cells_origin,
+                                      cells_spacing, cells_shape, cells_start, cells_items,
+                                      corners, tested, found)
+                pair[c, m] = result
+                if result == HIT:
+                    if solid:  # only solid boxes' hits hold a point of the obstacle
+                        witnesses[known % WITNESSES] = found
+                        known += 1
+                    status[c] = HIT
+                elif result == UNKNOWN:
+                    unknown[c] = True
+                elif group_end[c] - c > 2 and tried_group != group_end[c]:
+                    tried_group = group_end[c]
+                    w_lo, w_hi = widths[c + 1], widths[c + 1]
+                    d_lo, d_hi = depths[c + 1], depths[c + 1]
+                    for later in range(c + 2, group_end[c]):
+                        w_lo, w_hi = min(w_lo, widths[later]), max(w_hi, widths[later])
+                        d_lo, d_hi = min(d_lo, depths[later]), max(d_hi, depths[later])
+                    _boxes_over(boxes, w_lo, w_hi, d_lo, d_hi, swept_centres, swept_halves,
+                                swept_mid)
+                    swept = _pair_status(values, origin, spacing, slack_low, slack_high, low,
+                                         high, scale, turn, shift, swept_centres, swept_halves,
+                                         levels, solid, stack, exact, vertices, faces, bounds,
+                                         cells_origin, cells_spacing, cells_shape, cells_start,
+                                         cells_items, corners, tested, found)
+                    if swept == FREE:
+                        cleared_until = group_end[c]
+                    elif swept == HIT and solid:  # says nothing of a pose; the witness holds
+                        witnesses[known % WITNESSES] = found  # a point of the obstacle
+                        known += 1
     for c in range(n_poses):
         if unknown[c] and status[c] != HIT:
             status[c] = UNKNOWN
