@@ -52,7 +52,9 @@ def resolve_models(config: RenderConfig) -> list[Path]:
             raise InputError(folder, "model folder not found")
         found = list_models(folder)
         if not found:
-            raw = any(path.suffix.lower() in MESH_SUFFIXES for path in folder.rglob("*"))
+            # a raw tree: <category>/<instance>.<mesh> or <category>/<instance>/<file>.<mesh>
+            raw = any(path.suffix.lower() in MESH_SUFFIXES
+                      for pattern in ("*/*", "*/*/*") for path in folder.glob(pattern))
             raise InputError(folder, (
                 "holds raw meshes, not normalised models: normalise them first "
                 f"(`kgdata normalize {folder} --out MODELS`, then render MODELS; or a recipe "

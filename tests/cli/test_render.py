@@ -37,7 +37,7 @@ def test_render_takes_a_pipeline_recipes_models_from_its_normalize_stage(tmp_pat
     link_sample_meshes(tmp_path / "run" / "models", ("can/can_001",))  # raw, not normalised
     result = runner.invoke(app, command)
     words = " ".join(result.output.split())
-    assert result.exit_code == 1 and "holds raw meshes, not normalised models" in words, words
+    assert result.exit_code == 2 and "holds raw meshes, not normalised models" in words, words
     shutil.rmtree(tmp_path / "run" / "models")
     run_normalize(NormalizeConfig(), tmp_path / "raw", tmp_path / "run" / "models",
                   LocalExecutor(1))
