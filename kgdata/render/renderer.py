@@ -9,7 +9,8 @@ place where OpenCV and OpenGL camera axes meet. Two rasterisations per frame, bo
 unlit (pyrender's lit PBR shader costs ~5x a flat pass on llvmpipe):
 
 - ``instances``: pyrender's segmentation pass (no multisampling): object index + 1 per pixel
-  and the depth of the surface at the pixel centre;
+  and the depth of the surface at the pixel centre, the labels' one geometry pass (the mask,
+  the depth and the NOCS map all come from it);
 - ``normals``: vertex colours = (object-frame vertex normal + 1) / 2, 4x multisampled, RGBA
   over a transparent background (premultiplied: alpha is the silhouette coverage).
 
@@ -23,10 +24,13 @@ and, for shadows, a depth-only pass from an orthographic camera looking along th
 it and back).
 
 Read-back: pyrender resolves and reads the colour and the depth buffer after every pass and
-linearises the depth for a perspective camera. The colour passes need no depth and the light
-pass needs its raw window depth (orthographic), so :func:`read_only_what_is_needed` hooks the
-read-back of pyrender 0.1.45's ``Renderer._read_main_framebuffer`` (the one place it does this)
-for those two kinds of pass; the instance pass keeps pyrender's own read.
+linearises the depth for a perspective camera. None of the passes needs all of that, so
+:func:`read_only_what_is_needed` hooks the read-back of pyrender 0.1.45's
+``Renderer._read_main_framebuffer`` (the one place it does this): the colour passes read
+their resolved colour only, the light pass its raw window depth (orthographic), and the
+instance pass (:func:`read_labels`) its depth, then the colour resolved and one channel read
+over the box of the pixels the depth shows covered only, the depth linearised on those pixels
+only: pyrender's own ids and depths, pixel for pixel (``tests/render/test_renderer.py``).
 
 Shading with randomised lights and materials is computed from the normal and albedo passes
 (:mod:`kgdata.render.shading`); the NOCS map exactly from the instance pass
@@ -52,10 +56,11 @@ from kgdata.render.materials import albedo_mesh  # noqa: E402
 #: OpenCV camera axes (x right, y down, z forward) -> OpenGL camera axes (x right, y up, z back).
 _CV_TO_GL = np.diag([1.0, -1.0, -1.0, 1.0])
 _Z_NEAR, _Z_FAR = 0.05, 20.0
-#: Render-flag bits pyrender does not use: read back the colour only / the window depth only.
-_COLOR_ONLY, _WINDOW_DEPTH = 1 << 20, 1 << 21
+#: Render-flag bits pyrender does not use: read back the colour only / the window depth only /
+#: the labels (:func:`read_labels`).
+_COLOR_ONLY, _WINDOW_DEPTH, _LABELS = 1 << 20, 1 << 21, 1 << 22
 _FLAT = pyrender.RenderFlags.FLAT | pyrender.RenderFlags.RGBA | _COLOR_ONLY
-_SEG = pyrender.RenderFlags.SEG
+_SEG = pyrender.RenderFlags.SEG | _LABELS
 _DEPTH = pyrender.RenderFlags.DEPTH_ONLY | _WINDOW_DEPTH
 
 
@@ -70,12 +75,17 @@ def read_only_what_is_needed(offscreen: pyrender.OffscreenRenderer) -> None:
     With ``_COLOR_ONLY`` in the flags a pass returns ``(color, None)``: (H, W, 4) uint8 RGBA,
     the multisampled colour resolved as pyrender resolves it, no depth resolved or read; with
     ``_WINDOW_DEPTH`` it returns the (H, W) float32 window depth in [0, 1] (1 = nothing),
-    not linearised. Other passes go through pyrender's read unchanged.
+    not linearised; with ``_LABELS`` (a pass without multisampling: ``SEG``) it returns
+    :func:`read_labels`' ``(red, depth)``. Other passes go through pyrender's read unchanged.
     """
     inner = offscreen._renderer
     read_both = inner._read_main_framebuffer
 
     def read(scene, flags):
+        if flags & _LABELS:
+            camera = scene.main_camera_node.camera
+            return read_labels(inner._main_fb_ms, inner._main_fb, *inner._main_fb_dims,
+                               camera.znear, camera.zfar)
         if not flags & (_COLOR_ONLY | _WINDOW_DEPTH):
             return read_both(scene, flags)
         width, height = inner._main_fb_dims
@@ -93,6 +103,45 @@ def read_only_what_is_needed(offscreen: pyrender.OffscreenRenderer) -> None:
         return (image, None) if channels == 4 else image
 
     inner._read_main_framebuffer = read
+
+
+def read_labels(multisampled: int, resolved: int, width: int, height: int, near: float,
+                far: float) -> tuple[np.ndarray, np.ndarray]:
+    """The red channel and the linear depth of a pass drawn without multisampling.
+
+    ``multisampled`` and ``resolved``: pyrender's framebuffers (4x, drawn into, and single
+    sample, read from), ``width`` x ``height`` pixels. The depth is resolved and read, then
+    the colour is resolved and its red channel read only over the box of the pixels drawn
+    (window depth < 1: nothing is drawn elsewhere, the clear colour's red is 0).
+
+    Returns (H, W) uint8 red (rows top first) and (H, W) float32 depth (m) along the optical
+    axis, ``2 n f / (f + n − d (f − n))`` of the window depth mapped to ``d`` in [−1, 1], for
+    a perspective camera with clip planes ``near``, ``far`` (m), in pyrender's float32
+    arithmetic, on the drawn pixels only; 0 elsewhere.
+    """
+    GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, multisampled)
+    GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, resolved)
+    GL.glBlitFramebuffer(0, 0, width, height, 0, 0, width, height, GL.GL_DEPTH_BUFFER_BIT,
+                         GL.GL_NEAREST)
+    GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, resolved)
+    window = GL.glReadPixels(0, 0, width, height, GL.GL_DEPTH_COMPONENT, GL.GL_FLOAT)
+    window = np.frombuffer(window, np.float32).reshape(height, width)  # rows bottom first
+    drawn = window != 1.0
+    red = np.zeros((height, width), np.uint8)
+    depth = np.zeros((height, width), np.float32)
+    if drawn.any():
+        rows, cols = np.flatnonzero(drawn.any(axis=1)), np.flatnonzero(drawn.any(axis=0))
+        y0, y1, x0, x1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+        GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, multisampled)
+        GL.glBlitFramebuffer(x0, y0, x1, y1, x0, y0, x1, y1, GL.GL_COLOR_BUFFER_BIT,
+                             GL.GL_LINEAR)
+        GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, resolved)
+        GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 1)
+        box = GL.glReadPixels(x0, y0, x1 - x0, y1 - y0, GL.GL_RED, GL.GL_UNSIGNED_BYTE)
+        red[y0:y1, x0:x1] = np.frombuffer(box, np.uint8).reshape(y1 - y0, x1 - x0)
+        ndc = 2.0 * window[drawn] - 1.0
+        depth[drawn] = (2.0 * near * far) / (far + near - ndc * (far - near))
+    return red[::-1].copy(), depth[::-1].copy()
 
 
 def one_rasteriser_thread_per_worker() -> None:
@@ -218,8 +267,7 @@ class SceneRenderer:
             (H, W) float32 metres along the optical axis at pixel centres, 0 where no object.
         """
         seg_map = {node: [index + 1] * 3 for index, node in enumerate(self._objects)}
-        ids, depth = self._renderer.render(self._scene, flags=_SEG, seg_node_map=seg_map)
-        return np.ascontiguousarray(ids[..., 0]), depth
+        return self._renderer.render(self._scene, flags=_SEG, seg_node_map=seg_map)
 
     def _flat_pass(self, nodes: list[pyrender.Node | None], hidden: list[pyrender.Node | None],
                    window: tuple[int, int, int, int] | None) -> np.ndarray:

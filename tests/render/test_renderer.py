@@ -100,3 +100,38 @@ def test_depth_of_a_plane_at_known_distance():
     error_mm = np.abs(depth - expected) * 1000
     print(f"\nplane depth error: max {error_mm.max():.3f} mm")
     assert error_mm.max() < 1.0
+
+
+def test_instance_pass_gives_pyrenders_own_segmentation_ids_and_depths_pixel_for_pixel():
+    import pyrender
+
+    from kgdata.render.pool import worker_renderer
+
+    k = Intrinsics(577.5, 577.5, 319.5, 239.5, 640, 480)
+    renderer = worker_renderer(640, 480)
+    renderer.set_intrinsics(k)
+    meshes = [trimesh.creation.icosphere(3, 0.08), trimesh.creation.box((0.1, 0.2, 0.05)),
+              trimesh.creation.cylinder(0.04, 0.25), trimesh.creation.annulus(0.03, 0.06, 0.1)]
+    renderer.set_objects(meshes)
+    seg_map = {node: [index + 1] * 3 for index, node in enumerate(renderer._objects)}
+    rng = np.random.default_rng(4)
+    covered = []
+    for _ in range(6):  # overlapping, tilted, some cut by the image border
+        for index in range(len(meshes)):
+            pose = trimesh.transformations.random_rotation_matrix(rng.random(3))
+            pose[:3, 3] = [rng.uniform(-0.35, 0.35), rng.uniform(-0.25, 0.25),
+                           rng.uniform(0.4, 0.9)]
+            renderer.set_pose(index, pose)
+        ids, depth = renderer.render_instances()
+        # without the kgdata flags the pass goes through pyrender's own resolve and read-back
+        theirs, their_depth = renderer._renderer.render(
+            renderer._scene, flags=pyrender.RenderFlags.SEG, seg_node_map=seg_map)
+        assert ids.dtype == np.uint8 and depth.dtype == np.float32
+        np.testing.assert_array_equal(ids, theirs[..., 0])
+        np.testing.assert_array_equal(depth, their_depth)
+        covered.append(set(np.unique(ids)))
+    assert all(len(c) >= 3 for c in covered)  # background and at least two objects each time
+    for index in range(len(meshes)):
+        renderer.set_pose(index, None)
+    ids, depth = renderer.render_instances()
+    assert not ids.any() and not depth.any()
