@@ -1,9 +1,12 @@
-"""How far rendered objects are from real ones: a real-vs-rendered discriminator.
+"""How far rendered objects are from real ones: a real-vs-rendered discriminator, judged on
+the labelled reference and anchored by NOCS's own CAMERA25 renders.
 
-Real crops: objects standing on the table in the real tabletop frames of the shared data
-(background points 1-30 cm above the RANSAC table plane, connected components of >= 400 px
-inside the table's image region). Rendered crops, two sets, composited on the same
-backgrounds, one crop per visible instance (>= 400 px):
+Real crops: the NOCS-category objects (bottle, bowl, camera, can, laptop, mug) of the labelled
+tabletop frames (``rgbd/uoc_tabletop_demo/objects/objects.json`` and its label images) and the
+REAL275 instances of ``nocs_released/Real`` (their masks). Anchor: the labelled instances of
+NOCS's CAMERA25 frames in ``nocs_released/CAMERA``, scored by the same classifier against the
+same real crops in the same run (what the field trains on today). Rendered crops, two sets,
+composited on the shared tabletop backgrounds, one crop per visible instance (>= 400 px):
 
     samples    kgdata's committed samples (procedural category meshes with their procedural
                materials baked into textures, vertex colours or MTL colours)
@@ -12,32 +15,30 @@ backgrounds, one crop per visible instance (>= 400 px):
                stand physically in the real frames (MANIFEST: the turquoise bowl, the YCB
                tomato soup can), so no real crop shows an object that is rendered
 
-Both: the bounding box grown by 15 %, at native resolution. Features a practitioner would
+Crops: the bounding box grown by 15 %, at native resolution. Features a practitioner would
 try first: HSV colour histograms, gradient-magnitude and orientation histograms, uniform
 rotation-invariant local binary patterns. Classifier: standardised 5-fold cross-validated
 logistic regression (scikit-learn) on as many rendered crops as real ones, drawn anew for each
-of ``REPEATS`` shuffles of the folds (equal classes: the score must not grow with the number
-of crops a render gives); the score is the balanced accuracy (50 % = indistinguishable), mean
-± standard deviation over the shuffles;
-for the full appearance also per feature group alone (colour, gradient magnitude,
-orientation, LBP). Each step is rendered with ``--seeds`` render seeds (other placements,
-materials and lights; the real crops stay the same): the score printed is the mean over the
-seeds ± their spread, which is the figure to compare changes by (from one seed to the next the
-score moves by 1-3 points, more than over fold shuffles). Printed per set for each appearance
-step, each including the ones before:
+of ``REPEATS`` shuffles of the folds (equal classes); the score is the balanced accuracy (50 %
+= indistinguishable). Each step is rendered with ``--seeds`` render seeds: the score printed
+is the mean over the seeds ± their spread. Steps, each including the ones before:
 
-    flat       one random albedo per object (before issue 10), hard edges, no shadows
-    textured   the models' textures / procedural materials
+    flat       one random albedo per object, hard edges, no shadows, colours clipped
+    textured   the models' appearance (procedural materials where it is unknown or missing)
     lighting   + light levels and colour matched to the background's table
     shadows    + sun shadows on the table and on each other
-    full       + anti-aliased silhouettes and the background camera's look
+    look       + anti-aliased silhouettes and the background camera's look (before issue 23)
+    exposure   + the frame's white level and the highlight shoulder instead of a clip
+    full       + contact occlusion between the objects and the table
 
-For the full appearance the object pixels' statistics are printed beside the real objects'
-(HSV saturation and value, the shares of near-clipped (V >= 240) and near-black (V < 32)
-pixels, luminance percentiles), to show what the classifier can and cannot lean on.
+Beside each score, of the object pixels and regions, for the real objects, CAMERA25 and every
+step: the flat-clipped share (pixels whose 5x5 block is clipped, every channel >= 250), the
+contact band (median linear luminance of the table 1-6 px outside the object over that
+14-24 px outside; below 1: the table darkens at the object) and the luminance spread inside
+(p90 - p10 of the object's luminance, 8-bit levels).
 
     KGDATA_TEST_DATA=../shared/data .venv/bin/python bench/appearance.py [--frames 24]
-        [--seeds 3] [--figure crops.png]
+        [--seeds 3] [--steps flat ... full] [--figure crops.png]
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ import os
 import shutil
 import tempfile
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
@@ -60,22 +62,14 @@ from sklearn.pipeline import make_pipeline  # noqa: E402
 from sklearn.preprocessing import StandardScaler  # noqa: E402
 
 from kgdata.batch.executors import LocalExecutor  # noqa: E402
-from kgdata.color import LUMA  # noqa: E402
+from kgdata.color import LUMA, to_linear  # noqa: E402
 from kgdata.config import (  # noqa: E402
     LightConfig,
     NormalizeConfig,
-    PlaneConfig,
     RenderConfig,
     SensorConfig,  # noqa: E402
 )
 from kgdata.normalize.stage import run_normalize  # noqa: E402
-from kgdata.render.background import (  # noqa: E402
-    find_backgrounds,
-    find_plane,
-    load_background,
-    support_region,
-)
-from kgdata.render.camera import backproject  # noqa: E402
 from kgdata.render.stage import run_render  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -105,56 +99,113 @@ def thumbnail(image: np.ndarray) -> np.ndarray:
     return cv2.resize(image, (CROP, CROP), interpolation=cv2.INTER_AREA)
 
 
-def real_crops() -> tuple[list[np.ndarray], np.ndarray]:
-    """Crops of the real objects standing on the tables, and their (N, 3) uint8 object
-    pixels."""
-    crops, pixels = [], []
-    for folder in TABLETOPS:
-        for source in find_backgrounds(DATA / "rgbd" / folder):
-            background = load_background(source, 640, 480)
-            plane = find_plane(background, PlaneConfig(), np.random.default_rng(0))
-            support = support_region(background, plane, PlaneConfig())
-            height = plane.signed_distance(backproject(background.depth, background.intrinsics))
-            above = (background.depth > 0) & (height > 0.01) & (height < 0.3)
-            hull = cv2.convexHull(np.argwhere(support.mask)[:, ::-1].astype(np.int32))
-            region = np.zeros(above.shape, np.uint8)
-            cv2.fillConvexPoly(region, hull, 1)
-            above &= region.astype(bool)
-            above = cv2.morphologyEx(above.astype(np.uint8), cv2.MORPH_OPEN,
-                                     np.ones((5, 5), np.uint8))
-            count, labels, stats, _ = cv2.connectedComponentsWithStats(above)
-            for label in range(1, count):
-                if stats[label, cv2.CC_STAT_AREA] >= MIN_PX:
-                    crops.append(crop(background.color, labels == label))
-                    pixels.append(background.color[labels == label])
-    return crops, np.concatenate(pixels)
+#: The NOCS categories of the labelled reference (``objects.json`` also labels cups, clusters
+#: and other objects, which are no NOCS category).
+NOCS_CATEGORIES = ("bottle", "bowl", "camera", "can", "laptop", "mug")
+#: Channel level from which a pixel counts as clipped, and the block a flat clipped pixel's
+#: neighbourhood must fill (every pixel and channel clipped).
+CLIPPED, BLOCK = 250, 5
+#: The contact band just outside an object's footprint and the reference band beyond it (px
+#: outside the mask), whose median luminances are compared.
+BAND, FAR = (1, 6), (14, 24)
 
 
-def rendered_crops(out: Path) -> tuple[list[np.ndarray], np.ndarray]:
-    """Crops of the visible instances of a rendered dataset, and their (N, 3) uint8 object
-    pixels."""
-    crops, pixels = [], []
+@dataclass
+class Measures:
+    """What is counted of a set of object regions: crops, object pixels (N, 3) uint8, flat
+    clipped pixels, and per object the contact band's luminance ratio and the luminance
+    spread inside."""
+
+    crops: list = field(default_factory=list)
+    pixels: list = field(default_factory=list)
+    flat_clipped: int = 0
+    bands: list = field(default_factory=list)
+    spreads: list = field(default_factory=list)
+
+    def add(self, color: np.ndarray, mask: np.ndarray, others: np.ndarray) -> None:
+        """One object ``mask`` (H, W) bool of the RGB frame ``color``; ``others``: every
+        object pixel of the frame (kept out of the bands)."""
+        self.crops.append(crop(color, mask))
+        self.pixels.append(color[mask])
+        clipped = (color.min(axis=2) >= CLIPPED).astype(np.uint8)
+        flat = cv2.erode(clipped, np.ones((BLOCK, BLOCK), np.uint8)).astype(bool)
+        self.flat_clipped += int((flat & mask).sum())
+        luminance = to_linear(color.astype(np.float32) / 255.0) @ LUMA
+        self.spreads.append(float(np.subtract(*np.percentile(
+            (color[mask].astype(np.float64) @ LUMA), [90, 10]))))
+        rings = []
+        for lo, hi in (BAND, FAR):
+            ring = (cv2.dilate(mask.astype(np.uint8), np.ones((2 * hi + 1,) * 2, np.uint8))
+                    & ~cv2.dilate(mask.astype(np.uint8), np.ones((2 * lo + 1,) * 2, np.uint8)
+                                  ).astype(bool)).astype(bool) & ~others
+            rings.append(float(np.median(luminance[ring])) if ring.sum() > 20 else np.nan)
+        if np.isfinite(rings).all() and rings[1] > 0:
+            self.bands.append(rings[0] / rings[1])
+
+    def summary(self) -> str:
+        pixels = np.concatenate(self.pixels)
+        bands = np.array(self.bands)
+        hsv = cv2.cvtColor(pixels.reshape(-1, 1, 3), cv2.COLOR_RGB2HSV).reshape(-1, 3)
+        return (f"flat-clipped {100 * self.flat_clipped / len(pixels):5.2f} % of object px;  "
+                f"S {hsv[:, 1].mean():5.1f} V {hsv[:, 2].mean():5.1f};  "
+                f"contact band / beyond {np.median(bands):.3f} (p25-p75 "
+                f"{np.percentile(bands, 25):.2f}-{np.percentile(bands, 75):.2f});  luminance "
+                f"spread inside p90-p10 {np.median(self.spreads):5.1f} levels")
+
+
+def real_crops() -> Measures:
+    """The labelled reference: the NOCS-category objects of the tabletop frames'
+    ``objects/objects.json`` and the REAL275 instances of ``nocs_released/Real``."""
+    out = Measures()
+    folder = DATA / "rgbd" / "uoc_tabletop_demo"
+    labels = json.loads((folder / "objects" / "objects.json").read_text("utf-8"))["objects"]
+    for frame in sorted({o["frame"] for o in labels}):
+        color = cv2.imread(str(folder / frame))[:, :, ::-1]
+        regions = [o for o in labels if o["frame"] == frame]
+        label = cv2.imread(str(folder / "objects" / regions[0]["label_png"]),
+                           cv2.IMREAD_UNCHANGED)
+        for o in regions:
+            if o["category"] in NOCS_CATEGORIES:
+                out.add(color, label == o["id"], label > 0)
+    for meta in sorted((DATA / "nocs_released" / "Real").glob("*/*/*_meta.txt")):
+        prefix = str(meta)[: -len("_meta.txt")]
+        color = cv2.imread(prefix + "_color.png")[:, :, ::-1]
+        mask = cv2.imread(prefix + "_mask.png", cv2.IMREAD_UNCHANGED)
+        for line in meta.read_text().splitlines():
+            inst, cls = (int(v) for v in line.split()[:2])
+            if cls > 0 and (mask == inst).sum() >= MIN_PX:
+                out.add(color, mask == inst, mask != 255)
+    return out
+
+
+def camera_crops() -> Measures:
+    """NOCS's own CAMERA25 frames (``nocs_released/CAMERA``): its labelled instances (not the
+    distractors, class 0) of the frames whose colour image is there."""
+    out = Measures()
+    for meta in sorted((DATA / "nocs_released" / "CAMERA").glob("*/*/*_meta.txt")):
+        prefix = str(meta)[: -len("_meta.txt")]
+        if not Path(prefix + "_color.png").is_file():
+            continue
+        color = cv2.imread(prefix + "_color.png")[:, :, ::-1]
+        mask = cv2.imread(prefix + "_mask.png", cv2.IMREAD_UNCHANGED)[:, :, 2]
+        for line in meta.read_text().splitlines():
+            inst, cls = (int(v) for v in line.split()[:2])
+            if cls > 0 and (mask == inst).sum() >= MIN_PX:
+                out.add(color, mask == inst, mask != 255)
+    return out
+
+
+def rendered_crops(out: Path) -> Measures:
+    """The visible instances (>= ``MIN_PX``) of a rendered dataset."""
+    measures = Measures()
     for meta in sorted(out.glob("*/*_meta.txt")):
         prefix = str(meta)[: -len("_meta.txt")]
         color = cv2.imread(prefix + "_color.png")[:, :, ::-1]
         mask = cv2.imread(prefix + "_mask.png")[:, :, 2]
         for inst in np.unique(mask):
             if inst != 255 and (mask == inst).sum() >= MIN_PX:
-                crops.append(crop(color, mask == inst))
-                pixels.append(color[mask == inst])
-    return crops, np.concatenate(pixels)
-
-
-def pixel_statistics(pixels: np.ndarray) -> str:
-    """Saturation, value, clipped and black shares and luminance percentiles of (N, 3) uint8
-    RGB pixels, as one line."""
-    hsv = cv2.cvtColor(pixels.reshape(-1, 1, 3), cv2.COLOR_RGB2HSV).reshape(-1, 3)
-    value = hsv[:, 2].astype(np.float64)
-    luminance = pixels.astype(np.float64) @ LUMA
-    p5, p50, p95 = np.percentile(luminance, [5, 50, 95])
-    return (f"S {hsv[:, 1].mean():5.1f}  V {value.mean():5.1f}  V>=240 "
-            f"{100 * (value >= 240).mean():4.1f} %  V<32 {100 * (value < 32).mean():4.1f} %  "
-            f"luminance p5/50/95 {p5:3.0f} / {p50:3.0f} / {p95:3.0f}")
+                measures.add(color, mask == inst, mask != 255)
+    return measures
 
 
 def lbp_histogram(grey: np.ndarray) -> np.ndarray:
@@ -238,17 +289,22 @@ def scanned_models(out: Path) -> Path:
     return out
 
 
+#: Before issue 23: colours clipped at 1, no white level, no contact occlusion.
+_CLIP = dict(tone="clip", contact=0.0)
 STEPS = {
     "flat": dict(textures="flat", shadows=False, antialias=False,
-                 lights=LightConfig(match_background=False), sensor=SensorConfig(enabled=False)),
-    "textured": dict(textures="source", shadows=False, antialias=False,
-                     lights=LightConfig(match_background=False),
+                 lights=LightConfig(match_background=False, **_CLIP),
+                 sensor=SensorConfig(enabled=False)),
+    "textured": dict(shadows=False, antialias=False,
+                     lights=LightConfig(match_background=False, **_CLIP),
                      sensor=SensorConfig(enabled=False)),
-    "lighting": dict(textures="source", shadows=False, antialias=False,
+    "lighting": dict(shadows=False, antialias=False, lights=LightConfig(**_CLIP),
                      sensor=SensorConfig(enabled=False)),
-    "shadows": dict(textures="source", shadows=True, antialias=False,
+    "shadows": dict(shadows=True, antialias=False, lights=LightConfig(**_CLIP),
                     sensor=SensorConfig(enabled=False)),
-    "full": dict(textures="source", shadows=True, antialias=True),
+    "look": dict(shadows=True, antialias=True, lights=LightConfig(**_CLIP)),
+    "exposure": dict(shadows=True, antialias=True, lights=LightConfig(contact=0.0)),
+    "full": dict(shadows=True, antialias=True),
 }
 
 
@@ -256,68 +312,78 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=24)
     parser.add_argument("--seeds", type=int, default=3, help="render seeds per step")
+    parser.add_argument("--steps", nargs="+", choices=list(STEPS), default=list(STEPS))
     parser.add_argument("--figure", type=Path, default=None,
-                        help="write real (top) and rendered (samples, scanned: full "
+                        help="write real (top), CAMERA25 and rendered (samples, scanned: full "
                              "appearance, first seed) crops")
     args = parser.parse_args()
     if not (DATA / "rgbd").is_dir():
         raise SystemExit(f"shared data not found at {DATA} (set KGDATA_TEST_DATA)")
-    real, real_pixels = real_crops()
-    x_real = feature_matrix(real)
-    print(f"real crops: {len(real)} from {', '.join(TABLETOPS)}")
-    print(f"real     objects' pixels: {pixel_statistics(real_pixels)}")
+    real, camera = real_crops(), camera_crops()
+    x_real = feature_matrix(real.crops)
+    anchor, anchor_folds = discriminate(x_real, feature_matrix(camera.crops))
+    print(f"real crops: {len(real.crops)} (NOCS-category objects of uoc_tabletop_demo/objects "
+          f"+ REAL275 instances of nocs_released/Real)")
+    print(f"real      {real.summary()}")
+    print(f"CAMERA25  {camera.summary()}")
+    print(f"anchor: NOCS's CAMERA25 ({len(camera.crops)} crops), balanced accuracy "
+          f"{100 * anchor:5.1f} ± {100 * anchor_folds:.1f} % (fold shuffles)")
     seeds = range(5, 5 + args.seeds)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         sets = {"samples": REPO / "samples" / "meshes",
                 "scanned": scanned_models(tmp / "scanned_raw")}
         backgrounds = [DATA / "rgbd" / t for t in TABLETOPS]
-        fakes = {}
+        fakes, table = {}, {}
         for name, meshes in sets.items():
             run_normalize(NormalizeConfig(), meshes, tmp / name / "models", LocalExecutor(2),
                           figure=False)
-            results, x_fake = {}, {}
-            for step, options in STEPS.items():
-                start, scores, count = time.perf_counter(), [], 0
+            for step in args.steps:
+                start, scores = time.perf_counter(), []
                 for seed in seeds:
                     config = RenderConfig(models=[tmp / name / "models"],
                                           backgrounds=backgrounds, frames=args.frames,
                                           frames_per_scene=2, objects=4, min_visible_px=MIN_PX,
                                           placement_tries=400, seed=seed, contact_sheet=False,
-                                          **options)
+                                          **STEPS[step])
                     out = tmp / name / step / str(seed)
                     run_render(config, out, LocalExecutor(2))
                     fakes[name, step, seed] = rendered_crops(out)
-                    count += len(fakes[name, step, seed][0])
-                    x_fake[step, seed] = feature_matrix(fakes[name, step, seed][0])
-                    scores.append(discriminate(x_real, x_fake[step, seed]))
+                    scores.append(discriminate(x_real,
+                                               feature_matrix(fakes[name, step, seed].crops)))
                     shutil.rmtree(out)
                 means = np.array([m for m, _ in scores])
-                results[step] = float(means.mean())
-                print(f"{name:8s} {step:9s}: {count:4d} rendered crops over {len(seeds)} "
+                table[name, step] = (means.mean(), means.std())
+                merged = Measures()
+                for seed in seeds:
+                    part = fakes[name, step, seed]
+                    merged.crops += part.crops
+                    merged.pixels += part.pixels
+                    merged.flat_clipped += part.flat_clipped
+                    merged.bands += part.bands
+                    merged.spreads += part.spreads
+                print(f"{name:8s} {step:9s}: {len(merged.crops):4d} crops over {len(seeds)} "
                       f"seeds, balanced accuracy {100 * means.mean():5.1f} ± "
                       f"{100 * means.std():.1f} % (seeds: "
-                      f"{', '.join(f'{100 * m:.1f}' for m in means)}; fold shuffles ± "
-                      f"{100 * np.mean([s for _, s in scores]):.1f})  "
+                      f"{', '.join(f'{100 * m:.1f}' for m in means)})  "
                       f"({time.perf_counter() - start:.0f} s)")
-            full = [x_fake["full", seed] for seed in seeds]
-            groups = ", ".join(
-                f"{group} {100 * np.mean([discriminate(x_real, f, c)[0] for f in full]):.1f}"
-                for group, c in GROUPS.items())
-            pixels = np.concatenate([fakes[name, "full", seed][1] for seed in seeds])
-            steps = list(results)
-            lower = all(results[b] < results[a] for a, b in zip(steps, steps[1:], strict=False))
-            print(f"{name:8s} full appearance by feature group alone: {groups} %")
-            print(f"{name:8s} objects' pixels, full appearance: {pixel_statistics(pixels)}")
-            print(f"{name:8s} each step lower than the one before: {lower}; full appearance "
-                  f"{100 * results['full']:.1f} % (goal <= 70 %)")
+                print(f"{'':8s} {step:9s}  {merged.summary()}")
+        print("\n| step | samples | scanned meshes | CAMERA25 (anchor) |\n|---|---|---|---|")
+        for step in args.steps:
+            cells = " | ".join(f"{100 * table[n, step][0]:.1f} ± {100 * table[n, step][1]:.1f}"
+                               for n in sets)
+            print(f"| {step} | {cells} | {100 * anchor:.1f} |")
+        last = args.steps[-1]
+        print(f"goal: both sets below CAMERA25 ({100 * anchor:.1f} %): "
+              f"{all(table[n, last][0] < anchor for n in sets)}; samples <= 70 %: "
+              f"{table['samples', last][0] <= 0.70}")
         if args.figure is not None:
-            rows = [real] + [fakes[name, "full", seeds[0]][0] for name in sets]
+            rows = [real.crops, camera.crops] + [fakes[n, last, seeds[0]].crops for n in sets]
             count = min(12, *(len(r) for r in rows))
             image = np.vstack([np.hstack([thumbnail(c) for c in crops[:count]])
                                for crops in rows])
             cv2.imwrite(str(args.figure), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
-            print(f"figure: {args.figure} (rows: real, samples full, scanned full)")
+            print(f"figure: {args.figure} (rows: real, CAMERA25, samples, scanned; {last})")
 
 
 if __name__ == "__main__":

@@ -147,12 +147,12 @@ def random_lighting(rng: np.random.Generator, plane: Plane, config: LightConfig,
     linear light: objects neither glow nor sink), the ambient light comes from above with the
     table's bounce from below (``Lighting.up``, ``Lighting.ground``: that albedo), and the
     light colours lean towards the light's white balance measured in the frame by
-    ``config.white_balance`` (at most ±15 % per channel). The drawn albedo is raised to at
-    least ``luminance · white_albedo / white``: a white surface (``config.white_albedo``)
+    ``config.white_balance`` (at most ±15 % per channel). With ``config.tone`` =
+    ``shoulder`` the drawn albedo is raised to at least ``luminance · white_albedo / white``: a white surface (``config.white_albedo``)
     lit as the table then comes out no brighter than the frame's white level (its brightest
     real surfaces; a table bright beside them is a light table, not a strong light). Without
-    them the ambient light is uniform and the white level 1. With ``config.tone`` =
-    ``shoulder`` the tone curve's knee is ``config.knee`` times the white level.
+    them the ambient light is uniform and the white level 1. The tone curve's knee is
+    ``config.knee`` times the white level (``shoulder``), or 1 (``clip``).
     """
     normal = np.asarray(plane.normal)
     table_point = -plane.offset * normal  # the plane point nearest the camera
@@ -170,7 +170,8 @@ def random_lighting(rng: np.random.Generator, plane: Plane, config: LightConfig,
         return lighting
     luminance, balance, white = TableStatistics(*table)
     albedo = float(to_linear(np.float64(rng.uniform(*config.table_albedo))))
-    albedo = max(albedo, min(luminance * config.white_albedo / white, config.white_albedo))
+    if config.tone == "shoulder":
+        albedo = max(albedo, min(luminance * config.white_albedo / white, config.white_albedo))
     target = luminance / albedo
     total, _ = table_irradiance(lighting, plane)
     gain = target / max(total, 1e-6)
