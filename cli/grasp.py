@@ -17,6 +17,7 @@ from kgdata_cli.progress import (
     make_config,
     report_table,
     run_with_progress,
+    strict_flag,
 )
 
 app = typer.Typer(help="GraspNet-style grasp labels and point-wise graspness.",
@@ -27,8 +28,6 @@ app.add_typer(gripper_app, name="gripper")
 #: options of GraspObjectsConfig and GraspScenesConfig fields: help and default from the field
 option, default = config_fields(GraspObjectsConfig)
 scene_option, scene_default = config_fields(GraspScenesConfig)
-_STRICT = typer.Option("--strict/--keep-going", help="Stop at the first failure instead of going "
-                       "on.")
 
 
 def _run(title: str, out: Path, work) -> dict:
@@ -57,7 +56,7 @@ def objects(
     block_points: Annotated[int, option("block_points")] = default("block_points"),
     seed: Annotated[int, option("seed")] = default("seed"),
     workers: Workers = None,
-    strict: Annotated[bool, _STRICT] = False,
+    strict: strict_flag() = False,
 ) -> None:
     """Label every model with GraspNet-1Billion's semantics: per candidate and depth, the jaws
     close from +-max_width/2 towards the line's centre (dex-net's line of action), the
@@ -106,7 +105,7 @@ def scenes(
         "collision_scope"),
     figure: Annotated[bool, scene_option("figure")] = scene_default("figure"),
     workers: Workers = None,
-    strict: Annotated[bool, _STRICT] = False,
+    strict: strict_flag() = False,
 ) -> None:
     """Scene collision labels (the gripper against the other objects and the table) and
     point-wise graspness, carried onto the observed points of each instance; one unit per

@@ -15,6 +15,7 @@ from kgdata_cli.progress import (
     make_config,
     report_table,
     run_with_progress,
+    strict_flag,
 )
 
 app = typer.Typer(help="Read released datasets into kgdata runs.", no_args_is_help=True)
@@ -40,8 +41,7 @@ def nocs(
     model_points: Annotated[int, option("model_points")] = default("model_points"),
     seed: Annotated[int, option("seed")] = default("seed"),
     workers: Workers = None,
-    strict: Annotated[bool, typer.Option(
-        "--strict/--keep-going", help="Stop at the first failed frame.")] = False,
+    strict: strict_flag("frame") = False,
 ) -> None:
     """Write the released frames in kgdata's frame layout with _label.json poses.
 

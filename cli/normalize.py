@@ -17,6 +17,7 @@ from kgdata_cli.progress import (
     make_config,
     report_table,
     run_with_progress,
+    strict_flag,
 )
 
 #: options of NormalizeConfig fields: help and default from the field
@@ -40,8 +41,7 @@ def normalize(
     mesh_glob: Annotated[str | None, option("mesh_glob")] = default("mesh_glob"),
     seed: Annotated[int, option("seed")] = default("seed"),
     workers: Workers = None,
-    strict: Annotated[bool, typer.Option(
-        "--strict/--keep-going", help="Stop at the first failure instead of going on.")] = False,
+    strict: strict_flag() = False,
     figure: Annotated[bool, typer.Option(
         help="Write overview.png: three NOCS-coloured views of every model.")] = True,
 ) -> None:

@@ -23,6 +23,7 @@ from kgdata_cli.progress import (
     make_config,
     report_table,
     run_with_progress,
+    strict_flag,
 )
 
 #: options of PriorConfig fields: help and default from the field
@@ -41,8 +42,7 @@ class _BuildByDefault(TyperGroup):
 app = typer.Typer(cls=_BuildByDefault, no_args_is_help=True,
                   help="Categorical priors: KGM, mean-shape baseline and DPM per category.")
 
-Strict = Annotated[bool, typer.Option("--strict/--keep-going",
-                                      help="Stop at the first failed category.")]
+Strict = strict_flag("category")
 
 
 @app.command("build")

@@ -34,6 +34,14 @@ Workers = Annotated[int | None, typer.Option(min=1, help="Worker processes, at l
                                              "(default: all CPUs).")]
 
 
+def strict_flag(unit: str | None = None) -> Any:
+    """``--strict/--keep-going``, as every batch command takes it (default: keep going), for
+    work units called ``unit``: the type of the ``strict: bool`` parameter."""
+    what = "failure" if unit is None else f"failed {unit}"
+    return Annotated[bool, typer.Option("--strict/--keep-going",
+                                        help=f"Stop at the first {what} instead of going on.")]
+
+
 @contextlib.contextmanager
 def unit_progress(description: str) -> Iterator[tuple]:
     """A progress bar over work units: yields ``(on_start, on_result)`` callbacks."""

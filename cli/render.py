@@ -11,7 +11,7 @@ from pydantic import ValidationError
 from kgdata.config import validation_message
 from kgdata.errors import KgdataError
 from kgdata.pipeline.recipe import load_recipe, stage_config
-from kgdata_cli.progress import Workers, console, report_table, run_with_progress
+from kgdata_cli.progress import Workers, console, report_table, run_with_progress, strict_flag
 
 
 def render(
@@ -39,8 +39,7 @@ def render(
     depth_noise: Annotated[str | None, typer.Option(help="none or kinect.")] = None,
     seed: Annotated[int | None, typer.Option(help="Recipe seed.")] = None,
     workers: Workers = None,
-    strict: Annotated[bool, typer.Option(
-        "--strict/--keep-going", help="Stop at the first failed scene.")] = False,
+    strict: strict_flag("scene") = False,
 ) -> None:
     """Render composite RGB-D scenes: objects on the table of real backgrounds, NOCS format.
 

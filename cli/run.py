@@ -18,7 +18,7 @@ from kgdata.batch.executors import (
 )
 from kgdata.pipeline.recipe import load_recipe
 from kgdata.pipeline.run import run_recipe
-from kgdata_cli.progress import Workers, console, exit_codes, unit_progress
+from kgdata_cli.progress import Workers, console, exit_codes, strict_flag, unit_progress
 
 
 def run(
@@ -32,8 +32,7 @@ def run(
     scheduler: Annotated[str | None, typer.Option(
         help="Run on the Dask cluster of this scheduler, e.g. tcp://HOST:8786 (refused when "
              f"it does not answer within {SCHEDULER_TIMEOUT:g} s).")] = None,
-    strict: Annotated[bool, typer.Option(
-        "--strict/--keep-going", help="Stop at the first failure instead of going on.")] = False,
+    strict: strict_flag() = False,
     as_json: Annotated[bool, typer.Option(
         "--json", help="Print the run summary as JSON on stdout.")] = False,
 ) -> None:

@@ -15,6 +15,7 @@ from kgdata_cli.progress import (
     make_config,
     report_table,
     run_with_progress,
+    strict_flag,
 )
 
 #: options of ShardConfig fields: help and default from the field
@@ -60,8 +61,7 @@ def shard(
     compression: Annotated[str, option("compression")] = default("compression"),
     seed: Annotated[int, option("seed")] = default("seed"),
     workers: Workers = None,
-    strict: Annotated[bool, typer.Option(
-        "--strict/--keep-going", help="Stop at the first failed shard.")] = False,
+    strict: strict_flag("shard") = False,
 ) -> None:
     """Write one training sample per visible instance per frame into HDF5 shards.
 
