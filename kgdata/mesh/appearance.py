@@ -232,7 +232,8 @@ def clamp_albedo(appearance: Appearance) -> Appearance:
 
     A textured material's colour multiplies its texels; where that moves any texel, the colour
     is multiplied into the texture (and becomes white) so the bound holds for what is drawn.
-    Alpha is kept. The input is not modified.
+    Alpha is kept. The input is not modified. Texel counts cover the whole image, the unused
+    background of a texture atlas (often black) included.
     """
     counts = {"materials": 0, "texels": 0, "vertex_colors": 0}
     materials = []
@@ -505,6 +506,8 @@ def load_appearance(path: Path) -> SourceAppearance | None:
                 material = _material(visual, name, texture_name, usable, warnings)
                 record = mtl_records.get(name)
                 if record is not None:
+                    if record.kd is None and material.texture is not None:
+                        material.color[:3] = 1.0  # no Kd: the texture as it is (not trimesh's 0.4)
                     failed = None
                     if record.texture is not None and material.texture is None:
                         failed = failures.get(record.texture,

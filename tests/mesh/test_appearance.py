@@ -246,3 +246,12 @@ def test_scans_without_their_texture_are_unknown_and_complete_scans_known(test_d
     assert unknown.unknown_reasons() == ["textured_simple_reoriented.mtl: material "
                                          "material_0: texture texture_map.png is missing"]
     assert load_appearance(bowl).appearance.kind == "texture"
+
+
+def test_a_texture_without_kd_is_drawn_as_it_is_not_darkened_by_a_default(tmp_path):
+    mesh, uv = cylinder_with_uv()
+    write_obj_with_texture(tmp_path / "no_kd", mesh, uv, checker())
+    (tmp_path / "no_kd" / "model.mtl").write_text("newmtl mat\nmap_Kd texture.png\n")
+    appearance = load_appearance(tmp_path / "no_kd" / "model.obj").appearance
+    assert appearance.kind == "texture"
+    assert appearance.materials[0].color.tolist() == [1.0, 1.0, 1.0, 1.0]
