@@ -1,28 +1,37 @@
 """``grasp scenes`` per 5-object frame at the default label density and the full grid: the
-exact path against the fast one, same frames, same labels, one run.
+exact path against the fast one, same frames, same labels, one run, on cluttered and on sparse
+frames; and a new worker's first frame against its later ones.
 
 Five procedural objects (bottle, bowl, can, two mugs) labelled once at the default density and
-GraspNet's full grid (300 views x 12 angles x 4 depths; cached in ``--cache``), placed touching
-in a ring on a table, several frames, one process (1 core).
+GraspNet's full grid (300 views x 12 angles x 4 depths; cached in ``--cache``), several frames,
+one process (1 core), placed on a table
 
-- **Baseline, python-fcl** (written here, no kgdata code in the loop): what a practitioner
-  writes instead: per labelled instance a ``DynamicAABBTreeCollisionManager`` holding the other
-  objects' BVHs (built once per frame) and the table as an ``fcl.Halfspace`` (apart: a
-  half-space's infinite box crashes the AABB tree), one gripper BVH per opening and depth
-  (1 mm / 0.1 mm steps, built once), then ``fcl.collide`` with the table and
+- **cluttered**: touching, in a ring (0.075 m radius);
+- **sparse**: apart, in a ring of 0.2 m radius (no two bounding spheres meet), as most
+  CAMERA-style frames are.
+
+- **Baseline, python-fcl** (written here, no kgdata code in the loop; cluttered frames): what a
+  practitioner writes instead: per labelled instance a ``DynamicAABBTreeCollisionManager``
+  holding the other objects' BVHs (built once per frame) and the table as an ``fcl.Halfspace``
+  (apart: a half-space's infinite box crashes the AABB tree), one gripper BVH per opening and
+  depth (1 mm / 0.1 mm steps, built once), then ``fcl.collide`` with the table and
   ``manager.collide`` per candidate (the standard calls). Run on a random sample of each
   frame's candidates (``--sample``), scaled to the frame; its flags are compared with kgdata's.
 - **Baseline, kgdata exact** (``collision = "exact"``, the issue's reference): the same FCL
   models, a bounding-sphere broad phase, then ``fcl.collide`` for every (pose, obstacle) pair
   left; the table as an exact half-space test of the gripper's hull.
-- **kgdata** (``collision = "fast"``, the default): distance-field certificates and exact
-  triangle tests in compiled loops (``kgdata/grasp/scene_collision.py``); and with
-  ``collision_scope = "observed"`` only the candidates whose graspness reaches an observed
-  point.
+- **kgdata** (``collision = "fast"``, the default): one bound per (point, view) for the
+  candidates whose swept gripper clears an obstacle or the table, distance-field certificates
+  and exact triangle tests for the rest, in compiled loops
+  (``kgdata/grasp/scene_collision.py``); and with ``collision_scope = "observed"`` only the
+  candidates whose graspness reaches an observed point.
 
 All read the same per-model candidate tables (built once per model, timed apart and reported);
-the flags and graspness are compared. Also printed: the peak memory of the process (a
-grasp-scenes worker) and the camera25 recipe's graspness cost from the measured rate.
+the flags and graspness are compared. **First frame**: a new process (a worker started on a
+cluster, the model cache already in the output folder, the kernels in numba's cache) labels
+the cluttered frames; its first frame's seconds against the median of the others, and the
+stage report's compile time. Also printed: the peak memory of the process (a grasp-scenes
+worker) and the camera25 recipe's graspness cost from the measured rate.
 
 Run: ``.venv/bin/python bench/grasp_scenes.py [--frames 3] [--sample 20000] [--cache DIR]``.
 """
@@ -30,8 +39,11 @@ Run: ``.venv/bin/python bench/grasp_scenes.py [--frames 3] [--sample 20000] [--c
 from __future__ import annotations
 
 import argparse
+import json
 import resource
 import shutil
+import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -76,17 +88,23 @@ def labelled_models(cache: Path) -> list[Path]:
     return folders
 
 
-def cluttered_frames(root: Path, folders: list[Path], count: int) -> Path:
+def ring_frames(root: Path, folders: list[Path], count: int, radius: float) -> Path:
+    """``count`` frames of the objects in a ring of ``radius`` (m) on the table, jittered."""
     rng = np.random.default_rng(0)
     for frame in range(count):
         placements = []
-        for k, folder in enumerate(folders):  # a ring of touching neighbours
-            angle = 2 * np.pi * k / len(folders) + rng.uniform(-0.2, 0.2)
-            radius = 0.075 + rng.uniform(-0.01, 0.01)
-            placements.append((folder, on_table(folder, radius * np.cos(angle),
-                                                radius * np.sin(angle), rng.uniform(0, 6.28))))
+        for k, folder in enumerate(folders):
+            angle = 2 * np.pi * k / len(folders) + rng.uniform(-0.2, 0.2) * 0.075 / radius
+            distance = radius + rng.uniform(-0.01, 0.01)
+            placements.append((folder, on_table(folder, distance * np.cos(angle),
+                                                distance * np.sin(angle), rng.uniform(0, 6.28))))
         write_scene(root, placements, scene=0, frame=frame)
     return root
+
+
+def cluttered_frames(root: Path, folders: list[Path], count: int) -> Path:
+    """Frames of touching neighbours."""
+    return ring_frames(root, folders, count, 0.075)
 
 
 def timed(scenes: Path, labels: Path, out: Path, frames: int, **options) -> tuple[float, dict]:
@@ -179,6 +197,36 @@ def outputs(out: Path, frames: int) -> list[tuple[dict, dict]]:
     return result
 
 
+def worker_frames(scenes: Path, labels: Path, out: Path) -> dict:
+    """A new process labels the frames (fast path, 1 core): its report's per-frame seconds and
+    compile time."""
+    for scene in out.glob("0*"):
+        shutil.rmtree(scene)
+    code = ("import json, sys; sys.path.insert(0, sys.argv[1]); "
+            "from kgdata.batch.executors import LocalExecutor; "
+            "from kgdata.config import GraspScenesConfig; "
+            "from kgdata.grasp.stage import run_grasp_scenes; "
+            "r = run_grasp_scenes(GraspScenesConfig(figure=False), *sys.argv[2:5], "
+            "LocalExecutor(1)); "
+            "print(json.dumps({'frames': [f['seconds'] for f in r['frames'].values()], "
+            "'compile': r['compile_seconds']}))")
+    done = subprocess.run([sys.executable, "-c", code, str(REPO), str(scenes), str(labels),
+                           str(out)], capture_output=True, text=True, check=True)
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def compared(exact: list, fast: list) -> tuple[int, int, float]:
+    """(grid cells, cells equal, largest graspness gap) of two passes' outputs."""
+    cells = same = 0
+    for (_, e_c), (_, f_c) in zip(exact, fast, strict=True):
+        for key in e_c:
+            cells += e_c[key].size
+            same += int((e_c[key] == f_c[key]).sum())
+    gap = max(float(np.abs(e[0]["graspness"] - f[0]["graspness"]).max())
+              for e, f in zip(exact, fast, strict=True))
+    return cells, same, gap
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=3)
@@ -189,41 +237,43 @@ def main() -> None:
     args = parser.parse_args()
     clock = time.perf_counter()
     folders = labelled_models(args.cache)
+    labels = args.cache / "labels"
     print(f"labels ready ({time.perf_counter() - clock:.0f} s)")
     with tempfile.TemporaryDirectory() as tmp:
         scenes = cluttered_frames(Path(tmp) / "scenes", folders, args.frames)
+        sparse = ring_frames(Path(tmp) / "sparse", folders, args.frames, 0.2)
         out = Path(tmp) / "out"
         clock = time.perf_counter()
-        run_grasp_scenes(GraspScenesConfig(figure=False), scenes, args.cache / "labels",
-                         out, LocalExecutor(1))  # tables and fields once per model; compiles
+        run_grasp_scenes(GraspScenesConfig(figure=False), scenes, labels, out,
+                         LocalExecutor(1))  # tables and fields once per model; compiles
         first = time.perf_counter() - clock
-        exact_s, exact_report = timed(scenes, args.cache / "labels", out, args.frames,
-                                      collision="exact")
+        worker = worker_frames(scenes, labels, out)
+        exact_s, exact_report = timed(scenes, labels, out, args.frames, collision="exact")
         exact = outputs(out, args.frames)
-        fcl_s, fcl_same = fcl_baseline(scenes, args.cache / "labels", out, args.frames,
-                                       args.sample, np.random.default_rng(0))
-        fast_s, fast_report = timed(scenes, args.cache / "labels", out, args.frames)
+        fcl_s, fcl_same = fcl_baseline(scenes, labels, out, args.frames, args.sample,
+                                       np.random.default_rng(0))
+        fast_s, fast_report = timed(scenes, labels, out, args.frames)
         fast = outputs(out, args.frames)
-        seen_s, _ = timed(scenes, args.cache / "labels", out, args.frames,
-                          collision_scope="observed")
+        seen_s, _ = timed(scenes, labels, out, args.frames, collision_scope="observed")
         seen = outputs(out, args.frames)
-    cells = same = 0
-    for (_, e_c), (_, f_c) in zip(exact, fast, strict=True):
-        for key in e_c:
-            cells += e_c[key].size
-            same += int((e_c[key] == f_c[key]).sum())
-    graspness_gap = max(float(np.abs(e[0]["graspness"] - f[0]["graspness"]).max())
-                        for e, f in zip(exact, fast, strict=True))
-    seen_gap = max(float(np.abs(e[0]["graspness"] - s[0]["graspness"]).max())
-                   for e, s in zip(exact, seen, strict=True))
+        sparse_exact_s, sparse_report = timed(sparse, labels, out, args.frames,
+                                              collision="exact")
+        sparse_exact = outputs(out, args.frames)
+        sparse_fast_s, _ = timed(sparse, labels, out, args.frames)
+        sparse_fast = outputs(out, args.frames)
+    cells, same, graspness_gap = compared(exact, fast)
+    _, _, seen_gap = compared(exact, seen)
+    sparse_cells, sparse_same, sparse_gap = compared(sparse_exact, sparse_fast)
     frames = list(exact_report["frames"].values())
     candidates = sum(f["candidates"] for f in frames) / args.frames
     checks = sum(f["checks"] for f in frames) / args.frames
     fast_checks = sum(f["checks"] for f in fast_report["frames"].values()) / args.frames
+    sparse_checks = sum(f["checks"] for f in sparse_report["frames"].values()) / args.frames
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(f"5-object frame, default density, full grid, 1 core, {args.frames} frames, "
-          f"{candidates:,.0f} candidates per frame")
+    print(f"5-object frames, default density, full grid, 1 core, {args.frames} frames of each "
+          f"kind, {candidates:,.0f} candidates per frame")
     print(f"  first pass (tables, fields, compile; once per model): {first:.1f} s")
+    print("cluttered (touching):")
     print(f"  baseline, python-fcl manager:  {fcl_s:6.2f} s/frame (collision calls only, from "
           f"{args.sample:,} candidates per instance; flags equal to kgdata's on {fcl_same:.4%})")
     print(f"  baseline, kgdata exact FCL:    {exact_s:6.2f} s/frame ({checks:,.0f} FCL checks)")
@@ -233,11 +283,23 @@ def main() -> None:
           f"exact, {fcl_s / seen_s:5.1f}x python-fcl")
     print(f"  flags equal on {same / cells:.6%} of {cells:,} grid cells; graspness gap "
           f"{graspness_gap:.4f} (fast), {seen_gap:.4f} (observed scope)")
+    print("sparse (apart):")
+    print(f"  baseline, kgdata exact FCL:    {sparse_exact_s:6.2f} s/frame ({sparse_checks:,.0f} "
+          "FCL checks)")
+    print(f"  kgdata, fast:                  {sparse_fast_s:6.2f} s/frame  "
+          f"{sparse_exact_s / sparse_fast_s:5.1f}x exact")
+    print(f"  flags equal on {sparse_same / sparse_cells:.6%} of {sparse_cells:,} grid cells; "
+          f"graspness gap {sparse_gap:.4f}")
+    later = statistics.median(worker["frames"][1:]) if len(worker["frames"]) > 1 else None
+    print(f"new worker process, cluttered frames: first frame {worker['frames'][0]:.2f} s, "
+          + (f"median of the others {later:.2f} s ({worker['frames'][0] / later:.2f}x), "
+             if later else "")
+          + f"compile time in its report {worker['compile']:.2f} s")
     print(f"  peak memory of this worker: {peak:,.0f} MiB")
     for name, seconds in (("exact", exact_s), ("fast", fast_s), ("fast, observed", seen_s)):
         hours = CAMERA25_FRAMES * seconds / 3600
-        print(f"  camera25 graspness, {name}: {hours:,.0f} core-hours ({hours / 64:.1f} h on "
-              "64 cores; goal <= 100 core-hours in all)")
+        print(f"  camera25 graspness (cluttered frames), {name}: {hours:,.0f} core-hours "
+              f"({hours / 64:.1f} h on 64 cores)")
 
 
 if __name__ == "__main__":

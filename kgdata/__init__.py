@@ -11,6 +11,9 @@ try:
 except PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0.0.0+unknown"
 
+from kgdata.compiled import configure_cache  # noqa: E402
 from kgdata.errors import InputError, KgdataError  # noqa: E402
+
+configure_cache()  # before any kernel module imports numba
 
 __all__ = ["InputError", "KgdataError", "__version__"]

@@ -79,8 +79,9 @@ def batch_report(stage: str, results: list[UnitResult], source: Any, options: An
 
     Keys: ``stage``, ``source``, ``options`` (the config), ``kgdata_version``, ``counts``
     (done/skipped/failed), ``done`` and ``skipped`` (unit keys), ``failed`` ([{key, path,
-    reason}]), ``warnings`` ({key: [...]}), ``seconds``, ``timings`` ({key: {step: s}}) of the
-    units that report them. Stages add their own keys.
+    reason}]), ``warnings`` ({key: [...]}), ``seconds``, ``compile_seconds`` (the units' time
+    compiling numba kernels, summed over workers: 0 once they are cached), ``timings`` ({key:
+    {step: s}}) of the units that report them. Stages add their own keys.
     """
     from kgdata import __version__
 
@@ -95,6 +96,7 @@ def batch_report(stage: str, results: list[UnitResult], source: Any, options: An
         "failed": [failure_record(r) for r in results if r.status == "failed"],
         "warnings": {r.key: r.warnings for r in results if r.warnings},
         "seconds": round(seconds, 3),
+        "compile_seconds": round(sum(r.compile_seconds for r in results), 3),
         "timings": {r.key: {k: round(v, 4) for k, v in r.info["timings"].items()}
                     for r in results if r.status == "done" and "timings" in r.info},
     }

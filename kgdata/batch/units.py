@@ -8,6 +8,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from kgdata.compiled import compile_seconds
 from kgdata.errors import KgdataError, PathError
 
 Status = Literal["done", "skipped", "failed"]
@@ -33,6 +34,9 @@ class UnitResult:
         Non-fatal problems the unit reported.
     info
         Stage-specific figures (timings per step, sizes).
+    compile_seconds
+        Of ``seconds``, the time its worker spent compiling numba kernels (0 when they came
+        from the cache: :mod:`kgdata.compiled`).
     """
 
     key: str
@@ -42,11 +46,12 @@ class UnitResult:
     reason: str | None = None
     warnings: list[str] = field(default_factory=list)
     info: dict[str, Any] = field(default_factory=dict)
+    compile_seconds: float = 0.0
 
 
 def run_unit(fn: Callable[[Any], UnitResult], key: str, unit: Any) -> UnitResult:
     """Run ``fn(unit)``, turning any exception into a failed result (never raises)."""
-    start = time.perf_counter()
+    start, compiled = time.perf_counter(), compile_seconds()
     try:
         result = fn(unit)
     except PathError as exc:  # bad input, or an output that cannot be written
@@ -57,4 +62,5 @@ def run_unit(fn: Callable[[Any], UnitResult], key: str, unit: Any) -> UnitResult
         result = UnitResult(key, "failed", reason=f"unexpected {type(exc).__name__}: {exc}",
                             info={"traceback": traceback.format_exc()})
     result.seconds = time.perf_counter() - start
+    result.compile_seconds = compile_seconds() - compiled
     return result

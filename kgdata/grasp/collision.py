@@ -19,6 +19,9 @@ gripper's hull vertices, vectorised.
 
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass
+
 import numba
 import numpy as np
 import trimesh
@@ -219,51 +222,99 @@ def plane_collisions(geometry: GripperGeometry, plane: tuple[np.ndarray, float] 
     return heights.min(axis=1) + origins @ normal + offset < 0.0
 
 
-def _concatenated(arrays: list[np.ndarray], dtype, width: int | None = None
-                  ) -> tuple[np.ndarray, np.ndarray]:
+def _spans(arrays: list[np.ndarray], dtype, width: int | None = None
+           ) -> tuple[np.ndarray, np.ndarray]:
     """Arrays stacked along their first axis (flattened when ``width`` is None, else as rows
-    of ``width``) and the (len + 1,) int64 offsets of each in the result."""
+    of ``width``) and the (len, 2) int64 [start, stop) rows of each in the result."""
     parts = [np.ascontiguousarray(a, dtype).reshape((-1,) if width is None else (-1, width))
              for a in arrays]
-    start = np.zeros(len(parts) + 1, np.int64)
-    start[1:] = np.cumsum([len(p) for p in parts])
+    stop = np.cumsum([len(p) for p in parts], dtype=np.int64)
+    spans = np.column_stack([stop - [len(p) for p in parts], stop]).astype(np.int64)
     empty = np.zeros((0,) if width is None else (0, width), dtype)
-    return (np.concatenate(parts) if parts else empty), start
+    return (np.concatenate(parts) if parts else empty), spans.reshape(-1, 2)
+
+
+@dataclass(frozen=True)
+class ObstacleArrays:
+    """Obstacles' distance fields and triangle grids as the fast path's kernel reads them
+    (:func:`~kgdata.grasp.scene_collision.scene_status`): each array kind concatenated over
+    the obstacles, obstacle m's part at rows ``*_span[m]`` ((M, 2) int64 start, stop), the
+    per-obstacle rows beside. Plain arrays whatever the obstacles' number, so one compiled
+    signature serves every frame; made once per frame (:func:`obstacle_arrays`), and
+    :meth:`subset` picks a collider's obstacles without copying the concatenations."""
+
+    field_values: np.ndarray
+    field_span: np.ndarray
+    field_shape: np.ndarray
+    field_origin: np.ndarray
+    field_spacing: np.ndarray
+    field_slack: np.ndarray
+    field_bounds: np.ndarray
+    field_scale: np.ndarray
+    vertices: np.ndarray
+    vertex_span: np.ndarray
+    faces: np.ndarray
+    triangle_bounds: np.ndarray
+    face_span: np.ndarray
+    grid_origin: np.ndarray
+    grid_spacing: np.ndarray
+    grid_shape: np.ndarray
+    cells: np.ndarray
+    cell_span: np.ndarray
+    items: np.ndarray
+    item_span: np.ndarray
+
+    def subset(self, rows) -> ObstacleArrays:
+        """The obstacles at ``rows`` (indices), in that order."""
+        rows = np.asarray(rows, np.int64)
+        return dataclasses.replace(self, **{f.name: getattr(self, f.name)[rows]
+                                            for f in dataclasses.fields(self)
+                                            if f.name not in _SHARED})
+
+    def kernel_args(self) -> tuple:
+        """The arrays in ``scene_status``'s order."""
+        return tuple(getattr(self, f.name) for f in dataclasses.fields(self))
+
+
+#: The concatenations themselves (shared by every subset).
+_SHARED = ("field_values", "vertices", "faces", "triangle_bounds", "cells", "items")
+
+
+def obstacle_arrays(distance_fields: list, grids: list) -> ObstacleArrays:
+    """The :class:`ObstacleArrays` of one :class:`~kgdata.mesh.distance_field.DistanceField`
+    and one :class:`~kgdata.mesh.triangle_grid.TriangleGrid` per obstacle."""
+    values, field_span = _spans([f.values for f in distance_fields], np.float32)
+    vertices, vertex_span = _spans([g.vertices for g in grids], np.float64, 3)
+    faces, face_span = _spans([g.faces for g in grids], np.int32, 3)
+    bounds, _ = _spans([g.bounds for g in grids], np.float64, 6)
+    cells, cell_span = _spans([g.start for g in grids], np.int64)
+    items, item_span = _spans([g.items for g in grids], np.int32)
+    return ObstacleArrays(
+        values, field_span,
+        np.asarray([f.values.shape for f in distance_fields], np.int64).reshape(-1, 3),
+        np.asarray([f.origin for f in distance_fields], np.float64).reshape(-1, 3),
+        np.asarray([f.spacing for f in distance_fields], np.float64),
+        np.asarray([(f.slack_low, f.slack_high) for f in distance_fields],
+                   np.float64).reshape(-1, 2),
+        np.asarray([f.surface_bounds for f in distance_fields], np.float64).reshape(-1, 2, 3),
+        np.asarray([f.value_scale for f in distance_fields], np.float64),
+        vertices, vertex_span, faces, bounds, face_span,
+        np.asarray([g.origin for g in grids], np.float64).reshape(-1, 3),
+        np.asarray([g.spacing for g in grids], np.float64),
+        np.asarray([g.shape for g in grids], np.int64).reshape(-1, 3),
+        cells, cell_span, items, item_span)
 
 
 def _kernel_inputs(geometry: GripperGeometry, plane, poses: np.ndarray, centres: np.ndarray,
-                   radii: np.ndarray, fields: list, grids: list) -> tuple:
-    """The arrays :func:`~kgdata.grasp.scene_collision.scene_status` takes after the poses
-    (the obstacles' fields and grids concatenated: plain arrays, whatever their number, so
-    one compiled signature serves every frame)."""
+                   radii: np.ndarray, arrays: ObstacleArrays) -> tuple:
+    """The arrays :func:`~kgdata.grasp.scene_collision.scene_status` takes after the poses."""
     boxes = np.asarray([(*b.x, *b.beta, *b.y, *b.alpha, *b.z) for b in geometry.solids],
                        np.float64).reshape(-1, 10)
     hull = np.column_stack([geometry.hull_vertices, geometry.hull_alpha, geometry.hull_beta])
     plane_row = np.zeros(4) if plane is None else np.append(plane[0], plane[1])
     spheres = np.column_stack([centres, radii]).reshape(-1, 4)
-    values, field_start = _concatenated([f.values for f in fields], np.float32)
-    vertices, vertex_start = _concatenated([g.vertices for g in grids], np.float64, 3)
-    faces, face_start = _concatenated([g.faces for g in grids], np.int32, 3)
-    bounds, _ = _concatenated([g.bounds for g in grids], np.float64, 6)
-    cells, cell_start = _concatenated([g.start for g in grids], np.int64)
-    items, item_start = _concatenated([g.items for g in grids], np.int32)
-    # grid rows are read even without grids (the kernel then tests no triangle)
-    grid_rows = grids or [None]
     return (boxes, np.ascontiguousarray(hull, np.float64), plane_row, poses, spheres,
-            values, field_start,
-            np.asarray([f.values.shape for f in fields], np.int64).reshape(-1, 3),
-            np.asarray([f.origin for f in fields], np.float64).reshape(-1, 3),
-            np.asarray([f.spacing for f in fields], np.float64),
-            np.asarray([(f.slack_low, f.slack_high) for f in fields], np.float64).reshape(-1, 2),
-            np.asarray([f.surface_bounds for f in fields], np.float64).reshape(-1, 2, 3),
-            np.asarray([f.value_scale for f in fields], np.float64),
-            vertices, vertex_start, faces, bounds, face_start,
-            np.asarray([np.zeros(3) if g is None else g.origin for g in grid_rows],
-                       np.float64).reshape(-1, 3),
-            np.asarray([1.0 if g is None else g.spacing for g in grid_rows], np.float64),
-            np.asarray([np.ones(3) if g is None else g.shape for g in grid_rows],
-                       np.int64).reshape(-1, 3),
-            cells, cell_start, items, item_start)
+            *arrays.kernel_args())
 
 
 class SceneCollider:
@@ -279,11 +330,13 @@ class SceneCollider:
         ``(normal (3,), offset)`` of the support plane ``normal . X + offset = 0`` with the
         normal pointing to the free side, or ``None``.
     fields
-        One :class:`~kgdata.mesh.distance_field.DistanceField` per obstacle (its frame): the
-        fast path (:mod:`kgdata.grasp.scene_collision`); ``None``: FCL for every pair.
+        One :class:`~kgdata.mesh.distance_field.DistanceField` per obstacle (its frame), or
+        their :class:`ObstacleArrays` with the grids (a frame's, made once, then
+        :meth:`~ObstacleArrays.subset`): the fast path (:mod:`kgdata.grasp.scene_collision`);
+        ``None``: FCL for every pair.
     grids
         One :class:`~kgdata.mesh.triangle_grid.TriangleGrid` per obstacle for the fast path's
-        exact tests; ``None``: built here from the meshes.
+        exact tests; ``None``: built here from the meshes (unused with :class:`ObstacleArrays`).
     levels
         Halvings of the gripper's boxes before the exact test (fast path).
     bvhs
@@ -300,8 +353,9 @@ class SceneCollider:
 
     def __init__(self, geometry: GripperGeometry,
                  obstacles: list[tuple[trimesh.Trimesh, np.ndarray]],
-                 plane: tuple[np.ndarray, float] | None = None, fields: list | None = None,
-                 grids: list | None = None, levels: int = 8, bvhs: dict | None = None):
+                 plane: tuple[np.ndarray, float] | None = None,
+                 fields: list | ObstacleArrays | None = None, grids: list | None = None,
+                 levels: int = 8, bvhs: dict | None = None):
         import fcl
 
         bvhs = {} if bvhs is None else bvhs
@@ -324,11 +378,13 @@ class SceneCollider:
         self.centres = np.reshape(centres, (-1, 3))
         self.radii = np.asarray(radii, float)
         if fields is not None:
-            if grids is None:
-                grids = [triangle_grid(mesh.vertices, mesh.faces, GRID_SPACING)
-                         for mesh, _ in obstacles]
+            if not isinstance(fields, ObstacleArrays):
+                if grids is None:
+                    grids = [triangle_grid(mesh.vertices, mesh.faces, GRID_SPACING)
+                             for mesh, _ in obstacles]
+                fields = obstacle_arrays(fields, grids)
             self._kernel_inputs = _kernel_inputs(geometry, self.plane, self.poses,
-                                                 self.centres, self.radii, fields, grids)
+                                                 self.centres, self.radii, fields)
         # keyed by identity (geometries are cached per config), the geometry kept alive
         self._grippers = _GRIPPER_BVHS.setdefault(id(geometry), (geometry, {}))[1]
         self._request = fcl.CollisionRequest()

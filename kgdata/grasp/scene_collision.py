@@ -356,10 +356,10 @@ def _sweep_reach(boxes, hull, w_lo, w_hi, d_lo, d_hi, centres, halves, mid):
 
 @numba.njit(cache=True)
 def scene_status(rotations, rotation_index, origins, origin_index, widths, depths, boxes, hull,
-                 plane, obstacle_poses, obstacle_spheres, field_values, field_start, field_shape,
+                 plane, obstacle_poses, obstacle_spheres, field_values, field_span, field_shape,
                  field_origin, field_spacing, field_slack, field_bounds, field_scale,
-                 mesh_vertices, vertex_start, mesh_faces, mesh_bounds, face_start, grid_origin,
-                 grid_spacing, grid_shape, grid_start, cell_start, grid_items, item_start,
+                 mesh_vertices, vertex_span, mesh_faces, mesh_bounds, face_span, grid_origin,
+                 grid_spacing, grid_shape, grid_start, cell_span, grid_items, item_span,
                  levels, solid):
     """Collision status of C poses against a plane and M obstacles.
 
@@ -379,20 +379,22 @@ def scene_status(rotations, rotation_index, origins, origin_index, widths, depth
         (4,) normal and offset; a zero normal means no plane.
     obstacle_poses, obstacle_spheres
         (M, 4, 4) obstacle -> scene; (M, 4) bounding sphere centre (scene) and radius.
-    field_values, field_start, field_shape, field_origin, field_spacing, field_slack,
+    field_values, field_span, field_shape, field_origin, field_spacing, field_slack,
     field_bounds, field_scale
-        Each obstacle's field, concatenated: obstacle m's (X, Y, Z) float32 values are
-        ``field_values[field_start[m]:field_start[m + 1]]`` ((M + 1,) offsets) shaped
-        ``field_shape[m]`` ((M, 3)); (M, 3) origins, (M,) spacings, (M, 2) slack low/high,
-        (M, 2, 3) surface bounds, (M,) value scales.
-    mesh_vertices, vertex_start, mesh_faces, mesh_bounds, face_start, grid_origin,
-    grid_spacing, grid_shape, grid_start, cell_start, grid_items, item_start
-        Each obstacle's :class:`~kgdata.mesh.triangle_grid.TriangleGrid`, concatenated the same
-        way (rows ``vertex_start[m]:vertex_start[m + 1]`` of the (V, 3) vertices,
-        ``face_start`` of the (F, 3) int32 faces (indices into the obstacle's own vertices) and
-        (F, 6) bounds, ``cell_start`` of the int64 cell offsets, ``item_start`` of the int32
-        items; (M, 3), (M,), (M, 3)), for the exact test of the boxes left open by the bounds;
-        ``vertex_start`` of length 1: no grids, those pairs are left ``UNKNOWN`` instead.
+        The obstacles' fields (:class:`~kgdata.grasp.collision.ObstacleArrays`): obstacle m's
+        (X, Y, Z) float32 values are ``field_values[field_span[m, 0]:field_span[m, 1]]``
+        ((M, 2) spans into the concatenation) shaped ``field_shape[m]`` ((M, 3)); (M, 3)
+        origins, (M,) spacings, (M, 2) slack low/high, (M, 2, 3) surface bounds, (M,) value
+        scales.
+    mesh_vertices, vertex_span, mesh_faces, mesh_bounds, face_span, grid_origin,
+    grid_spacing, grid_shape, grid_start, cell_span, grid_items, item_span
+        Their triangle grids (:class:`~kgdata.mesh.triangle_grid.TriangleGrid`), concatenated
+        the same way
+        (``vertex_span`` rows of the (V, 3) vertices, ``face_span`` of the (F, 3) int32 faces,
+        indices into the obstacle's own vertices, and their (F, 6) bounds, ``cell_span`` of
+        the int64 cell offsets, ``item_span`` of the int32 items; (M, 3), (M,), (M, 3)), for
+        the exact test of the boxes left open by the bounds; no spans (0 rows): no grids,
+        those pairs are left ``UNKNOWN`` instead.
     levels, solid
         Halvings of the boxes before the exact test; whether the boxes are the gripper's solid.
 
@@ -414,7 +416,7 @@ def scene_status(rotations, rotation_index, origins, origin_index, widths, depth
     n_boxes = boxes.shape[0]
     stack = np.empty((n_boxes + 2 * levels + 2, 7))
     corners = np.empty((3, 3))
-    exact = solid and len(vertex_start) == n_obstacles + 1
+    exact = solid and len(vertex_span) == n_obstacles
     centres = np.empty((n_boxes, 3))
     halves = np.empty((n_boxes, 3))
     mid, world = np.empty(3), np.empty(3)
@@ -465,7 +467,7 @@ def scene_status(rotations, rotation_index, origins, origin_index, widths, depth
                     free[s, m] = True
                     continue
                 pose = obstacle_poses[m]
-                values = field_values[field_start[m]:field_start[m + 1]].reshape(
+                values = field_values[field_span[m, 0]:field_span[m, 1]].reshape(
                     (field_shape[m, 0], field_shape[m, 1], field_shape[m, 2]))
                 clear = True
                 for k in range(balls):
@@ -515,20 +517,23 @@ def scene_status(rotations, rotation_index, origins, origin_index, widths, depth
     # obstacle by obstacle (its arrays taken out of the concatenations once), each pose tested
     # until its first hit: the obstacles in order, as pose by pose
     for m in range(n_obstacles):
-        values = field_values[field_start[m]:field_start[m + 1]].reshape(
+        values = field_values[field_span[m, 0]:field_span[m, 1]].reshape(
             (field_shape[m, 0], field_shape[m, 1], field_shape[m, 2]))
         origin, spacing = field_origin[m], field_spacing[m]
         slack_low, slack_high = field_slack[m, 0], field_slack[m, 1]
         low, high, scale = field_bounds[m, 0], field_bounds[m, 1], field_scale[m]
-        g = m if exact else 0
-        g1 = g + 1 if exact else 0
-        vertices = mesh_vertices[vertex_start[g]:vertex_start[g1]]
-        faces = mesh_faces[face_start[g]:face_start[g1]]
-        bounds = mesh_bounds[face_start[g]:face_start[g1]]
-        cells_origin, cells_spacing, cells_shape = grid_origin[g], grid_spacing[g], \
-            grid_shape[g]
-        cells_start = grid_start[cell_start[g]:cell_start[g1]]
-        cells_items = grid_items[item_start[g]:item_start[g1]]
+        if exact:
+            vertices = mesh_vertices[vertex_span[m, 0]:vertex_span[m, 1]]
+            faces = mesh_faces[face_span[m, 0]:face_span[m, 1]]
+            bounds = mesh_bounds[face_span[m, 0]:face_span[m, 1]]
+            cells_start = grid_start[cell_span[m, 0]:cell_span[m, 1]]
+            cells_items = grid_items[item_span[m, 0]:item_span[m, 1]]
+            cells_origin, cells_spacing, cells_shape = grid_origin[m], grid_spacing[m], \
+                grid_shape[m]
+        else:  # no triangle is tested
+            vertices, faces, bounds = mesh_vertices[:0], mesh_faces[:0], mesh_bounds[:0]
+            cells_start, cells_items = grid_start[:0], grid_items[:0]
+            cells_origin, cells_spacing, cells_shape = origin, spacing, field_shape[m]
         # per triangle the last exact test that looked at it (the last entry counts the tests)
         tested = np.zeros(len(faces) + 1, np.int64)
         pose, sphere = obstacle_poses[m], obstacle_spheres[m]

@@ -39,7 +39,7 @@ from kgdata.config import GraspScenesConfig
 from kgdata.errors import InputError
 from kgdata.geometry import backproject_pixels
 from kgdata.grasp.candidates import grasp_rotations
-from kgdata.grasp.collision import SceneCollider
+from kgdata.grasp.collision import SceneCollider, obstacle_arrays
 from kgdata.grasp.graspness import carry_to_observed, table_graspness
 from kgdata.grasp.gripper import GripperConfig, gripper_from_dict, gripper_geometry
 from kgdata.grasp.model_cache import CandidateTable, ModelCache
@@ -231,8 +231,6 @@ def frame_outputs(unit: FrameUnit) -> tuple[Path, Path]:
 
 def label_frame(unit: FrameUnit) -> UnitResult:
     """Collision labels and graspness of one frame (skipped when up to date)."""
-    from kgdata.grasp.figures import graspness_figure
-
     key = f"{unit.scene_dir.name}/{unit.frame:04d}"
     label_file = nocs.frame_path(unit.scene_dir, unit.frame, "label")
     if not label_file.is_file():
@@ -263,9 +261,9 @@ def label_frame(unit: FrameUnit) -> UnitResult:
     data = {item.key: cache.get(item.key, lambda item=item: item.nocs_mesh, item.labels,
                                 item.record.get("input_hash") if item.record else None,
                                 item.model_hash) for item in instances}
-    fields = {id(item): data[item.key][1].scaled(item.scale) for item in instances} \
-        if fast else None
-    grids = {id(item): data[item.key][2].scaled(item.scale) for item in instances} \
+    # every object's field and grid concatenated once; each collider takes its obstacles'
+    obstacles = obstacle_arrays([data[item.key][1].scaled(item.scale) for item in instances],
+                                [data[item.key][2].scaled(item.scale) for item in instances]) \
         if fast else None
     arrays = [Streamed("inst_ids", np.int32, (len(labelled),),
                        iter([np.asarray([i.inst_id for i in labelled], np.int32)]))]
@@ -285,10 +283,10 @@ def label_frame(unit: FrameUnit) -> UnitResult:
             table = table.subset(tested[table.point])
         gripper = unit.gripper or gripper_from_dict(item.record["gripper"])
         geometry = gripper_geometry(gripper)
-        others = [o for o in instances if o is not item]
-        collider = SceneCollider(geometry, [(o.mesh, o.pose) for o in others], plane,
-                                 fields=[fields[id(o)] for o in others] if fast else None,
-                                 grids=[grids[id(o)] for o in others] if fast else None,
+        others = [j for j, o in enumerate(instances) if o is not item]
+        collider = SceneCollider(geometry, [(instances[j].mesh, instances[j].pose)
+                                            for j in others], plane,
+                                 fields=obstacles.subset(others) if fast else None,
                                  bvhs=bvhs)
         hit = instance_collisions(item, table, camera_points, collider,
                                   unit.config.chunk_candidates)
@@ -308,6 +306,8 @@ def label_frame(unit: FrameUnit) -> UnitResult:
     out["mu_max"] = np.float32(unit.config.mu_max)
     out["input_hash"] = np.asarray(digest)
     if unit.config.figure:  # before the .npz, whose input hash marks the frame done
+        from kgdata.grasp.figures import graspness_figure  # matplotlib: only when drawing
+
         color = nocs.read_color(nocs.frame_path(unit.scene_dir, unit.frame, "color"))
         graspness_figure(graspness_path.with_suffix(".png"), color, out["graspness_map"],
                          f"{key}: graspness (mu <= {unit.config.mu_max:g}, collision-free)")

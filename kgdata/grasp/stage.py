@@ -125,7 +125,8 @@ def run_grasp_scenes(config: GraspScenesConfig, scenes_dir: Path, labels_dir: Pa
 
     A frame whose ``_graspness.npz`` has the current input hash is skipped, so a killed run
     goes on at the first frame it had not finished. Returns the report: the batch's counts,
-    ``failed``, ``warnings`` and ``frames`` {key: candidates, FCL checks, certified, seconds}.
+    ``failed``, ``warnings`` and ``frames`` {key: candidates, FCL checks, certified, seconds,
+    compile_seconds}.
     """
     scenes_dir, labels_dir, out_dir = Path(scenes_dir), Path(labels_dir), Path(out_dir)
     refuse_if_running(out_dir)
@@ -149,7 +150,8 @@ def run_grasp_scenes(config: GraspScenesConfig, scenes_dir: Path, labels_dir: Pa
                           time.perf_counter() - clock)
     report.update(labels=str(labels_dir), frames={
         r.key: {"candidates": r.info.get("candidates"), "checks": r.info.get("checks"),
-                "certified": r.info.get("certified"), "seconds": round(r.seconds, 3)}
+                "certified": r.info.get("certified"), "seconds": round(r.seconds, 3),
+                "compile_seconds": round(r.compile_seconds, 3)}
         for r in results if r.status == "done"})
     write_json(out_dir / "report.json", report)
     return report

@@ -7,8 +7,9 @@ bytes as an uninterrupted run. Two runs on one output folder are refused: the fi
 exclusive lock on ``<out>/.kgdata.lock`` until it ends (the OS releases it when a process
 dies, even by ``kill -9``).
 
-``<out>/run.json`` records the last run: per stage its counts, failures, seconds and where
-its outputs are; ``<out>/run.log`` its log; ``<out>/index.html`` the pictures it made.
+``<out>/run.json`` records the last run: per stage its counts, failures, seconds (of them
+``compile_seconds`` compiling numba kernels, 0 once cached) and where its outputs are;
+``<out>/run.log`` its log; ``<out>/index.html`` the pictures it made.
 """
 
 from __future__ import annotations
@@ -134,6 +135,7 @@ def _run_stages(recipe: Recipe, strict: bool, on_stage, on_stage_done) -> dict:
                              f"in {recipe.out / 'run.log'} and run.json)") from None
         record = {"counts": stage_counts(report), "failed": report.get("failed", []),
                   "seconds": round(time.perf_counter() - start, 3),
+                  "compile_seconds": report.get("compile_seconds", 0.0),
                   "output": str(recipe.output(name))}
         summary["stages"][name] = record
         summary["failed"] += record["counts"]["failed"]

@@ -123,3 +123,25 @@ def test_a_scene_cut_after_its_third_frame_resumes_there_to_the_same_bytes(table
     assert {path: path.stat().st_mtime_ns for path in kept} == kept
     for path in (whole / "00000").glob("*.npz"):
         assert path.read_bytes() == (cut / "00000" / path.name).read_bytes(), path.name
+
+
+def test_a_second_process_loads_the_kernels_compiled_by_the_first(table_scene, tmp_path):
+    """The fixture's process compiled (or loaded) the kernels into numba's cache; a new process
+    labelling the same frames into a new folder compiles nothing, first frame included, as its
+    stage report's compile time says."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    out, _ = table_scene
+    repo = Path(__file__).resolve().parents[2]
+    code = ("import sys; sys.path.insert(0, sys.argv[1]); "
+            "from kgdata.config import GraspScenesConfig; "
+            "from kgdata.grasp.stage import run_grasp_scenes; "
+            "run_grasp_scenes(GraspScenesConfig(mu_max=0.8, figure=False), *sys.argv[2:])")
+    subprocess.run([sys.executable, "-c", code, str(repo), str(out.parent / "scenes"),
+                    str(out.parent / "labels"), str(tmp_path / "out")], check=True)
+    report = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert report["counts"]["done"] == 2
+    assert report["compile_seconds"] == 0.0
+    assert [f["compile_seconds"] for f in report["frames"].values()] == [0.0, 0.0]
