@@ -24,14 +24,17 @@ and the render stage draws the category's procedural materials for it (``texture
 - a vertex-colour set whose colours are all equal (within ``CONSTANT_COLOR_LEVELS``).
 
 Albedo. Known appearance keeps its colours, but every albedo the renderer draws (material colour
-times texel, material colour alone, vertex colour) is moved into ``ALBEDO_RANGE``
-(:func:`clamp_albedo`). The bound applies to the luma of the sRGB-encoded values (``LUMA`` ·
-display RGB), the values the files hold and the albedo pass multiplies, and is the one the
-procedural materials are drawn within (:mod:`kgdata.render.textures`): 0.16-0.94, that is
-41-240 of 255, the sRGB bounds the physically based texturing guides give for non-metals
-(charcoal 30-50, fresh snow 240), or linear albedo 0.022-0.87 for a grey. Scaling the encoded
-values keeps hue and saturation; a texel already within half an 8-bit level of the range is
-left as it is, so textures drawn within it (the committed samples) come through unchanged.
+times texel, material colour alone, vertex colour) is moved into ``ALBEDO_BOUNDS``
+(:func:`clamp_albedo`). Albedo is a reflectance, so the bound applies to the linear luminance
+(``LUMA`` · linear RGB, :func:`kgdata.color.to_linear` of the sRGB-encoded values the files
+hold), and a colour is moved by scaling its linear RGB, which keeps its chromaticity. On the
+encoded values a bound would treat saturated colours as darker than they are: a red of
+display (0.5, 0.05, 0.05) has luma 0.15, the luma of a grey of linear albedo 0.02, but linear
+luminance 0.048. The bounds are those of the physically based texturing guides for non-metals:
+0.022 (sRGB 41, between their 30-50 for charcoal) to 0.9 (fresh snow). The procedural
+materials (:mod:`kgdata.render.textures`), drawn at display luma 0.16 and above, lie above the
+lower bound by construction; a texel moves only when it lies more than half an 8-bit level
+outside the bounds, so textures drawn within them come through unchanged.
 """
 
 from __future__ import annotations
@@ -47,7 +50,7 @@ import trimesh
 from PIL import Image, UnidentifiedImageError
 from scipy.spatial import cKDTree
 
-from kgdata.color import LUMA
+from kgdata.color import LUMA, to_display, to_linear
 
 #: Textures larger than this on a side are downscaled (GPU limits, memory).
 TEXTURE_MAX_PX = 8192
@@ -56,9 +59,9 @@ TEXTURE_FALLBACK_PX = 4096
 #: Image suffixes a texture file may have.
 TEXTURE_SUFFIXES = frozenset({".png", ".jpg", ".jpeg", ".bmp", ".tga", ".tif", ".tiff"})
 _MAP_KD = re.compile(r"^\s*map_Kd\s+(?:-\S+\s+\S+\s+)*(.+?)\s*$", re.M)
-#: Luma of sRGB-encoded albedo (in [0, 1]) real non-metal materials lie between (module
-#: docstring); the procedural materials are drawn within it and known appearance is clamped to it.
-ALBEDO_RANGE = (0.16, 0.94)
+#: Linear luminance of albedo real non-metal materials lie between (module docstring): known
+#: appearance is clamped to it.
+ALBEDO_BOUNDS = (0.022, 0.9)
 #: Grey levels exporters write as a material colour when none was chosen: MTL and glTF white,
 #: Blender 2.8+'s 0.8, Blender 2.7's 0.64 (0.8 x 0.8 intensity), kgdata's 0.6, trimesh's 0.4.
 DEFAULT_GREYS = (1.0, 0.8, 0.64, 0.6, 0.4)
@@ -116,8 +119,8 @@ class Appearance:
     warnings
         What went wrong while reading it (files named).
     clamped
-        What :func:`clamp_albedo` moved into ``ALBEDO_RANGE`` (``materials``, ``texels``,
-        ``vertex_colors``: counts), or ``None`` when it was not applied.
+        What :func:`clamp_albedo` moved into ``ALBEDO_BOUNDS`` (``materials``, ``texels``,
+        ``atlas_texels``, ``vertex_colors``: counts), or ``None`` when it was not applied.
     """
 
     materials: list[Material]
@@ -172,8 +175,8 @@ class Appearance:
         if kind == "unknown":
             record["unknown"] = self.unknown_reasons()
         if self.clamped is not None:
-            record["albedo_clamp"] = {"range": list(ALBEDO_RANGE), "of": "luma of sRGB values",
-                                      **self.clamped}
+            record["albedo_clamp"] = {"bounds": list(ALBEDO_BOUNDS),
+                                      "of": "linear luminance", **self.clamped}
         record["materials"] = [
             {"name": m.name, "color": [round(float(c), 4) for c in m.color],
              "roughness": round(float(m.roughness), 4), "metallic": round(float(m.metallic), 4),
@@ -203,41 +206,82 @@ def constant_colors(colors: np.ndarray) -> bool:
 
 # --- albedo bounds ---------------------------------------------------------------------------
 
-def plausible_albedo(image: np.ndarray) -> np.ndarray:
-    """(..., 3) display RGB in [0, 1] with its luma moved into ``ALBEDO_RANGE`` (hue and
-    saturation kept; black becomes the darkest grey), channels clipped to [0, 1]."""
-    luminance = image @ LUMA
-    scale = np.clip(luminance, *ALBEDO_RANGE) / np.maximum(luminance, 1e-6)
-    moved = np.clip(image * scale[..., None], 0.0, 1.0)
-    return np.where((luminance < 1e-6)[..., None], ALBEDO_RANGE[0], moved)
+def bounded_albedo(display: np.ndarray) -> np.ndarray:
+    """(..., 3) sRGB-encoded albedo in [0, 1] with its linear luminance moved into
+    ``ALBEDO_BOUNDS`` by scaling its linear RGB (chromaticity kept; black becomes the darkest
+    grey; channels clipped at 1, so a saturated colour may stay below the lower bound)."""
+    linear = to_linear(np.asarray(display, np.float64))
+    luminance = linear @ LUMA
+    scale = np.clip(luminance, *ALBEDO_BOUNDS) / np.maximum(luminance, 1e-9)
+    moved = np.clip(linear * scale[..., None], 0.0, 1.0)
+    moved = np.where((luminance < 1e-9)[..., None], ALBEDO_BOUNDS[0], moved)
+    return to_display(moved)
+
+
+def _distinct(packed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct values of (N,) int32 24-bit colours and each one's index among them."""
+    if len(packed) < 1 << 20:
+        unique, inverse = np.unique(packed, return_inverse=True)
+        return unique, inverse.ravel()
+    present = np.zeros(1 << 24, bool)  # a table beats sorting a large texture
+    present[packed] = True
+    unique = np.flatnonzero(present).astype(np.int32)
+    lookup = np.zeros(1 << 24, np.int32)
+    lookup[unique] = np.arange(len(unique), dtype=np.int32)
+    return unique, lookup[packed]
 
 
 def _clamp_levels(values: np.ndarray, factor: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(N, 3) uint8 colours times (3,) ``factor``, clamped: (N, 3) uint8 and (N,) changed.
+    """(N, 3) uint8 colours times (3,) ``factor`` (sRGB-encoded), clamped: (N, 3) uint8 and
+    (N,) changed.
 
-    Only colours whose luma lies more than half a level outside ``ALBEDO_RANGE`` move.
+    Only colours whose linear luminance lies more than half an 8-bit level outside
+    ``ALBEDO_BOUNDS`` move (each distinct colour computed once: textures repeat theirs).
     """
-    albedo = values.astype(np.float64) / 255.0 * factor
-    luma = albedo @ LUMA
-    margin = 0.5 / 255.0
-    outside = (luma < ALBEDO_RANGE[0] - margin) | (luma > ALBEDO_RANGE[1] + margin)
-    out = values.copy()
-    out[outside] = np.round(plausible_albedo(albedo[outside]) * 255.0).astype(np.uint8)
-    return out, outside & (out != values).any(axis=1)
+    packed = (values[:, 0].astype(np.int32) << 16) | (values[:, 1].astype(np.int32) << 8) \
+        | values[:, 2]
+    unique, inverse = _distinct(packed)
+    levels = np.stack([unique >> 16, (unique >> 8) & 255, unique & 255], axis=1)
+    albedo = levels / 255.0 * factor
+    luminance = to_linear(albedo) @ LUMA
+    bounds = to_linear(np.array([-0.5, 0.5]) / 255.0 + to_display(np.array(ALBEDO_BOUNDS)))
+    outside = (luminance < bounds[0]) | (luminance > bounds[1])
+    moved = levels.astype(np.uint8)
+    moved[outside] = np.round(bounded_albedo(albedo[outside]) * 255.0).astype(np.uint8)
+    changed = outside & (moved != levels).any(axis=1)
+    return moved[inverse], changed[inverse]
+
+
+def uv_coverage(uv: np.ndarray | None, shape: tuple[int, int]) -> np.ndarray:
+    """(H, W) bool: the texels of an (H, W) texture under (N, 3, 2) UV triangles (OBJ
+    convention; NaN rows skipped; each triangle shifted into [0, 1] by the floor of its
+    centroid, as the repeat wrap draws it)."""
+    mask = np.zeros(shape, np.uint8)
+    if uv is None:
+        return mask.astype(bool)
+    uv = np.asarray(uv, np.float64)
+    uv = uv[np.isfinite(uv).all(axis=(1, 2))]
+    uv = uv - np.floor(uv.mean(axis=1, keepdims=True))
+    height, width = shape
+    corners = np.stack([uv[..., 0] * width, (1.0 - uv[..., 1]) * height], axis=-1)
+    for triangle in np.round(corners * 16).astype(np.int32):  # 4 fractional bits
+        cv2.fillConvexPoly(mask, triangle, 1, lineType=cv2.LINE_8, shift=4)
+    return mask.astype(bool)
 
 
 def clamp_albedo(appearance: Appearance) -> Appearance:
-    """The appearance with every albedo it draws moved into ``ALBEDO_RANGE``, counts in
+    """The appearance with every albedo it draws moved into ``ALBEDO_BOUNDS``, counts in
     :attr:`Appearance.clamped`.
 
     A textured material's colour multiplies its texels; where that moves any texel, the colour
     is multiplied into the texture (and becomes white) so the bound holds for what is drawn.
-    Alpha is kept. The input is not modified. Texel counts cover the whole image, the unused
-    background of a texture atlas (often black) included.
+    Alpha is kept. The input is not modified. ``texels`` counts the moved texels the mesh's UV
+    triangles cover, ``atlas_texels`` those outside them (a texture atlas's unused background,
+    often black: moved too, so that filtering does not bleed it into the surface).
     """
-    counts = {"materials": 0, "texels": 0, "vertex_colors": 0}
+    counts = {"materials": 0, "texels": 0, "atlas_texels": 0, "vertex_colors": 0}
     materials = []
-    for material in appearance.materials:
+    for index, material in enumerate(appearance.materials):
         color = np.asarray(material.color, float).copy()
         texture = material.texture
         if texture is not None:
@@ -250,11 +294,15 @@ def clamp_albedo(appearance: Appearance) -> Appearance:
                     color[:3] = 1.0
                 texture = texture.copy()
                 texture[..., :3] = clamped.reshape(texture.shape[:2] + (3,))
-                counts["texels"] += int(changed.sum())
+                uv = None if appearance.uv is None else appearance.uv[
+                    appearance.face_material == index]
+                covered = uv_coverage(uv, texture.shape[:2]).ravel()
+                counts["texels"] += int((changed & covered).sum())
+                counts["atlas_texels"] += int((changed & ~covered).sum())
         elif appearance.colors is None:
-            luma = color[:3] @ LUMA
-            if not ALBEDO_RANGE[0] <= luma <= ALBEDO_RANGE[1]:
-                color[:3] = plausible_albedo(color[:3])
+            moved = bounded_albedo(color[:3])
+            if np.abs(moved - color[:3]).max() > 0.5 / 255.0:
+                color[:3] = moved
                 counts["materials"] += 1
         materials.append(Material(material.name, color, texture, material.roughness,
                                   material.metallic, material.source_texture, material.unknown))

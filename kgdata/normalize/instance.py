@@ -29,7 +29,7 @@ from kgdata.io.hashing import sha256_file
 from kgdata.io.lock import tree_relation
 from kgdata.io.models import MODEL_FORMAT, read_meta, write_model
 from kgdata.mesh.appearance import (
-    ALBEDO_RANGE,
+    ALBEDO_BOUNDS,
     CONSTANT_COLOR_LEVELS,
     DEFAULT_GREYS,
     TEXTURE_SUFFIXES,
@@ -83,7 +83,7 @@ def input_hash(source: InstanceSource, config: NormalizeConfig) -> str:
         "appearance_files": [[str(p.relative_to(base)), sha256_file(p)]
                              for p in appearance_inputs(source, files)],
         # what counts as unknown appearance and the albedo bounds change the recorded appearance
-        "appearance_rules": [ALBEDO_RANGE, DEFAULT_GREYS, CONSTANT_COLOR_LEVELS],
+        "appearance_rules": [ALBEDO_BOUNDS, DEFAULT_GREYS, CONSTANT_COLOR_LEVELS],
         # the templates an automatic orientation matches (they change with their generators)
         "templates": [hashing.array_digest(t)
                       for t in canonical_templates(source.category, ORIENTATION_POINTS)]

@@ -11,11 +11,11 @@ import trimesh
 from PIL import Image
 
 from kgdata.batch.executors import LocalExecutor
-from kgdata.color import LUMA
+from kgdata.color import LUMA, to_linear
 from kgdata.config import NormalizeConfig
 from kgdata.io.models import read_model
 from kgdata.mesh.appearance import (
-    ALBEDO_RANGE,
+    ALBEDO_BOUNDS,
     Appearance,
     Material,
     clamp_albedo,
@@ -173,6 +173,10 @@ def test_a_colour_that_carries_no_information_is_unknown_warned_and_recorded(col
     assert "albedo_clamp" not in record  # unknown appearance is kept as the file gives it
 
 
+def linear_luminance(display) -> np.ndarray:
+    return to_linear(np.asarray(display, float)) @ LUMA
+
+
 def test_real_colours_are_known_and_clamped_into_the_albedo_range(colour_cases):
     models, warnings = colour_cases
     red = read_model(models / "kd_red").meta["appearance"]
@@ -180,8 +184,9 @@ def test_real_colours_are_known_and_clamped_into_the_albedo_range(colour_cases):
     assert red["albedo_clamp"]["materials"] == 0 and "kd_red" not in warnings
     black = read_model(models / "kd_black").meta["appearance"]
     assert black["kind"] == "material" and black["albedo_clamp"]["materials"] == 1
-    assert np.asarray(black["materials"][0]["color"][:3]) @ LUMA == pytest.approx(
-        ALBEDO_RANGE[0], abs=1e-3)
+    assert black["albedo_clamp"]["of"] == "linear luminance"
+    assert linear_luminance(black["materials"][0]["color"][:3]) == pytest.approx(
+        ALBEDO_BOUNDS[0], rel=0.01)
     assert "albedo outside the range of real materials moved into it (1 materials)" \
         in warnings["kd_black"]
     varied = read_model(models / "ply_varied")
@@ -189,37 +194,47 @@ def test_real_colours_are_known_and_clamped_into_the_albedo_range(colour_cases):
     assert varied.meta["appearance"]["albedo_clamp"]["vertex_colors"] == 0
 
 
-def test_clamp_moves_only_albedo_outside_the_range_and_counts_it():
+def test_clamp_moves_only_albedo_outside_the_bounds_and_counts_it():
     texture = np.array([[[255, 255, 255], [0, 0, 0], [128, 90, 60], [5, 5, 5]]], np.uint8)
     material = Material("m", np.ones(4), texture, source_texture="t.png")
-    colors = np.array([[[250, 250, 250, 255], [120, 80, 200, 255], [2, 2, 2, 255]]], np.uint8)
-    appearance = Appearance([material, Material("plain", np.array([0.99, 0.99, 0.99, 1.0]))],
-                            np.zeros(1, np.int32), np.zeros((1, 3, 2), np.float32), colors)
+    colors = np.array([[[252, 252, 252, 255], [120, 80, 200, 255], [2, 2, 2, 255]]], np.uint8)
+    # one face whose UVs cover the left half of the texture: texels 0 and 1 of the row
+    uv = np.array([[[0.0, 0.0], [0.5, 0.0], [0.0, 1.0]]], np.float32)
+    appearance = Appearance([material], np.zeros(1, np.int32), uv, colors)
     clamped = clamp_albedo(appearance)
-    assert clamped.clamped == {"materials": 0, "texels": 3, "vertex_colors": 2}
-    luma = clamped.materials[0].texture.reshape(-1, 3) / 255.0 @ LUMA
-    margin = 0.5 / 255
-    assert (luma >= ALBEDO_RANGE[0] - margin).all() and (luma <= ALBEDO_RANGE[1] + margin).all()
+    assert clamped.clamped == {"materials": 0, "texels": 2, "atlas_texels": 1,
+                               "vertex_colors": 2}
+    luminance = linear_luminance(clamped.materials[0].texture.reshape(-1, 3) / 255.0)
+    assert (luminance >= ALBEDO_BOUNDS[0] * 0.97).all()
+    assert (luminance <= ALBEDO_BOUNDS[1] * 1.01).all()
     assert (clamped.materials[0].texture[0, 2] == texture[0, 2]).all()  # inside: untouched
     assert (clamped.colors[0, 1] == colors[0, 1]).all()
-    assert clamped.colors[0, 0, :3] @ LUMA / 255 == pytest.approx(ALBEDO_RANGE[1], abs=margin)
+    assert linear_luminance(clamped.colors[0, 0, :3] / 255) == pytest.approx(ALBEDO_BOUNDS[1],
+                                                                            rel=0.01)
     assert (appearance.materials[0].texture == texture).all()  # the input is not modified
-    # hue kept: the bright texel stays grey, a coloured texel keeps its channel ratios
+    # a saturated dark red is within the bounds in linear light (its luma alone is not)
+    red = np.array([[[128, 13, 13]]], np.uint8)
+    kept = clamp_albedo(Appearance([Material("r", np.ones(4), red, source_texture="t")],
+                                   np.zeros(1, np.int32), uv))
+    assert kept.clamped["texels"] == 0 and (kept.materials[0].texture == red).all()
+    # a bright colour keeps its chromaticity: linear channel ratios
     warm = clamp_albedo(Appearance([Material("w", np.ones(4), np.array(
-        [[[255, 250, 120]]], np.uint8), source_texture="t")], np.zeros(1, np.int32),
-        np.zeros((1, 3, 2), np.float32)))
-    moved = warm.materials[0].texture[0, 0].astype(float)
-    assert moved[0] / moved[2] == pytest.approx(255 / 120, rel=0.02)
+        [[[255, 250, 120]]], np.uint8), source_texture="t")], np.zeros(1, np.int32), uv))
+    before = to_linear(np.array([255, 250, 120]) / 255.0)
+    after = to_linear(warm.materials[0].texture[0, 0] / 255.0)
+    assert warm.clamped["texels"] == 1
+    assert after[2] / after[0] == pytest.approx(before[2] / before[0], rel=0.05)
 
 
 def test_a_textured_materials_colour_is_folded_in_where_the_clamp_moves_texels():
     texture = np.full((2, 2, 3), 250, np.uint8)
     material = Material("m", np.array([0.1, 0.1, 0.1, 1.0]), texture, source_texture="t.png")
-    clamped = clamp_albedo(Appearance([material], np.zeros(1, np.int32),
-                                      np.zeros((1, 3, 2), np.float32)))
+    uv = np.array([[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]], [[0.0, 0.0], [1.0, 1.0], [0.0, 1.0]]],
+                  np.float32)
+    clamped = clamp_albedo(Appearance([material], np.zeros(2, np.int32), uv))
     drawn = clamped.materials[0].texture[..., :3] / 255.0 * clamped.materials[0].color[:3]
-    assert (drawn @ LUMA == pytest.approx(ALBEDO_RANGE[0], abs=1 / 255))
-    assert clamped.clamped["texels"] == 4
+    assert linear_luminance(drawn) == pytest.approx(np.full((2, 2), ALBEDO_BOUNDS[0]), rel=0.05)
+    assert clamped.clamped["texels"] == 4 and clamped.clamped["atlas_texels"] == 0
 
 
 SAMPLE_FILES = sorted(p for p in (REPO / "samples" / "meshes").rglob("*")
@@ -232,7 +247,7 @@ def test_the_samples_baked_materials_are_known_and_already_within_the_range(path
     assert appearance.kind in ("texture", "vertex_colors", "material"), \
         appearance.unknown_reasons()
     assert clamp_albedo(appearance).clamped == {"materials": 0, "texels": 0,
-                                                "vertex_colors": 0}
+                                                "atlas_texels": 0, "vertex_colors": 0}
 
 
 def test_scans_without_their_texture_are_unknown_and_complete_scans_known(test_data):
