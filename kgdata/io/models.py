@@ -25,7 +25,8 @@ source files and options; an unchanged instance is skipped on rerun), ``kgdata_v
 
 Metric model points are ``nocs_points * metric_diagonal``.
 
-Appearance (``meta.json`` ``appearance``: ``kind`` = texture | vertex_colors | material | none,
+Appearance (``meta.json`` ``appearance``: ``kind`` = texture | vertex_colors | material | unknown
+| none, ``drawn``, ``unknown``, ``albedo_clamp``: :meth:`kgdata.mesh.appearance.Appearance.summary`;
 and per material its colour, roughness, metallic and texture source/size). A model without
 appearance has a plain ``model.obj`` (``v`` and ``f`` lines). Otherwise ``model.obj`` starts
 with ``mtllib model.mtl``; ``v x y z`` lines keep the geometry's vertices in order (so a
