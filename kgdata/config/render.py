@@ -64,8 +64,9 @@ class LightConfig(StageConfig):
     (:func:`kgdata.render.background.white_level`), and highlights roll off above ``knee``
     times that level towards the display's white (:func:`kgdata.render.shading.tone_curve`);
     ``clip``: neither, colours clip at 1 (before issue 23). ``contact``: strength (0 = off,
-    1 = the modelled occlusion) of the ambient occlusion between each object and the table (:mod:`kgdata.render.contact`); ``cavity``:
-    strength (0 = off) of each object's occlusion of its own ambient light (inside a mug or
+    1 = the modelled occlusion) of the ambient occlusion between each object and the table
+    (:mod:`kgdata.render.contact`); ``cavity``: strength (0 = off) of each object's
+    occlusion of its own ambient light (inside a mug or
     a bowl, creases: screen-space ambient occlusion in :mod:`kgdata.render.shading`).
     """
 
