@@ -1,6 +1,9 @@
-"""Scale, measured: the camera25 recipe's per-frame stages on >= 2,000 frames on a real local Dask
-cluster (a ``dask scheduler`` process and ``dask worker`` processes), frames/s per worker for
-each stage, the workers' peak memory, and the camera25 cost from those rates.
+"""Scale, measured with start-up included: the camera25 recipe's per-frame stages on a real
+local Dask cluster (a ``dask scheduler`` process and ``dask worker`` processes under nannies),
+its workers restarted half-way through each stage (as a preempted or recycled worker is), frames/s
+per worker for each stage with everything in the wall time (the cluster's start, each worker's
+imports, kernel loads and first frames, the restart and the frames it loses), the workers'
+peak memory, and the camera25 cost from those figures.
 
 The models are ``bench/grasp_scenes.py``'s five procedural objects, labelled on the camera25
 grid (300 views x 12 angles x 4 depths at the default point spacing) once into its cache; the
@@ -9,9 +12,11 @@ Kinect-like depth noise; no distractors: the five are the only models) and its g
 settings (the observed scope). The baseline is what one machine runs without a cluster: the same
 stages on local worker processes (``LocalExecutor``), on a subset of the frames; the ratio shows
 what the cluster costs per frame. The estimate printed is the one ``recipes/camera25.toml``
-quotes.
+quotes: the steady per-frame cost (the median frame) times 300,000 frames, plus each worker
+start's measured overhead (start-up and the restart's lost time) for a 64-worker cluster whose
+workers each start twice.
 
-Run: ``.venv/bin/python bench/scale.py [--frames 2000] [--workers 2] [--cache DIR]``.
+Run: ``.venv/bin/python bench/scale.py [--frames 120] [--workers 2] [--cache DIR]``.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ import argparse
 import json
 import os
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -43,6 +49,8 @@ from kgdata.render.stage import run_render  # noqa: E402
 CAMERA25 = tomllib.loads((REPO / "recipes" / "camera25.toml").read_text("utf-8"))
 CAMERA25_FRAMES = CAMERA25["render"]["frames"]
 CAMERA25_MODELS = 1_000
+#: Workers of the cluster the estimate is for.
+CLUSTER_WORKERS = 64
 
 
 def peak_memory_mib() -> float:
@@ -83,29 +91,48 @@ def start_cluster(folder: Path, workers: int) -> tuple[list[subprocess.Popen], s
 
 
 def stage_rates(executor, frames: int, workers: int, folder: Path, models: Path,
-                labels: Path) -> dict[str, float]:
-    """Frames/s per worker of render and grasp scenes on ``frames`` frames in ``folder``."""
+                labels: Path, restart=None) -> dict[str, dict[str, float]]:
+    """Per stage (render, grasp scenes) on ``frames`` frames in ``folder``: frames/s per worker
+    over the stage's wall time, the median frame's seconds, the units' compile seconds and the
+    seconds lost to ``restart`` (called once, half-way through each stage's units)."""
     render = RenderConfig(**{**CAMERA25["render"], "frames": frames, "distractors": 0,
                              "models": [models],
                              "backgrounds": [REPO / "samples" / "backgrounds" / "table_000"]})
-    clock = time.perf_counter()
-    report = run_render(render, folder / "render", executor)
-    seconds = time.perf_counter() - clock
-    assert not report["failed"], report["failed"][:3]
-    rates = {"render": report["frames_written"] / seconds / workers}
     scenes = GraspScenesConfig(**CAMERA25["grasp_scenes"])
-    clock = time.perf_counter()
-    report = run_grasp_scenes(scenes, folder / "render", labels, folder / "graspness", executor)
-    seconds = time.perf_counter() - clock
-    assert not report["failed"], report["failed"][:3]
-    rates["grasp_scenes"] = report["counts"]["done"] / seconds / workers
+    stages = {"render": lambda **kw: run_render(render, folder / "render", executor, **kw),
+              "grasp_scenes": lambda **kw: run_grasp_scenes(scenes, folder / "render", labels,
+                                                            folder / "graspness", executor,
+                                                            **kw)}
+    rates = {}
+    for name, run in stages.items():
+        results, lost, total = [], [0.0], [0]
+
+        def on_result(result, results=results, lost=lost, total=total):
+            results.append(result)
+            if restart is not None and len(results) == total[0] // 2:
+                clock = time.perf_counter()
+                restart()
+                lost[0] = time.perf_counter() - clock
+
+        clock = time.perf_counter()
+        report = run(on_start=lambda n, total=total: total.__setitem__(0, n),
+                     on_result=on_result)
+        seconds = time.perf_counter() - clock
+        assert not report["failed"], report["failed"][:3]
+        done = report["frames_written"] if name == "render" else report["counts"]["done"]
+        per_unit = done / max(1, len(results))
+        rates[name] = {"rate": done / seconds / workers, "frames": done, "seconds": seconds,
+                       "median": statistics.median(r.seconds for r in results) / per_unit,
+                       "first": max(r.seconds for r in results) / per_unit,
+                       "compile": sum(r.compile_seconds for r in results),
+                       "restart": lost[0]}
     return rates
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=2000)
-    parser.add_argument("--baseline-frames", type=int, default=200)
+    parser.add_argument("--frames", type=int, default=120)
+    parser.add_argument("--baseline-frames", type=int, default=40)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--cache", type=Path,
                         default=Path(tempfile.gettempdir()) / "kgdata-bench-grasp-scenes")
@@ -119,13 +146,22 @@ def main() -> None:
     # the baseline: the same stages on local worker processes, what one machine runs
     local = stage_rates(LocalExecutor(args.workers), args.baseline_frames, args.workers,
                         tmp / "local", models, labels)
+    clock = time.perf_counter()
     processes, address = start_cluster(tmp, args.workers)
     try:
         with DaskExecutor(address) as executor:
             while executor.workers < args.workers:
                 time.sleep(0.2)
+            startup = time.perf_counter() - clock
+
+            def restart():
+                executor.client.restart_workers(list(executor.client.scheduler_info()
+                                                     ["workers"]))
+                while executor.workers < args.workers:
+                    time.sleep(0.2)
+
             rates = stage_rates(executor, args.frames, args.workers, tmp / "dask", models,
-                                labels)
+                                labels, restart)
             peaks = executor.client.run(peak_memory_mib)
     finally:
         for process in reversed(processes):
@@ -134,18 +170,37 @@ def main() -> None:
             process.wait(timeout=30)
         shutil.rmtree(tmp, ignore_errors=True)
     print(f"{args.frames:,} frames on a local Dask cluster of {args.workers} single-threaded "
-          f"workers (scheduler in its own process); baseline: {args.baseline_frames:,} frames "
-          f"on {args.workers} local worker processes")
+          f"workers (scheduler in its own process; cluster up in {startup:.1f} s), every worker "
+          f"restarted half-way through each stage; baseline: {args.baseline_frames:,} frames on "
+          f"{args.workers} local worker processes")
     for stage in ("render", "grasp_scenes"):
-        print(f"  {stage:13s} baseline {local[stage]:6.2f}, Dask {rates[stage]:6.2f} frames/s "
-              f"per worker ({rates[stage] / local[stage]:.2f}x)")
+        r = rates[stage]
+        print(f"  {stage:13s} baseline {local[stage]['rate']:6.2f}, Dask {r['rate']:6.2f} "
+              f"frames/s per worker, start-up and restart included "
+              f"({r['rate'] / local[stage]['rate']:.2f}x); median frame {r['median']:.3f} s, "
+              f"slowest unit {r['first']:.3f} s/frame, compiling {r['compile']:.1f} s, "
+              f"restart {r['restart']:.1f} s")
     print(f"  peak memory per Dask worker: {max(peaks.values()):,.0f} MiB (all: "
           f"{', '.join(f'{v:,.0f}' for v in peaks.values())})")
-    hours = {stage: CAMERA25_FRAMES / rates[stage] / 3600 for stage in rates}
-    print(f"camera25 ({CAMERA25_FRAMES:,} frames) at the Dask rates: render "
-          f"{hours['render']:,.0f} core-h, grasp scenes {hours['grasp_scenes']:,.0f} core-h, "
-          f"together {sum(hours.values()):,.0f} core-h ({sum(hours.values()) / 64:.1f} h on 64 "
-          f"cores), plus grasp objects for {CAMERA25_MODELS:,} models (bench/grasp.py)")
+    # extrapolated: the steady per-frame cost, plus every worker start's measured overhead
+    # (what the stage's wall time holds beyond its frames' steady cost, per worker start)
+    starts = 2  # each worker: its start and one restart, as measured here
+    hours, overhead = {}, {}
+    for stage, r in rates.items():
+        steady = r["frames"] * r["median"]
+        overhead[stage] = max(0.0, r["seconds"] * args.workers - steady) / (starts * args.workers)
+        hours[stage] = (CAMERA25_FRAMES * r["median"]
+                        + CLUSTER_WORKERS * starts * overhead[stage]) / 3600
+    hours["start"] = CLUSTER_WORKERS * starts * startup / 3600  # processes up, idle
+    print(f"  overhead per worker start beyond steady frames: render {overhead['render']:.1f} s, "
+          f"grasp scenes {overhead['grasp_scenes']:.1f} s (cluster start {startup:.1f} s)")
+    print(f"camera25 ({CAMERA25_FRAMES:,} frames) extrapolated: median frames plus "
+          f"{CLUSTER_WORKERS} workers x {starts} starts: render {hours['render']:,.0f} core-h, "
+          f"grasp scenes {hours['grasp_scenes']:,.0f} core-h, worker processes starting "
+          f"{hours['start']:,.1f} core-h, together "
+          f"{sum(hours.values()):,.0f} core-h ({sum(hours.values()) / CLUSTER_WORKERS:.1f} h on "
+          f"{CLUSTER_WORKERS} cores), plus grasp objects for {CAMERA25_MODELS:,} models "
+          "(bench/grasp.py)")
 
 
 if __name__ == "__main__":
