@@ -173,3 +173,27 @@ def test_stage_fast_equals_exact_and_observed_scope(touching_scene, tmp_path):
     assert np.array_equal(seen["label_graspness"][tested], exact["label_graspness"][tested])
     for key in exact_grid:  # untested candidates stay flagged, tested ones match
         assert (seen_grid[key] >= exact_grid[key]).all()
+
+
+def test_stage_fast_equals_exact_on_a_sparse_frame(touching_scene, tmp_path):
+    """The same objects apart on the table (most sweeps clear every other object, many the
+    table): the fast path's grids and graspness are the exact path's."""
+    scenes, labels = touching_scene
+    models = scenes.parent / "models"
+    mug, can, bowl = (models / name / f"{name}_a" for name in ("mug", "can", "bowl"))
+    sparse = write_scene(tmp_path / "sparse", [(mug, on_table(mug, -0.16, 0.0)),
+                                               (can, on_table(can, 0.0, 0.06)),
+                                               (bowl, on_table(bowl, 0.17, -0.02))], scene=0)
+    outputs = {}
+    for name in ("exact", "fast"):
+        report = run_grasp_scenes(GraspScenesConfig(figure=False, collision=name),
+                                  sparse.parent, labels, tmp_path / name)
+        assert not report["failed"]
+        outputs[name] = (read_graspness(tmp_path / name / "00000" / "0000_graspness.npz"),
+                         dict(np.load(tmp_path / name / "00000" / "0000_collision.npz")))
+    (exact, exact_grid), (fast, fast_grid) = outputs["exact"], outputs["fast"]
+    assert np.array_equal(exact["label_graspness"], fast["label_graspness"])
+    for key in exact_grid:
+        assert np.array_equal(exact_grid[key], fast_grid[key])
+    flagged = np.mean([exact_grid[k].mean() for k in exact_grid if k != "inst_ids"])
+    assert 0.0 < flagged < 1.0
