@@ -204,7 +204,8 @@ def shade(normals_rgba: np.ndarray, albedo_rgba: np.ndarray, ids: np.ndarray,
           depth: np.ndarray, rotations: np.ndarray, tints: np.ndarray, roughness: np.ndarray,
           metallic: np.ndarray, lighting: Lighting, rays: np.ndarray,
           sun_visibility: np.ndarray | None = None,
-          ambient_visibility: np.ndarray | None = None, cavity: float = 0.0) -> np.ndarray:
+          ambient_visibility: np.ndarray | None = None, cavity: float = 0.0,
+          surface: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """Shaded colour of the object pixels.
 
     Parameters
@@ -229,7 +230,11 @@ def shade(normals_rgba: np.ndarray, albedo_rgba: np.ndarray, ids: np.ndarray,
         ``None`` (all of it).
     cavity
         Strength (0 = off) of the objects' occlusion of their own ambient light (the inside of
-        a mug or bowl, a crease): :func:`_cavity`.
+        a mug or bowl, a crease): :func:`_cavity`, on ``surface``.
+    surface
+        (H, W) ids and depth of the instance pass the cavity occlusion samples (default ``ids``
+        and ``depth``; given the unfilled pass, the edge pixels that :func:`coverage_fill`
+        adds do not change the occlusion of the pixels inside).
 
     Returns
     -------
@@ -242,6 +247,7 @@ def shade(normals_rgba: np.ndarray, albedo_rgba: np.ndarray, ids: np.ndarray,
     ambient_seen = (np.ones(ids.shape, f32) if ambient_visibility is None
                     else np.ascontiguousarray(ambient_visibility, f32))
     points = lighting.points
+    surface_ids, surface_depth = (ids, depth) if surface is None else surface
     width = rays.shape[1]
     focal = 1.0 / max(float(rays[0, -1, 0] - rays[0, 0, 0]) / max(width - 1, 1), 1e-9)
     out = np.zeros(ids.shape + (3,), f32)
@@ -255,7 +261,8 @@ def shade(normals_rgba: np.ndarray, albedo_rgba: np.ndarray, ids: np.ndarray,
                   np.array([p for p, _, _ in points], f32).reshape(-1, 3),
                   np.array([e for _, e, _ in points], f32),
                   np.array([t for _, _, t in points], f32).reshape(-1, 3), f32(cavity),
-                  f32(focal), out)
+                  f32(focal), np.ascontiguousarray(surface_ids),
+                  np.ascontiguousarray(surface_depth, f32), out)
     return out
 
 
@@ -332,7 +339,7 @@ def _hemisphere(ambient, up, ground, direction):
 def _shade_pixels(normals_rgba, albedo_rgba, ids, depth, rays, rotations, tints, roughness,
                   metallic, ambient, up, ground, sun_toward, sun_irradiance, sun_tone,
                   sun_visibility, ambient_visibility, knee, point_positions, point_irradiance,
-                  point_tones, cavity, focal, out):
+                  point_tones, cavity, focal, surface_ids, surface_depth, out):
     """:func:`shade`'s loop over the pixels (float32 throughout); writes ``out``."""
     height, width = ids.shape
     lights = 1 + len(point_irradiance)
@@ -369,7 +376,8 @@ def _shade_pixels(normals_rgba, albedo_rgba, ids, depth, rays, rotations, tints,
             rough, metal = roughness[k], metallic[k]
             occlusion = ambient_visibility[y, x]
             if cavity > 0:
-                occlusion *= _cavity(depth, rays, ids, y, x, px, py, pz, normal, cavity, focal)
+                occlusion *= _cavity(surface_depth, rays, surface_ids, y, x, px, py, pz, normal,
+                                     cavity, focal)
             sky = _hemisphere(ambient, up, ground, normal) * occlusion
             seen = normal[0] * view[0] + normal[1] * view[1] + normal[2] * view[2]
             for i in range(3):
