@@ -157,9 +157,9 @@ class Appearance:
         used = self._used()
         if self.uv is not None and any(m.texture is not None for m in used):
             return "texture"
-        reasons = self.unknown_reasons()
         if self.colors is not None:
             return "unknown" if constant_colors(self.colors) else "vertex_colors"
+        reasons = self.unknown_reasons()
         if len(reasons) < sum(m.source_texture != "default" for m in used):
             return "material"
         return "unknown" if reasons else "none"

@@ -40,13 +40,15 @@ def test_a_model_whose_texture_is_missing_renders_procedural_under_auto_white_un
     models = tmp_path / "models"
     assert not run_normalize(NormalizeConfig(), tmp_path / "raw", models, LocalExecutor(1),
                              figure=False)["failed"]
-    spreads = {}
+    spreads, frames = {}, {}
     for textures in ("auto", "source"):
         flat_render(models, tmp_path / textures, textures=textures)
-        frame = load_frame(frames_of(tmp_path / textures)[0])
+        frame = frames[textures] = load_frame(frames_of(tmp_path / textures)[0])
         inside = cv2.erode((frame["mask"] != 255).astype(np.uint8), np.ones((5, 5), np.uint8))
         spreads[textures] = frame["color"][inside.astype(bool)].astype(float).std(axis=0).max()
     print(f"\ncolour spread inside the mask: {spreads}")
+    for layer in ("mask", "depth", "coord"):  # appearance changes the colour only
+        assert (frames["auto"][layer] == frames["source"][layer]).all(), layer
     # the file's white Kd is one colour (only the shading varies); the can's procedural label
     # has stripes and marks
     assert spreads["auto"] > 10.0 and spreads["auto"] > 3.0 * spreads["source"]
