@@ -6,9 +6,10 @@ per frame with the same textured materials, pyrender's lit textured PBR colour p
 segmentation pass and a vertex-colour NOCS pass, composited in numpy and written with the same
 writer (no shadows on the table, no sensor look). It runs in one process, as such a script does,
 where llvmpipe rasterises on every core by itself; kgdata's 2 workers use one llvmpipe thread
-each, so both sides have the same 2 cores.
+each, so both sides have the same 2 cores. Last, the CPU time of each of kgdata's passes, the
+instance pass beside pyrender's own read-back of it, alternated on the same frames.
 
-    .venv/bin/python bench/render.py [--frames 300] [--baseline-frames 10]
+    .venv/bin/python bench/render.py [--frames 300] [--baseline-frames 10] [--pass-frames 10]
 
 300 frames by default: with fewer, the workers' start-up (a process, a GL context, the models)
 weighs on the rate.
@@ -17,9 +18,11 @@ weighs on the rate.
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import os
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
@@ -104,10 +107,65 @@ def baseline(config: RenderConfig, out: Path, frames: int) -> float:
     return seconds
 
 
+def pass_costs(config: RenderConfig, out: Path, rounds: int) -> dict[str, float]:
+    """CPU seconds per pass (all threads) of kgdata's renderer on frames of ``config``'s work,
+    the instance pass also through pyrender's own segmentation read-back, alternated with it
+    on the same posed objects so that load on the machine weighs on both alike (run it in a
+    worker process: llvmpipe on one thread, as in the stage's workers)."""
+    from kgdata.io.models import list_models
+    from kgdata.render.pool import worker_renderer
+    from kgdata.render.shadows import shadow_map
+
+    objects, _ = model_pool(list_models(config.models[0]), config)
+    source = find_backgrounds(config.backgrounds[0])[0]
+    background = load_background(source, config.width, config.height)
+    support = support_region(background, find_plane(
+        background, config.plane, np.random.default_rng(0)), config.plane)
+    rng = np.random.default_rng(1)
+    renderer = worker_renderer(config.width, config.height)
+    renderer.set_intrinsics(background.intrinsics)
+    seconds = dict.fromkeys(("instances", "instances, pyrender's read", "normals", "albedo",
+                             "light depth"), 0.0)
+    for _ in range(rounds):
+        chosen = [scene_object(objects[i], config, rng, out)
+                  for i in rng.choice(len(objects), config.objects, replace=False)]
+        renderer.set_objects([o.spec.mesh for o in chosen], [o.appearance for o in chosen])
+        placer = Placer([o.spec for o in chosen], support, background.intrinsics,
+                        config.placement_tries)
+        poses, _ = placer.place_all(rng, [o.entry.model_id for o in chosen])
+        for index, pose in enumerate(poses):
+            renderer.set_pose(index, pose)
+        seg_map = {node: [i + 1] * 3 for i, node in enumerate(renderer._objects)}
+        shown = [i for i, pose in enumerate(poses) if pose is not None]
+        centers = np.stack([poses[i][:3, :3] @ chosen[i].spec.sphere_center + poses[i][:3, 3]
+                            for i in shown])
+        radii = np.array([chosen[i].spec.sphere_radius for i in shown])
+        ids, _ = renderer.render_instances()
+        rows, cols = np.flatnonzero(ids.any(axis=1)), np.flatnonzero(ids.any(axis=0))
+        window = (int(rows[0]), int(cols[0]), int(rows[-1]) + 1, int(cols[-1]) + 1)
+        passes = {
+            "instances": renderer.render_instances,
+            "instances, pyrender's read": lambda m=seg_map: renderer._renderer.render(
+                renderer._scene, flags=pyrender.RenderFlags.SEG, seg_node_map=m),
+            "normals": lambda w=window: renderer.render_normals(w),
+            "albedo": lambda w=window: renderer.render_albedo(w),
+            "light depth": lambda c=centers, r=radii: shadow_map(
+                renderer, np.array([0.3, 0.8, 0.5]) / np.linalg.norm([0.3, 0.8, 0.5]), c, r),
+        }
+        for _ in range(5):
+            for name, run in passes.items():
+                clock = time.process_time()
+                run()
+                seconds[name] += time.process_time() - clock
+    return {name: value / (5 * rounds) for name, value in seconds.items()}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=300)
     parser.add_argument("--baseline-frames", type=int, default=10)
+    parser.add_argument("--pass-frames", type=int, default=10,
+                        help="frames whose passes are timed one by one")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -147,6 +205,13 @@ def main() -> None:
         for name, value in cpu.items():
             print(f"CPU time per frame {name:8s}: {1000 * value:6.1f} ms -> {2 / value:5.1f} "
                   "frames/s on 2 free cores at full parallel efficiency")
+        # in a worker process, as the stage's passes run (one llvmpipe thread)
+        with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+            costs = pool.submit(pass_costs, config, tmp / "passes", args.pass_frames).result()
+        print(f"CPU time per pass ({args.pass_frames} frames x 5, one process): "
+              + ", ".join(f"{name} {1000 * value:.1f} ms" for name, value in costs.items()))
+        ratio = costs["instances"] / costs["instances, pyrender's read"]
+        print(f"  instance pass with kgdata's read-back: {ratio:.2f}x the time of pyrender's own")
 
 
 if __name__ == "__main__":
