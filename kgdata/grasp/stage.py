@@ -93,7 +93,8 @@ def run_grasp_objects(config: GraspObjectsConfig, models_dir: Path, out_dir: Pat
         seconds = sum(r.info.get("label_seconds", 0.0) for r in outcomes)
         records[key] = finish_object(job, blocks, digest)
         results[key] = UnitResult(key, "done", warnings=records[key]["warnings"],
-                                  info={"timings": {"label": seconds}})
+                                  info={"timings": {"label": seconds}},
+                                  compile_seconds=sum(r.compile_seconds for r in outcomes))
     report = batch_report(STAGE, sorted(results.values(), key=lambda r: r.key), models_dir,
                           config, time.perf_counter() - start_clock)
     report["gripper"] = gripper.model_dump(mode="json")
