@@ -1,6 +1,12 @@
 """Scene collision of gripper poses decided from distance bounds (the fast path's kernels).
 
-For every pose, in compiled loops (numba):
+First, per **sweep** (the consecutive poses at one grasp point and approach axis: a
+candidate's angles, depths and openings at one view), one bound: the cylinder about the axis
+that holds the gripper at every angle, opening and depth, against the support plane, each
+obstacle's bounding sphere and its distance field in four balls along the axis. A sweep clear
+of the plane or of an obstacle skips that test for all its poses (in a sparse frame, most).
+
+Then for every pose left, in compiled loops (numba):
 
 1. **Support plane**: the lowest convex-hull vertex of the gripper at the pose's opening and
    depth below the plane is a collision (exact, as :func:`~kgdata.grasp.collision.
