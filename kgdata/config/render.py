@@ -82,8 +82,8 @@ class LightConfig(StageConfig):
     white_albedo: float = Field(0.8, gt=0.0, le=1.0)
     tone: Literal["shoulder", "clip"] = "shoulder"
     knee: float = Field(0.8, gt=0.0, lt=1.0)
-    contact: float = Field(1.0, ge=0.0, le=1.0)
-    cavity: float = Field(1.0, ge=0.0, le=2.0)
+    contact: float = Field(0.35, ge=0.0, le=1.0)
+    cavity: float = Field(0.0, ge=0.0, le=2.0)
 
 
 class SensorConfig(StageConfig):

@@ -28,15 +28,16 @@ import cv2
 import numpy as np
 
 from kgdata.render.background import Plane
-from kgdata.render.camera import Intrinsics, project
 
 #: Finest cell (m) of the plane grid the footprint is rasterised on.
 CELL_M = 0.002
 #: Most cells per side of that grid (coarser cells for large footprints).
 GRID_CELLS = 256
 #: The ring is computed up to this many footprint radii from the outline (occlusion there
-#: is about 1 % of the ambient light).
-REACH_RADII = 4.0
+#: is about 2 % of the ambient light, under 1 % of the table's irradiance at ``contact``).
+REACH_RADII = 3.0
+#: Pixel step of the grid :func:`table_open_sky` computes the ring on.
+GRID_STEP = 4
 
 
 def occlusion(distance: np.ndarray, radius: float, height: float) -> np.ndarray:
@@ -99,27 +100,6 @@ def table_occlusion(points: np.ndarray, foot: Footprint) -> np.ndarray:
     return out
 
 
-def reach_box(foot: Footprint, plane: Plane, intrinsics: Intrinsics) -> tuple[slice, slice]:
-    """(rows, columns) slices of the image box holding the table within reach of a
-    footprint (``REACH_RADII`` radii of its outline)."""
-    centre = foot.outline.mean(axis=0)
-    spread = float(np.linalg.norm(foot.outline - centre, axis=1).max())
-    angle = np.linspace(0.0, 2 * np.pi, 16, endpoint=False)
-    ring = centre + (spread + REACH_RADII * foot.radius) * np.column_stack(
-        [np.cos(angle), np.sin(angle)])
-    frame = plane.frame()
-    origin = -plane.offset * np.asarray(plane.normal)
-    points = origin + ring[:, :1] * frame[:, 0] + ring[:, 1:] * frame[:, 2]
-    points = points[points[:, 2] > 0.05]
-    if len(points) == 0:
-        return slice(0, 0), slice(0, 0)
-    uv = project(points, intrinsics)
-    x0, y0 = np.floor(uv.min(axis=0)).astype(int)
-    x1, y1 = np.ceil(uv.max(axis=0)).astype(int) + 1
-    return (slice(max(y0, 0), max(min(y1, intrinsics.height), 0)),
-            slice(max(x0, 0), max(min(x1, intrinsics.width), 0)))
-
-
 def object_visibility(points: np.ndarray, owners: np.ndarray, feet: list[Footprint | None],
                       plane: Plane, strength: float) -> np.ndarray:
     """Ambient visibility (M,) float32 of object points (M, 3) (camera frame) of objects
@@ -135,13 +115,22 @@ def object_visibility(points: np.ndarray, owners: np.ndarray, feet: list[Footpri
     return out
 
 
-def table_visibility(table_points: np.ndarray, feet: list[Footprint | None], plane: Plane,
-                     strength: float) -> np.ndarray:
-    """Ambient visibility (N,) float32 of table points (N, 3) (camera frame) under all the
-    objects: ``1 − strength · (1 − Π (1 − occlusion_k))``."""
-    coords = plane.to_plane_coords(np.asarray(table_points, np.float64))
-    open_sky = np.ones(len(coords), np.float32)
+def table_open_sky(depth: np.ndarray, rays: np.ndarray, feet: list[Footprint | None],
+                   plane: Plane, tolerance: float) -> np.ndarray:
+    """Share (H, W) float32 of the ambient light the table keeps under all the objects,
+    ``Π (1 − occlusion_k)``, 1 off the table: on the pixels of the background ``depth`` (H, W)
+    (m, 0 = none; ``rays`` (H, W, 3) at z = 1) within ``tolerance`` m of the plane. The ring
+    is smooth over many pixels: it is computed on every ``GRID_STEP``-th pixel and resized
+    (bilinear) to the image."""
+    small_depth = depth[::GRID_STEP, ::GRID_STEP]
+    points = rays[::GRID_STEP, ::GRID_STEP] * small_depth[..., None]
+    table = (small_depth > 0) & (np.abs(plane.signed_distance(points)) < tolerance)
+    open_sky = np.ones(small_depth.shape, np.float32)
+    coords = plane.to_plane_coords(points[table].astype(np.float64))
+    kept = np.ones(len(coords), np.float32)
     for foot in feet:
         if foot is not None:
-            open_sky *= np.float32(1.0) - table_occlusion(coords, foot)
-    return np.float32(1.0) - np.float32(strength) * (np.float32(1.0) - open_sky)
+            kept *= np.float32(1.0) - table_occlusion(coords, foot)
+    open_sky[table] = kept
+    return cv2.resize(open_sky, (depth.shape[1], depth.shape[0]),
+                      interpolation=cv2.INTER_LINEAR)

@@ -33,7 +33,7 @@ from kgdata.mesh.appearance import Appearance
 from kgdata.render.background import Background, Support
 from kgdata.render.camera import pixel_rays
 from kgdata.render.composite import Composite, composite, nocs_map, visible_ids
-from kgdata.render.contact import footprint, object_visibility, reach_box, table_visibility
+from kgdata.render.contact import footprint, object_visibility, table_open_sky
 from kgdata.render.noise import kinect_noise
 from kgdata.render.placement import ObjectSpec, PlacementError, Placer
 from kgdata.render.pool import BackgroundLook, ModelEntry, background_look
@@ -47,6 +47,9 @@ from kgdata.render.shading import (
 )
 from kgdata.render.shadows import receiver_visibility, shadow_map, visibility
 
+#: Table pixels keeping more of their irradiance than this are left as they are (a darkening
+#: under 0.4 %, below half an 8-bit level: the far fringe of the contact occlusion).
+KEPT_VISIBLE = 0.996
 #: Times the objects under ``min_visible_px`` are moved before they are dropped.
 VISIBILITY_ROUNDS = 3
 #: Margin (px) of the shading window around the instance pass's objects: anti-aliasing draws
@@ -151,16 +154,11 @@ def shade_and_composite(renderer: SceneRenderer, background: Background, support
         ambient_seen[on_object] = object_visibility(
             rays[on_object] * fill_depth[on_object][:, None], fill_ids[on_object] - 1, feet,
             support.plane, config.lights.contact)
-        reach = [reach_box(feet[i], support.plane, k) for i in shown]
-        near = (slice(min(r.start for r, _ in reach), max(r.stop for r, _ in reach)),
-                slice(min(c.start for _, c in reach), max(c.stop for _, c in reach)))
-        points = pixel_rays(k)[near] * background.depth[near][..., None]
-        table = ((background.depth[near] > 0) & ~visible[near]
-                 & (np.abs(support.plane.signed_distance(points)) < config.plane.distance_m))
-        if table.any():
-            share = np.float32(lighting.ambient / max(total, 1e-6))
-            kept[near][table] -= share * (1.0 - table_visibility(
-                points[table], feet, support.plane, config.lights.contact))
+        share = np.float32(config.lights.contact * lighting.ambient / max(total, 1e-6))
+        open_sky = table_open_sky(background.depth, pixel_rays(k), feet, support.plane,
+                                  config.plane.distance_m)
+        open_sky[visible] = 1.0  # object pixels: not the table's
+        kept -= share * (1.0 - open_sky)
     if shadow is not None:
         radius = np.radians(config.lights.sun_radius_deg)
         sun_seen = np.ones(ids_b.shape, np.float32)
@@ -178,7 +176,7 @@ def shade_and_composite(renderer: SceneRenderer, background: Background, support
                                     shadow, radius)
         if sun > 0:
             kept -= np.float32(sun / max(total, 1e-6)) * (1.0 - lit)
-    dark = kept < 1
+    dark = kept < KEPT_VISIBLE
     if dark.any():
         # the irradiance the table keeps (sun shadow, contact occlusion), in linear light
         backdrop = background.color.copy()
