@@ -17,7 +17,7 @@ from kgdata.render.stage import run_render
 from tests.conftest import TABLE, link_sample_meshes, normalized_models
 
 FLAT = LightConfig(ambient=(1.0, 1.0), sun=(0.0, 0.0), point=(0.0, 0.0), point_lights=0, tint=0.0,
-                   match_background=False)
+                   match_background=False, contact=0.0)
 QUIET = SensorConfig(enabled=False)
 
 

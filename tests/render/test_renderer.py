@@ -71,6 +71,15 @@ def test_texture_mapping_matches_pyrender(test_data, tmp_path, instance, file):
     scene.add(pyrender.Mesh.from_trimesh(source), pose=raw_pose)
     theirs, _ = reference_renderer().render(scene, flags=pyrender.RenderFlags.FLAT)
     inside = cv2.erode((ids > 0).astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    # normalize moves albedo outside the range real materials have into it (linear luminance
+    # within the recorded bounds, chromaticity kept): the source's texels moved the same way
+    bounds = record.meta["appearance"]["albedo_clamp"]["bounds"]
+    encoded = theirs[..., :3] / 255.0
+    linear = np.where(encoded <= 0.04045, encoded / 12.92, ((encoded + 0.055) / 1.055) ** 2.4)
+    luminance = linear @ np.array([0.2126, 0.7152, 0.0722])
+    linear *= (np.clip(luminance, *bounds) / np.maximum(luminance, 1e-9))[..., None]
+    theirs = np.where(linear <= 0.0031308, 12.92 * linear,
+                      1.055 * np.abs(linear) ** (1 / 2.4) - 0.055) * 255.0
     error = ours[inside] * 255.0 - theirs[inside].astype(float)
     psnr = 10 * np.log10(255.0**2 / np.mean(error**2))
     print(f"\n{instance}: PSNR {psnr:.1f} dB over {inside.sum()} px")
