@@ -23,6 +23,7 @@ import os
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 #: The variable numba reads its cache folder from.
@@ -91,3 +92,13 @@ def compile_seconds() -> float:
             return 0.0
         _listen()
     return _clock["seconds"]
+
+
+def warm_up(what: str, warm: Callable[[], float]) -> None:
+    """The ``python -m kgdata.<stage>.warm`` entry points: set the cache folder, run ``warm``
+    (which returns the seconds it spent compiling) and say what it cost on stderr."""
+    clock = time.perf_counter()
+    folder = configure_cache()
+    seconds = warm()
+    print(f"{what} ready in {folder or 'numba default cache'}: {seconds:.1f} s compiling, "
+          f"{time.perf_counter() - clock:.1f} s in all", file=sys.stderr)

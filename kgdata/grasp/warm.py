@@ -10,15 +10,13 @@ loads everything from the cache and compiles nothing.
 
 from __future__ import annotations
 
-import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
 import trimesh
 
-from kgdata.compiled import compile_seconds, configure_cache
+from kgdata.compiled import compile_seconds, warm_up
 from kgdata.config import GraspObjectsConfig
 from kgdata.grasp.candidates import grasp_rotations
 from kgdata.grasp.collision import SceneCollider
@@ -56,13 +54,5 @@ def warm() -> float:
     return compile_seconds() - compiled
 
 
-def main() -> None:
-    clock = time.perf_counter()
-    folder = configure_cache()
-    seconds = warm()
-    print(f"grasp kernels ready in {folder or 'numba default cache'}: {seconds:.1f} s compiling, "
-          f"{time.perf_counter() - clock:.1f} s in all", file=sys.stderr)
-
-
 if __name__ == "__main__":
-    main()
+    warm_up("grasp kernels", warm)
