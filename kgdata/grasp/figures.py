@@ -61,6 +61,24 @@ def gripper_figure(path: Path, geometry: GripperGeometry, depth: float = 0.02) -
     return _save(figure, path)
 
 
+def nearest_point_image(across: np.ndarray, up: np.ndarray, depth: np.ndarray, lo: np.ndarray,
+                        hi: np.ndarray, pixels: int = 240) -> np.ndarray:
+    """Points (N,) at picture coordinates ``across``, ``up`` (m) inside the box ``lo``..``hi``
+    (2,) as an image: per pixel the smallest ``depth`` of its points (the nearest one), NaN
+    where there is none; ``pixels`` along the box's longer side, row 0 at the top.
+
+    One image per panel costs a fraction of drawing each point as a marker (Agg strokes every
+    marker, and layout asks each one for its extent)."""
+    scale = (pixels - 1) / float(max(hi - lo))
+    shape = (int((hi[1] - lo[1]) * scale) + 1, int((hi[0] - lo[0]) * scale) + 1)
+    rows = np.clip(((hi[1] - up) * scale).astype(np.int64), 0, shape[0] - 1)
+    cols = np.clip(((across - lo[0]) * scale).astype(np.int64), 0, shape[1] - 1)
+    image = np.full(shape, np.inf)
+    np.minimum.at(image, (rows, cols), depth)
+    image[np.isinf(image)] = np.nan
+    return image
+
+
 def best_grasps_figure(path: Path, surface_points: np.ndarray, points: np.ndarray,
                        best: np.ndarray, grid: dict, geometry: GripperGeometry,
                        title: str) -> Path:
@@ -85,26 +103,33 @@ def best_grasps_figure(path: Path, surface_points: np.ndarray, points: np.ndarra
     count = max(1, len(best))
     columns = min(4, count)
     rows = int(np.ceil(count / columns))
-    figure, axes = plt.subplots(rows, columns, figsize=(2.6 * columns, 2.8 * rows + 0.4),
-                                squeeze=False)
+    height = 2.8 * rows + 0.4  # inches
+    figure, axes = plt.subplots(rows, columns, figsize=(2.6 * columns, height), squeeze=False)
     colours = plt.get_cmap("viridis_r")
     for ax in axes.ravel():
         ax.set_axis_off()
     for ax, (i, view, angle, depth, width, mu) in zip(axes.ravel(), best, strict=False):
         rotation = rotations[int(view), int(angle)]
         local = (surface_points - points[int(i)]) @ rotation  # grasp frame
-        order = np.argsort(-local[:, 2])
-        ax.scatter(local[order, 1], local[order, 0], s=0.6, c=local[order, 2], cmap="Greys_r",
-                   linewidths=0)
         d = grid["depths"][int(depth)]
+        hand = geometry.surface(float(width), d).vertices
+        corners = np.vstack([local[:, [1, 0]], hand[:, [1, 0]]])
+        lo, hi = corners.min(axis=0), corners.max(axis=0)
+        lo, hi = lo - 0.04 * (hi - lo), hi + 0.04 * (hi - lo)
+        ax.imshow(nearest_point_image(local[:, 1], local[:, 0], local[:, 2], lo, hi),
+                  extent=(lo[0], hi[0], lo[1], hi[1]), cmap="Greys_r", interpolation="nearest",
+                  vmin=float(local[:, 2].min()), vmax=float(local[:, 2].max()))
         _draw_gripper(ax, geometry, float(width), d, 1, 0, (*colours(float(mu))[:3], 0.45))
         ax.plot([0], [0], "r+", markersize=6)
-        ax.set_aspect("equal")
-        ax.set_title(f"mu {mu:.1f}, depth {d * 1000:.0f} mm, width {width * 1000:.0f} mm",
-                     fontsize=7)
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        # a text, not a title: placing titles measures every axis (most of a figure's time)
+        ax.text(0.5, 1.01, f"mu {mu:.1f}, depth {d * 1000:.0f} mm, width {width * 1000:.0f} mm",
+                transform=ax.transAxes, ha="center", va="bottom", fontsize=7)
     figure.suptitle(title + "\n(each panel: closing across, approach up, + grasp point)",
                     fontsize=8)
-    figure.tight_layout()
+    figure.subplots_adjust(left=0.02, right=0.98, bottom=0.02, top=1 - 0.85 / height,
+                           wspace=0.08, hspace=0.3)
     return _save(figure, path)
 
 
