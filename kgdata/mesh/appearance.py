@@ -337,10 +337,10 @@ def check_texture_file(path: Path) -> tuple[bool, str | None]:
     """
     path = Path(path)
     if not path.is_file():
-        return False, f"texture {path.name} is missing; the material colour is used instead"
+        return False, f"texture {path.name} is missing; the appearance is unknown"
     if path.suffix.lower() not in TEXTURE_SUFFIXES:
         return False, (f"texture {path.name} has an unsupported format ({path.suffix}); the "
-                       "material colour is used instead")
+                       "appearance is unknown")
     try:
         with Image.open(path) as image:
             width, height = image.size
@@ -348,7 +348,7 @@ def check_texture_file(path: Path) -> tuple[bool, str | None]:
                 image.load()
     except (UnidentifiedImageError, OSError, ValueError, Image.DecompressionBombError) as exc:
         return False, (f"texture {path.name} cannot be decoded ({type(exc).__name__}); the "
-                       "material colour is used instead")
+                       "appearance is unknown")
     if max(width, height) > TEXTURE_MAX_PX:
         return True, (f"texture {path.name} is {width}x{height} (over {TEXTURE_MAX_PX} px); "
                       f"downscaled to {TEXTURE_FALLBACK_PX} px on its long side")
@@ -438,7 +438,7 @@ def _image_array(image, name: str, warnings: list[str]) -> np.ndarray | None:
         array = np.asarray(image.convert(mode))
     except Exception as exc:  # a lazily decoded image that fails now
         warnings.append(f"texture {name} cannot be decoded ({type(exc).__name__}); the "
-                        "material colour is used instead")
+                        "appearance is unknown")
         return None
     long_side = max(array.shape[:2])
     if long_side > TEXTURE_MAX_PX:

@@ -263,7 +263,7 @@ def load_mesh_file(path: Path) -> tuple[trimesh.Trimesh, list[str]]:
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
         raise InputError(path, "contains no triangles (not a mesh, or a point cloud)")
     warnings = [f"{path.name}: {m}" for m in collector.messages]
-    warnings += [f"{path.name}: texture {t} is missing; the material colour is used instead"
+    warnings += [f"{path.name}: texture {t} is missing; the appearance is unknown"
                  for t in missing_textures(path)]
     return loaded, warnings
 

@@ -63,9 +63,9 @@ def test_bad_textures_warn_name_the_file_and_fall_back(tmp_path):
     report = run_normalize(NormalizeConfig(), tmp_path / "raw", out, LocalExecutor(1), figure=False)
     assert not report["failed"], report["failed"]
     warnings = {key.split("/")[1]: " | ".join(w) for key, w in report["warnings"].items()}
-    assert "texture.png is missing; the material colour is used instead" in warnings["missing"]
+    assert "texture.png is missing; the appearance is unknown" in warnings["missing"]
     assert "texture.png cannot be decoded" in warnings["corrupt"]
-    assert "material colour is used instead" in warnings["corrupt"]
+    assert "appearance is unknown" in warnings["corrupt"]
     assert "tex.xyz has an unsupported format" in warnings["unsupported"]
     assert "texture.png is 8200x8" in warnings["huge"] and "downscaled to 4096" in warnings["huge"]
     assert "UVs outside [0, 1]" in warnings["uv_range"] and "repeat" in warnings["uv_range"]
