@@ -494,6 +494,7 @@ def scene_status(rotations, rotation_index, origins, origin_index, widths, depth
                 free[s, m] = clear
     if has_plane:
         ln = np.empty(3)
+        n_hull, first = hull.shape[0], 0
         for s in range(n_sweeps):
             if free[s, n_obstacles]:
                 continue
@@ -502,14 +503,19 @@ def scene_status(rotations, rotation_index, origins, origin_index, widths, depth
                 w, d = widths[c], depths[c]
                 for k in range(3):
                     ln[k] = rot[0, k] * plane[0] + rot[1, k] * plane[1] + rot[2, k] * plane[2]
-                lowest = np.inf
-                for v in range(hull.shape[0]):
+                a, b, e = org[0] * plane[0], org[1] * plane[1], org[2] * plane[2]
+                # the pose hits the plane when its lowest hull vertex lies below it; each step
+                # of the sum rounds monotonically, so that is when any vertex does, summed in
+                # the same order: the vertex that did for the pose before is tried first, and
+                # the first one below ends the search
+                for i in range(n_hull):
+                    v = (first + i) % n_hull
                     x = hull[v, 0] + hull[v, 4] * d
                     y = hull[v, 1] + hull[v, 3] * w / 2.0
-                    lowest = min(lowest, ln[0] * x + ln[1] * y + ln[2] * hull[v, 2])
-                if lowest + org[0] * plane[0] + org[1] * plane[1] + org[2] * plane[2] \
-                        + plane[3] < 0.0:
-                    status[c] = HIT
+                    if ln[0] * x + ln[1] * y + ln[2] * hull[v, 2] + a + b + e + plane[3] < 0.0:
+                        status[c] = HIT
+                        first = v
+                        break
     # consecutive poses at one grasp point and rotation (the depths of a candidate) form a
     # group, poses c .. group_end[c] - 1 from c on
     group_end = np.empty(n_poses, np.int64)
