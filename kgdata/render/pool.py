@@ -32,7 +32,7 @@ from kgdata.render.camera import pixel_rays
 from kgdata.render.placement import ObjectSpec, object_spec
 from kgdata.render.renderer import SceneRenderer
 from kgdata.render.sensor import blur_level, noise_level
-from kgdata.render.shading import table_statistics
+from kgdata.render.shading import TableStatistics, table_statistics
 from kgdata.render.shadows import Receivers, tile_receivers
 
 
@@ -58,7 +58,7 @@ class BackgroundEntry:
 class BackgroundLook:
     """What the colour pipeline measures of a background once per scene."""
 
-    table: tuple[float, np.ndarray]  # table luminance and white balance
+    table: TableStatistics
     noise: float  # sensor noise sigma (8-bit levels)
     blur: float | None = None  # edge blur of the frame (px, sensor.blur_level)
     receivers: Receivers | None = None  # the pixels with depth as shadow receivers
