@@ -209,6 +209,17 @@ def test_bad_backgrounds_are_reported(sample_models, tmp_path):
     assert "no depth image" in report["backgrounds_skipped"]["no_depth"]
 
 
+def test_raw_or_empty_model_folders_are_refused_before_any_work(raw_models, tmp_path):
+    with pytest.raises(InputError, match="holds raw meshes, not normalised models: normalise "
+                       "them first") as raw:
+        run_render(make_config(raw_models), tmp_path / "out", LocalExecutor(1))
+    assert str(raw_models) in str(raw.value)
+    (tmp_path / "empty" / "can").mkdir(parents=True)
+    with pytest.raises(InputError, match="holds no normalised models"):
+        run_render(make_config(tmp_path / "empty"), tmp_path / "out", LocalExecutor(1))
+    assert not (tmp_path / "out").exists()
+
+
 def test_missing_models_and_impossible_placement(sample_models, tmp_path):
     with pytest.raises(InputError, match="model folder not found"):
         run_render(make_config(tmp_path / "nowhere"), tmp_path / "out", LocalExecutor(1))
