@@ -48,8 +48,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--columns", type=int, default=3)
     parser.add_argument("--width", type=int, default=400, help="px per frame in the sheet")
-    parser.add_argument("--tone", choices=("shoulder", "clip"), default="shoulder")
-    parser.add_argument("--contact", type=float, default=1.0)
+    defaults = LightConfig()  # the render's own, unless given
+    parser.add_argument("--tone", choices=("shoulder", "clip"), default=defaults.tone)
+    parser.add_argument("--contact", type=float, default=defaults.contact)
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)

@@ -131,17 +131,19 @@ def shade_and_composite(renderer: SceneRenderer, background: Background, support
     k = background.intrinsics
     ids_b, depth_b, backdrop_depth = ids[box], depth[box], background.depth[box]
     rays = pixel_rays(k)[box]
+    shown_b = visible_ids(ids_b, depth_b, backdrop_depth) > 0
     if config.antialias:
         alpha = normals[..., 3]
         fill_ids, fill_depth = coverage_fill(ids_b, depth_b, alpha)
     else:
-        alpha = np.where(visible_ids(ids_b, depth_b, backdrop_depth) > 0, 255, 0).astype(np.uint8)
+        alpha = np.where(shown_b, 255, 0).astype(np.uint8)
         fill_ids, fill_depth = ids_b, depth_b
     backdrop = background.color
     sun_seen = ambient_seen = None
     on_object = fill_ids > 0
+    object_points = rays[on_object] * fill_depth[on_object][:, None]
     visible = np.zeros(ids.shape, bool)
-    visible[box] = visible_ids(ids_b, depth_b, backdrop_depth) > 0
+    visible[box] = shown_b
     total, sun = table_irradiance(lighting, support.plane)
     kept = np.ones(ids.shape, np.float32)  # share of the table's irradiance each pixel keeps
     if config.lights.contact > 0 and shown:
@@ -152,7 +154,7 @@ def shade_and_composite(renderer: SceneRenderer, background: Background, support
                                 float(spec.corners[:, 1].max() - spec.bottom), support.plane)
         ambient_seen = np.ones(ids_b.shape, np.float32)
         ambient_seen[on_object] = object_visibility(
-            rays[on_object] * fill_depth[on_object][:, None], fill_ids[on_object] - 1, feet,
+            object_points, fill_ids[on_object] - 1, feet,
             support.plane, config.lights.contact)
         share = np.float32(config.lights.contact * lighting.ambient / max(total, 1e-6))
         open_sky = table_open_sky(background.depth, pixel_rays(k), feet, support.plane,
@@ -162,8 +164,7 @@ def shade_and_composite(renderer: SceneRenderer, background: Background, support
     if shadow is not None:
         radius = np.radians(config.lights.sun_radius_deg)
         sun_seen = np.ones(ids_b.shape, np.float32)
-        sun_seen[on_object] = visibility(rays[on_object] * fill_depth[on_object][:, None],
-                                         shadow, radius)
+        sun_seen[on_object] = visibility(object_points, shadow, radius)
         lit = np.ones(ids.size, np.float32)
         if look.receivers is not None:
             lit[look.receivers.pixels] = receiver_visibility(look.receivers, shadow, radius)
