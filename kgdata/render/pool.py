@@ -114,9 +114,14 @@ def cached_model(path: str) -> tuple[trimesh.Trimesh, np.ndarray, float]:
 
 
 @functools.lru_cache(maxsize=16)
-def cached_appearance(path: str) -> Appearance:
-    """The appearance of a model folder (textures decoded once per worker)."""
-    return read_model(Path(path)).appearance()
+def cached_appearance(path: str) -> tuple[Appearance, bool]:
+    """The appearance of a model folder (textures decoded once per worker) and whether it is
+    unknown: as its ``meta.json`` records, or as its files show (:attr:`Appearance.kind`; a
+    model normalised before the record existed)."""
+    record = read_model(Path(path))
+    appearance = record.appearance()
+    recorded = record.meta.get("appearance", {}).get("kind")
+    return appearance, "unknown" in (recorded, appearance.kind)
 
 
 @functools.lru_cache(maxsize=64)

@@ -34,7 +34,6 @@ from kgdata.categories import category as lookup_category
 from kgdata.config import RenderConfig
 from kgdata.errors import InputError
 from kgdata.io.atomic import write_bytes, write_json
-from kgdata.io.models import read_meta
 from kgdata.io.nocs import (
     FRAME_SUFFIXES,
     encode_coord,
@@ -100,11 +99,9 @@ def object_appearance(entry: ModelEntry, mesh: trimesh.Trimesh, config: RenderCo
         return Appearance([flat], np.zeros(len(mesh.faces), np.int32)), roughness, 0.0
     appearance = None
     if config.textures in ("auto", "source"):
-        appearance = cached_appearance(str(entry.path))
-    if config.textures == "auto" and appearance is not None and (
-            appearance.kind == "unknown"
-            or (read_meta(entry.path) or {}).get("appearance", {}).get("kind") == "unknown"):
-        appearance = None
+        appearance, unknown = cached_appearance(str(entry.path))
+        if config.textures == "auto" and unknown:
+            appearance = None
     if appearance is None or appearance.kind == "none":
         appearance = procedural_appearance(mesh.vertices, mesh.faces, entry.category, rng)
     roughness, metallic = surface_finish(mesh, appearance)

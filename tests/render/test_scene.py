@@ -16,12 +16,16 @@ from tests.appearance_fixtures import checker, cylinder_with_uv, write_obj_with_
 
 @pytest.fixture(scope="module")
 def provenance_models(tmp_path_factory):
-    """A can whose texture is missing (unknown) and one whose texture is there (known)."""
+    """Cans whose texture is missing (unknown) and one whose texture is there (known)."""
     root = tmp_path_factory.mktemp("provenance")
     mesh, uv = cylinder_with_uv()
     write_obj_with_texture(root / "raw" / "can" / "lost_texture", mesh, uv, checker(),
                            write_texture=False)
     write_obj_with_texture(root / "raw" / "can" / "textured", mesh, uv, checker())
+    # lost texture, coloured Kd: the normalised files alone hold a plain red material
+    red = root / "raw" / "can" / "lost_red_texture"
+    write_obj_with_texture(red, mesh, uv, checker(), write_texture=False)
+    (red / "model.mtl").write_text("newmtl mat\nKd 0.7 0.1 0.1\nmap_Kd texture.png\n")
     report = run_normalize(NormalizeConfig(), root / "raw", root / "models", LocalExecutor(1),
                            figure=False)
     assert not report["failed"], report["failed"]
@@ -63,3 +67,12 @@ def test_auto_also_treats_as_unknown_what_an_older_meta_json_calls_material(prov
     assert read_model(folder).meta["appearance"]["kind"] == "material"
     assert drawn(folder, "auto") == "procedural_can"
     assert drawn(folder, "source") == "0_mat"
+
+
+def test_auto_draws_procedural_what_meta_json_calls_unknown_though_its_files_look_known(
+        provenance_models):
+    folder = provenance_models / "lost_red_texture"
+    assert read_model(folder).meta["appearance"]["kind"] == "unknown"
+    assert read_model(folder).appearance().kind == "material"  # the files alone: known
+    assert drawn(folder, "auto") == "procedural_can"
+    assert drawn(folder, "source") != "procedural_can"
