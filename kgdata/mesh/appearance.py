@@ -405,7 +405,12 @@ def obj_materials(path: Path) -> dict[str, MtlMaterial]:
 
 def obj_texture_files(path: Path) -> dict[str, Path]:
     """``map_Kd`` names of an OBJ's material libraries and the files they point to."""
-    return {m.texture: m.file.parent / m.texture for m in obj_materials(path).values()
+    return texture_paths(obj_materials(path))
+
+
+def texture_paths(materials: dict[str, MtlMaterial]) -> dict[str, Path]:
+    """``map_Kd`` names of parsed MTL materials (:func:`obj_materials`) and their files."""
+    return {m.texture: m.file.parent / m.texture for m in materials.values()
             if m.texture is not None}
 
 
@@ -507,7 +512,7 @@ def load_appearance(path: Path) -> SourceAppearance | None:
     warnings: list[str] = []
     is_obj = path.suffix.lower() == ".obj"
     mtl_records = obj_materials(path) if is_obj else {}
-    texture_files = obj_texture_files(path) if is_obj else {}
+    texture_files = texture_paths(mtl_records)
     has_mtl = is_obj and _names_mtllib(path)
     usable_files, failures = {}, {}
     for name, file in texture_files.items():
