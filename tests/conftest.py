@@ -60,3 +60,15 @@ def normalized_models(raw: Path, out: Path, seed: int = 0) -> Path:
     report = run_normalize(NormalizeConfig(seed=seed), raw, models, LocalExecutor(1))
     assert not report["failed"], report["failed"]
     return models
+
+
+def warm_up_in_a_new_process(module: str) -> float:
+    """Seconds ``python -m <module>`` (a kernel warm-up) says it spent compiling, run in a
+    process of its own: what it loads from numba's on-disk cache costs nothing."""
+    import re
+    import subprocess
+    import sys
+
+    result = subprocess.run([sys.executable, "-m", module], capture_output=True, text=True,
+                            timeout=600, check=True)
+    return float(re.search(r"([\d.]+) s compiling", result.stderr).group(1))
