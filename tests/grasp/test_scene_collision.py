@@ -175,25 +175,36 @@ def test_stage_fast_equals_exact_and_observed_scope(touching_scene, tmp_path):
         assert (seen_grid[key] >= exact_grid[key]).all()
 
 
-def test_stage_fast_equals_exact_on_a_sparse_frame(touching_scene, tmp_path):
+def test_stage_fast_equals_exact_on_sparse_and_near_frames(touching_scene, tmp_path):
     """The same objects apart on the table (most sweeps clear every other object, many the
-    table): the fast path's grids and graspness are the exact path's."""
+    table), and a few centimetres apart (the sweeps' bound against a neighbour decides some,
+    the exact path still has pairs to test): the fast path's grids and graspness are the exact
+    path's."""
     scenes, labels = touching_scene
     models = scenes.parent / "models"
     mug, can, bowl = (models / name / f"{name}_a" for name in ("mug", "can", "bowl"))
-    sparse = write_scene(tmp_path / "sparse", [(mug, on_table(mug, -0.16, 0.0)),
-                                               (can, on_table(can, 0.0, 0.06)),
-                                               (bowl, on_table(bowl, 0.17, -0.02))], scene=0)
-    outputs = {}
+    write_scene(tmp_path / "frames", [(mug, on_table(mug, -0.16, 0.0)),
+                                      (can, on_table(can, 0.0, 0.06)),
+                                      (bowl, on_table(bowl, 0.17, -0.02))], scene=0)
+    write_scene(tmp_path / "frames", [(mug, on_table(mug, -0.10, 0.0)),
+                                      (can, on_table(can, 0.0, 0.03)),
+                                      (bowl, on_table(bowl, 0.10, 0.09))], scene=1)
+    outputs, checks = {}, {}
     for name in ("exact", "fast"):
         report = run_grasp_scenes(GraspScenesConfig(figure=False, collision=name),
-                                  sparse.parent, labels, tmp_path / name)
+                                  tmp_path / "frames", labels, tmp_path / name)
         assert not report["failed"]
-        outputs[name] = (read_graspness(tmp_path / name / "00000" / "0000_graspness.npz"),
-                         dict(np.load(tmp_path / name / "00000" / "0000_collision.npz")))
-    (exact, exact_grid), (fast, fast_grid) = outputs["exact"], outputs["fast"]
-    assert np.array_equal(exact["label_graspness"], fast["label_graspness"])
-    for key in exact_grid:
-        assert np.array_equal(exact_grid[key], fast_grid[key])
-    flagged = np.mean([exact_grid[k].mean() for k in exact_grid if k != "inst_ids"])
-    assert 0.0 < flagged < 1.0
+        checks[name] = {key: frame["checks"] for key, frame in report["frames"].items()}
+        for scene in ("00000", "00001"):
+            outputs[name, scene] = (
+                read_graspness(tmp_path / name / scene / "0000_graspness.npz"),
+                dict(np.load(tmp_path / name / scene / "0000_collision.npz")))
+    # apart, no pose needs a test against another object; near, some do
+    assert sorted(checks["exact"].values())[0] == 0 and max(checks["exact"].values()) > 0
+    for scene in ("00000", "00001"):
+        (exact, exact_grid), (fast, fast_grid) = outputs["exact", scene], outputs["fast", scene]
+        assert np.array_equal(exact["label_graspness"], fast["label_graspness"])
+        for key in exact_grid:
+            assert np.array_equal(exact_grid[key], fast_grid[key])
+        flagged = np.mean([exact_grid[k].mean() for k in exact_grid if k != "inst_ids"])
+        assert 0.0 < flagged < 1.0
