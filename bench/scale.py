@@ -191,7 +191,8 @@ def main() -> None:
         overhead[stage] = max(0.0, r["seconds"] * args.workers - steady) / (starts * args.workers)
         hours[stage] = (CAMERA25_FRAMES * r["median"]
                         + CLUSTER_WORKERS * starts * overhead[stage]) / 3600
-    hours["start"] = CLUSTER_WORKERS * starts * startup / 3600  # processes up, idle
+    # the cluster's first start (processes up, idle); the restarts are in the stages' overhead
+    hours["start"] = CLUSTER_WORKERS * startup / 3600
     print(f"  overhead per worker start beyond steady frames: render {overhead['render']:.1f} s, "
           f"grasp scenes {overhead['grasp_scenes']:.1f} s (cluster start {startup:.1f} s)")
     print(f"camera25 ({CAMERA25_FRAMES:,} frames) extrapolated: median frames plus "
