@@ -17,6 +17,9 @@ one process (1 core), placed on a table
   depth (1 mm / 0.1 mm steps, built once), then ``fcl.collide`` with the table and
   ``manager.collide`` per candidate (the standard calls). Run on a random sample of each
   frame's candidates (``--sample``), scaled to the frame; its flags are compared with kgdata's.
+  Timed: the collision calls alone, everything it builds once kept out of the clock (and out
+  of the scaling), so the baseline is charged less than kgdata, whose figures are its whole
+  stage (reading labels, writing the grids): a ratio against it is a lower bound.
 - **Baseline, kgdata exact** (``collision = "exact"``, the issue's reference): the same FCL
   models, a bounding-sphere broad phase, then ``fcl.collide`` for every (pose, obstacle) pair
   left; the table as an exact half-space test of the gripper's hull.
@@ -154,8 +157,9 @@ def fcl_baseline(scenes: Path, labels: Path, out: Path, frames: int, sample: int
                                       replace=False))
             if not len(rows):
                 continue
-            clock = time.perf_counter()
-            # the manager does not own its objects: they are kept alive here
+            # built before the clock, as a practitioner builds them once: the obstacles (the
+            # manager does not own its objects: they are kept alive here), the table, and the
+            # gripper at each opening and depth the sampled candidates need
             obstacles = [fcl.CollisionObject(bvh(o.mesh),
                                              fcl.Transform(o.pose[:3, :3], o.pose[:3, 3]))
                          for o in instances if o is not item]
@@ -165,15 +169,16 @@ def fcl_baseline(scenes: Path, labels: Path, out: Path, frames: int, sample: int
             table_plane = fcl.CollisionObject(
                 fcl.Halfspace(normal, -float(camera["plane"]["offset"])), fcl.Transform())
             request = fcl.CollisionRequest()
+            hands = [(int(np.ceil(table.width[row] / 1e-3 - 1e-6)),
+                      int(np.rint(grid.depths[table.depth[row]] * 1e4))) for row in rows]
+            for width, depth in set(hands) - set(grippers):
+                mesh = geometry.surface(min(width * 1e-3, geometry.max_width + 1e-3),
+                                        depth * 1e-4)
+                grippers[width, depth] = fcl.CollisionObject(bvh(mesh), fcl.Transform())
             hits = np.zeros(len(rows), bool)
-            for n, row in enumerate(rows):
-                width = int(np.ceil(table.width[row] / 1e-3 - 1e-6))
-                depth = int(np.rint(grid.depths[table.depth[row]] * 1e4))
-                if (width, depth) not in grippers:
-                    mesh = geometry.surface(min(width * 1e-3, geometry.max_width + 1e-3),
-                                            depth * 1e-4)
-                    grippers[width, depth] = fcl.CollisionObject(bvh(mesh), fcl.Transform())
-                gripper = grippers[width, depth]
+            clock = time.perf_counter()
+            for n, (row, hand) in enumerate(zip(rows, hands, strict=True)):
+                gripper = grippers[hand]
                 gripper.setTransform(fcl.Transform(rotations[table.rotation[row]],
                                                    points[table.point[row]]))
                 if fcl.collide(gripper, table_plane, request, fcl.CollisionResult()):

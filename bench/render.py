@@ -4,7 +4,9 @@ written, on 1 and 2 workers, with the split between passes, compositing and enco
 the baseline a practitioner would write, in the same run: one reused pyrender renderer, a scene
 per frame with the same textured materials, pyrender's lit textured PBR colour pass plus its
 segmentation pass and a vertex-colour NOCS pass, composited in numpy and written with the same
-writer (no shadows on the table, no sensor look). It runs in one process, as such a script does,
+writer (no shadows on the table, no sensor look); its meshes are built once per model and its
+layouts (kgdata's placement, so both draw the same kind of frames) before its clock starts, so
+only rendering, compositing and writing are timed. It runs in one process, as such a script does,
 where llvmpipe rasterises on every core by itself; kgdata's 2 workers use one llvmpipe thread
 each, so both sides have the same 2 cores. Last, the CPU time of each of kgdata's passes, the
 instance pass beside pyrender's own read-back of it, alternated on the same frames.
@@ -62,15 +64,28 @@ def baseline(config: RenderConfig, out: Path, frames: int) -> float:
         background, config.plane, np.random.default_rng(0)), config.plane)
     k = background.intrinsics
     rng = np.random.default_rng(0)
+    # built once, before the clock, as such a script builds them: each model's textured and
+    # NOCS-coloured pyrender meshes, and every frame's layout (kgdata's placement, so that both
+    # sides draw the same kind of frames)
+    models = [scene_object(entry, config, rng, out) for entry in objects]
+    textured = [albedo_mesh(o.spec.mesh, o.appearance) for o in models]
+    coloured = []
+    for obj in models:
+        nocs = trimesh.Trimesh(obj.spec.mesh.vertices, obj.spec.mesh.faces, process=False)
+        nocs.visual.vertex_colors = np.clip(
+            (nocs.vertices / obj.spec.scale + 0.5) * 255, 0, 255).astype(np.uint8)
+        coloured.append(pyrender.Mesh.from_trimesh(nocs))
+    layouts = []
+    for _ in range(frames):
+        picks = rng.choice(len(models), config.objects, replace=False)
+        placer = Placer([models[i].spec for i in picks], support, k, config.placement_tries)
+        poses, _ = placer.place_all(rng, [models[i].entry.model_id for i in picks])
+        layouts.append([(int(i), p) for i, p in zip(picks, poses, strict=True) if p is not None])
     renderer = pyrender.OffscreenRenderer(config.width, config.height)
     start = time.perf_counter()
-    for frame in range(frames):
-        chosen = [scene_object(objects[i], config, rng, out)
-                  for i in rng.choice(len(objects), config.objects, replace=False)]
-        placer = Placer([o.spec for o in chosen], support, k, config.placement_tries)
-        poses, _ = placer.place_all(rng, [o.entry.model_id for o in chosen])
-        chosen, poses = zip(*[(o, p) for o, p in zip(chosen, poses, strict=True)
-                              if p is not None], strict=True)
+    for frame, layout in enumerate(layouts):
+        chosen = [models[i] for i, _ in layout]
+        poses = [pose for _, pose in layout]
         scene = pyrender.Scene(bg_color=[0, 0, 0, 0], ambient_light=[0.3] * 3)
         nocs_scene = pyrender.Scene(bg_color=[0, 0, 0, 0])
         camera = pyrender.IntrinsicsCamera(k.fx, k.fy, k.cx + 0.5, k.cy + 0.5, 0.05, 20.0)
@@ -78,13 +93,10 @@ def baseline(config: RenderConfig, out: Path, frames: int) -> float:
         nocs_scene.add(camera, pose=opengl_camera_pose(np.eye(4)))
         scene.add(pyrender.DirectionalLight(intensity=3.0), pose=opengl_camera_pose(np.eye(4)))
         seg_map = {}
-        for index, (obj, pose) in enumerate(zip(chosen, poses, strict=True)):
-            node = scene.add(albedo_mesh(obj.spec.mesh, obj.appearance), pose=pose)
+        for index, (i, pose) in enumerate(layout):
+            node = scene.add(textured[i], pose=pose)
             seg_map[node] = [index + 1] * 3
-            nocs = trimesh.Trimesh(obj.spec.mesh.vertices, obj.spec.mesh.faces, process=False)
-            nocs.visual.vertex_colors = np.clip(
-                (nocs.vertices / obj.spec.scale + 0.5) * 255, 0, 255).astype(np.uint8)
-            nocs_scene.add(pyrender.Mesh.from_trimesh(nocs), pose=pose)
+            nocs_scene.add(coloured[i], pose=pose)
         color, _ = renderer.render(scene, flags=pyrender.RenderFlags.RGBA)
         ids, depth = renderer.render(scene, flags=pyrender.RenderFlags.SEG,
                                      seg_node_map=seg_map)
