@@ -10,7 +10,9 @@ Then for every pose left, in compiled loops (numba):
 
 1. **Support plane**: the lowest convex-hull vertex of the gripper at the pose's opening and
    depth below the plane is a collision (exact, as :func:`~kgdata.grasp.collision.
-   plane_collisions`).
+   plane_collisions`); its height is the least of a few affine functions of opening and depth
+   per rotation (one per class of vertices that move alike), the vertices summed one by one
+   only for a height within a nanometre of the plane.
 2. **Broad phase**: an obstacle whose bounding sphere misses the sphere around the gripper's
    boxes is not touched.
 3. **Certificates** from the obstacle's :class:`~kgdata.mesh.distance_field.DistanceField`,
@@ -202,11 +204,11 @@ def _box_state(values, origin, spacing, slack_low, slack_high, low, high, scale,
 
 @numba.njit(cache=True)
 def _pair_status(values, origin, spacing, slack_low, slack_high, low, high, scale,
-                 turn, shift, centres, halves, levels, solid, stack, exact, vertices, faces,
+                 turn, shift, centres, halves, levels, solid, stack, vertices, faces,
                  bounds, grid_origin, grid_spacing, grid_shape, grid_start, grid_items, corners,
                  tested, witness):
     """FREE/HIT/UNKNOWN of one pose against one obstacle (boxes in the grasp frame); with
-    ``exact``, boxes still open at the last level are tested against the triangles. A hit
+    ``solid`` boxes, those still open at the last level are tested against the triangles. A hit
     leaves its witness (obstacle frame: a ball that holds a point of the solid or of its
     surface) in ``witness``.
 
@@ -232,7 +234,7 @@ def _pair_status(values, origin, spacing, slack_low, slack_high, low, high, scal
         hx, hy, hz = stack[top, 3], stack[top, 4], stack[top, 5]
         level = stack[top, 6]
         if level >= levels:
-            if exact:
+            if solid:
                 px, py, pz = _to_obstacle(turn, shift, cx, cy, cz)
                 if _box_meets_mesh(px, py, pz, hx, hy, hz, turn, vertices, faces, bounds,
                                    grid_origin, grid_spacing, grid_shape, grid_start, grid_items,
@@ -361,6 +363,312 @@ def _sweep_reach(boxes, hull, w_lo, w_hi, d_lo, d_hi, centres, halves, mid):
 
 
 @numba.njit(cache=True)
+def _runs(rotations, rotation_index, origin_index):
+    """The groups and sweeps of C poses, in their order.
+
+    A **group** is a run of poses with one origin and one rotation index (a candidate's depths,
+    each with its opening); a **sweep** a run of groups with one origin and one approach axis
+    (the rotation's first column: a candidate's angles at one view). Returns (G + 1,) int64
+    ``group_start`` (group g: poses ``group_start[g]`` .. ``group_start[g + 1] - 1``) and
+    (S + 1,) int64 ``sweep_start`` (sweep s: groups ``sweep_start[s]`` ..
+    ``sweep_start[s + 1] - 1``)."""
+    n_poses = len(origin_index)
+    group_start = np.empty(n_poses + 1, np.int64)
+    sweep_start = np.empty(n_poses + 1, np.int64)
+    n_groups = n_sweeps = 0
+    # branch-free (groups are a pose or two long): each pose writes the next free slots,
+    # which only a new group or sweep keeps
+    r_before, o_before = rotation_index[0], -1
+    for c in range(n_poses):
+        r, o = rotation_index[c], origin_index[c]
+        new_group = (r != r_before) | (o != o_before)
+        new_sweep = (o != o_before) | (rotations[r, 0, 0] != rotations[r_before, 0, 0]) \
+            | (rotations[r, 1, 0] != rotations[r_before, 1, 0]) \
+            | (rotations[r, 2, 0] != rotations[r_before, 2, 0])
+        sweep_start[n_sweeps] = n_groups
+        n_sweeps += new_sweep
+        group_start[n_groups] = c
+        n_groups += new_group
+        r_before, o_before = r, o
+    group_start[n_groups] = n_poses
+    sweep_start[n_sweeps] = n_groups
+    return group_start[:n_groups + 1], sweep_start[:n_sweeps + 1]
+
+
+@numba.njit(cache=True)
+def _extent(values):
+    """(lowest, highest) of a (C,) array; (inf, -inf) when empty."""
+    lo, hi = np.inf, -np.inf
+    for v in values:
+        lo, hi = min(lo, v), max(hi, v)
+    return lo, hi
+
+
+@numba.njit(cache=True)
+def _field(field_values, field_span, field_shape, m):
+    """Obstacle m's (X, Y, Z) distance-field values, a view of their concatenation."""
+    return field_values[field_span[m, 0]:field_span[m, 1]].reshape(
+        (field_shape[m, 0], field_shape[m, 1], field_shape[m, 2]))
+
+
+@numba.njit(cache=True)
+def _clear_sweeps(rotations, rotation_index, origins, origin_index, group_start, sweep_start,
+                  x_lo, x_hi, reach, plane, obstacle_poses, obstacle_spheres, field_values,
+                  field_span, field_shape, field_origin, field_spacing, field_slack,
+                  field_bounds, field_scale):
+    """(S, M + 1) bool: sweep s clears obstacle m (m < M) or the plane (m = M; true when there
+    is none), for a gripper held at every turn, opening and depth in the cylinder about the
+    approach axis over [x_lo, x_hi] of radius ``reach`` (m, :func:`_sweep_reach`).
+
+    The plane: the cylinder's lowest point, at the end lower along the normal n and ``reach``
+    out along n's part across the axis a, is base + min(x_lo n.a, x_hi n.a) - reach
+    sqrt(|n|^2 - (n.a)^2) above it (base = n.o + offset, o the sweep's grasp point). An
+    obstacle: the axis segment is farther from its bounding sphere's centre than its radius
+    plus ``reach``, or each of four balls covering the cylinder (centres on the axis at the
+    quarters' middles, radius sqrt((quarter / 2)^2 + reach^2)) is farther from the surface
+    than its radius (the field's lower bound); then no surface lies within the gripper (as the
+    exact path, an obstacle wholly inside a swept gripper counts as clear)."""
+    n_sweeps, n_obstacles = len(sweep_start) - 1, len(obstacle_poses)
+    clear = np.zeros((n_sweeps, n_obstacles + 1), np.bool_)
+    n2 = plane[0] * plane[0] + plane[1] * plane[1] + plane[2] * plane[2]
+    balls = 4
+    piece = (x_hi - x_lo) / balls
+    ball = np.sqrt((piece / 2.0) ** 2 + reach * reach)
+    turn, shift = np.empty((3, 3)), np.empty(3)
+    for s in range(n_sweeps):
+        c = group_start[sweep_start[s]]
+        rot, org = rotations[rotation_index[c]], origins[origin_index[c]]
+        ax, ay, az = rot[0, 0], rot[1, 0], rot[2, 0]
+        if n2 > 0.0:
+            along = plane[0] * ax + plane[1] * ay + plane[2] * az
+            base = plane[0] * org[0] + plane[1] * org[1] + plane[2] * org[2] + plane[3]
+            lowest = base + min(x_lo * along, x_hi * along) \
+                - reach * np.sqrt(max(n2 - along * along, 0.0))
+            clear[s, n_obstacles] = lowest > 1e-9
+        else:
+            clear[s, n_obstacles] = True
+        for m in range(n_obstacles):
+            sphere = obstacle_spheres[m]
+            if _segment_gap(org[0], org[1], org[2], ax, ay, az, x_lo, x_hi, sphere[0],
+                            sphere[1], sphere[2]) > reach + sphere[3] + 1e-9:
+                clear[s, m] = True
+                continue
+            values = _field(field_values, field_span, field_shape, m)
+            _obstacle_map(obstacle_poses[m], rot, org, turn, shift)
+            clear[s, m] = True
+            for k in range(balls):
+                qx, qy, qz = _to_obstacle(turn, shift, x_lo + (k + 0.5) * piece, 0.0, 0.0)
+                lower, _, _ = _field_bounds(values, field_origin[m], field_spacing[m],
+                                            field_slack[m, 0], field_slack[m, 1],
+                                            field_bounds[m, 0], field_bounds[m, 1],
+                                            field_scale[m], qx, qy, qz)
+                if not lower > ball + 1e-9:
+                    clear[s, m] = False
+                    break
+    return clear
+
+
+@numba.njit(cache=True)
+def _hull_classes(hull):
+    """The hull's vertices by how they move: (H,) int64 class of each vertex and (K, 2) the
+    classes' (alpha, beta) (all the vertices of a class move alike with opening and depth)."""
+    vertex_class = np.empty(hull.shape[0], np.int64)
+    classes = np.empty((hull.shape[0], 2))
+    n_classes = 0
+    for v in range(hull.shape[0]):
+        vertex_class[v] = n_classes
+        for k in range(n_classes):
+            if classes[k, 0] == hull[v, 3] and classes[k, 1] == hull[v, 4]:
+                vertex_class[v] = k
+                break
+        if vertex_class[v] == n_classes:
+            classes[n_classes, 0], classes[n_classes, 1] = hull[v, 3], hull[v, 4]
+            n_classes += 1
+    return vertex_class, classes[:n_classes]
+
+
+@numba.njit(cache=True)
+def _plane_terms(rotations, hull, vertex_class, classes, plane):
+    """(R, K, 3): per rotation and hull class, the height above the plane of the class's lowest
+    vertex as an affine function of opening w and depth d, less the grasp point's height
+    (n.o + offset): ``t0 + t1 d + t2 w``.
+
+    Vertex v at (w, d) lies at (x_v + beta_v d, y_v + alpha_v w / 2, z_v) in the grasp frame,
+    at height n.o + offset + l.(x_v, y_v, z_v) + l_x beta_v d + l_y alpha_v w / 2 with
+    l = R^T n. The last two terms are the class's, so its lowest vertex is the one of least
+    l.(x_v, y_v, z_v): t0 that least value, t1 = l_x beta, t2 = l_y alpha / 2."""
+    terms = np.empty((rotations.shape[0], classes.shape[0], 3))
+    for r in range(rotations.shape[0]):
+        rot = rotations[r]
+        lx = rot[0, 0] * plane[0] + rot[1, 0] * plane[1] + rot[2, 0] * plane[2]
+        ly = rot[0, 1] * plane[0] + rot[1, 1] * plane[1] + rot[2, 1] * plane[2]
+        lz = rot[0, 2] * plane[0] + rot[1, 2] * plane[1] + rot[2, 2] * plane[2]
+        for k in range(classes.shape[0]):
+            terms[r, k, 0] = np.inf
+            terms[r, k, 1] = lx * classes[k, 1]
+            terms[r, k, 2] = ly * classes[k, 0] / 2.0
+        for v in range(hull.shape[0]):
+            k = vertex_class[v]
+            terms[r, k, 0] = min(terms[r, k, 0],
+                                 lx * hull[v, 0] + ly * hull[v, 1] + lz * hull[v, 2])
+    return terms
+
+
+@numba.njit(cache=True, inline="always")
+def _hull_below(hull, plane, rot, org, w, d, first):
+    """(below, vertex): does a hull vertex of the gripper at opening w, depth d (grasp frame
+    ``rot``, ``org``) lie below the plane, and which; vertex ``first`` is tried first. Each
+    step of the sums rounds monotonically, so the answer does not depend on the order tried."""
+    lx = rot[0, 0] * plane[0] + rot[1, 0] * plane[1] + rot[2, 0] * plane[2]
+    ly = rot[0, 1] * plane[0] + rot[1, 1] * plane[1] + rot[2, 1] * plane[2]
+    lz = rot[0, 2] * plane[0] + rot[1, 2] * plane[1] + rot[2, 2] * plane[2]
+    a, b, e = org[0] * plane[0], org[1] * plane[1], org[2] * plane[2]
+    n_hull = hull.shape[0]
+    for i in range(n_hull):
+        v = (first + i) % n_hull
+        x = hull[v, 0] + hull[v, 4] * d
+        y = hull[v, 1] + hull[v, 3] * w / 2.0
+        if lx * x + ly * y + lz * hull[v, 2] + a + b + e + plane[3] < 0.0:
+            return True, v
+    return False, first
+
+
+@numba.njit(cache=True)
+def _plane_status(status, rotations, rotation_index, origins, origin_index, widths, depths,
+                  hull, plane, group_start, sweep_start, clear):
+    """``status`` HIT for the poses whose gripper reaches below the plane (a hull vertex
+    below it, as :func:`~kgdata.grasp.collision.plane_collisions`), in the sweeps not
+    ``clear`` ((S,) bool) of it.
+
+    Per pose the lowest vertex's height is the least of the hull classes' affine terms
+    (:func:`_plane_terms`), a few operations. Both it and the per-vertex sums
+    (:func:`_hull_below`) sum at most eight terms each at most T = |n|_1 (|o|_inf + E) +
+    |offset| in size (E the hull's reach at the largest opening and depth), so each is within
+    8 T 2^-52 of the true height; a height farther than ``margin`` = 1e-9 (1 + T) from 0 is
+    decided by the terms with the sign the sums give, the rest by the sums."""
+    vertex_class, classes = _hull_classes(hull)
+    terms = _plane_terms(rotations, hull, vertex_class, classes, plane)
+    w_lo, w_hi = _extent(widths)
+    d_lo, d_hi = _extent(depths)
+    reach = 0.0
+    for v in range(hull.shape[0]):
+        reach = max(reach, abs(hull[v, 0]) + abs(hull[v, 4]) * max(abs(d_lo), abs(d_hi))
+                    + abs(hull[v, 1]) + abs(hull[v, 3]) * max(abs(w_lo), abs(w_hi)) / 2.0
+                    + abs(hull[v, 2]))
+    n1 = abs(plane[0]) + abs(plane[1]) + abs(plane[2])
+    n_classes, first = classes.shape[0], 0
+    for s in range(len(sweep_start) - 1):
+        if clear[s]:
+            continue
+        org = origins[origin_index[group_start[sweep_start[s]]]]
+        base = plane[0] * org[0] + plane[1] * org[1] + plane[2] * org[2] + plane[3]
+        margin = 1e-9 * (1.0 + n1 * (max(abs(org[0]), max(abs(org[1]), abs(org[2]))) + reach)
+                         + abs(plane[3]))
+        for g in range(sweep_start[s], sweep_start[s + 1]):
+            t = terms[rotation_index[group_start[g]]]
+            for c in range(group_start[g], group_start[g + 1]):
+                w, d = widths[c], depths[c]
+                low = np.inf
+                for k in range(n_classes):
+                    low = min(low, t[k, 0] + t[k, 1] * d + t[k, 2] * w)
+                low += base
+                status[c] = HIT if low < -margin else status[c]
+                if abs(low) <= margin:  # rare: not branch-free
+                    below, first = _hull_below(hull, plane, rotations[rotation_index[c]], org,
+                                               w, d, first)
+                    if below:
+                        status[c] = HIT
+
+
+@numba.njit(cache=True)
+def _obstacle_status(status, pair, m, rotations, rotation_index, origins, origin_index, widths,
+                     depths, boxes, group_start, sweep_start, clear, pose, sphere, values,
+                     origin, spacing, slack_low, slack_high, low, high, scale, vertices, faces,
+                     bounds, cells_origin, cells_spacing, cells_shape, cells_start, cells_items,
+                     levels, solid):
+    """``pair[:, m]`` of the poses not yet hit in the sweeps not ``clear`` ((S,) bool) of
+    obstacle m (at the 4x4 ``pose``, bounding sphere ``sphere`` (4,), its field and grid
+    given), and ``status`` HIT where it hits, UNKNOWN where the exact test must decide (a hit
+    by a later obstacle overrides it)."""
+    n_boxes = boxes.shape[0]
+    stack = np.empty((n_boxes + 2 * levels + 2, 7))
+    corners = np.empty((3, 3))
+    centres, halves, mid = np.empty((n_boxes, 3)), np.empty((n_boxes, 3)), np.empty(3)
+    swept_centres, swept_halves, swept_mid = np.empty((n_boxes, 3)), np.empty((n_boxes, 3)), \
+        np.empty(3)
+    turn, shift = np.empty((3, 3)), np.empty(3)
+    found = np.empty(4)
+    # per triangle the last exact test that looked at it (the last entry counts the tests)
+    tested = np.zeros(len(faces) + 1, np.int64)
+    # the last WITNESSES hits (x, y, z, r in the obstacle's frame): a ball holding a point of
+    # its solid or surface; a solid box of a later pose that holds the ball is a hit
+    witnesses = np.zeros((WITNESSES, 4))
+    known = 0
+    for s in range(len(sweep_start) - 1):
+        if clear[s]:
+            continue
+        for g in range(sweep_start[s], sweep_start[s + 1]):
+            end = group_start[g + 1]
+            # once a pose of a group is clear of the obstacle, the boxes swept over the
+            # openings and depths of the rest of the group are tried, once: clear, they clear
+            # all of them
+            tried = False
+            for c in range(group_start[g], end):
+                if status[c] == HIT:
+                    continue
+                rot, org = rotations[rotation_index[c]], origins[origin_index[c]]
+                w, d = widths[c], depths[c]
+                radius = _boxes_over(boxes, w, w, d, d, centres, halves, mid)
+                gap = 0.0
+                for k in range(3):
+                    gap += (org[k] + rot[k, 0] * mid[0] + rot[k, 1] * mid[1]
+                            + rot[k, 2] * mid[2] - sphere[k]) ** 2
+                if np.sqrt(gap) >= radius + sphere[3]:
+                    continue
+                _obstacle_map(pose, rot, org, turn, shift)
+                # the sphere around all boxes first: most far pairs end here
+                sx, sy, sz = _to_obstacle(turn, shift, mid[0], mid[1], mid[2])
+                lower, _, _ = _field_bounds(values, origin, spacing, slack_low, slack_high, low,
+                                            high, scale, sx, sy, sz)
+                if lower > radius:
+                    continue
+                if _holds_witness(witnesses, min(known, WITNESSES), turn, shift, centres,
+                                  halves):
+                    pair[c, m] = HIT
+                    status[c] = HIT
+                    continue
+                result = _pair_status(values, origin, spacing, slack_low, slack_high, low,
+                                      high, scale, turn, shift, centres, halves, levels, solid,
+                                      stack, vertices, faces, bounds, cells_origin,
+                                      cells_spacing, cells_shape, cells_start, cells_items,
+                                      corners, tested, found)
+                pair[c, m] = result
+                if result == HIT:
+                    if solid:  # only solid boxes' hits hold a point of the obstacle
+                        witnesses[known % WITNESSES] = found
+                        known += 1
+                    status[c] = HIT
+                elif result == UNKNOWN:
+                    status[c] = UNKNOWN
+                elif end - c > 2 and not tried:
+                    tried = True
+                    w_lo, w_hi = _extent(widths[c + 1:end])
+                    d_lo, d_hi = _extent(depths[c + 1:end])
+                    _boxes_over(boxes, w_lo, w_hi, d_lo, d_hi, swept_centres, swept_halves,
+                                swept_mid)
+                    swept = _pair_status(values, origin, spacing, slack_low, slack_high, low,
+                                         high, scale, turn, shift, swept_centres, swept_halves,
+                                         levels, solid, stack, vertices, faces, bounds,
+                                         cells_origin, cells_spacing, cells_shape, cells_start,
+                                         cells_items, corners, tested, found)
+                    if swept == FREE:
+                        break
+                    if swept == HIT and solid:  # says nothing of a pose; the witness holds
+                        witnesses[known % WITNESSES] = found  # a point of the obstacle
+                        known += 1
+
+
+@numba.njit(cache=True)
 def scene_status(rotations, rotation_index, origins, origin_index, widths, depths, boxes, hull,
                  plane, obstacle_poses, obstacle_spheres, field_values, field_span, field_shape,
                  field_origin, field_spacing, field_slack, field_bounds, field_scale,
@@ -395,228 +703,55 @@ def scene_status(rotations, rotation_index, origins, origin_index, widths, depth
     mesh_vertices, vertex_span, mesh_faces, mesh_bounds, face_span, grid_origin,
     grid_spacing, grid_shape, grid_start, cell_span, grid_items, item_span
         Their triangle grids (:class:`~kgdata.mesh.triangle_grid.TriangleGrid`), concatenated
-        the same way
-        (``vertex_span`` rows of the (V, 3) vertices, ``face_span`` of the (F, 3) int32 faces,
-        indices into the obstacle's own vertices, and their (F, 6) bounds, ``cell_span`` of
-        the int64 cell offsets, ``item_span`` of the int32 items; (M, 3), (M,), (M, 3)), for
-        the exact test of the boxes left open by the bounds; no spans (0 rows): no grids,
-        those pairs are left ``UNKNOWN`` instead.
+        the same way (``vertex_span`` rows of the (V, 3) vertices, ``face_span`` of the (F, 3)
+        int32 faces, indices into the obstacle's own vertices, and their (F, 6) bounds,
+        ``cell_span`` of the int64 cell offsets, ``item_span`` of the int32 items; (M, 3),
+        (M,), (M, 3)), for the exact test of a solid gripper's boxes left open by the bounds.
     levels, solid
-        Halvings of the boxes before the exact test; whether the boxes are the gripper's solid.
+        Halvings of the boxes before the exact test; whether the boxes are the gripper's solid
+        (else the pairs the bounds leave open are ``UNKNOWN``).
 
     Returns
     -------
     (C,) int8 status per pose and (C, M) int8 status per pose and obstacle (``UNKNOWN``
     where the exact test must decide; the pose is not a collision yet).
 
-    Sweeps: consecutive poses at one grasp point and one approach axis (a candidate's angles
-    and depths at a view) lie in one cylinder about that axis (:func:`_sweep_reach`, for the
-    openings and depths of all C poses). A sweep whose cylinder lies above the plane, outside
-    an obstacle's bounding sphere or, in balls along its axis, farther from the obstacle's
-    surface than the balls' radius, is free of it: one bound per (point, view) decides all
-    its poses, none is looked at.
+    Sweeps (:func:`_runs`): consecutive poses at one grasp point and one approach axis (a
+    candidate's angles and depths at a view) lie in one cylinder about that axis
+    (:func:`_sweep_reach`, for the openings and depths of all C poses). A sweep whose
+    cylinder clears the plane or an obstacle (:func:`_clear_sweeps`) is free of it: one
+    bound per (point, view) decides all its poses, none is looked at.
     """
     n_poses, n_obstacles = len(origin_index), len(obstacle_poses)
     status = np.zeros(n_poses, np.int8)
     pair = np.zeros((n_poses, n_obstacles), np.int8)
+    if n_poses == 0:
+        return status, pair
+    group_start, sweep_start = _runs(rotations, rotation_index, origin_index)
+    w_lo, w_hi = _extent(widths)
+    d_lo, d_hi = _extent(depths)
     n_boxes = boxes.shape[0]
-    stack = np.empty((n_boxes + 2 * levels + 2, 7))
-    corners = np.empty((3, 3))
-    exact = solid and len(vertex_span) == n_obstacles
-    centres = np.empty((n_boxes, 3))
-    halves = np.empty((n_boxes, 3))
-    mid, world = np.empty(3), np.empty(3)
-    turn, shift = np.empty((3, 3)), np.empty(3)
-    found = np.empty(4)
-    # the sweeps: poses sweep_start[s] .. sweep_start[s + 1] - 1
-    sweep_start = np.empty(n_poses + 1, np.int64)
-    n_sweeps = 0
-    for c in range(n_poses):
-        if c > 0 and origin_index[c] == origin_index[c - 1]:
-            now, before = rotations[rotation_index[c]], rotations[rotation_index[c - 1]]
-            if now[0, 0] == before[0, 0] and now[1, 0] == before[1, 0] \
-                    and now[2, 0] == before[2, 0]:
-                continue
-        sweep_start[n_sweeps] = c
-        n_sweeps += 1
-    sweep_start[n_sweeps] = n_poses
-    # free[s, m]: sweep s clears obstacle m (m < M) or the plane (m = M)
-    free = np.zeros((n_sweeps, n_obstacles + 1), np.bool_)
-    has_plane = plane[0] != 0.0 or plane[1] != 0.0 or plane[2] != 0.0
-    if n_poses > 0:
-        w_lo, w_hi, d_lo, d_hi = np.inf, -np.inf, np.inf, -np.inf
-        for c in range(n_poses):
-            w_lo, w_hi = min(w_lo, widths[c]), max(w_hi, widths[c])
-            d_lo, d_hi = min(d_lo, depths[c]), max(d_hi, depths[c])
-        x_lo, x_hi, reach = _sweep_reach(boxes, hull, w_lo, w_hi, d_lo, d_hi, centres, halves,
-                                         mid)
-        n2 = plane[0] * plane[0] + plane[1] * plane[1] + plane[2] * plane[2]
-        balls = 4
-        piece = (x_hi - x_lo) / balls
-        ball = np.sqrt((piece / 2.0) ** 2 + reach * reach)
-        for s in range(n_sweeps):
-            c = sweep_start[s]
-            rot, org = rotations[rotation_index[c]], origins[origin_index[c]]
-            ax, ay, az = rot[0, 0], rot[1, 0], rot[2, 0]
-            if has_plane:
-                along = plane[0] * ax + plane[1] * ay + plane[2] * az
-                base = plane[0] * org[0] + plane[1] * org[1] + plane[2] * org[2] + plane[3]
-                lowest = base + min(x_lo * along, x_hi * along) \
-                    - reach * np.sqrt(max(n2 - along * along, 0.0))
-                free[s, n_obstacles] = lowest > 1e-9
-            else:
-                free[s, n_obstacles] = True
-            for m in range(n_obstacles):
-                sphere = obstacle_spheres[m]
-                if _segment_gap(org[0], org[1], org[2], ax, ay, az, x_lo, x_hi, sphere[0],
-                                sphere[1], sphere[2]) > reach + sphere[3] + 1e-9:
-                    free[s, m] = True
-                    continue
-                pose = obstacle_poses[m]
-                values = field_values[field_span[m, 0]:field_span[m, 1]].reshape(
-                    (field_shape[m, 0], field_shape[m, 1], field_shape[m, 2]))
-                clear = True
-                for k in range(balls):
-                    x = x_lo + (k + 0.5) * piece
-                    # the ball's centre in the obstacle's frame: pose^T (p - t)
-                    qx, qy, qz = org[0] + x * ax - pose[0, 3], org[1] + x * ay - pose[1, 3], \
-                        org[2] + x * az - pose[2, 3]
-                    lower, _, _ = _field_bounds(
-                        values, field_origin[m], field_spacing[m], field_slack[m, 0],
-                        field_slack[m, 1], field_bounds[m, 0], field_bounds[m, 1],
-                        field_scale[m],
-                        pose[0, 0] * qx + pose[1, 0] * qy + pose[2, 0] * qz,
-                        pose[0, 1] * qx + pose[1, 1] * qy + pose[2, 1] * qz,
-                        pose[0, 2] * qx + pose[1, 2] * qy + pose[2, 2] * qz)
-                    if not lower > ball + 1e-9:
-                        clear = False
-                        break
-                free[s, m] = clear
-    if has_plane:
-        ln = np.empty(3)
-        n_hull, first = hull.shape[0], 0
-        for s in range(n_sweeps):
-            if free[s, n_obstacles]:
-                continue
-            for c in range(sweep_start[s], sweep_start[s + 1]):
-                rot, org = rotations[rotation_index[c]], origins[origin_index[c]]
-                w, d = widths[c], depths[c]
-                for k in range(3):
-                    ln[k] = rot[0, k] * plane[0] + rot[1, k] * plane[1] + rot[2, k] * plane[2]
-                a, b, e = org[0] * plane[0], org[1] * plane[1], org[2] * plane[2]
-                # the pose hits the plane when its lowest hull vertex lies below it; each step
-                # of the sum rounds monotonically, so that is when any vertex does, summed in
-                # the same order: the vertex that did for the pose before is tried first, and
-                # the first one below ends the search
-                for i in range(n_hull):
-                    v = (first + i) % n_hull
-                    x = hull[v, 0] + hull[v, 4] * d
-                    y = hull[v, 1] + hull[v, 3] * w / 2.0
-                    if ln[0] * x + ln[1] * y + ln[2] * hull[v, 2] + a + b + e + plane[3] < 0.0:
-                        status[c] = HIT
-                        first = v
-                        break
-    # consecutive poses at one grasp point and rotation (the depths of a candidate) form a
-    # group, poses c .. group_end[c] - 1 from c on
-    group_end = np.empty(n_poses, np.int64)
-    for c in range(n_poses - 1, -1, -1):
-        same = c + 1 < n_poses and rotation_index[c + 1] == rotation_index[c] \
-            and origin_index[c + 1] == origin_index[c]
-        group_end[c] = group_end[c + 1] if same else c + 1
-    unknown = np.zeros(n_poses, np.bool_)
-    swept_centres, swept_halves, swept_mid = np.empty((n_boxes, 3)), np.empty((n_boxes, 3)), \
-        np.empty(3)
+    x_lo, x_hi, reach = _sweep_reach(boxes, hull, w_lo, w_hi, d_lo, d_hi,
+                                     np.empty((n_boxes, 3)), np.empty((n_boxes, 3)),
+                                     np.empty(3))
+    clear = _clear_sweeps(rotations, rotation_index, origins, origin_index, group_start,
+                          sweep_start, x_lo, x_hi, reach, plane, obstacle_poses,
+                          obstacle_spheres, field_values, field_span, field_shape, field_origin,
+                          field_spacing, field_slack, field_bounds, field_scale)
+    _plane_status(status, rotations, rotation_index, origins, origin_index, widths, depths,
+                  hull, plane, group_start, sweep_start, clear[:, n_obstacles])
     # obstacle by obstacle (its arrays taken out of the concatenations once), each pose tested
     # until its first hit: the obstacles in order, as pose by pose
     for m in range(n_obstacles):
-        values = field_values[field_span[m, 0]:field_span[m, 1]].reshape(
-            (field_shape[m, 0], field_shape[m, 1], field_shape[m, 2]))
-        origin, spacing = field_origin[m], field_spacing[m]
-        slack_low, slack_high = field_slack[m, 0], field_slack[m, 1]
-        low, high, scale = field_bounds[m, 0], field_bounds[m, 1], field_scale[m]
-        if exact:
-            vertices = mesh_vertices[vertex_span[m, 0]:vertex_span[m, 1]]
-            faces = mesh_faces[face_span[m, 0]:face_span[m, 1]]
-            bounds = mesh_bounds[face_span[m, 0]:face_span[m, 1]]
-            cells_start = grid_start[cell_span[m, 0]:cell_span[m, 1]]
-            cells_items = grid_items[item_span[m, 0]:item_span[m, 1]]
-            cells_origin, cells_spacing, cells_shape = grid_origin[m], grid_spacing[m], \
-                grid_shape[m]
-        else:  # no triangle is tested
-            vertices, faces, bounds = mesh_vertices[:0], mesh_faces[:0], mesh_bounds[:0]
-            cells_start, cells_items = grid_start[:0], grid_items[:0]
-            cells_origin, cells_spacing, cells_shape = origin, spacing, field_shape[m]
-        # per triangle the last exact test that looked at it (the last entry counts the tests)
-        tested = np.zeros(len(faces) + 1, np.int64)
-        pose, sphere = obstacle_poses[m], obstacle_spheres[m]
-        # the last WITNESSES hits (x, y, z, r in the obstacle's frame): a ball holding a point
-        # of its solid or surface; a solid box of a later pose that holds the ball is a hit
-        witnesses = np.zeros((WITNESSES, 4))
-        known = 0
-        # once a pose of a group is clear of the obstacle, the boxes swept over the openings
-        # and depths of the rest of the group are tried, once: clear, they clear all of them
-        tried_group, cleared_until = -1, -1
-        for s in range(n_sweeps):
-            if free[s, m]:
-                continue
-            for c in range(sweep_start[s], sweep_start[s + 1]):
-                if status[c] == HIT or c < cleared_until:
-                    continue
-                rot, org = rotations[rotation_index[c]], origins[origin_index[c]]
-                w, d = widths[c], depths[c]
-                radius = _boxes_over(boxes, w, w, d, d, centres, halves, mid)
-                gap = 0.0
-                for k in range(3):
-                    world[k] = org[k] + rot[k, 0] * mid[0] + rot[k, 1] * mid[1] \
-                        + rot[k, 2] * mid[2]
-                    gap += (world[k] - sphere[k]) ** 2
-                if np.sqrt(gap) >= radius + sphere[3]:
-                    continue
-                _obstacle_map(pose, rot, org, turn, shift)
-                # the sphere around all boxes first: most far pairs end here
-                sx, sy, sz = _to_obstacle(turn, shift, mid[0], mid[1], mid[2])
-                lower, _, _ = _field_bounds(values, origin, spacing, slack_low, slack_high, low,
-                                            high, scale, sx, sy, sz)
-                if lower > radius:
-                    continue
-                if _holds_witness(witnesses, min(known, WITNESSES), turn, shift, centres,
-                                  halves):
-                    pair[c, m] = HIT
-                    status[c] = HIT
-                    continue
-                result = _pair_status(values, origin, spacing, slack_low, slack_high, low,
-                                      high, scale, turn, shift, centres, halves, levels, solid,
-                                      stack, exact, vertices, faces, bounds, cells_origin,
-                                      cells_spacing, cells_shape, cells_start, cells_items,
-                                      corners, tested, found)
-                pair[c, m] = result
-                if result == HIT:
-                    if solid:  # only solid boxes' hits hold a point of the obstacle
-                        witnesses[known % WITNESSES] = found
-                        known += 1
-                    status[c] = HIT
-                elif result == UNKNOWN:
-                    unknown[c] = True
-                elif group_end[c] - c > 2 and tried_group != group_end[c]:
-                    tried_group = group_end[c]
-                    w_lo, w_hi = widths[c + 1], widths[c + 1]
-                    d_lo, d_hi = depths[c + 1], depths[c + 1]
-                    for later in range(c + 2, group_end[c]):
-                        w_lo, w_hi = min(w_lo, widths[later]), max(w_hi, widths[later])
-                        d_lo, d_hi = min(d_lo, depths[later]), max(d_hi, depths[later])
-                    _boxes_over(boxes, w_lo, w_hi, d_lo, d_hi, swept_centres, swept_halves,
-                                swept_mid)
-                    swept = _pair_status(values, origin, spacing, slack_low, slack_high, low,
-                                         high, scale, turn, shift, swept_centres, swept_halves,
-                                         levels, solid, stack, exact, vertices, faces, bounds,
-                                         cells_origin, cells_spacing, cells_shape, cells_start,
-                                         cells_items, corners, tested, found)
-                    if swept == FREE:
-                        cleared_until = group_end[c]
-                    elif swept == HIT and solid:  # says nothing of a pose; the witness holds
-                        witnesses[known % WITNESSES] = found  # a point of the obstacle
-                        known += 1
-    for c in range(n_poses):
-        if unknown[c] and status[c] != HIT:
-            status[c] = UNKNOWN
+        _obstacle_status(
+            status, pair, m, rotations, rotation_index, origins, origin_index, widths, depths,
+            boxes, group_start, sweep_start, clear[:, m], obstacle_poses[m],
+            obstacle_spheres[m], _field(field_values, field_span, field_shape, m),
+            field_origin[m], field_spacing[m], field_slack[m, 0], field_slack[m, 1],
+            field_bounds[m, 0], field_bounds[m, 1], field_scale[m],
+            mesh_vertices[vertex_span[m, 0]:vertex_span[m, 1]],
+            mesh_faces[face_span[m, 0]:face_span[m, 1]],
+            mesh_bounds[face_span[m, 0]:face_span[m, 1]], grid_origin[m], grid_spacing[m],
+            grid_shape[m], grid_start[cell_span[m, 0]:cell_span[m, 1]],
+            grid_items[item_span[m, 0]:item_span[m, 1]], levels, solid)
     return status, pair
