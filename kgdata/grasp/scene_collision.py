@@ -420,34 +420,51 @@ def _clear_sweeps(rotations, rotation_index, origins, origin_index, group_start,
     is none), for a gripper held at every turn, opening and depth in the cylinder about the
     approach axis over [x_lo, x_hi] of radius ``reach`` (m, :func:`_sweep_reach`).
 
-    The plane: the cylinder's lowest point, at the end lower along the normal n and ``reach``
-    out along n's part across the axis a, is base + min(x_lo n.a, x_hi n.a) - reach
-    sqrt(|n|^2 - (n.a)^2) above it (base = n.o + offset, o the sweep's grasp point). An
-    obstacle: the axis segment is farther from its bounding sphere's centre than its radius
-    plus ``reach``, or each of four balls covering the cylinder (centres on the axis at the
-    quarters' middles, radius sqrt((quarter / 2)^2 + reach^2)) is farther from the surface
-    than its radius (the field's lower bound); then no surface lies within the gripper (as the
-    exact path, an obstacle wholly inside a swept gripper counts as clear)."""
+    First per grasp point o, for all its sweeps at once: every such cylinder lies in the ball
+    about o of radius sqrt(max(x_lo^2, x_hi^2) + reach^2), which clears the plane when
+    n.o + offset exceeds |n| times that radius, and an obstacle when its bounding sphere is
+    farther. Then per sweep, the plane: the cylinder's lowest point, at the end lower along
+    the normal n and ``reach`` out along n's part across the axis a, is
+    base + min(x_lo n.a, x_hi n.a) - reach sqrt(|n|^2 - (n.a)^2) above it (base = n.o +
+    offset). An obstacle: the axis segment is farther from its bounding sphere's centre than
+    its radius plus ``reach``, or each of four balls covering the cylinder (centres on the
+    axis at the quarters' middles, radius sqrt((quarter / 2)^2 + reach^2)) is farther from
+    the surface than its radius (the field's lower bound); then no surface lies within the
+    gripper (as the exact path, an obstacle wholly inside a swept gripper counts as clear)."""
     n_sweeps, n_obstacles = len(sweep_start) - 1, len(obstacle_poses)
     clear = np.zeros((n_sweeps, n_obstacles + 1), np.bool_)
     n2 = plane[0] * plane[0] + plane[1] * plane[1] + plane[2] * plane[2]
     balls = 4
     piece = (x_hi - x_lo) / balls
     ball = np.sqrt((piece / 2.0) ** 2 + reach * reach)
+    around = np.sqrt(max(x_lo * x_lo, x_hi * x_hi) + reach * reach)
     turn, shift = np.empty((3, 3)), np.empty(3)
+    point_clear = np.zeros(n_obstacles + 1, np.bool_)
+    point = -1
     for s in range(n_sweeps):
         c = group_start[sweep_start[s]]
         rot, org = rotations[rotation_index[c]], origins[origin_index[c]]
+        base = plane[0] * org[0] + plane[1] * org[1] + plane[2] * org[2] + plane[3]
+        if origin_index[c] != point:
+            point = origin_index[c]
+            point_clear[n_obstacles] = n2 == 0.0 or base > np.sqrt(n2) * around + 1e-9
+            for m in range(n_obstacles):
+                sphere = obstacle_spheres[m]
+                gap = np.sqrt((org[0] - sphere[0]) ** 2 + (org[1] - sphere[1]) ** 2
+                              + (org[2] - sphere[2]) ** 2)
+                point_clear[m] = gap > around + sphere[3] + 1e-9
         ax, ay, az = rot[0, 0], rot[1, 0], rot[2, 0]
-        if n2 > 0.0:
+        if point_clear[n_obstacles]:
+            clear[s, n_obstacles] = True
+        else:
             along = plane[0] * ax + plane[1] * ay + plane[2] * az
-            base = plane[0] * org[0] + plane[1] * org[1] + plane[2] * org[2] + plane[3]
             lowest = base + min(x_lo * along, x_hi * along) \
                 - reach * np.sqrt(max(n2 - along * along, 0.0))
             clear[s, n_obstacles] = lowest > 1e-9
-        else:
-            clear[s, n_obstacles] = True
         for m in range(n_obstacles):
+            if point_clear[m]:
+                clear[s, m] = True
+                continue
             sphere = obstacle_spheres[m]
             if _segment_gap(org[0], org[1], org[2], ax, ay, az, x_lo, x_hi, sphere[0],
                             sphere[1], sphere[2]) > reach + sphere[3] + 1e-9:
@@ -534,22 +551,44 @@ def _hull_below(hull, plane, rot, org, w, d, first):
 
 
 @numba.njit(cache=True)
+def _plane_range(terms, w_lo, w_hi, d_lo, d_hi):
+    """(R, 2): per rotation, bounds on the height of the hull's lowest vertex above the plane,
+    less the grasp point's, at every opening in [w_lo, w_hi] and depth in [d_lo, d_hi].
+
+    A class's height (:func:`_plane_terms`) is affine in (w, d), so its least and greatest
+    over the box are at corners: t0 + min(t1 d_lo, t1 d_hi) + min(t2 w_lo, t2 w_hi) and the
+    same with max. The lowest vertex is the least class, so it lies above the least of the
+    classes' least (column 0) and, at every (w, d), below the least of their greatest
+    (column 1): each class is below its own greatest there."""
+    bounds = np.empty((terms.shape[0], 2))
+    for r in range(terms.shape[0]):
+        low, high = np.inf, np.inf
+        for k in range(terms.shape[1]):
+            t0, t1, t2 = terms[r, k, 0], terms[r, k, 1], terms[r, k, 2]
+            low = min(low, t0 + min(t1 * d_lo, t1 * d_hi) + min(t2 * w_lo, t2 * w_hi))
+            high = min(high, t0 + max(t1 * d_lo, t1 * d_hi) + max(t2 * w_lo, t2 * w_hi))
+        bounds[r, 0], bounds[r, 1] = low, high
+    return bounds
+
+
+@numba.njit(cache=True)
 def _plane_status(status, rotations, rotation_index, origins, origin_index, widths, depths,
-                  hull, plane, group_start, sweep_start, clear):
+                  w_lo, w_hi, d_lo, d_hi, hull, plane, group_start, sweep_start, clear):
     """``status`` HIT for the poses whose gripper reaches below the plane (a hull vertex
     below it, as :func:`~kgdata.grasp.collision.plane_collisions`), in the sweeps not
-    ``clear`` ((S,) bool) of it.
+    ``clear`` ((S,) bool) of it; all openings lie in [w_lo, w_hi], depths in [d_lo, d_hi].
 
-    Per pose the lowest vertex's height is the least of the hull classes' affine terms
-    (:func:`_plane_terms`), a few operations. Both it and the per-vertex sums
-    (:func:`_hull_below`) sum at most eight terms each at most T = |n|_1 (|o|_inf + E) +
-    |offset| in size (E the hull's reach at the largest opening and depth), so each is within
-    8 T 2^-52 of the true height; a height farther than ``margin`` = 1e-9 (1 + T) from 0 is
-    decided by the terms with the sign the sums give, the rest by the sums."""
+    Per pose, first the bounds of its rotation over all openings and depths
+    (:func:`_plane_range`, two loads), which decide most poses; then the lowest vertex's
+    height as the least of the hull classes' affine terms (:func:`_plane_terms`). These and
+    the per-vertex sums (:func:`_hull_below`) sum at most eight terms each at most
+    T = |n|_1 (|o|_inf + E) + |offset| in size (E the hull's reach at the largest opening and
+    depth), so each is within 8 T 2^-52 of its true value; a height farther than
+    ``margin`` = 1e-9 (1 + T) from 0 is decided with the sign the sums give, the rest by the
+    sums."""
     vertex_class, classes = _hull_classes(hull)
     terms = _plane_terms(rotations, hull, vertex_class, classes, plane)
-    w_lo, w_hi = _extent(widths)
-    d_lo, d_hi = _extent(depths)
+    bounds = _plane_range(terms, w_lo, w_hi, d_lo, d_hi)
     reach = 0.0
     for v in range(hull.shape[0]):
         reach = max(reach, abs(hull[v, 0]) + abs(hull[v, 4]) * max(abs(d_lo), abs(d_hi))
@@ -564,20 +603,24 @@ def _plane_status(status, rotations, rotation_index, origins, origin_index, widt
         base = plane[0] * org[0] + plane[1] * org[1] + plane[2] * org[2] + plane[3]
         margin = 1e-9 * (1.0 + n1 * (max(abs(org[0]), max(abs(org[1]), abs(org[2]))) + reach)
                          + abs(plane[3]))
-        for g in range(sweep_start[s], sweep_start[s + 1]):
-            t = terms[rotation_index[group_start[g]]]
-            for c in range(group_start[g], group_start[g + 1]):
-                w, d = widths[c], depths[c]
-                low = np.inf
-                for k in range(n_classes):
-                    low = min(low, t[k, 0] + t[k, 1] * d + t[k, 2] * w)
-                low += base
-                status[c] = HIT if low < -margin else status[c]
-                if abs(low) <= margin:  # rare: not branch-free
-                    below, first = _hull_below(hull, plane, rotations[rotation_index[c]], org,
-                                               w, d, first)
-                    if below:
-                        status[c] = HIT
+        for c in range(group_start[sweep_start[s]], group_start[sweep_start[s + 1]]):
+            r = rotation_index[c]
+            if base + bounds[r, 0] > margin:
+                continue
+            if base + bounds[r, 1] < -margin:
+                status[c] = HIT
+                continue
+            w, d = widths[c], depths[c]
+            low = np.inf
+            for k in range(n_classes):
+                low = min(low, terms[r, k, 0] + terms[r, k, 1] * d + terms[r, k, 2] * w)
+            low += base
+            if low < -margin:
+                status[c] = HIT
+            elif low <= margin:  # within rounding of the plane: the vertices' own sums
+                below, first = _hull_below(hull, plane, rotations[r], org, w, d, first)
+                if below:
+                    status[c] = HIT
 
 
 @numba.njit(cache=True)
@@ -739,7 +782,8 @@ def scene_status(rotations, rotation_index, origins, origin_index, widths, depth
                           obstacle_spheres, field_values, field_span, field_shape, field_origin,
                           field_spacing, field_slack, field_bounds, field_scale)
     _plane_status(status, rotations, rotation_index, origins, origin_index, widths, depths,
-                  hull, plane, group_start, sweep_start, clear[:, n_obstacles])
+                  w_lo, w_hi, d_lo, d_hi, hull, plane, group_start, sweep_start,
+                  clear[:, n_obstacles])
     # obstacle by obstacle (its arrays taken out of the concatenations once), each pose tested
     # until its first hit: the obstacles in order, as pose by pose
     for m in range(n_obstacles):
