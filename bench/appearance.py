@@ -5,7 +5,12 @@ Real crops: the NOCS-category objects (bottle, bowl, camera, can, laptop, mug) o
 tabletop frames (``rgbd/uoc_tabletop_demo/objects/objects.json`` and its label images) and the
 REAL275 instances of ``nocs_released/Real`` (their masks). Anchor: the labelled instances of
 NOCS's CAMERA25 frames in ``nocs_released/CAMERA``, scored by the same classifier against the
-same real crops in the same run (what the field trains on today). Rendered crops, two sets,
+same real crops in the same run (what the field trains on today). Floors, scored by the same
+classifier in the same run: how far real objects are from the reference, the tabletop objects
+against the REAL275 instances (the same categories seen by another camera) and the tabletop
+frames' other labelled objects (cups, clusters, others, in the same frames) against the whole
+reference; a rendered set that scores near them is as far from the reference as real objects
+are. Rendered crops, two sets,
 composited on the shared tabletop backgrounds, one crop per visible instance (>= 400 px):
 
     samples    kgdata's committed samples (procedural category meshes with their procedural
@@ -154,9 +159,9 @@ class Measures:
                 f"spread inside p90-p10 {np.median(self.spreads):5.1f} levels")
 
 
-def real_crops() -> Measures:
-    """The labelled reference: the NOCS-category objects of the tabletop frames'
-    ``objects/objects.json`` and the REAL275 instances of ``nocs_released/Real``."""
+def tabletop_crops(nocs: bool) -> Measures:
+    """The labelled objects of the tabletop frames (``objects/objects.json``): those of the NOCS
+    categories (``nocs``) or the others (cups, clusters, other objects; >= ``MIN_PX``)."""
     out = Measures()
     folder = DATA / "rgbd" / "uoc_tabletop_demo"
     labels = json.loads((folder / "objects" / "objects.json").read_text("utf-8"))["objects"]
@@ -166,8 +171,17 @@ def real_crops() -> Measures:
         label = cv2.imread(str(folder / "objects" / regions[0]["label_png"]),
                            cv2.IMREAD_UNCHANGED)
         for o in regions:
-            if o["category"] in NOCS_CATEGORIES:
-                out.add(color, label == o["id"], label > 0)
+            mask = label == o["id"]
+            if nocs == (o["category"] in NOCS_CATEGORIES) and (nocs or mask.sum() >= MIN_PX):
+                out.add(color, mask, label > 0)
+    return out
+
+
+def real_crops() -> Measures:
+    """The labelled reference: the NOCS-category objects of the tabletop frames
+    (:func:`tabletop_crops`) and the REAL275 instances of ``nocs_released/Real`` (after
+    them)."""
+    out = tabletop_crops(nocs=True)
     for meta in sorted((DATA / "nocs_released" / "Real").glob("*/*/*_meta.txt")):
         prefix = str(meta)[: -len("_meta.txt")]
         color = cv2.imread(prefix + "_color.png")[:, :, ::-1]
@@ -329,6 +343,15 @@ def main() -> None:
     print(f"CAMERA25  {camera.summary()}")
     print(f"anchor: NOCS's CAMERA25 ({len(camera.crops)} crops), balanced accuracy "
           f"{100 * anchor:5.1f} ± {100 * anchor_folds:.1f} % (fold shuffles)")
+    tabletop = len(tabletop_crops(nocs=True).crops)
+    sources = discriminate(x_real[:tabletop], x_real[tabletop:])
+    others = tabletop_crops(nocs=False)
+    other_objects = discriminate(x_real, feature_matrix(others.crops))
+    print(f"floors, real against real with the same classifier: the tabletop objects ({tabletop}) "
+          f"against the REAL275 instances ({len(x_real) - tabletop}): {100 * sources[0]:5.1f} ± "
+          f"{100 * sources[1]:.1f} %; the tabletop frames' other labelled objects "
+          f"({len(others.crops)}: cups, clusters, others) against the reference: "
+          f"{100 * other_objects[0]:5.1f} ± {100 * other_objects[1]:.1f} %")
     seeds = range(5, 5 + args.seeds)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -377,7 +400,8 @@ def main() -> None:
         last = args.steps[-1]
         print(f"goal: both sets below CAMERA25 ({100 * anchor:.1f} %): "
               f"{all(table[n, last][0] < anchor for n in sets)}; samples <= 70 %: "
-              f"{table['samples', last][0] <= 0.70}")
+              f"{table['samples', last][0] <= 0.70} (real objects score {100 * sources[0]:.1f} "
+              f"from another camera, {100 * other_objects[0]:.1f} of other categories)")
         if args.figure is not None:
             rows = [real.crops, camera.crops] + [fakes[n, last, seeds[0]].crops for n in sets]
             count = min(12, *(len(r) for r in rows))
