@@ -363,36 +363,37 @@ def _sweep_reach(boxes, hull, w_lo, w_hi, d_lo, d_hi, centres, halves, mid):
 
 
 @numba.njit(cache=True)
-def _runs(rotations, rotation_index, origin_index):
-    """The groups and sweeps of C poses, in their order.
+def _axis_runs(rotations):
+    """(R,) int64: the run of each row of a rotation table, consecutive rows with one approach
+    axis (the first column) sharing one (a view's angles in the stage's tables)."""
+    run = np.zeros(rotations.shape[0], np.int64)
+    for r in range(1, rotations.shape[0]):
+        same = rotations[r, 0, 0] == rotations[r - 1, 0, 0] \
+            and rotations[r, 1, 0] == rotations[r - 1, 1, 0] \
+            and rotations[r, 2, 0] == rotations[r - 1, 2, 0]
+        run[r] = run[r - 1] + (0 if same else 1)
+    return run
 
-    A **group** is a run of poses with one origin and one rotation index (a candidate's depths,
-    each with its opening); a **sweep** a run of groups with one origin and one approach axis
-    (the rotation's first column: a candidate's angles at one view). Returns (G + 1,) int64
-    ``group_start`` (group g: poses ``group_start[g]`` .. ``group_start[g + 1] - 1``) and
-    (S + 1,) int64 ``sweep_start`` (sweep s: groups ``sweep_start[s]`` ..
-    ``sweep_start[s + 1] - 1``)."""
+
+@numba.njit(cache=True)
+def _sweeps(rotation_index, origin_index, axis_run):
+    """(S + 1,) int64: the starts of the sweeps of C >= 1 poses, then C; sweep s is poses
+    ``start[s]`` .. ``start[s + 1] - 1``, a run with one origin and rotations of one
+    :func:`_axis_runs` run (one approach axis: a candidate's angles and depths at a view).
+
+    Branch-free (a sweep is a few poses long): each pose writes the next free slot, which only
+    a new sweep keeps."""
     n_poses = len(origin_index)
-    group_start = np.empty(n_poses + 1, np.int64)
-    sweep_start = np.empty(n_poses + 1, np.int64)
-    n_groups = n_sweeps = 0
-    # branch-free (groups are a pose or two long): each pose writes the next free slots,
-    # which only a new group or sweep keeps
-    r_before, o_before = rotation_index[0], -1
+    start = np.empty(n_poses + 1, np.int64)
+    n_sweeps = 0
+    run_before, origin_before = -1, -1
     for c in range(n_poses):
-        r, o = rotation_index[c], origin_index[c]
-        new_group = (r != r_before) | (o != o_before)
-        new_sweep = (o != o_before) | (rotations[r, 0, 0] != rotations[r_before, 0, 0]) \
-            | (rotations[r, 1, 0] != rotations[r_before, 1, 0]) \
-            | (rotations[r, 2, 0] != rotations[r_before, 2, 0])
-        sweep_start[n_sweeps] = n_groups
-        n_sweeps += new_sweep
-        group_start[n_groups] = c
-        n_groups += new_group
-        r_before, o_before = r, o
-    group_start[n_groups] = n_poses
-    sweep_start[n_sweeps] = n_groups
-    return group_start[:n_groups + 1], sweep_start[:n_sweeps + 1]
+        run, origin = axis_run[rotation_index[c]], origin_index[c]
+        start[n_sweeps] = c
+        n_sweeps += (run != run_before) | (origin != origin_before)
+        run_before, origin_before = run, origin
+    start[n_sweeps] = n_poses
+    return start[:n_sweeps + 1]
 
 
 @numba.njit(cache=True)
@@ -412,8 +413,8 @@ def _field(field_values, field_span, field_shape, m):
 
 
 @numba.njit(cache=True)
-def _clear_sweeps(rotations, rotation_index, origins, origin_index, group_start, sweep_start,
-                  x_lo, x_hi, reach, plane, obstacle_poses, obstacle_spheres, field_values,
+def _clear_sweeps(rotations, rotation_index, origins, origin_index, sweep_start, x_lo, x_hi,
+                  reach, plane, obstacle_poses, obstacle_spheres, field_values,
                   field_span, field_shape, field_origin, field_spacing, field_slack,
                   field_bounds, field_scale):
     """(S, M + 1) bool: sweep s clears obstacle m (m < M) or the plane (m = M; true when there
@@ -442,7 +443,7 @@ def _clear_sweeps(rotations, rotation_index, origins, origin_index, group_start,
     point_clear = np.zeros(n_obstacles + 1, np.bool_)
     point = -1
     for s in range(n_sweeps):
-        c = group_start[sweep_start[s]]
+        c = sweep_start[s]
         rot, org = rotations[rotation_index[c]], origins[origin_index[c]]
         base = plane[0] * org[0] + plane[1] * org[1] + plane[2] * org[2] + plane[3]
         if origin_index[c] != point:
@@ -572,23 +573,38 @@ def _plane_range(terms, w_lo, w_hi, d_lo, d_hi):
 
 
 @numba.njit(cache=True)
+def _run_range(bounds, axis_run):
+    """(N, 2): per :func:`_axis_runs` run, the least of its rotations' lower bounds and the
+    greatest of their upper bounds (``bounds`` (R, 2), :func:`_plane_range`): bounds for
+    every turn, opening and depth about that axis."""
+    ranges = np.empty((axis_run[-1] + 1, 2))
+    ranges[:, 0], ranges[:, 1] = np.inf, -np.inf
+    for r in range(len(axis_run)):
+        ranges[axis_run[r], 0] = min(ranges[axis_run[r], 0], bounds[r, 0])
+        ranges[axis_run[r], 1] = max(ranges[axis_run[r], 1], bounds[r, 1])
+    return ranges
+
+
+@numba.njit(cache=True)
 def _plane_status(status, rotations, rotation_index, origins, origin_index, widths, depths,
-                  w_lo, w_hi, d_lo, d_hi, hull, plane, group_start, sweep_start, clear):
+                  w_lo, w_hi, d_lo, d_hi, hull, plane, axis_run, sweep_start, clear):
     """``status`` HIT for the poses whose gripper reaches below the plane (a hull vertex
     below it, as :func:`~kgdata.grasp.collision.plane_collisions`), in the sweeps not
     ``clear`` ((S,) bool) of it; all openings lie in [w_lo, w_hi], depths in [d_lo, d_hi].
 
-    Per pose, first the bounds of its rotation over all openings and depths
-    (:func:`_plane_range`, two loads), which decide most poses; then the lowest vertex's
-    height as the least of the hull classes' affine terms (:func:`_plane_terms`). These and
-    the per-vertex sums (:func:`_hull_below`) sum at most eight terms each at most
-    T = |n|_1 (|o|_inf + E) + |offset| in size (E the hull's reach at the largest opening and
-    depth), so each is within 8 T 2^-52 of its true value; a height farther than
-    ``margin`` = 1e-9 (1 + T) from 0 is decided with the sign the sums give, the rest by the
-    sums."""
+    Per sweep, first the bounds of its axis over every turn in the table, opening and depth
+    (:func:`_run_range`): all its poses clear the plane, or all reach below it. Else per
+    pose the bounds of its rotation (:func:`_plane_range`, two loads), which decide most;
+    then the lowest vertex's height as the least of the hull classes' affine terms
+    (:func:`_plane_terms`). These and the per-vertex sums (:func:`_hull_below`) sum at most
+    eight terms each at most T = |n|_1 (|o|_inf + E) + |offset| in size (E the hull's reach
+    at the largest opening and depth), so each is within 8 T 2^-52 of its true value; a
+    height farther than ``margin`` = 1e-9 (1 + T) from 0 is decided with the sign the sums
+    give, the rest by the sums."""
     vertex_class, classes = _hull_classes(hull)
     terms = _plane_terms(rotations, hull, vertex_class, classes, plane)
     bounds = _plane_range(terms, w_lo, w_hi, d_lo, d_hi)
+    ranges = _run_range(bounds, axis_run)
     reach = 0.0
     for v in range(hull.shape[0]):
         reach = max(reach, abs(hull[v, 0]) + abs(hull[v, 4]) * max(abs(d_lo), abs(d_hi))
@@ -599,11 +615,18 @@ def _plane_status(status, rotations, rotation_index, origins, origin_index, widt
     for s in range(len(sweep_start) - 1):
         if clear[s]:
             continue
-        org = origins[origin_index[group_start[sweep_start[s]]]]
+        begin, stop = sweep_start[s], sweep_start[s + 1]
+        org = origins[origin_index[begin]]
         base = plane[0] * org[0] + plane[1] * org[1] + plane[2] * org[2] + plane[3]
         margin = 1e-9 * (1.0 + n1 * (max(abs(org[0]), max(abs(org[1]), abs(org[2]))) + reach)
                          + abs(plane[3]))
-        for c in range(group_start[sweep_start[s]], group_start[sweep_start[s + 1]]):
+        run = axis_run[rotation_index[begin]]
+        if base + ranges[run, 0] > margin:
+            continue
+        if base + ranges[run, 1] < -margin:
+            status[begin:stop] = HIT
+            continue
+        for c in range(begin, stop):
             r = rotation_index[c]
             if base + bounds[r, 0] > margin:
                 continue
@@ -625,7 +648,7 @@ def _plane_status(status, rotations, rotation_index, origins, origin_index, widt
 
 @numba.njit(cache=True)
 def _obstacle_status(status, pair, m, rotations, rotation_index, origins, origin_index, widths,
-                     depths, boxes, group_start, sweep_start, clear, pose, sphere, values,
+                     depths, boxes, sweep_start, clear, pose, sphere, values,
                      origin, spacing, slack_low, slack_high, low, high, scale, vertices, faces,
                      bounds, cells_origin, cells_spacing, cells_shape, cells_start, cells_items,
                      levels, solid):
@@ -650,13 +673,16 @@ def _obstacle_status(status, pair, m, rotations, rotation_index, origins, origin
     for s in range(len(sweep_start) - 1):
         if clear[s]:
             continue
-        for g in range(sweep_start[s], sweep_start[s + 1]):
-            end = group_start[g + 1]
+        first, stop = sweep_start[s], sweep_start[s + 1]
+        while first < stop:  # group by group: poses with one rotation (a candidate's depths)
+            end = first + 1
+            while end < stop and rotation_index[end] == rotation_index[first]:
+                end += 1
             # once a pose of a group is clear of the obstacle, the boxes swept over the
             # openings and depths of the rest of the group are tried, once: clear, they clear
             # all of them
             tried = False
-            for c in range(group_start[g], end):
+            for c in range(first, end):
                 if status[c] == HIT:
                     continue
                 rot, org = rotations[rotation_index[c]], origins[origin_index[c]]
@@ -709,6 +735,7 @@ def _obstacle_status(status, pair, m, rotations, rotation_index, origins, origin
                     if swept == HIT and solid:  # says nothing of a pose; the witness holds
                         witnesses[known % WITNESSES] = found  # a point of the obstacle
                         known += 1
+            first = end
 
 
 @numba.njit(cache=True)
@@ -759,7 +786,7 @@ def scene_status(rotations, rotation_index, origins, origin_index, widths, depth
     (C,) int8 status per pose and (C, M) int8 status per pose and obstacle (``UNKNOWN``
     where the exact test must decide; the pose is not a collision yet).
 
-    Sweeps (:func:`_runs`): consecutive poses at one grasp point and one approach axis (a
+    Sweeps (:func:`_sweeps`): consecutive poses at one grasp point and one approach axis (a
     candidate's angles and depths at a view) lie in one cylinder about that axis
     (:func:`_sweep_reach`, for the openings and depths of all C poses). A sweep whose
     cylinder clears the plane or an obstacle (:func:`_clear_sweeps`) is free of it: one
@@ -770,26 +797,27 @@ def scene_status(rotations, rotation_index, origins, origin_index, widths, depth
     pair = np.zeros((n_poses, n_obstacles), np.int8)
     if n_poses == 0:
         return status, pair
-    group_start, sweep_start = _runs(rotations, rotation_index, origin_index)
+    axis_run = _axis_runs(rotations)
+    sweep_start = _sweeps(rotation_index, origin_index, axis_run)
     w_lo, w_hi = _extent(widths)
     d_lo, d_hi = _extent(depths)
     n_boxes = boxes.shape[0]
     x_lo, x_hi, reach = _sweep_reach(boxes, hull, w_lo, w_hi, d_lo, d_hi,
                                      np.empty((n_boxes, 3)), np.empty((n_boxes, 3)),
                                      np.empty(3))
-    clear = _clear_sweeps(rotations, rotation_index, origins, origin_index, group_start,
-                          sweep_start, x_lo, x_hi, reach, plane, obstacle_poses,
+    clear = _clear_sweeps(rotations, rotation_index, origins, origin_index, sweep_start,
+                          x_lo, x_hi, reach, plane, obstacle_poses,
                           obstacle_spheres, field_values, field_span, field_shape, field_origin,
                           field_spacing, field_slack, field_bounds, field_scale)
     _plane_status(status, rotations, rotation_index, origins, origin_index, widths, depths,
-                  w_lo, w_hi, d_lo, d_hi, hull, plane, group_start, sweep_start,
+                  w_lo, w_hi, d_lo, d_hi, hull, plane, axis_run, sweep_start,
                   clear[:, n_obstacles])
     # obstacle by obstacle (its arrays taken out of the concatenations once), each pose tested
     # until its first hit: the obstacles in order, as pose by pose
     for m in range(n_obstacles):
         _obstacle_status(
             status, pair, m, rotations, rotation_index, origins, origin_index, widths, depths,
-            boxes, group_start, sweep_start, clear[:, m], obstacle_poses[m],
+            boxes, sweep_start, clear[:, m], obstacle_poses[m],
             obstacle_spheres[m], _field(field_values, field_span, field_shape, m),
             field_origin[m], field_spacing[m], field_slack[m, 0], field_slack[m, 1],
             field_bounds[m, 0], field_bounds[m, 1], field_scale[m],
