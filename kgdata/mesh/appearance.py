@@ -32,8 +32,8 @@ encoded values a bound would treat saturated colours as darker than they are: a 
 display (0.5, 0.05, 0.05) has luma 0.15, the luma of a grey of linear albedo 0.02, but linear
 luminance 0.048. The bounds are those of the physically based texturing guides for non-metals:
 0.022 (sRGB 41, between their 30-50 for charcoal) to 0.9 (fresh snow). The procedural
-materials (:mod:`kgdata.render.textures`), drawn at display luma 0.16 and above, lie above the
-lower bound by construction; a texel moves only when it lies more than half an 8-bit level
+materials (:mod:`kgdata.render.textures`) are drawn through the same bound
+(:func:`kgdata.color.bounded_albedo`); a texel moves only when it lies more than half an 8-bit level
 outside the bounds, so textures drawn within them come through unchanged.
 """
 
@@ -50,7 +50,7 @@ import trimesh
 from PIL import Image, UnidentifiedImageError
 from scipy.spatial import cKDTree
 
-from kgdata.color import LUMA, to_display, to_linear
+from kgdata.color import ALBEDO_BOUNDS, LUMA, bounded_albedo, to_display, to_linear
 
 #: Textures larger than this on a side are downscaled (GPU limits, memory).
 TEXTURE_MAX_PX = 8192
@@ -59,9 +59,6 @@ TEXTURE_FALLBACK_PX = 4096
 #: Image suffixes a texture file may have.
 TEXTURE_SUFFIXES = frozenset({".png", ".jpg", ".jpeg", ".bmp", ".tga", ".tif", ".tiff"})
 _MAP_KD = re.compile(r"^\s*map_Kd\s+(?:-\S+\s+\S+\s+)*(.+?)\s*$", re.M)
-#: Linear luminance of albedo real non-metal materials lie between (module docstring): known
-#: appearance is clamped to it.
-ALBEDO_BOUNDS = (0.022, 0.9)
 #: Grey levels exporters write as a material colour when none was chosen: MTL and glTF white,
 #: Blender 2.8+'s 0.8, Blender 2.7's 0.64 (0.8 x 0.8 intensity), kgdata's 0.6, trimesh's 0.4.
 DEFAULT_GREYS = (1.0, 0.8, 0.64, 0.6, 0.4)
@@ -205,18 +202,6 @@ def constant_colors(colors: np.ndarray) -> bool:
 
 
 # --- albedo bounds ---------------------------------------------------------------------------
-
-def bounded_albedo(display: np.ndarray) -> np.ndarray:
-    """(..., 3) sRGB-encoded albedo in [0, 1] with its linear luminance moved into
-    ``ALBEDO_BOUNDS`` by scaling its linear RGB (chromaticity kept; black becomes the darkest
-    grey; channels clipped at 1, so a saturated colour may stay below the lower bound)."""
-    linear = to_linear(np.asarray(display, np.float64))
-    luminance = linear @ LUMA
-    scale = np.clip(luminance, *ALBEDO_BOUNDS) / np.maximum(luminance, 1e-9)
-    moved = np.clip(linear * scale[..., None], 0.0, 1.0)
-    moved = np.where((luminance < 1e-9)[..., None], ALBEDO_BOUNDS[0], moved)
-    return to_display(moved)
-
 
 def _distinct(packed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The distinct values of (N,) int32 24-bit colours and each one's index among them."""

@@ -21,6 +21,7 @@ import kgdata
 from kgdata.batch.units import UnitResult
 from kgdata.categories import category as lookup_category
 from kgdata.categories import is_symmetric
+from kgdata.color import ALBEDO_BOUNDS
 from kgdata.config import NormalizeConfig
 from kgdata.errors import InputError
 from kgdata.geometry import bbox_center_extents, rotation_from_up_front, transform_points
@@ -29,7 +30,6 @@ from kgdata.io.hashing import sha256_file
 from kgdata.io.lock import tree_relation
 from kgdata.io.models import MODEL_FORMAT, read_meta, write_model
 from kgdata.mesh.appearance import (
-    ALBEDO_BOUNDS,
     CONSTANT_COLOR_LEVELS,
     DEFAULT_GREYS,
     TEXTURE_SUFFIXES,

@@ -13,14 +13,11 @@ UVs are cylindrical about the NOCS y axis for the round families (``u`` = angle 
 ``v`` = height + 0.5; faces across the seam are unwrapped so the texture repeats cleanly) and
 box-projected along each face's dominant normal axis otherwise.
 
-Colours are display (sRGB) values whose luminance is kept within the range real materials'
-albedos span, ``ALBEDO_RANGE`` (physically based texturing guides: no darker than about 30-50
-sRGB, as charcoal and black rubber, no brighter than about 240 sRGB, as fresh snow): a texel
-of 5/255 is a black no surface has, and renders darker than any real object beside it.
-(Luma at or above 0.16 keeps the linear luminance above the bound known appearance is clamped
-to, :data:`kgdata.mesh.appearance.ALBEDO_BOUNDS`.) These materials are drawn for models
-without appearance and for models whose appearance is unknown
-(:attr:`kgdata.mesh.appearance.Appearance.kind`).
+Colours are display (sRGB) values whose albedo is kept within the range real materials'
+albedos span (:data:`kgdata.color.ALBEDO_BOUNDS`, by :func:`kgdata.color.bounded_albedo`, the
+bound known appearance is clamped to): a texel of 5/255 is a black no surface has, and renders
+darker than any real object beside it. These materials are drawn for models without appearance
+and for models whose appearance is unknown (:attr:`kgdata.mesh.appearance.Appearance.kind`).
 Printed labels and coloured plastics use strong process and spot colours, so their colours
 are drawn saturated.
 """
@@ -30,13 +27,13 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from kgdata.color import LUMA
+from kgdata.color import ALBEDO_BOUNDS, bounded_albedo, to_display
 from kgdata.mesh.appearance import Appearance, Material
 
 #: Side of the procedural textures (pixels).
 TEXTURE_PX = 256
-#: Display luminances (in [0, 1]) the albedo of real materials lies between.
-ALBEDO_RANGE = (0.16, 0.94)
+#: Darkest display level a plastic is drawn at: the display value of the darkest albedo.
+DARKEST_DISPLAY = float(to_display(np.float64(ALBEDO_BOUNDS[0])))
 _ROUND = {"bottle", "can", "mug", "bowl"}
 
 
@@ -61,14 +58,6 @@ def _noise(rng: np.random.Generator, cells: int, size: int = TEXTURE_PX) -> np.n
     """(size, size) smooth noise in about [-1, 1] (bicubic upsampled cells x cells grid)."""
     grid = rng.normal(0.0, 1.0, (cells, cells)).astype(np.float32)
     return cv2.resize(grid, (size, size), interpolation=cv2.INTER_CUBIC)
-
-
-def plausible_albedo(image: np.ndarray) -> np.ndarray:
-    """(..., 3) display RGB in [0, 1] with its luminance moved into ``ALBEDO_RANGE`` (hue and
-    saturation kept), channels clipped to [0, 1]."""
-    luminance = image @ LUMA
-    scale = np.clip(luminance, *ALBEDO_RANGE) / np.maximum(luminance, 1e-6)
-    return np.clip(image * scale[..., None], 0.0, 1.0)
 
 
 def _hue_color(rng: np.random.Generator, saturation=(0.45, 1.0), value=(0.55, 1.0),
@@ -137,7 +126,7 @@ def _finish_texture(rng: np.random.Generator) -> tuple[np.ndarray, float, float]
     """Plastic or metal: (image, roughness, metallic)."""
     n = TEXTURE_PX
     metal = rng.random() < 0.4
-    level = rng.uniform(0.45, 0.8) if metal else rng.uniform(ALBEDO_RANGE[0], 0.6)
+    level = rng.uniform(0.45, 0.8) if metal else rng.uniform(DARKEST_DISPLAY, 0.6)
     tint = 1.0 + rng.uniform(-0.05, 0.05, 3)
     image = np.full((n, n, 3), level, np.float32) * tint
     grain = 0.04 * rng.normal(0, 1, (n, n)).astype(np.float32)
@@ -173,7 +162,7 @@ def procedural_appearance(vertices: np.ndarray, faces: np.ndarray, category: str
     else:
         image, roughness, metallic = _finish_texture(rng)
     uv = cylindrical_uv(corners) if category in _ROUND else box_uv(corners)
-    texture = np.round(plausible_albedo(image) * 255.0).astype(np.uint8)
+    texture = np.round(bounded_albedo(image) * 255.0).astype(np.uint8)
     if size != TEXTURE_PX:
         texture = cv2.resize(texture, (size, size), interpolation=cv2.INTER_AREA)
     material = Material(f"procedural_{category}", np.ones(4), texture, roughness, metallic,

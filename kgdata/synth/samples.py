@@ -27,9 +27,10 @@ import numpy as np
 import trimesh
 from PIL import Image
 
+from kgdata.color import bounded_albedo
 from kgdata.geometry import rotation_about_y
 from kgdata.io.atomic import write_bytes, write_json
-from kgdata.render.textures import plausible_albedo, procedural_appearance
+from kgdata.render.textures import procedural_appearance
 from kgdata.seeding import unit_rng
 from kgdata.shapes.procedural import CATEGORIES, generate_parts
 from kgdata.synth.background import make_table_background
@@ -184,7 +185,7 @@ def _write_instance(out_dir: Path, category: str, k: int, index: int, seed: int)
             data = textured_obj(raw, None if plain else uv, unit, mtl_name, "surface").encode()
             if plain:
                 cap_rng = unit_rng(seed, "samples/texture", f"{category}/{k}/cap")
-                r, g, b = plausible_albedo(cap_rng.uniform(0.05, 0.9, 3))
+                r, g, b = bounded_albedo(cap_rng.uniform(0.05, 0.9, 3))
                 mtl = f"newmtl surface\nKd {r:.4f} {g:.4f} {b:.4f}\nNs 40\n"
             else:
                 texture_name = f"{path.stem}_texture.png"

@@ -11,11 +11,10 @@ import trimesh
 from PIL import Image
 
 from kgdata.batch.executors import LocalExecutor
-from kgdata.color import LUMA, to_linear
+from kgdata.color import ALBEDO_BOUNDS, LUMA, to_linear
 from kgdata.config import NormalizeConfig
 from kgdata.io.models import read_model
 from kgdata.mesh.appearance import (
-    ALBEDO_BOUNDS,
     Appearance,
     Material,
     clamp_albedo,
