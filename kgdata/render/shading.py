@@ -137,7 +137,7 @@ def table_irradiance(lighting: Lighting, plane: Plane) -> tuple[float, float]:
 
 
 def random_lighting(rng: np.random.Generator, plane: Plane, config: LightConfig,
-                    table: TableStatistics | tuple[float, np.ndarray] | None = None,
+                    table: TableStatistics | None = None,
                     ) -> Lighting:
     """Ambient, a sun from above the table and ``config.point_lights`` lights over it.
 
@@ -169,7 +169,7 @@ def random_lighting(rng: np.random.Generator, plane: Plane, config: LightConfig,
                         points, knee=knee)
     if table is None or not config.match_background:
         return lighting
-    luminance, balance, white = TableStatistics(*table)
+    luminance, balance, white = table
     albedo = float(to_linear(np.float64(rng.uniform(*config.table_albedo))))
     if config.tone == "shoulder":
         albedo = max(albedo, min(luminance * config.white_albedo / white, config.white_albedo))

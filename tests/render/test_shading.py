@@ -37,6 +37,7 @@ def test_matched_ambient_light_comes_from_above_with_the_tables_bounce():
     from kgdata.color import to_linear
     from kgdata.render.shading import (
         Lighting,
+        TableStatistics,
         irradiance,
         random_lighting,
         table_irradiance,
@@ -45,7 +46,8 @@ def test_matched_ambient_light_comes_from_above_with_the_tables_bounce():
     normal = np.array([0.0, -0.6, -0.8])
     plane = Plane(tuple(normal), 0.7)
     config = LightConfig(table_albedo=(0.4, 0.4))
-    lighting = random_lighting(np.random.default_rng(4), plane, config, (0.07, np.ones(3)))
+    lighting = random_lighting(np.random.default_rng(4), plane, config,
+                               TableStatistics(0.07, np.ones(3)))
     assert np.allclose(lighting.up, normal)
     assert lighting.ground == pytest.approx(float(to_linear(np.float64(0.4))))
     on_table, _ = table_irradiance(lighting, plane)
