@@ -244,22 +244,36 @@ def format_meta(instances: list[NocsInstance]) -> str:
     return "".join(f"{i.inst_id} {i.class_id} {i.synset} {i.model_id}\n" for i in instances)
 
 
-def encode_png(image: np.ndarray, path: str | Path = "image") -> bytes:
-    """PNG bytes of an array as cv2 would write it (cv2's default, fast compression)."""
-    ok, data = cv2.imencode(".png", image)
+#: cv2 PNG options for photographs (``_color.png``, the contact sheet): the sub filter and
+#: Huffman coding only. A rendered photograph's noise leaves deflate's string matching next
+#: to nothing to find (cv2's default, the sub filter and run-length matching, makes files
+#: within 0.5 % of these) and its search was a third of the encoding's time (640x480: 7 ms
+#: instead of 11). The pixels are the same; only the compressed bytes differ.
+PHOTO_PNG = (cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY,
+             cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY, cv2.IMWRITE_PNG_FILTER,
+             cv2.IMWRITE_PNG_FILTER_SUB)
+
+
+def encode_png(image: np.ndarray, path: str | Path = "image", photo: bool = False) -> bytes:
+    """PNG bytes of an array as cv2 would write it (cv2's default, fast compression; with
+    ``photo``, :data:`PHOTO_PNG`)."""
+    ok, data = cv2.imencode(".png", image, list(PHOTO_PNG) if photo else [])
     if not ok:
         raise InputError(path, "PNG encoding failed")
     return data.tobytes()
 
 
-def encode_frame(frame: NocsFrame) -> dict[str, bytes]:
-    """Every file of a frame except the label: suffix -> bytes."""
+def encode_frame(frame: NocsFrame, coord_bgr: np.ndarray | None = None) -> dict[str, bytes]:
+    """Every file of a frame except the label: suffix -> bytes (``coord_bgr``: the frame's
+    :func:`encode_coord`, when the caller has it already)."""
+    if coord_bgr is None:
+        coord_bgr = encode_coord(frame.coord, frame.mask)
     return {
-        "color": encode_png(cv2.cvtColor(frame.color, cv2.COLOR_RGB2BGR)),
+        "color": encode_png(cv2.cvtColor(frame.color, cv2.COLOR_RGB2BGR), photo=True),
         "depth": encode_png(frame.depth),
         "composed": encode_png(frame.composed),
         "mask": encode_png(frame.mask),
-        "coord": encode_png(encode_coord(frame.coord, frame.mask)),
+        "coord": encode_png(coord_bgr),
         "meta": format_meta(frame.instances).encode("utf-8"),
     }
 

@@ -242,7 +242,8 @@ def render_scene(unit: SceneUnit) -> UnitResult:
         for step, seconds in frame_timings.items():
             timings[step] += seconds
         clock = time.perf_counter()
-        encoded = encode_frame(data)
+        coord = encode_coord(data.coord, data.mask)
+        encoded = encode_frame(data, coord)
         timings["encode"] += time.perf_counter() - clock
         clock = time.perf_counter()
         write_frame(scene_dir, frame, data, encoded)
@@ -250,9 +251,9 @@ def render_scene(unit: SceneUnit) -> UnitResult:
         write_frame_record(scene_dir, unit.input_hash, outcomes)
         timings["write"] += time.perf_counter() - clock
         if config.contact_sheet:
-            coord = encode_coord(data.coord, data.mask)[..., ::-1]
             panels[frame] = frame_panel(annotate(data.color, data.instances,
-                                                 background.intrinsics), data.mask, coord)
+                                                 background.intrinsics), data.mask,
+                                        coord[..., ::-1])
 
     written = [f for f in unit.frames if "skipped" not in outcomes[f]]
     skipped = {f"{key}/{f:04d}": outcomes[f]["skipped"] for f in unit.frames
@@ -267,7 +268,7 @@ def render_scene(unit: SceneUnit) -> UnitResult:
         titles = [f"{f:04d}: {outcomes[f]['instances']} objects" for f in written]
         image = cv2.cvtColor(contact_sheet(sheet, titles, columns=2, thumb_width=720),
                              cv2.COLOR_RGB2BGR)
-        write_bytes(scene_dir / "contact_sheet.png", encode_png(image))
+        write_bytes(scene_dir / "contact_sheet.png", encode_png(image, photo=True))
     warnings = [f"{key}/{f:04d}: {w}" for f in written for w in outcomes[f]["warnings"]]
     warnings += [f"{name} skipped: {reason}" for name, reason in skipped.items()]
     write_json(scene_dir / SCENE_RECORD, {
