@@ -94,11 +94,16 @@ def nocs_map(ids: np.ndarray, depth: np.ndarray, poses: list[np.ndarray | None],
     unlit render with vertex colours = NOCS coordinates shows at the pixel centre.
     """
     coords = np.zeros(depth.shape + (3,), np.float32)
-    where = ids > 0
-    if not where.any():
+    rows = np.flatnonzero((ids > 0).any(axis=1))
+    if len(rows) == 0:
         return coords
+    cols = np.flatnonzero((ids[rows[0]:rows[-1] + 1] > 0).any(axis=0))
+    box = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))  # the objects' box
+    ids, depth = ids[box], depth[box]
+    where = ids > 0
     inverses = np.stack([np.eye(4) if p is None else np.linalg.inv(p) for p in poses])
     inverse = inverses[ids[where].astype(np.int64) - 1].astype(np.float32)
-    points = pixel_rays(intrinsics)[where] * depth[where][:, None]
-    coords[where] = np.einsum("nij,nj->ni", inverse[:, :3, :3], points) + inverse[:, :3, 3]
+    points = pixel_rays(intrinsics)[box][where] * depth[where][:, None]
+    coords[box][where] = (np.einsum("nij,nj->ni", inverse[:, :3, :3], points)
+                          + inverse[:, :3, 3])
     return coords

@@ -82,22 +82,37 @@ def table_occlusion(points: np.ndarray, foot: Footprint) -> np.ndarray:
     """:func:`occlusion` (N,) float32 of table points at plane coordinates ``points`` (N, 2)
     by one object; 0 beyond ``REACH_RADII`` radii of its outline."""
     out = np.zeros(len(points), np.float32)
+    near, values = _near_occlusion(np.asarray(points), foot)
+    out[near] = values
+    return out
+
+
+def _near_occlusion(points: np.ndarray, foot: Footprint) -> tuple[np.ndarray, np.ndarray]:
+    """The points (indices into ``points`` (N, 2)) on the grid of ``foot``'s distance
+    transform and their :func:`occlusion` (0 at ``REACH_RADII`` radii and beyond); the
+    other points' is 0."""
     if foot.radius <= 0 or len(points) == 0:
-        return out
+        return np.zeros(0, np.int64), np.zeros(0, np.float32)
     reach = REACH_RADII * foot.radius
     lo = foot.outline.min(axis=0) - reach
     extent = float((foot.outline.max(axis=0) + reach - lo).max())
     cell = max(CELL_M, extent / GRID_CELLS)
     size = int(np.ceil(extent / cell)) + 1
+    # the points a cell's width around the grid: the exact test below decides among them
+    lower, upper = lo - cell, lo + (size + 1) * cell
+    candidates = np.flatnonzero((points[:, 0] >= lower[0]) & (points[:, 0] < upper[0])
+                                & (points[:, 1] >= lower[1]) & (points[:, 1] < upper[1]))
+    index = np.floor((points[candidates] - lo) / cell).astype(np.int64)
+    on_grid = ((index >= 0) & (index < size)).all(axis=1)
+    near, index = candidates[on_grid], index[on_grid]
+    if len(near) == 0:
+        return near, np.zeros(0, np.float32)
     inside = np.ones((size, size), np.uint8)
     corners = np.round((foot.outline - lo) / cell).astype(np.int32)
     cv2.fillConvexPoly(inside, corners, 0)
     distance = cv2.distanceTransform(inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * cell
-    index = np.floor((np.asarray(points) - lo) / cell).astype(np.int64)
-    near = ((index >= 0) & (index < size)).all(axis=1)
-    d = distance[index[near, 1], index[near, 0]]
-    out[near] = np.where(d < reach, occlusion(d, foot.radius, foot.height), 0.0)
-    return out
+    d = distance[index[:, 1], index[:, 0]]
+    return near, np.where(d < reach, occlusion(d, foot.radius, foot.height), np.float32(0.0))
 
 
 def object_visibility(points: np.ndarray, owners: np.ndarray, feet: list[Footprint | None],
@@ -115,22 +130,54 @@ def object_visibility(points: np.ndarray, owners: np.ndarray, feet: list[Footpri
     return out
 
 
-def table_open_sky(depth: np.ndarray, rays: np.ndarray, feet: list[Footprint | None],
-                   plane: Plane, tolerance: float) -> np.ndarray:
-    """Share (H, W) float32 of the ambient light the table keeps under all the objects,
-    ``Π (1 − occlusion_k)``, 1 off the table: on the pixels of the background ``depth`` (H, W)
-    (m, 0 = none; ``rays`` (H, W, 3) at z = 1) within ``tolerance`` m of the plane. The ring
-    is smooth over many pixels: it is computed on every ``GRID_STEP``-th pixel and resized
-    (bilinear) to the image."""
+@dataclass
+class TableGrid:
+    """The table's points on the ``GRID_STEP`` grid of a background (fixed per background:
+    :func:`table_grid`).
+
+    Attributes
+    ----------
+    table
+        (h, w) bool: grid pixels with depth within the tolerance of the plane.
+    coords
+        (N, 2) float64 plane coordinates (:meth:`Plane.to_plane_coords`) of those pixels.
+    shape
+        (H, W) of the image.
+    """
+
+    table: np.ndarray
+    coords: np.ndarray
+    shape: tuple[int, int]
+
+
+def table_grid(depth: np.ndarray, rays: np.ndarray, plane: Plane,
+               tolerance: float) -> TableGrid:
+    """The :class:`TableGrid` of background ``depth`` (H, W) (m, 0 = none; ``rays`` (H, W,
+    3) at z = 1): the pixels within ``tolerance`` m of ``plane``."""
     small_depth = depth[::GRID_STEP, ::GRID_STEP]
     points = rays[::GRID_STEP, ::GRID_STEP] * small_depth[..., None]
     table = (small_depth > 0) & (np.abs(plane.signed_distance(points)) < tolerance)
-    open_sky = np.ones(small_depth.shape, np.float32)
-    coords = plane.to_plane_coords(points[table].astype(np.float64))
-    kept = np.ones(len(coords), np.float32)
+    return TableGrid(table, plane.to_plane_coords(points[table].astype(np.float64)),
+                     depth.shape)
+
+
+def table_open_sky(depth: np.ndarray | None, rays: np.ndarray | None,
+                   feet: list[Footprint | None], plane: Plane | None, tolerance: float | None,
+                   grid: TableGrid | None = None) -> np.ndarray:
+    """Share (H, W) float32 of the ambient light the table keeps under all the objects,
+    ``Π (1 − occlusion_k)``, 1 off the table: on the pixels of the background ``depth`` (H, W)
+    (m, 0 = none; ``rays`` (H, W, 3) at z = 1) within ``tolerance`` m of the plane (or on
+    ``grid``, the background's :func:`table_grid`, when given: the other arguments are then
+    not read). The ring is smooth over many pixels: it is computed on every ``GRID_STEP``-th
+    pixel and resized (bilinear) to the image."""
+    if grid is None:
+        grid = table_grid(depth, rays, plane, tolerance)
+    open_sky = np.ones(grid.table.shape, np.float32)
+    kept = np.ones(len(grid.coords), np.float32)
     for foot in feet:
-        if foot is not None:
-            kept *= np.float32(1.0) - table_occlusion(coords, foot)
-    open_sky[table] = kept
-    return cv2.resize(open_sky, (depth.shape[1], depth.shape[0]),
+        if foot is not None:  # the other points keep theirs (times 1)
+            near, values = _near_occlusion(grid.coords, foot)
+            kept[near] *= np.float32(1.0) - values
+    open_sky[grid.table] = kept
+    return cv2.resize(open_sky, (grid.shape[1], grid.shape[0]),
                       interpolation=cv2.INTER_LINEAR)

@@ -45,7 +45,7 @@ from kgdata.render.shading import (
     shade,
     table_irradiance,
 )
-from kgdata.render.shadows import receiver_visibility, shadow_map, visibility
+from kgdata.render.shadows import receiver_shadow, shadow_map, visibility
 
 #: Table pixels keeping more of their irradiance than this are left as they are (a darkening
 #: under 0.4 %, below half an 8-bit level: the far fringe of the contact occlusion).
@@ -69,6 +69,46 @@ class SceneObject:
     roughness: float
     metallic: float
     model_path: str  # as written in the label: relative to the dataset root
+
+
+def _bounds(where: np.ndarray) -> tuple[int, int, int, int] | None:
+    """(y0, x0, y1, x1) of the True pixels of (H, W) ``where``, ``None`` when none."""
+    rows = np.flatnonzero(where.any(axis=1))
+    if len(rows) == 0:
+        return None
+    cols = np.flatnonzero(where.any(axis=0))
+    return int(rows[0]), int(cols[0]), int(rows[-1]) + 1, int(cols[-1]) + 1
+
+
+def _union(boxes: list[tuple[int, int, int, int]]) -> tuple[int, int, int, int] | None:
+    """The box (y0, x0, y1, x1) around ``boxes``, ``None`` when there are none."""
+    if not boxes:
+        return None
+    return (min(b[0] for b in boxes), min(b[1] for b in boxes), max(b[2] for b in boxes),
+            max(b[3] for b in boxes))
+
+
+@dataclass
+class _Sparse:
+    """An (H, W) float32 image that is 1 but at pixels (``rows``, ``cols``) of ``values``,
+    all within ``bounds`` (y0, x0, y1, x1)."""
+
+    bounds: tuple[int, int, int, int]
+    rows: np.ndarray
+    cols: np.ndarray
+    values: np.ndarray
+
+    @classmethod
+    def of(cls, image: np.ndarray, bounds: tuple[int, int, int, int]) -> _Sparse:
+        y0, x0, y1, x1 = bounds
+        rows, cols = np.nonzero(image[y0:y1, x0:x1] != 1.0)
+        return cls(bounds, rows + y0, cols + x0, image[rows + y0, cols + x0])
+
+    def crop(self, box: tuple[int, int, int, int]) -> np.ndarray:
+        """The image over ``box`` (y0, x0, y1, x1), which holds ``bounds``."""
+        out = np.ones((box[2] - box[0], box[3] - box[1]), np.float32)
+        out[self.rows - box[0], self.cols - box[1]] = self.values
+        return out
 
 
 def settle_visibility(renderer: SceneRenderer, placer: Placer, poses: list, names: list[str],
@@ -145,7 +185,10 @@ def shade_and_composite(renderer: SceneRenderer, background: Background, support
     visible = np.zeros(ids.shape, bool)
     visible[box] = shown_b
     total, sun = table_irradiance(lighting, support.plane)
-    kept = np.ones(ids.shape, np.float32)  # share of the table's irradiance each pixel keeps
+    # the share of the table's irradiance each pixel keeps, 1 outside the boxes ``darker``
+    # (all of the frame's pixels a contact ring or a sun shadow reaches), and there
+    # ``1 − share·(1 − open sky) − sun share·(1 − lit)``
+    terms, darker = [], []
     if config.lights.contact > 0 and shown:
         feet = [None] * len(objects)
         for i in shown:
@@ -157,33 +200,56 @@ def shade_and_composite(renderer: SceneRenderer, background: Background, support
             object_points, fill_ids[on_object] - 1, feet,
             support.plane, config.lights.contact)
         share = np.float32(config.lights.contact * lighting.ambient / max(total, 1e-6))
+        grid = look.table_grid if look.tolerance == config.plane.distance_m else None
         open_sky = table_open_sky(background.depth, pixel_rays(k), feet, support.plane,
-                                  config.plane.distance_m)
-        open_sky[visible] = 1.0  # object pixels: not the table's
-        kept -= share * (1.0 - open_sky)
+                                  config.plane.distance_m, grid)
+        open_sky[box][shown_b] = 1.0  # object pixels: not the table's
+        terms.append((share, open_sky))
+        darker.append(_bounds(open_sky != 1.0))
     if shadow is not None:
         radius = np.radians(config.lights.sun_radius_deg)
         sun_seen = np.ones(ids_b.shape, np.float32)
         sun_seen[on_object] = visibility(object_points, shadow, radius)
-        lit = np.ones(ids.size, np.float32)
         if look.receivers is not None:
-            lit[look.receivers.pixels] = receiver_visibility(look.receivers, shadow, radius)
-            lit = lit.reshape(ids.shape)
-            lit[visible] = 1.0  # object pixels: not the table's
+            # only the receivers whose tiles the map can shadow are computed; the others
+            # (and the object pixels: not the table's) see the whole sun
+            chosen, values = receiver_shadow(look.receivers, shadow, radius)
+            pixels = look.receivers.pixels[chosen]
+            in_shade = values < 1.0
+            in_shade[visible.ravel()[pixels]] = False
+            pixels, values = pixels[in_shade], values[in_shade]
+            lit = None
+            if len(pixels):
+                rows, cols = np.divmod(pixels, ids.shape[1])
+                bounds = (int(rows.min()), int(cols.min()), int(rows.max()) + 1,
+                          int(cols.max()) + 1)
+                lit = _Sparse(bounds, rows, cols, values)
         else:
-            lit = lit.reshape(ids.shape)
+            lit = np.ones(ids.shape, np.float32)
             table = (~visible) & (background.depth > 0)
             lit[table] = visibility(pixel_rays(k)[table] * background.depth[table][:, None],
                                     shadow, radius)
-        if sun > 0:
-            kept -= np.float32(sun / max(total, 1e-6)) * (1.0 - lit)
-    dark = kept < KEPT_VISIBLE
-    if dark.any():
+            bounds = _bounds(lit != 1.0)
+            lit = None if bounds is None else _Sparse.of(lit, bounds)
+        if sun > 0 and lit is not None:
+            terms.append((np.float32(sun / max(total, 1e-6)), lit))
+            darker.append(lit.bounds)
+    region = _union([d for d in darker if d is not None])
+    if region is not None and terms:
         # the irradiance the table keeps (sun shadow, contact occlusion), in linear light
-        backdrop = background.color.copy()
-        darkened = to_display(to_linear(background.color[dark] / np.float32(255.0))
-                              * np.maximum(kept[dark], 0.0)[:, None])
-        backdrop[dark] = np.clip(np.round(darkened * 255.0), 0, 255).astype(np.uint8)
+        y0, x0, y1, x1 = region
+        kept = np.ones((y1 - y0, x1 - x0), np.float32)
+        for weight, term in terms:
+            kept -= weight * (1.0 - (term.crop(region) if isinstance(term, _Sparse)
+                                     else term[y0:y1, x0:x1]))
+        dark = kept < KEPT_VISIBLE
+        if dark.any():
+            backdrop = background.color.copy()
+            original = background.color[y0:y1, x0:x1][dark]
+            darkened = to_display(to_linear(original / np.float32(255.0))
+                                  * np.maximum(kept[dark], 0.0)[:, None])
+            backdrop[y0:y1, x0:x1][dark] = np.clip(np.round(darkened * 255.0), 0,
+                                                   255).astype(np.uint8)
     rotations = np.stack([np.eye(3) if p is None else p[:3, :3] for p in poses])
     shaded = shade(normals, albedo, fill_ids, fill_depth, rotations, tints,
                    np.array([o.roughness for o in objects]),
@@ -192,7 +258,8 @@ def shade_and_composite(renderer: SceneRenderer, background: Background, support
     part = composite(backdrop[box], backdrop_depth, shaded, alpha, ids_b, depth_b,
                      fill_ids if config.antialias else None,
                      fill_depth if config.antialias else None)
-    frame = Composite(backdrop.copy(), background.depth.astype(np.float32),
+    frame = Composite(backdrop if backdrop is not background.color else backdrop.copy(),
+                      background.depth.astype(np.float32),
                       np.zeros(ids.shape, np.float32), np.zeros(ids.shape, np.uint8))
     for whole, inside in ((frame.color, part.color), (frame.composed_depth, part.composed_depth),
                           (frame.object_depth, part.object_depth), (frame.ids, part.ids)):

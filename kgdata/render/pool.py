@@ -29,6 +29,7 @@ from kgdata.render.background import (
     support_region,
 )
 from kgdata.render.camera import pixel_rays
+from kgdata.render.contact import TableGrid, table_grid
 from kgdata.render.placement import ObjectSpec, object_spec
 from kgdata.render.renderer import SceneRenderer
 from kgdata.render.sensor import blur_level, noise_level
@@ -62,18 +63,28 @@ class BackgroundLook:
     noise: float  # sensor noise sigma (8-bit levels)
     blur: float | None = None  # edge blur of the frame (px, sensor.blur_level)
     receivers: Receivers | None = None  # the pixels with depth as shadow receivers
+    table_grid: TableGrid | None = None  # the table's points for the contact occlusion
+    tolerance: float | None = None  # the plane distance (m) table_grid was found with
 
 
-def background_look(background: Background, support: Support) -> BackgroundLook:
+def background_look(background: Background, support: Support,
+                    tolerance: float | None = None) -> BackgroundLook:
     """Table statistics, noise level and back-projected points of a background
-    (:mod:`kgdata.render.shading`, :mod:`kgdata.render.sensor`, shadow receivers)."""
+    (:mod:`kgdata.render.shading`, :mod:`kgdata.render.sensor`, shadow receivers), and, given
+    the plane ``tolerance`` (m, ``PlaneConfig.distance_m``), the table's points of the contact
+    occlusion (:func:`kgdata.render.contact.table_grid`)."""
     pixels = np.flatnonzero(background.depth.ravel() > 0)
-    points = (pixel_rays(background.intrinsics).reshape(-1, 3)[pixels]
+    rays = pixel_rays(background.intrinsics)
+    points = (rays.reshape(-1, 3)[pixels]
               * background.depth.ravel()[pixels][:, None]).astype(np.float32)
+    grid = None
+    if tolerance is not None:
+        grid = table_grid(background.depth, rays, support.plane, tolerance)
     return BackgroundLook(table_statistics(background.color, support.mask),
                           noise_level(background.color, support.mask),
                           blur_level(background.color, np.ones(support.mask.shape, bool)),
-                          tile_receivers(pixels, points, background.depth.shape))
+                          tile_receivers(pixels, points, background.depth.shape), grid,
+                          tolerance)
 
 
 def model_pool(folders: list[Path], config: RenderConfig,
@@ -113,7 +124,7 @@ def cached_model(path: str) -> tuple[trimesh.Trimesh, np.ndarray, float]:
     return record.mesh(), record.bbox, record.metric_diagonal
 
 
-@functools.lru_cache(maxsize=16)
+@functools.lru_cache(maxsize=64)
 def cached_appearance(path: str) -> tuple[Appearance, bool]:
     """The appearance of a model folder (textures decoded once per worker) and whether it is
     unknown: as its ``meta.json`` records, or as its files show (:attr:`Appearance.kind`; a
@@ -136,4 +147,4 @@ def prepared_background(entry: BackgroundEntry, width: int, height: int, plane: 
     """A background at the output size, its support region and look (loaded once per worker)."""
     background = load_background(entry.source, width, height)
     support = support_region(background, entry.plane, plane)
-    return background, support, background_look(background, support)
+    return background, support, background_look(background, support, plane.distance_m)

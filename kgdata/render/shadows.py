@@ -253,9 +253,18 @@ def receiver_visibility(receivers: Receivers, shadow: ShadowMap, radius_rad: flo
     corners bound where its points fall, the light transform being affine) covers a texel
     with an object within the largest penumbra; the others see the whole sun."""
     out = np.ones(len(receivers.points), np.float32)
+    chosen, values = receiver_shadow(receivers, shadow, radius_rad)
+    out[chosen] = values
+    return out
+
+
+def receiver_shadow(receivers: Receivers, shadow: ShadowMap, radius_rad: float,
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """The receivers (indices) :func:`receiver_visibility` computes and their
+    :func:`visibility` (float32); the others see the whole sun."""
     window = shadow_window(shadow, radius_rad)
-    if window is None or len(out) == 0:
-        return out
+    if window is None or len(receivers.points) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.float32)
     reach_px = window[4]
     near = cv2.dilate((shadow.depth > 0).astype(np.uint8),
                       np.ones((2 * reach_px + 1,) * 2, np.uint8))
@@ -270,5 +279,4 @@ def receiver_visibility(receivers: Receivers, shadow: ShadowMap, radius_rad: flo
     c1 = np.clip(np.ceil(col.max(axis=1)) + 2, 0, w).astype(np.int64)
     blocked = counts[r1, c1] - counts[r0, c1] - counts[r1, c0] + counts[r0, c0]
     chosen = np.flatnonzero((blocked > 0)[receivers.tiles])
-    out[chosen] = visibility(receivers.points[chosen], shadow, radius_rad)
-    return out
+    return chosen, visibility(receivers.points[chosen], shadow, radius_rad)

@@ -53,3 +53,60 @@ def test_the_table_keeps_less_sky_near_an_object_and_all_of_it_off_the_table():
     assert kept[100, 135] < 0.75  # 1 cm beyond the outline (30 px radius + 5 px)
     assert kept[100, 135] < kept[100, 160] < 1.0
     assert kept[199, 199] > 0.95 and (kept[:16, :16] == 1.0).all()
+
+
+def _reference_table_occlusion(points, foot):
+    """table_occlusion as it was first written: every point indexed into the grid."""
+    import cv2
+
+    from kgdata.render.contact import CELL_M, GRID_CELLS, REACH_RADII, occlusion
+
+    out = np.zeros(len(points), np.float32)
+    reach = REACH_RADII * foot.radius
+    lo = foot.outline.min(axis=0) - reach
+    extent = float((foot.outline.max(axis=0) + reach - lo).max())
+    cell = max(CELL_M, extent / GRID_CELLS)
+    size = int(np.ceil(extent / cell)) + 1
+    inside = np.ones((size, size), np.uint8)
+    cv2.fillConvexPoly(inside, np.round((foot.outline - lo) / cell).astype(np.int32), 0)
+    distance = cv2.distanceTransform(inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * cell
+    index = np.floor((np.asarray(points) - lo) / cell).astype(np.int64)
+    near = ((index >= 0) & (index < size)).all(axis=1)
+    d = distance[index[near, 1], index[near, 0]]
+    out[near] = np.where(d < reach, occlusion(d, foot.radius, foot.height), 0.0)
+    return out
+
+
+def test_the_ring_on_the_backgrounds_grid_is_the_ring_computed_per_frame():
+    """table_open_sky on a background's precomputed table_grid gives the values it gives from
+    the depth, bit for bit, and table_occlusion (the grid's points only) the values of
+    indexing every point, for feet at random places, turns and sizes."""
+    from kgdata.render.camera import Intrinsics, pixel_rays
+    from kgdata.render.contact import footprint, table_grid, table_occlusion, table_open_sky
+
+    rng = np.random.default_rng(3)
+    k = Intrinsics(520.0, 515.0, 159.5, 119.5, 320, 240)
+    plane = Plane(tuple(np.array([0.05, -0.9, -0.4]) / np.linalg.norm([0.05, -0.9, -0.4])),
+                  0.45)
+    rays = pixel_rays(k)
+    depth = (-plane.offset / (rays @ np.asarray(plane.normal))).astype(np.float32)
+    depth[:30, :50] *= 0.8  # a real object off the table
+    depth[200:, 300:] = 0.0  # no depth
+    grid = table_grid(depth, rays, plane, 0.01)
+    for _ in range(5):
+        feet = [None]
+        for _ in range(3):
+            centre = rays[rng.integers(240), rng.integers(320)]
+            centre = centre * (-plane.offset / (centre @ np.asarray(plane.normal)))
+            angle = rng.uniform(0, 2 * np.pi) + np.linspace(0, 2 * np.pi, 7, endpoint=False)
+            r = rng.uniform(0.01, 0.06)
+            frame = plane.frame()
+            outline = (centre + r * np.cos(angle)[:, None] * frame[:, 0]
+                       + r * np.sin(angle)[:, None] * frame[:, 2])
+            feet.append(footprint(outline, rng.uniform(0.02, 0.2), plane))
+        expected = table_open_sky(depth, rays, feet, plane, 0.01)
+        assert (expected < 0.9).any()
+        assert np.array_equal(table_open_sky(None, None, feet, None, None, grid), expected)
+        for foot in feet[1:]:
+            assert np.array_equal(table_occlusion(grid.coords, foot),
+                                  _reference_table_occlusion(grid.coords, foot))
