@@ -10,7 +10,8 @@ import pytest
 import trimesh
 
 from kgdata.config import GraspScenesConfig
-from kgdata.grasp.collision import SceneCollider
+from kgdata.grasp.candidates import fibonacci_views, grasp_rotations, inplane_angles
+from kgdata.grasp.collision import WIDTH_STEP, SceneCollider
 from kgdata.grasp.stage import run_grasp_objects, run_grasp_scenes
 from kgdata.io.grasps import read_graspness
 from kgdata.mesh.distance_field import distance_field
@@ -109,6 +110,56 @@ def test_grouped_depths_decide_as_each_pose_alone():
         assert np.array_equal(grouped, alone)
         assert not (expected & ~grouped).any() and (grouped == expected).mean() >= 0.995
         assert 0.05 < grouped.mean() < 0.95  # both outcomes occur
+
+
+def test_plane_bounds_flag_as_the_hull_in_sweeps_near_the_table():
+    """Poses laid out as the stage's (grasp points x views x angles x depths, each with its
+    opening, indexed into the rotation table), the points from 2 cm below to 10 cm above the
+    table: the fast path's plane test (a sweep's bounds over every angle of its view, a
+    rotation's over every opening and depth, the hull classes' terms) flags the poses the
+    exact hull test does. Sweeps wholly hit, wholly free and mixed all occur, so a bound that
+    claims a sweep or a rotation wrongly changes flags."""
+    rng = np.random.default_rng(11)
+    table = grasp_rotations(fibonacci_views(60), inplane_angles(12)).reshape(-1, 3, 3)
+    n_points = 40
+    points = np.column_stack([rng.uniform(-0.1, 0.1, (n_points, 2)),
+                              rng.uniform(-0.02, 0.1, n_points)])
+    point = np.repeat(np.arange(n_points, dtype=np.int32), len(table) * 4)
+    rotation = np.tile(np.repeat(np.arange(len(table), dtype=np.int32), 4), n_points)
+    depths = np.tile([0.01, 0.02, 0.03, 0.04], len(point) // 4)
+    widths = rng.uniform(0.01, 0.1, len(point))
+    args = (table, points, widths, depths)
+    expected = SceneCollider(GRASPNET, [], TABLE).collide(*args, rotation_index=rotation,
+                                                          origin_index=point)
+    got = SceneCollider(GRASPNET, [], TABLE, fields=[]).collide(
+        *args, rotation_index=rotation, origin_index=point)
+    assert np.array_equal(got, expected)
+    per_sweep = expected.reshape(n_points * 60, -1).mean(axis=1)  # (point, view)
+    assert (per_sweep == 1).mean() > 0.1 and (per_sweep == 0).mean() > 0.1
+    assert ((per_sweep > 0) & (per_sweep < 1)).mean() > 0.1
+
+
+@pytest.mark.parametrize("gap", [1e-6, -1e-6, 1e-10, -1e-10])
+def test_plane_test_at_the_plane(gap):
+    """Poses whose lowest hull vertex lies ``gap`` (m) above the table, down to a tenth of a
+    nanometre (inside the bounds' rounding margin, so the vertices' own sums decide): the
+    flag follows the geometry, on both paths."""
+    rng = np.random.default_rng(13)
+    rotations = random_rotations(rng, 500)
+    widths = rng.integers(10, 100, 500) * WIDTH_STEP
+    depths = rng.integers(100, 400, 500) * 1e-4
+    fast = SceneCollider(GRASPNET, [], TABLE, fields=[])
+    width_steps, depth_steps = fast.rounded(widths, depths)
+    assert np.array_equal(width_steps * WIDTH_STEP, widths)  # these openings are tested as is
+    # each pose's hull vertices (grasp frame), turned: their least height above z = 0
+    local = (GRASPNET.hull_vertices[None]
+             + (widths / 2.0)[:, None, None] * np.outer(GRASPNET.hull_alpha, [0, 1, 0])
+             + depths[:, None, None] * np.outer(GRASPNET.hull_beta, [1, 0, 0]))
+    lowest = np.einsum("cj,cvj->cv", rotations[:, 2, :], local).min(axis=1)
+    origins = np.column_stack([rng.uniform(-0.1, 0.1, (500, 2)), gap - lowest])
+    expected = SceneCollider(GRASPNET, [], TABLE).collide(rotations, origins, widths, depths)
+    assert (expected == (gap < 0)).all()
+    assert np.array_equal(fast.collide(rotations, origins, widths, depths), expected)
 
 
 @pytest.mark.parametrize("gap", [0.001, -0.001])
