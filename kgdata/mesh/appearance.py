@@ -317,23 +317,21 @@ def no_appearance(faces: int) -> Appearance:
 def check_texture_file(path: Path) -> tuple[bool, str | None]:
     """Whether a texture file can be used, and if not (or only downscaled) why.
 
-    Returns ``(usable, warning)``: missing, unsupported format and undecodable files are not
-    usable; a file over ``TEXTURE_MAX_PX`` is usable with a warning (it is downscaled).
+    Returns ``(usable, reason)``: missing, unsupported format and undecodable files are not
+    usable; a file over ``TEXTURE_MAX_PX`` is usable with a reason (it is downscaled).
     """
     path = Path(path)
     if not path.is_file():
-        return False, f"texture {path.name} is missing; the appearance is unknown"
+        return False, f"texture {path.name} is missing"
     if path.suffix.lower() not in TEXTURE_SUFFIXES:
-        return False, (f"texture {path.name} has an unsupported format ({path.suffix}); the "
-                       "appearance is unknown")
+        return False, f"texture {path.name} has an unsupported format ({path.suffix})"
     try:
         with Image.open(path) as image:
             width, height = image.size
             if max(width, height) <= TEXTURE_MAX_PX:
                 image.load()
     except (UnidentifiedImageError, OSError, ValueError, Image.DecompressionBombError) as exc:
-        return False, (f"texture {path.name} cannot be decoded ({type(exc).__name__}); the "
-                       "appearance is unknown")
+        return False, f"texture {path.name} cannot be decoded ({type(exc).__name__})"
     if max(width, height) > TEXTURE_MAX_PX:
         return True, (f"texture {path.name} is {width}x{height} (over {TEXTURE_MAX_PX} px); "
                       f"downscaled to {TEXTURE_FALLBACK_PX} px on its long side")
@@ -360,15 +358,21 @@ def _number(text: str) -> float:
         return float("nan")
 
 
-def obj_materials(path: Path) -> dict[str, MtlMaterial]:
-    """The materials of an OBJ's material libraries by name (unreadable libraries left out)."""
-    found: dict[str, MtlMaterial] = {}
+def mtl_library_names(path: Path) -> list[str]:
+    """The material libraries an OBJ names (``mtllib`` lines of its first 64 KiB, as written);
+    none for an unreadable file."""
     try:
         with open(path, "rb") as handle:
             head = handle.read(1 << 16).decode("utf-8", "replace")
     except OSError:
-        return found
-    for mtl_name in re.findall(r"^mtllib\s+(.+?)\s*$", head, flags=re.M):
+        return []
+    return re.findall(r"^mtllib\s+(.+?)\s*$", head, flags=re.M)
+
+
+def obj_materials(path: Path) -> dict[str, MtlMaterial]:
+    """The materials of an OBJ's material libraries by name (unreadable libraries left out)."""
+    found: dict[str, MtlMaterial] = {}
+    for mtl_name in mtl_library_names(path):
         mtl_path = path.parent / mtl_name
         try:
             text = mtl_path.read_text("utf-8", "replace")
@@ -386,6 +390,17 @@ def obj_materials(path: Path) -> dict[str, MtlMaterial]:
             elif match := _MAP_KD.match(line):
                 texture = match.group(1)
     return found
+
+
+def missing_textures(path: Path) -> list[str]:
+    """What an OBJ's appearance needs and lacks: the material libraries it names that do not
+    exist and the ``map_Kd`` textures of those it has that do not (sorted names)."""
+    if path.suffix.lower() != ".obj":
+        return []
+    missing = {name for name in mtl_library_names(path) if not (path.parent / name).is_file()}
+    missing |= {name for name, file in texture_paths(obj_materials(path)).items()
+                if not file.is_file()}
+    return sorted(missing)
 
 
 def obj_texture_files(path: Path) -> dict[str, Path]:
@@ -452,8 +467,10 @@ def _color(value, default=(1.0, 1.0, 1.0, 1.0)) -> np.ndarray:
 
 
 def _material(visual, name: str, texture_name: str | None, usable: bool,
-              warnings: list[str]) -> Material:
-    """A :class:`Material` from a trimesh material (simple or PBR)."""
+              warnings: list[str], record: MtlMaterial | None = None) -> Material:
+    """A :class:`Material` from a trimesh material (simple or PBR); ``record``: the MTL's own
+    record of it (a textured material without ``Kd`` shows its texture as it is, not times
+    the 0.4 grey trimesh assumes)."""
     material = getattr(visual, "material", None)
     if isinstance(material, trimesh.visual.material.PBRMaterial):
         image = material.baseColorTexture
@@ -471,6 +488,8 @@ def _material(visual, name: str, texture_name: str | None, usable: bool,
     else:
         return default_material()
     texture = _image_array(image, texture_name or "embedded", warnings) if usable else None
+    if record is not None and record.kd is None and texture is not None:
+        color[:3] = 1.0
     return Material(name, color, texture, float(np.clip(roughness, 0.0, 1.0)),
                     float(np.clip(metallic, 0.0, 1.0)),
                     (texture_name or "embedded") if texture is not None else None)
@@ -498,15 +517,16 @@ def load_appearance(path: Path) -> SourceAppearance | None:
     is_obj = path.suffix.lower() == ".obj"
     mtl_records = obj_materials(path) if is_obj else {}
     texture_files = texture_paths(mtl_records)
-    has_mtl = is_obj and _names_mtllib(path)
+    has_mtl = is_obj and bool(mtl_library_names(path))
     usable_files, failures = {}, {}
     for name, file in texture_files.items():
-        usable, warning = check_texture_file(file)
+        usable, reason = check_texture_file(file)
         usable_files[name] = usable
         if not usable:
-            failures[name] = warning.split(";")[0]
-        if warning and "missing" not in warning:  # missing ones are reported by the loader
-            warnings.append(f"{path.name}: {warning}")
+            failures[name] = reason
+        if reason and file.is_file():  # missing ones are reported by the loader
+            warnings.append(f"{path.name}: {reason}"
+                            + ("" if usable else "; the appearance is unknown"))
     trimesh_logger = logging.getLogger("trimesh")
     level = trimesh_logger.level
     trimesh_logger.setLevel(logging.ERROR)
@@ -541,18 +561,14 @@ def load_appearance(path: Path) -> SourceAppearance | None:
             if is_obj and not has_mtl:
                 material = default_material()  # trimesh's stand-in material, not the file's
             else:
-                material = _material(visual, name, texture_name, usable, warnings)
                 record = mtl_records.get(name)
-                if record is not None:
-                    if record.kd is None and material.texture is not None:
-                        material.color[:3] = 1.0  # no Kd: the texture as it is (not trimesh's 0.4)
-                    failed = None
-                    if record.texture is not None and material.texture is None:
-                        failed = failures.get(record.texture,
-                                              f"texture {record.texture} cannot be decoded")
-                    material.unknown = mtl_unknown(name, record, failed)
-                elif usable and material.texture is None and texture_name:
-                    material.unknown = f"{path.name}: texture {texture_name} cannot be decoded"
+                material = _material(visual, name, texture_name, usable, warnings, record)
+                texture = record.texture if record is not None else texture_name
+                failed = None
+                if texture is not None and material.texture is None:
+                    failed = failures.get(texture, f"texture {texture} cannot be decoded")
+                material.unknown = (mtl_unknown(name, record, failed) if record is not None
+                                    else failed and f"{path.name}: {failed}")
             if visual.uv is not None and len(visual.uv) == len(geometry.vertices):
                 uv = np.asarray(visual.uv, np.float32)[faces]
         elif isinstance(visual, trimesh.visual.color.ColorVisuals) and visual.kind is not None:
@@ -578,11 +594,6 @@ def load_appearance(path: Path) -> SourceAppearance | None:
             warnings.append(f"{path.name}: UVs outside [0, 1] ({finite.min():.3f} .. "
                             f"{finite.max():.3f}); the textures repeat")
     return SourceAppearance(np.concatenate(corners), appearance)
-
-
-def _names_mtllib(path: Path) -> bool:
-    with open(path, "rb") as handle:
-        return re.search(rb"^mtllib\s", handle.read(1 << 16), flags=re.M) is not None
 
 
 def _texture_name_of(material, texture_files: dict[str, Path]) -> str | None:

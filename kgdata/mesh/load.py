@@ -32,6 +32,7 @@ import numpy as np
 import trimesh
 
 from kgdata.errors import InputError
+from kgdata.mesh.appearance import missing_textures
 
 MESH_SUFFIXES: frozenset[str] = frozenset({".obj", ".ply", ".stl", ".off", ".glb", ".gltf", ".dae"})
 
@@ -266,25 +267,6 @@ def load_mesh_file(path: Path) -> tuple[trimesh.Trimesh, list[str]]:
     warnings += [f"{path.name}: texture {t} is missing; the appearance is unknown"
                  for t in missing_textures(path)]
     return loaded, warnings
-
-
-def missing_textures(path: Path) -> list[str]:
-    """Texture files referenced by an OBJ's material libraries that do not exist."""
-    if path.suffix.lower() != ".obj":
-        return []
-    missing = []
-    with open(path, "rb") as handle:
-        head = handle.read(1 << 16).decode("utf-8", "replace")
-    for mtl_name in re.findall(r"^mtllib\s+(.+?)\s*$", head, flags=re.M):
-        mtl_path = path.parent / mtl_name
-        if not mtl_path.is_file():
-            missing.append(mtl_name)
-            continue
-        text = mtl_path.read_text("utf-8", "replace")
-        for texture in re.findall(r"^\s*map_\w+\s+(?:-\S+\s+\S+\s+)*(.+?)\s*$", text, flags=re.M):
-            if not (mtl_path.parent / texture).is_file():
-                missing.append(texture)
-    return sorted(set(missing))
 
 
 def _bbox_iou(a: np.ndarray, b: np.ndarray) -> float:

@@ -269,3 +269,19 @@ def test_a_texture_without_kd_is_drawn_as_it_is_not_darkened_by_a_default(tmp_pa
     appearance = load_appearance(tmp_path / "no_kd" / "model.obj").appearance
     assert appearance.kind == "texture"
     assert appearance.materials[0].color.tolist() == [1.0, 1.0, 1.0, 1.0]
+
+
+def test_a_missing_texture_is_unknown_also_where_trimesh_renames_the_material(tmp_path):
+    """A material name with two spaces: trimesh calls it ``material_0``, so the MTL's record is
+    not found by name; the texture it names is still missing, so the material is unknown (not a
+    silent 0.4 grey)."""
+    mesh, uv = cylinder_with_uv()
+    write_obj_with_texture(tmp_path / "renamed", mesh, uv, checker(), write_texture=False)
+    obj = tmp_path / "renamed" / "model.obj"
+    obj.write_text(obj.read_text().replace("usemtl mat", "usemtl my  mat"))
+    (tmp_path / "renamed" / "model.mtl").write_text(
+        "newmtl my  mat\nKd 0.5 0.5 0.5\nmap_Kd texture.png\n")
+    appearance = load_appearance(obj).appearance
+    assert appearance.materials[0].name not in ("my  mat", "my mat")  # trimesh's own name
+    assert appearance.kind == "unknown"
+    assert appearance.materials[0].unknown == "model.obj: texture texture.png is missing"
