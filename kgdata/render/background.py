@@ -20,6 +20,7 @@ objects: they occupy it.
 
 from __future__ import annotations
 
+import functools
 import json
 import re
 from dataclasses import dataclass
@@ -79,6 +80,19 @@ class Background:
     intrinsics: Intrinsics
 
 
+@functools.lru_cache(maxsize=64)
+def _plane_frame(normal: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """:meth:`Plane.frame` of a plane with this normal and its x and z columns (read-only)."""
+    up = np.asarray(normal)
+    seed = np.array([1.0, 0.0, 0.0]) if abs(up[0]) < 0.9 else np.array([0.0, 0.0, 1.0])
+    x = seed - (seed @ up) * up
+    x /= np.linalg.norm(x)
+    frame = np.column_stack([x, up, np.cross(x, up)])
+    in_plane = frame[:, [0, 2]]
+    frame.flags.writeable = in_plane.flags.writeable = False
+    return frame, in_plane
+
+
 @dataclass(frozen=True)
 class Plane:
     """A plane ``normal . X + offset = 0`` in the camera frame (m); the normal faces the camera.
@@ -102,18 +116,15 @@ class Plane:
         """(3, 3) rotation whose columns are the plane's x, up (y) and z axes, camera frame.
 
         Canonical object axes map onto these columns for an upright object with zero yaw.
+        Computed once per plane (placement asks for it at every pose it tries); read-only.
         """
-        up = np.asarray(self.normal)
-        seed = np.array([1.0, 0.0, 0.0]) if abs(up[0]) < 0.9 else np.array([0.0, 0.0, 1.0])
-        x = seed - (seed @ up) * up
-        x /= np.linalg.norm(x)
-        return np.column_stack([x, up, np.cross(x, up)])
+        return _plane_frame(tuple(self.normal))[0]
 
     def to_plane_coords(self, points: np.ndarray) -> np.ndarray:
         """In-plane coordinates (N, 2) (along the frame's x and z axes) of (N, 3) points."""
-        frame = self.frame()
+        _, in_plane = _plane_frame(tuple(self.normal))
         origin = -self.offset * np.asarray(self.normal)
-        return (points - origin) @ frame[:, [0, 2]]
+        return (points - origin) @ in_plane
 
     def to_json(self) -> dict:
         return {"normal": list(self.normal), "offset": self.offset,

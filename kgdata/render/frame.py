@@ -50,6 +50,9 @@ from kgdata.render.shadows import receiver_shadow, shadow_map, visibility
 #: Table pixels keeping more of their irradiance than this are left as they are (a darkening
 #: under 0.4 %, below half an 8-bit level: the far fringe of the contact occlusion).
 KEPT_VISIBLE = 0.996
+#: :func:`~kgdata.color.to_linear` of each 8-bit level (level / 255 in float32), looked up
+#: instead of computed per pixel: the same float32 values.
+_LINEAR_OF_LEVEL = to_linear(np.arange(256, dtype=np.uint8) / np.float32(255.0))
 #: Times the objects under ``min_visible_px`` are moved before they are dropped.
 VISIBILITY_ROUNDS = 3
 #: Margin (px) of the shading window around the instance pass's objects: anti-aliasing draws
@@ -246,7 +249,7 @@ def shade_and_composite(renderer: SceneRenderer, background: Background, support
         if dark.any():
             backdrop = background.color.copy()
             original = background.color[y0:y1, x0:x1][dark]
-            darkened = to_display(to_linear(original / np.float32(255.0))
+            darkened = to_display(_LINEAR_OF_LEVEL[original]
                                   * np.maximum(kept[dark], 0.0)[:, None])
             backdrop[y0:y1, x0:x1][dark] = np.clip(np.round(darkened * 255.0), 0,
                                                    255).astype(np.uint8)
