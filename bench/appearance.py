@@ -34,8 +34,7 @@ is the mean over the seeds ± their spread. Steps, each including the ones befor
     shadows    + sun shadows on the table and on each other
     look       + anti-aliased silhouettes and the background camera's look (before issue 23)
     exposure   + the frame's white level and the highlight shoulder instead of a clip
-    full       + ambient occlusion: between the objects and the table, and of each object's
-               own cavities
+    full       + ambient occlusion between the objects and the table
 
 Beside each score, of the object pixels and regions, for the real objects, CAMERA25 and every
 step: the flat-clipped share (pixels whose 5x5 block is clipped, every channel >= 250), the
@@ -305,7 +304,7 @@ def scanned_models(out: Path) -> Path:
 
 
 #: Before issue 23: colours clipped at 1, no white level, no contact occlusion.
-_CLIP = dict(tone="clip", contact=0.0, cavity=0.0)
+_CLIP = dict(tone="clip", contact=0.0)
 STEPS = {
     "flat": dict(textures="flat", shadows=False, antialias=False,
                  lights=LightConfig(match_background=False, **_CLIP),
@@ -318,7 +317,7 @@ STEPS = {
     "shadows": dict(shadows=True, antialias=False, lights=LightConfig(**_CLIP),
                     sensor=SensorConfig(enabled=False)),
     "look": dict(shadows=True, antialias=True, lights=LightConfig(**_CLIP)),
-    "exposure": dict(shadows=True, antialias=True, lights=LightConfig(contact=0.0, cavity=0.0)),
+    "exposure": dict(shadows=True, antialias=True, lights=LightConfig(contact=0.0)),
     "full": dict(shadows=True, antialias=True),
 }
 

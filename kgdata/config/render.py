@@ -65,9 +65,7 @@ class LightConfig(StageConfig):
     times that level towards the display's white (:func:`kgdata.render.shading.tone_curve`);
     ``clip``: neither, colours clip at 1 (before issue 23). ``contact``: strength (0 = off,
     1 = the modelled occlusion) of the ambient occlusion between each object and the table
-    (:mod:`kgdata.render.contact`); ``cavity``: strength (0 = off) of each object's
-    occlusion of its own ambient light (inside a mug or
-    a bowl, creases: screen-space ambient occlusion in :mod:`kgdata.render.shading`).
+    (:mod:`kgdata.render.contact`).
     """
 
     ambient: tuple[float, float] = (0.4, 0.8)
@@ -83,7 +81,6 @@ class LightConfig(StageConfig):
     tone: Literal["shoulder", "clip"] = "shoulder"
     knee: float = Field(0.8, gt=0.0, lt=1.0)
     contact: float = Field(0.35, ge=0.0, le=1.0)
-    cavity: float = Field(0.0, ge=0.0, le=2.0)
 
 
 class SensorConfig(StageConfig):

@@ -204,8 +204,7 @@ def shade(normals_rgba: np.ndarray, albedo_rgba: np.ndarray, ids: np.ndarray,
           depth: np.ndarray, rotations: np.ndarray, tints: np.ndarray, roughness: np.ndarray,
           metallic: np.ndarray, lighting: Lighting, rays: np.ndarray,
           sun_visibility: np.ndarray | None = None,
-          ambient_visibility: np.ndarray | None = None, cavity: float = 0.0,
-          surface: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+          ambient_visibility: np.ndarray | None = None) -> np.ndarray:
     """Shaded colour of the object pixels.
 
     Parameters
@@ -228,14 +227,6 @@ def shade(normals_rgba: np.ndarray, albedo_rgba: np.ndarray, ids: np.ndarray,
     ambient_visibility
         (H, W) fraction of the ambient light each pixel receives (contact occlusion), or
         ``None`` (all of it).
-    cavity
-        Strength (0 = off) of the objects' occlusion of their own ambient light (the inside of
-        a mug or bowl, a crease): :func:`_cavity`, on ``surface``.
-    surface
-        (H, W) ids and depth of the instance pass the cavity occlusion samples (default ``ids``
-        and ``depth``; given the unfilled pass, the edge pixels that :func:`coverage_fill`
-        adds do not change the occlusion of the pixels inside).
-
     Returns
     -------
     (H, W, 3) float32 colour in [0, 1] (display values); 0 where ``ids`` is 0.
@@ -247,9 +238,6 @@ def shade(normals_rgba: np.ndarray, albedo_rgba: np.ndarray, ids: np.ndarray,
     ambient_seen = (np.ones(ids.shape, f32) if ambient_visibility is None
                     else np.ascontiguousarray(ambient_visibility, f32))
     points = lighting.points
-    surface_ids, surface_depth = (ids, depth) if surface is None else surface
-    width = rays.shape[1]
-    focal = 1.0 / max(float(rays[0, -1, 0] - rays[0, 0, 0]) / max(width - 1, 1), 1e-9)
     out = np.zeros(ids.shape + (3,), f32)
     _shade_pixels(np.ascontiguousarray(normals_rgba), np.ascontiguousarray(albedo_rgba),
                   np.ascontiguousarray(ids), np.ascontiguousarray(depth, f32),
@@ -260,9 +248,7 @@ def shade(normals_rgba: np.ndarray, albedo_rgba: np.ndarray, ids: np.ndarray,
                   np.asarray(sun_tone, f32), visible, ambient_seen, f32(lighting.knee),
                   np.array([p for p, _, _ in points], f32).reshape(-1, 3),
                   np.array([e for _, e, _ in points], f32),
-                  np.array([t for _, _, t in points], f32).reshape(-1, 3), f32(cavity),
-                  f32(focal), np.ascontiguousarray(surface_ids),
-                  np.ascontiguousarray(surface_depth, f32), out)
+                  np.array([t for _, _, t in points], f32).reshape(-1, 3), out)
     return out
 
 
@@ -293,40 +279,6 @@ def tone_curve(value, knee):
     return knee + room * t / (np.float32(1.0) + t)
 
 
-#: Reach (m) of an object's occlusion of its own ambient light, and the most pixels it spans.
-CAVITY_M, CAVITY_PX = 0.03, 24
-_DIRECTIONS = np.array([[np.cos(a), np.sin(a)] for a in np.arange(8) * np.pi / 4], np.float32)
-
-
-@numba.njit(cache=True, inline="always")
-def _cavity(depth, rays, ids, y, x, px, py, pz, normal, strength, focal):
-    """Ambient visibility in [0, 1] of the object point (px, py, pz) with unit ``normal``
-    (facing the camera) at pixel (y, x) from the object's surfaces around it: screen-space
-    ambient occlusion on the depth pass (``focal``: px per unit of ``rays``), ``_DIRECTIONS``
-    at half and the whole of ``CAVITY_M``; a neighbour above the point's tangent plane hides
-    sky in proportion to the cosine of its elevation, fading with distance."""
-    height, width = ids.shape
-    reach_px = min(np.float32(CAVITY_M) * focal / pz, np.float32(CAVITY_PX))
-    hidden = np.float32(0.0)
-    for d in range(8):
-        for step in (np.float32(0.5), np.float32(1.0)):
-            sx = int(x + _DIRECTIONS[d, 0] * reach_px * step + np.float32(0.5))
-            sy = int(y + _DIRECTIONS[d, 1] * reach_px * step + np.float32(0.5))
-            if sx < 0 or sy < 0 or sx >= width or sy >= height or ids[sy, sx] == 0:
-                continue
-            z = depth[sy, sx]
-            vx, vy = rays[sy, sx, 0] * z - px, rays[sy, sx, 1] * z - py
-            vz = rays[sy, sx, 2] * z - pz
-            length = np.sqrt(vx * vx + vy * vy + vz * vz)
-            if length < np.float32(1e-5) or length > np.float32(CAVITY_M):
-                continue
-            rise = (normal[0] * vx + normal[1] * vy + normal[2] * vz) / length - np.float32(0.1)
-            if rise > 0:
-                fade = length / np.float32(CAVITY_M)
-                hidden += rise * (np.float32(1.0) - fade * fade)
-    return max(np.float32(1.0) - strength * hidden / np.float32(8.0), np.float32(0.0))
-
-
 @numba.njit(cache=True, inline="always")
 def _hemisphere(ambient, up, ground, direction):
     """The ambient light arriving along the unit ``direction`` (:class:`Lighting`)."""
@@ -339,7 +291,7 @@ def _hemisphere(ambient, up, ground, direction):
 def _shade_pixels(normals_rgba, albedo_rgba, ids, depth, rays, rotations, tints, roughness,
                   metallic, ambient, up, ground, sun_toward, sun_irradiance, sun_tone,
                   sun_visibility, ambient_visibility, knee, point_positions, point_irradiance,
-                  point_tones, cavity, focal, surface_ids, surface_depth, out):
+                  point_tones, out):
     """:func:`shade`'s loop over the pixels (float32 throughout); writes ``out``."""
     height, width = ids.shape
     lights = 1 + len(point_irradiance)
@@ -375,9 +327,6 @@ def _shade_pixels(normals_rgba, albedo_rgba, ids, depth, rays, rotations, tints,
                                            np.float32(1.0)))
             rough, metal = roughness[k], metallic[k]
             occlusion = ambient_visibility[y, x]
-            if cavity > 0:
-                occlusion *= _cavity(surface_depth, rays, surface_ids, y, x, px, py, pz, normal,
-                                     cavity, focal)
             sky = _hemisphere(ambient, up, ground, normal) * occlusion
             seen = normal[0] * view[0] + normal[1] * view[1] + normal[2] * view[2]
             for i in range(3):

@@ -160,29 +160,3 @@ def test_matched_light_puts_a_white_surface_at_the_frames_white_level():
     assert lighting.knee == pytest.approx(config.knee * 0.45)
     assert random_lighting(np.random.default_rng(1), plane,
                            LightConfig(tone="clip")).knee == 1.0
-
-
-def test_the_floor_of_a_recess_is_darker_under_ambient_light_with_cavity_occlusion():
-    """A flat surface facing the camera with a 2 cm deep pit: under ambient light only, the pit
-    floor next to its wall loses ambient light to the cavity occlusion; the open surface and
-    everything with ``cavity = 0`` keep it all."""
-    from kgdata.render.shading import Lighting, shade
-
-    size = 40
-    normals = np.zeros((size, size, 4), np.uint8)
-    normals[..., :3] = np.round((np.array([0.0, 0.0, -1.0]) + 1.0) * 127.5)
-    normals[..., 3] = 255
-    albedo = np.full((size, size, 4), 200, np.uint8)
-    albedo[..., 3] = 255
-    depth = np.full((size, size), 0.5, np.float32)
-    depth[12:28, 12:28] = 0.52
-    cols, rows = np.meshgrid(np.arange(size), np.arange(size))
-    rays = np.stack([(cols - 20) / 500.0, (rows - 20) / 500.0, np.ones((size, size))],
-                    axis=-1).astype(np.float32)
-    args = (normals, albedo, np.ones((size, size), np.uint8), depth, np.eye(3)[None],
-            np.ones((1, 3)), np.array([0.8]), np.array([0.0]),
-            Lighting(0.5, (np.array([0.0, 0.0, 1.0]), 0.0, np.ones(3)), []), rays)
-    plain, occluded = shade(*args)[..., 0], shade(*args, cavity=1.0)[..., 0]
-    assert occluded[20, 13] < plain[20, 13] - 0.02  # pit floor beside its wall
-    assert occluded[2, 2] == pytest.approx(plain[2, 2])  # the open surface far from the pit
-    assert np.allclose(shade(*args, cavity=0.0), shade(*args))
