@@ -257,7 +257,7 @@ def shade_and_composite(renderer: SceneRenderer, background: Background, support
     shaded = shade(normals, albedo, fill_ids, fill_depth, rotations, tints,
                    np.array([o.roughness for o in objects]),
                    np.array([o.metallic for o in objects]), lighting, rays, sun_seen,
-                   ambient_seen, config.lights.cavity, (ids_b, depth_b))
+                   ambient_seen)
     part = composite(backdrop[box], backdrop_depth, shaded, alpha, ids_b, depth_b,
                      fill_ids if config.antialias else None,
                      fill_depth if config.antialias else None)
