@@ -19,6 +19,7 @@ from kgdata.categories import NOCS_CATEGORIES
 from kgdata.config import PlaneConfig, RenderConfig
 from kgdata.errors import ConfigError, InputError
 from kgdata.io.models import read_model
+from kgdata.io.nocs import depth_to_mm
 from kgdata.mesh.appearance import Appearance
 from kgdata.render.background import (
     Background,
@@ -65,6 +66,7 @@ class BackgroundLook:
     receivers: Receivers | None = None  # the pixels with depth as shadow receivers
     table_grid: TableGrid | None = None  # the table's points for the contact occlusion
     tolerance: float | None = None  # the plane distance (m) table_grid was found with
+    depth_mm: np.ndarray | None = None  # the background's depth as the frames write it (mm)
 
 
 def background_look(background: Background, support: Support,
@@ -84,7 +86,7 @@ def background_look(background: Background, support: Support,
                           noise_level(background.color, support.mask),
                           blur_level(background.color, np.ones(support.mask.shape, bool)),
                           tile_receivers(pixels, points, background.depth.shape), grid,
-                          tolerance)
+                          tolerance, depth_to_mm(background.depth.astype(np.float32)))
 
 
 def model_pool(folders: list[Path], config: RenderConfig,

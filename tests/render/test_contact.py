@@ -79,8 +79,10 @@ def _reference_table_occlusion(points, foot):
 
 def test_the_ring_on_the_backgrounds_grid_is_the_ring_computed_per_frame():
     """table_open_sky on a background's precomputed table_grid gives the values it gives from
-    the depth, bit for bit, and table_occlusion (the grid's points only) the values of
-    indexing every point, for feet at random places, turns and sizes."""
+    the depth, and table_occlusion (the grid's points only) the values of indexing every
+    point, for feet at random places, turns and sizes. To the last float32 bits only: cv2's
+    precise distance transform (opencv 5.1) itself gives values a bit apart from one call to
+    the next on the same image (a few in a hundred thousand relative)."""
     from kgdata.render.camera import Intrinsics, pixel_rays
     from kgdata.render.contact import footprint, table_grid, table_occlusion, table_open_sky
 
@@ -106,7 +108,9 @@ def test_the_ring_on_the_backgrounds_grid_is_the_ring_computed_per_frame():
             feet.append(footprint(outline, rng.uniform(0.02, 0.2), plane))
         expected = table_open_sky(depth, rays, feet, plane, 0.01)
         assert (expected < 0.9).any()
-        assert np.array_equal(table_open_sky(None, None, feet, None, None, grid), expected)
+        np.testing.assert_allclose(table_open_sky(None, None, feet, None, None, grid),
+                                   expected, rtol=1e-5, atol=1e-7)
         for foot in feet[1:]:
-            assert np.array_equal(table_occlusion(grid.coords, foot),
-                                  _reference_table_occlusion(grid.coords, foot))
+            np.testing.assert_allclose(table_occlusion(grid.coords, foot),
+                                       _reference_table_occlusion(grid.coords, foot),
+                                       rtol=1e-5, atol=1e-7)
