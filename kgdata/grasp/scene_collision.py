@@ -1,18 +1,23 @@
 """Scene collision of gripper poses decided from distance bounds (the fast path's kernels).
 
-First, per **sweep** (the consecutive poses at one grasp point and approach axis: a
-candidate's angles, depths and openings at one view), one bound: the cylinder about the axis
-that holds the gripper at every angle, opening and depth, against the support plane, each
-obstacle's bounding sphere and its distance field in four balls along the axis. A sweep clear
-of the plane or of an obstacle skips that test for all its poses (in a sparse frame, most).
+First, per grasp point, a ball that holds every sweep's cylinder below, against the support
+plane and each obstacle's bounding sphere; then per **sweep** (the consecutive poses at one
+grasp point and approach axis: a candidate's angles, depths and openings at one view), one
+bound: the cylinder about the axis that holds the gripper at every angle, opening and depth,
+against the plane, each obstacle's bounding sphere and its distance field in four balls along
+the axis. A sweep clear of the plane or of an obstacle skips that test for all its poses (in a
+sparse frame, most).
 
 Then for every pose left, in compiled loops (numba):
 
 1. **Support plane**: the lowest convex-hull vertex of the gripper at the pose's opening and
    depth below the plane is a collision (exact, as :func:`~kgdata.grasp.collision.
-   plane_collisions`); its height is the least of a few affine functions of opening and depth
-   per rotation (one per class of vertices that move alike), the vertices summed one by one
-   only for a height within a nanometre of the plane.
+   plane_collisions`). Its height is the least of a few affine functions of opening and depth
+   per rotation (one per class of vertices that move alike), so bounds over every opening and
+   depth come per rotation, and over every angle per approach axis: a sweep whose every
+   rotation reaches below the plane is hit whole, most other poses are decided by their
+   rotation's bounds (two loads), the rest by the affine functions; the vertices are summed
+   one by one only for a height within a nanometre of the plane.
 2. **Broad phase**: an obstacle whose bounding sphere misses the sphere around the gripper's
    boxes is not touched.
 3. **Certificates** from the obstacle's :class:`~kgdata.mesh.distance_field.DistanceField`,
