@@ -24,17 +24,19 @@ one process (1 core), placed on a table
   models, a bounding-sphere broad phase, then ``fcl.collide`` for every (pose, obstacle) pair
   left; the table as an exact half-space test of the gripper's hull.
 - **kgdata** (``collision = "fast"``, the default): one bound per (point, view) for the
-  candidates whose swept gripper clears an obstacle or the table, distance-field certificates
-  and exact triangle tests for the rest, in compiled loops
-  (``kgdata/grasp/scene_collision.py``); and with ``collision_scope = "observed"`` only the
-  candidates whose graspness reaches an observed point.
+  candidates whose swept gripper clears an obstacle or the table (or, over every angle of
+  the view, reaches below the table), per rotation bounds over every opening and depth for
+  the table, distance-field certificates and exact triangle tests for the rest, in compiled
+  loops (``kgdata/grasp/scene_collision.py``); and with ``collision_scope = "observed"`` only
+  the candidates whose graspness reaches an observed point.
 
 All read the same per-model candidate tables (built once per model, timed apart and reported);
 the flags and graspness are compared. **First frame**: a new process (a worker started on a
 cluster, the model cache already in the output folder, the kernels in numba's cache) labels
 the cluttered frames; its first frame's seconds against the median of the others, and the
 stage report's compile time. Also printed: the peak memory of the process (a grasp-scenes
-worker) and the camera25 recipe's graspness cost from the measured rate.
+worker), the camera25 recipe's graspness cost from the measured rate, and the machine's load
+average at the start and the end (the figures are only comparable at like loads).
 
 Run: ``.venv/bin/python bench/grasp_scenes.py [--frames 3] [--sample 20000] [--cache DIR]``.
 """
@@ -43,6 +45,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import shutil
 import statistics
@@ -240,6 +243,7 @@ def main() -> None:
     parser.add_argument("--cache", type=Path,
                         default=Path(tempfile.gettempdir()) / "kgdata-bench-grasp-scenes")
     args = parser.parse_args()
+    load_start = os.getloadavg()
     clock = time.perf_counter()
     folders = labelled_models(args.cache)
     labels = args.cache / "labels"
@@ -305,6 +309,9 @@ def main() -> None:
         hours = CAMERA25_FRAMES * seconds / 3600
         print(f"  camera25 graspness (cluttered frames), {name}: {hours:,.0f} core-hours "
               f"({hours / 64:.1f} h on 64 cores)")
+    print("load average (1, 5, 15 min): at the start "
+          + ", ".join(f"{v:.2f}" for v in load_start) + "; at the end "
+          + ", ".join(f"{v:.2f}" for v in os.getloadavg()))
 
 
 if __name__ == "__main__":
