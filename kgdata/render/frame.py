@@ -321,26 +321,39 @@ def render_frame(renderer: SceneRenderer, background: Background, support: Suppo
     srts = [None if pose is None else pose @ np.diag([o.spec.scale] * 3 + [1.0])
             for o, pose in zip(objects, poses, strict=True)]
     coords = nocs_map(frame.ids, depth, srts, background.intrinsics)
+    # the labels differ from the background's only on the objects' box
+    y0, x0, y1, x1 = _bounds(frame.ids > 0) or (0, 0, 0, 0)
+    crop = (slice(y0, y1), slice(x0, x1))
     composed = frame.composed_depth
     if config.depth_noise == "kinect":
         composed = kinect_noise(composed, frame.ids > 0, background.intrinsics.fx, rng)
-    object_depth = np.where(frame.ids > 0, composed, 0.0)
+        composed_mm = depth_to_mm(composed)
+    elif look.depth_mm is not None:
+        composed_mm = look.depth_mm.copy()
+        composed_mm[crop] = depth_to_mm(composed[crop])
+    else:
+        composed_mm = depth_to_mm(composed)
+    ids_b = frame.ids[crop]
+    object_mm = np.zeros(frame.ids.shape, np.uint16)
+    object_mm[crop] = depth_to_mm(np.where(ids_b > 0, composed[crop], 0.0))
     lut = np.full(len(objects) + 1, BACKGROUND_ID, np.uint8)
     lut[[i + 1 for i in shown_objects]] = np.arange(1, len(shown_objects) + 1)
-    mask = lut[frame.ids]
+    mask = np.full(frame.ids.shape, BACKGROUND_ID, np.uint8)
+    mask[crop] = lut[ids_b]
+    mask_b, coords_b = mask[crop], coords[crop]
     instances = []
     for inst_id, index in enumerate(shown_objects, 1):
-        obj, where = objects[index], mask == inst_id
+        obj, where = objects[index], mask_b == inst_id
         handle = None
         if obj.body_radius is not None:
-            handle = mug_handle_visible(coords[where], obj.body_radius)
+            handle = mug_handle_visible(coords_b[where], obj.body_radius)
         entry = obj.entry
+        bbox = [a + b for a, b in zip(mask_bbox(where), (y0, x0, y0, x0), strict=True)]
         instances.append(NocsInstance(
             inst_id=inst_id, class_id=entry.class_id, category=entry.category,
             synset=SYNSETS.get(entry.category, UNKNOWN_SYNSET), model_id=entry.model_id,
             sRT=srts[index], size=obj.size, visible_px=int(where.sum()),
-            bbox=mask_bbox(where), handle_visible=handle, model_path=obj.model_path))
+            bbox=bbox, handle_visible=handle, model_path=obj.model_path))
     timings["composite"] += time.perf_counter() - clock
-    data = NocsFrame(frame.color, depth_to_mm(object_depth), depth_to_mm(composed), mask, coords,
-                     instances)
+    data = NocsFrame(frame.color, object_mm, composed_mm, mask, coords, instances)
     return data, timings, warnings
