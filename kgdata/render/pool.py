@@ -126,11 +126,13 @@ def cached_model(path: str) -> tuple[trimesh.Trimesh, np.ndarray, float]:
     return record.mesh(), record.bbox, record.metric_diagonal
 
 
-@functools.lru_cache(maxsize=64)
+@functools.lru_cache(maxsize=24)
 def cached_appearance(path: str) -> tuple[Appearance, bool]:
     """The appearance of a model folder (textures decoded once per worker) and whether it is
     unknown: as its ``meta.json`` records, or as its files show (:attr:`Appearance.kind`; a
-    model normalised before the record existed)."""
+    model normalised before the record existed). 24 kept: the samples' 18 fit (16 did not,
+    and scenes evicted each other's), and a worker's memory stays bounded with scanned
+    models' textures of tens of MB each."""
     record = read_model(Path(path))
     appearance = record.appearance()
     recorded = record.meta.get("appearance", {}).get("kind")
