@@ -86,10 +86,9 @@ def _listen() -> None:
 
 def compile_seconds() -> float:
     """Seconds this process has spent compiling numba kernels (cache misses; a cache hit costs
-    nothing here), counted from the first call made after numba was imported; 0.0 before."""
+    nothing here), counted from the first call on (which imports numba if it is not yet: a
+    unit that imports its kernels lazily compiles them after that call)."""
     if not _clock["listening"]:
-        if "numba" not in sys.modules:
-            return 0.0
         _listen()
     return _clock["seconds"]
 

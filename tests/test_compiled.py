@@ -4,6 +4,8 @@ folder of kgdata's."""
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 
 import numba
 
@@ -35,3 +37,21 @@ def test_an_unwritable_home_falls_back_to_the_temporary_folder(monkeypatch, tmp_
     monkeypatch.setattr(numba.config, "CACHE_DIR", "")
     folder = compiled.configure_cache()
     assert folder.startswith(str(tmp_path / "tmp" / "kgdata-"))
+
+
+def test_compilation_is_counted_also_where_numba_is_imported_after_the_first_call():
+    """A unit that imports its kernels lazily (numba not imported when its clock starts): the
+    kernel it compiles is counted (the clock used to start only at a call made after numba's
+    import, so this unit reported 0 s)."""
+    script = (
+        "import sys\n"
+        "from kgdata.compiled import compile_seconds\n"
+        "assert 'numba' not in sys.modules\n"
+        "before = compile_seconds()\n"
+        "import numba\n"
+        "kernel = numba.njit(lambda x: x * 2 + 1)\n"  # not cached: compiled here
+        "assert kernel(3) == 7\n"
+        "print(compile_seconds() - before)\n")
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          check=True)
+    assert float(done.stdout) > 0.0
