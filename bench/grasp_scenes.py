@@ -8,7 +8,8 @@ one process (1 core), placed on a table
 
 - **cluttered**: touching, in a ring (0.075 m radius);
 - **sparse**: apart, in a ring of 0.2 m radius (no two bounding spheres meet), as most
-  CAMERA-style frames are.
+  CAMERA-style frames are; their passes are short (a fraction of a second a frame on the fast
+  path), so exact and fast alternate ``--repeats`` times and the medians are compared.
 
 - **Baseline, python-fcl** (written here, no kgdata code in the loop; cluttered frames): what a
   practitioner writes instead: per labelled instance a ``DynamicAABBTreeCollisionManager``
@@ -38,7 +39,8 @@ stage report's compile time. Also printed: the peak memory of the process (a gra
 worker), the camera25 recipe's graspness cost from the measured rate, and the machine's load
 average at the start and the end (the figures are only comparable at like loads).
 
-Run: ``.venv/bin/python bench/grasp_scenes.py [--frames 3] [--sample 20000] [--cache DIR]``.
+Run: ``.venv/bin/python bench/grasp_scenes.py [--frames 3] [--sample 20000] [--repeats 3]
+[--cache DIR]``.
 """
 
 from __future__ import annotations
@@ -240,6 +242,8 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=3)
     parser.add_argument("--sample", type=int, default=20_000,
                         help="candidates per instance and frame for the python-fcl baseline")
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="alternated exact and fast passes over the sparse frames (medians)")
     parser.add_argument("--cache", type=Path,
                         default=Path(tempfile.gettempdir()) / "kgdata-bench-grasp-scenes")
     args = parser.parse_args()
@@ -265,11 +269,16 @@ def main() -> None:
         fast = outputs(out, args.frames)
         seen_s, _ = timed(scenes, labels, out, args.frames, collision_scope="observed")
         seen = outputs(out, args.frames)
-        sparse_exact_s, sparse_report = timed(sparse, labels, out, args.frames,
-                                              collision="exact")
-        sparse_exact = outputs(out, args.frames)
-        sparse_fast_s, _ = timed(sparse, labels, out, args.frames)
-        sparse_fast = outputs(out, args.frames)
+        # short passes: alternated, so a change of load falls on both paths alike
+        sparse_exact_runs, sparse_fast_runs = [], []
+        for _ in range(args.repeats):
+            seconds, sparse_report = timed(sparse, labels, out, args.frames, collision="exact")
+            sparse_exact_runs.append(seconds)
+            sparse_exact = outputs(out, args.frames)
+            sparse_fast_runs.append(timed(sparse, labels, out, args.frames)[0])
+            sparse_fast = outputs(out, args.frames)
+    sparse_exact_s = statistics.median(sparse_exact_runs)
+    sparse_fast_s = statistics.median(sparse_fast_runs)
     cells, same, graspness_gap = compared(exact, fast)
     _, _, seen_gap = compared(exact, seen)
     sparse_cells, sparse_same, sparse_gap = compared(sparse_exact, sparse_fast)
@@ -296,7 +305,10 @@ def main() -> None:
     print(f"  baseline, kgdata exact FCL:    {sparse_exact_s:6.2f} s/frame ({sparse_checks:,.0f} "
           "FCL checks)")
     print(f"  kgdata, fast:                  {sparse_fast_s:6.2f} s/frame  "
-          f"{sparse_exact_s / sparse_fast_s:5.1f}x exact")
+          f"{sparse_exact_s / sparse_fast_s:5.1f}x exact (medians of {args.repeats} alternated "
+          "passes; per pass " + ", ".join(f"{e / f:.1f}x" for e, f in
+                                          zip(sparse_exact_runs, sparse_fast_runs, strict=True))
+          + ")")
     print(f"  flags equal on {sparse_same / sparse_cells:.6%} of {sparse_cells:,} grid cells; "
           f"graspness gap {sparse_gap:.4f}")
     later = statistics.median(worker["frames"][1:]) if len(worker["frames"]) > 1 else None
