@@ -179,6 +179,9 @@ def main() -> None:
     parser.add_argument("--pass-frames", type=int, default=10,
                         help="frames whose passes are timed one by one")
     args = parser.parse_args()
+    # the machine's load weighs on every wall-clock figure: printed with them
+    print("load average (1, 5, 15 min) at the start: "
+          + ", ".join(f"{x:.2f}" for x in os.getloadavg()))
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         run_normalize(NormalizeConfig(), REPO / "samples" / "meshes", tmp / "models",
@@ -224,6 +227,8 @@ def main() -> None:
               + ", ".join(f"{name} {1000 * value:.1f} ms" for name, value in costs.items()))
         ratio = costs["instances"] / costs["instances, pyrender's read"]
         print(f"  instance pass with kgdata's read-back: {ratio:.2f}x the time of pyrender's own")
+    print("load average (1, 5, 15 min) at the end: "
+          + ", ".join(f"{x:.2f}" for x in os.getloadavg()))
 
 
 if __name__ == "__main__":
