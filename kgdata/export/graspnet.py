@@ -91,7 +91,10 @@ from kgdata.grasp.objects import label_path
 from kgdata.io import nocs
 from kgdata.io.atomic import write_bytes, write_npy, write_text
 from kgdata.io.grasps import (
+    LABEL_ARRAYS,
     is_graspnet_label_folder,
+    iter_label_blocks,
+    iter_member_blocks,
     label_grid,
     label_identity_problem,
     read_graspness,
@@ -382,6 +385,9 @@ EVAL_VOXEL = 0.008
 EVAL_EMPTY_POINTS = 10
 #: Candidates tested at once by :func:`evaluator_empty`.
 EVAL_CHUNK = 2048
+#: Grasp points per block :func:`evaluator_label` reads of a label file (a full grid's
+#: point holds 14,400 candidates: ~0.2 MB of offsets).
+LABEL_BLOCK_POINTS = 256
 
 
 def dense_model_points(vertices: np.ndarray, faces: np.ndarray, cover: float) -> np.ndarray:
@@ -491,18 +497,43 @@ def evaluator_label(labels: Path, mesh: trimesh.Trimesh, model_points: np.ndarra
     candidates graspnetAPI's evaluation would reject marked colliding: empty
     (:func:`evaluator_empty` on the ``nontextured.ply`` points ``model_points``) or closing on
     the surface too near the centre for dex-net (:func:`jaws_meet_short`, ``sdf_spacing``);
-    None when there are none (the label is exported as it is)."""
+    None when there are none (the label is exported as it is).
+
+    Read in blocks of ``LABEL_BLOCK_POINTS`` points (a full grid's label is ~0.5 GB): the
+    check keeps only the new collision flags (an eighth of ``scores``); the members handed
+    back read the file again as they are written."""
     with np.load(labels) as source:
-        label = {name: source[name] for name in source.files}
-    valid, centres, rotations, offsets = valid_candidates(label)
-    rejected = (evaluator_empty(centres, rotations, offsets, evaluator_points(model_points))
-                | jaws_meet_short(mesh, centres, rotations, offsets, sdf_spacing))
-    if not rejected.any():
+        order = list(source.files)
+        small = {name: source[name] for name in order if name not in ("points", *LABEL_ARRAYS)}
+    evaluation = evaluator_points(model_points)
+    collision, shapes, any_rejected = [], {}, False
+    for block in iter_label_blocks(labels, LABEL_BLOCK_POINTS):
+        label = {"points": block.points, "offsets": block.offsets, "collision": block.collision,
+                 "scores": block.scores, "views": small["views"], "angles": small["angles"]}
+        valid, centres, rotations, offsets = valid_candidates(label)
+        rejected = (evaluator_empty(centres, rotations, offsets, evaluation)
+                    | jaws_meet_short(mesh, centres, rotations, offsets, sdf_spacing))
+        flags = block.collision.copy()
+        flags[valid] = rejected
+        collision.append(flags)
+        any_rejected |= bool(rejected.any())
+        for name in ("points", *LABEL_ARRAYS):
+            array = getattr(block, name)
+            count = shapes[name][0][0] if name in shapes else 0
+            shapes[name] = (count + len(array), *array.shape[1:]), array.dtype
+    if not any_rejected:
         return None
-    label["collision"] = label["collision"].copy()
-    label["collision"][valid] = rejected
-    return [Streamed(name, array.dtype, array.shape, iter([array]))
-            for name, array in label.items()]
+    members = []
+    for name in order:
+        if name == "collision":
+            members.append(Streamed(name, np.dtype(bool), shapes[name][0], iter(collision)))
+        elif name in shapes:
+            members.append(Streamed(name, shapes[name][1], shapes[name][0],
+                                    iter_member_blocks(labels, name, LABEL_BLOCK_POINTS)))
+        else:
+            members.append(Streamed(name, small[name].dtype, small[name].shape,
+                                    iter([small[name]])))
+    return members
 
 
 def write_objects(objects: dict, tmp: Path, link: str, files: dict[str, int]) -> None:

@@ -408,6 +408,24 @@ def iter_label_blocks(path: Path, block_points: int) -> Iterator[GraspLabels]:
                 fp.close()
 
 
+def iter_member_blocks(path: Path, name: str, block_points: int) -> Iterator[np.ndarray]:
+    """One per-point array of a label file (``points`` or one of ``LABEL_ARRAYS``), block by
+    block of ``block_points`` points, as :func:`iter_label_blocks` reads it (bounded memory:
+    a writer can stream it on member by member)."""
+    path = Path(path)
+    try:
+        zf = zipfile.ZipFile(path)
+    except (OSError, zipfile.BadZipFile) as exc:
+        raise InputError(path, f"not a grasp label file ({exc})") from None
+    with zf:
+        fp, shape, dtype = _open_member(zf, name, path)
+        with fp:
+            row = int(np.prod(shape[1:], dtype=np.int64)) * dtype.itemsize
+            for start in range(0, shape[0], block_points):
+                count = min(block_points, shape[0] - start)
+                yield np.frombuffer(fp.read(count * row), dtype).reshape(count, *shape[1:])
+
+
 @dataclass
 class _Shape:
     """A stand-in carrying only ``shape``, ``dtype`` and ``ndim`` (checks before reading)."""

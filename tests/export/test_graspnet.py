@@ -149,6 +149,38 @@ def test_graspnet_export_decodes_to_grasps_on_the_scene(grasp_run, tmp_path):
     assert max(surface) < 0.002
 
 
+def test_the_evaluators_label_check_reads_blocks_and_marks_what_the_whole_label_would(
+        grasp_run, tmp_path, monkeypatch):
+    """The check of a label against graspnetAPI's evaluation reads it 3 points at a time: the
+    label it writes is the one computed on the whole arrays (every member equal, the rejected
+    candidates marked colliding). A 1 cm jaw margin makes it reject some candidates, not all."""
+    import kgdata.export.graspnet as graspnet
+    from kgdata.io.models import read_model
+    from kgdata.io.npz import write_npz
+
+    model = read_model(grasp_run / "models" / "can" / "can_a")
+    mesh = trimesh.Trimesh(np.asarray(model.mesh().vertices) * model.metric_diagonal,
+                           model.mesh().faces, process=False)
+    points = graspnet.dense_model_points(mesh.vertices, mesh.faces, graspnet.MODEL_POINT_COVER)
+    labels = grasp_run / "grasps" / "can" / "can_a.npz"
+    monkeypatch.setattr(graspnet, "LABEL_BLOCK_POINTS", 3)
+    write_npz(tmp_path / "label.npz", graspnet.evaluator_label(labels, mesh, points, 0.01))
+
+    with np.load(labels) as source:
+        whole = {name: source[name] for name in source.files}
+    valid, centres, rotations, offsets = graspnet.valid_candidates(whole)
+    rejected = (graspnet.evaluator_empty(centres, rotations, offsets,
+                                         graspnet.evaluator_points(points))
+                | graspnet.jaws_meet_short(mesh, centres, rotations, offsets, 0.01))
+    assert 0 < rejected.sum() < len(rejected)
+    expected = dict(whole, collision=whole["collision"].copy())
+    expected["collision"][valid] = rejected
+    with np.load(tmp_path / "label.npz") as written:
+        assert written.files == list(whole)
+        for name, array in expected.items():
+            assert written[name].dtype == array.dtype and np.array_equal(written[name], array), name
+
+
 def test_graspnet_export_refuses_missing_stages_and_unlabelled_objects(grasp_run, tmp_path):
     copy = tmp_path / "run"
     shutil.copytree(grasp_run, copy, symlinks=True)
