@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from scipy.ndimage import distance_transform_edt
 
 from kgdata.render.background import Plane
 
@@ -110,7 +111,9 @@ def _near_occlusion(points: np.ndarray, foot: Footprint) -> tuple[np.ndarray, np
     inside = np.ones((size, size), np.uint8)
     corners = np.round((foot.outline - lo) / cell).astype(np.int32)
     cv2.fillConvexPoly(inside, corners, 0)
-    distance = cv2.distanceTransform(inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * cell
+    # scipy's exact transform: cv2's (5.1, DIST_MASK_PRECISE) differs in the last bits from
+    # one call to the next on the same image, so frames were not reproducible
+    distance = distance_transform_edt(inside).astype(np.float32) * np.float32(cell)
     d = distance[index[:, 1], index[:, 0]]
     return near, np.where(d < reach, occlusion(d, foot.radius, foot.height), np.float32(0.0))
 

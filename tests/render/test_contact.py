@@ -58,6 +58,7 @@ def test_the_table_keeps_less_sky_near_an_object_and_all_of_it_off_the_table():
 def _reference_table_occlusion(points, foot):
     """table_occlusion as it was first written: every point indexed into the grid."""
     import cv2
+    from scipy.ndimage import distance_transform_edt
 
     from kgdata.render.contact import CELL_M, GRID_CELLS, REACH_RADII, occlusion
 
@@ -69,7 +70,7 @@ def _reference_table_occlusion(points, foot):
     size = int(np.ceil(extent / cell)) + 1
     inside = np.ones((size, size), np.uint8)
     cv2.fillConvexPoly(inside, np.round((foot.outline - lo) / cell).astype(np.int32), 0)
-    distance = cv2.distanceTransform(inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * cell
+    distance = distance_transform_edt(inside).astype(np.float32) * np.float32(cell)
     index = np.floor((np.asarray(points) - lo) / cell).astype(np.int64)
     near = ((index >= 0) & (index < size)).all(axis=1)
     d = distance[index[near, 1], index[near, 0]]
@@ -80,9 +81,9 @@ def _reference_table_occlusion(points, foot):
 def test_the_ring_on_the_backgrounds_grid_is_the_ring_computed_per_frame():
     """table_open_sky on a background's precomputed table_grid gives the values it gives from
     the depth, and table_occlusion (the grid's points only) the values of indexing every
-    point, for feet at random places, turns and sizes. To the last float32 bits only: cv2's
-    precise distance transform (opencv 5.1) itself gives values a bit apart from one call to
-    the next on the same image (a few in a hundred thousand relative)."""
+    point, for feet at random places, turns and sizes (the grid's ring to float32 rounding,
+    the indexing exactly); and each call gives the same values as the call before (cv2 5.1's
+    precise distance transform, used before, did not)."""
     from kgdata.render.camera import Intrinsics, pixel_rays
     from kgdata.render.contact import footprint, table_grid, table_occlusion, table_open_sky
 
@@ -111,6 +112,6 @@ def test_the_ring_on_the_backgrounds_grid_is_the_ring_computed_per_frame():
         np.testing.assert_allclose(table_open_sky(None, None, feet, None, None, grid),
                                    expected, rtol=1e-5, atol=1e-7)
         for foot in feet[1:]:
-            np.testing.assert_allclose(table_occlusion(grid.coords, foot),
-                                       _reference_table_occlusion(grid.coords, foot),
-                                       rtol=1e-5, atol=1e-7)
+            first = table_occlusion(grid.coords, foot)
+            np.testing.assert_array_equal(first, _reference_table_occlusion(grid.coords, foot))
+            np.testing.assert_array_equal(first, table_occlusion(grid.coords, foot))
