@@ -381,10 +381,12 @@ def _axis_runs(rotations):
 
 
 @numba.njit(cache=True)
-def _sweeps(rotation_index, origin_index, axis_run):
-    """(S + 1,) int64: the starts of the sweeps of C >= 1 poses, then C; sweep s is poses
-    ``start[s]`` .. ``start[s + 1] - 1``, a run with one origin and rotations of one
-    :func:`_axis_runs` run (one approach axis: a candidate's angles and depths at a view).
+def _sweeps(rotation_index, origin_index, axis_run, widths, depths):
+    """The sweeps of C >= 1 poses, and the range of their openings and depths, in one pass:
+    ``(start, w_lo, w_hi, d_lo, d_hi)``. ``start`` (S + 1,) int64 holds the sweeps' first
+    poses, then C; sweep s is poses ``start[s]`` .. ``start[s + 1] - 1``, a run with one
+    origin and rotations of one :func:`_axis_runs` run (one approach axis: a candidate's
+    angles and depths at a view).
 
     Branch-free (a sweep is a few poses long): each pose writes the next free slot, which only
     a new sweep keeps."""
@@ -392,13 +394,17 @@ def _sweeps(rotation_index, origin_index, axis_run):
     start = np.empty(n_poses + 1, np.int64)
     n_sweeps = 0
     run_before, origin_before = -1, -1
+    w_lo, w_hi, d_lo, d_hi = np.inf, -np.inf, np.inf, -np.inf
     for c in range(n_poses):
         run, origin = axis_run[rotation_index[c]], origin_index[c]
         start[n_sweeps] = c
         n_sweeps += (run != run_before) | (origin != origin_before)
         run_before, origin_before = run, origin
+        w, d = widths[c], depths[c]
+        w_lo, w_hi = (w if w < w_lo else w_lo), (w if w > w_hi else w_hi)
+        d_lo, d_hi = (d if d < d_lo else d_lo), (d if d > d_hi else d_hi)
     start[n_sweeps] = n_poses
-    return start[:n_sweeps + 1]
+    return start[:n_sweeps + 1], w_lo, w_hi, d_lo, d_hi
 
 
 @numba.njit(cache=True)
@@ -803,9 +809,8 @@ def scene_status(rotations, rotation_index, origins, origin_index, widths, depth
     if n_poses == 0:
         return status, pair
     axis_run = _axis_runs(rotations)
-    sweep_start = _sweeps(rotation_index, origin_index, axis_run)
-    w_lo, w_hi = _extent(widths)
-    d_lo, d_hi = _extent(depths)
+    sweep_start, w_lo, w_hi, d_lo, d_hi = _sweeps(rotation_index, origin_index, axis_run,
+                                                  widths, depths)
     n_boxes = boxes.shape[0]
     x_lo, x_hi, reach = _sweep_reach(boxes, hull, w_lo, w_hi, d_lo, d_hi,
                                      np.empty((n_boxes, 3)), np.empty((n_boxes, 3)),
