@@ -242,7 +242,7 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=3)
     parser.add_argument("--sample", type=int, default=20_000,
                         help="candidates per instance and frame for the python-fcl baseline")
-    parser.add_argument("--repeats", type=int, default=3,
+    parser.add_argument("--repeats", type=int, default=3, choices=range(1, 100), metavar="N",
                         help="alternated exact and fast passes over the sparse frames (medians)")
     parser.add_argument("--cache", type=Path,
                         default=Path(tempfile.gettempdir()) / "kgdata-bench-grasp-scenes")
@@ -269,14 +269,16 @@ def main() -> None:
         fast = outputs(out, args.frames)
         seen_s, _ = timed(scenes, labels, out, args.frames, collision_scope="observed")
         seen = outputs(out, args.frames)
-        # short passes: alternated, so a change of load falls on both paths alike
+        # short passes: alternated, so a change of load falls on both paths alike; the last
+        # pass's outputs are compared (one set of each held, as with one pass)
         sparse_exact_runs, sparse_fast_runs = [], []
-        for _ in range(args.repeats):
+        for k in range(args.repeats):
             seconds, sparse_report = timed(sparse, labels, out, args.frames, collision="exact")
             sparse_exact_runs.append(seconds)
-            sparse_exact = outputs(out, args.frames)
+            if k == args.repeats - 1:
+                sparse_exact = outputs(out, args.frames)
             sparse_fast_runs.append(timed(sparse, labels, out, args.frames)[0])
-            sparse_fast = outputs(out, args.frames)
+        sparse_fast = outputs(out, args.frames)
     sparse_exact_s = statistics.median(sparse_exact_runs)
     sparse_fast_s = statistics.median(sparse_fast_runs)
     cells, same, graspness_gap = compared(exact, fast)
