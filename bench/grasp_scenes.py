@@ -8,8 +8,11 @@ one process (1 core), placed on a table
 
 - **cluttered**: touching, in a ring (0.075 m radius);
 - **sparse**: apart, in a ring of 0.2 m radius (no two bounding spheres meet), as most
-  CAMERA-style frames are; their passes are short (a fraction of a second a frame on the fast
-  path), so exact and fast alternate ``--repeats`` times and the medians are compared.
+  CAMERA-style frames are.
+
+On each kind the exact and fast passes alternate ``--repeats`` times and their medians are
+compared (the machine is shared: a fast pass is a few seconds, and a change of load during it
+had moved one run's ratio by a third); each pass's ratio is printed too.
 
 - **Baseline, python-fcl** (written here, no kgdata code in the loop; cluttered frames): what a
   practitioner writes instead: per labelled instance a ``DynamicAABBTreeCollisionManager``
@@ -225,6 +228,29 @@ def worker_frames(scenes: Path, labels: Path, out: Path) -> dict:
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
+def alternated(scenes: Path, labels: Path, out: Path, frames: int, repeats: int) -> tuple:
+    """Exact and fast passes over the same frames, alternated ``repeats`` times (a change of
+    the shared machine's load falls on both alike): (exact seconds per frame of each pass,
+    fast ditto, the last exact pass's report and outputs, the last fast pass's report and
+    outputs; one set of outputs of each held, as with one pass)."""
+    exact_runs, fast_runs = [], []
+    for k in range(repeats):
+        seconds, exact_report = timed(scenes, labels, out, frames, collision="exact")
+        exact_runs.append(seconds)
+        if k == repeats - 1:
+            exact = outputs(out, frames)
+        seconds, fast_report = timed(scenes, labels, out, frames)
+        fast_runs.append(seconds)
+    return exact_runs, fast_runs, exact_report, exact, fast_report, outputs(out, frames)
+
+
+def passes(exact_runs: list[float], fast_runs: list[float]) -> str:
+    """How the medians were taken, and each pass's ratio."""
+    return (f"(medians of {len(exact_runs)} alternated passes; per pass "
+            + ", ".join(f"{e / f:.1f}x" for e, f in zip(exact_runs, fast_runs, strict=True))
+            + ")")
+
+
 def compared(exact: list, fast: list) -> tuple[int, int, float]:
     """(grid cells, cells equal, largest graspness gap) of two passes' outputs."""
     cells = same = 0
@@ -243,7 +269,7 @@ def main() -> None:
     parser.add_argument("--sample", type=int, default=20_000,
                         help="candidates per instance and frame for the python-fcl baseline")
     parser.add_argument("--repeats", type=int, default=3, choices=range(1, 100), metavar="N",
-                        help="alternated exact and fast passes over the sparse frames (medians)")
+                        help="alternated exact and fast passes over each kind of frame (medians)")
     parser.add_argument("--cache", type=Path,
                         default=Path(tempfile.gettempdir()) / "kgdata-bench-grasp-scenes")
     args = parser.parse_args()
@@ -261,24 +287,15 @@ def main() -> None:
                          LocalExecutor(1))  # tables and fields once per model; compiles
         first = time.perf_counter() - clock
         worker = worker_frames(scenes, labels, out)
-        exact_s, exact_report = timed(scenes, labels, out, args.frames, collision="exact")
-        exact = outputs(out, args.frames)
+        exact_runs, fast_runs, exact_report, exact, fast_report, fast = alternated(
+            scenes, labels, out, args.frames, args.repeats)
         fcl_s, fcl_same = fcl_baseline(scenes, labels, out, args.frames, args.sample,
                                        np.random.default_rng(0))
-        fast_s, fast_report = timed(scenes, labels, out, args.frames)
-        fast = outputs(out, args.frames)
         seen_s, _ = timed(scenes, labels, out, args.frames, collision_scope="observed")
         seen = outputs(out, args.frames)
-        # short passes: alternated, so a change of load falls on both paths alike; the last
-        # pass's outputs are compared (one set of each held, as with one pass)
-        sparse_exact_runs, sparse_fast_runs = [], []
-        for k in range(args.repeats):
-            seconds, sparse_report = timed(sparse, labels, out, args.frames, collision="exact")
-            sparse_exact_runs.append(seconds)
-            if k == args.repeats - 1:
-                sparse_exact = outputs(out, args.frames)
-            sparse_fast_runs.append(timed(sparse, labels, out, args.frames)[0])
-        sparse_fast = outputs(out, args.frames)
+        sparse_exact_runs, sparse_fast_runs, sparse_report, sparse_exact, _, sparse_fast = \
+            alternated(sparse, labels, out, args.frames, args.repeats)
+    exact_s, fast_s = statistics.median(exact_runs), statistics.median(fast_runs)
     sparse_exact_s = statistics.median(sparse_exact_runs)
     sparse_fast_s = statistics.median(sparse_fast_runs)
     cells, same, graspness_gap = compared(exact, fast)
@@ -298,7 +315,8 @@ def main() -> None:
           f"{args.sample:,} candidates per instance; flags equal to kgdata's on {fcl_same:.4%})")
     print(f"  baseline, kgdata exact FCL:    {exact_s:6.2f} s/frame ({checks:,.0f} FCL checks)")
     print(f"  kgdata, fast:                  {fast_s:6.2f} s/frame ({fast_checks:,.0f} FCL "
-          f"checks)  {exact_s / fast_s:5.1f}x exact, {fcl_s / fast_s:5.1f}x python-fcl")
+          f"checks)  {exact_s / fast_s:5.1f}x exact {passes(exact_runs, fast_runs)}, "
+          f"{fcl_s / fast_s:5.1f}x python-fcl")
     print(f"  kgdata, fast, observed scope:  {seen_s:6.2f} s/frame  {exact_s / seen_s:5.1f}x "
           f"exact, {fcl_s / seen_s:5.1f}x python-fcl")
     print(f"  flags equal on {same / cells:.6%} of {cells:,} grid cells; graspness gap "
@@ -307,10 +325,8 @@ def main() -> None:
     print(f"  baseline, kgdata exact FCL:    {sparse_exact_s:6.2f} s/frame ({sparse_checks:,.0f} "
           "FCL checks)")
     print(f"  kgdata, fast:                  {sparse_fast_s:6.2f} s/frame  "
-          f"{sparse_exact_s / sparse_fast_s:5.1f}x exact (medians of {args.repeats} alternated "
-          "passes; per pass " + ", ".join(f"{e / f:.1f}x" for e, f in
-                                          zip(sparse_exact_runs, sparse_fast_runs, strict=True))
-          + ")")
+          f"{sparse_exact_s / sparse_fast_s:5.1f}x exact "
+          f"{passes(sparse_exact_runs, sparse_fast_runs)}")
     print(f"  flags equal on {sparse_same / sparse_cells:.6%} of {sparse_cells:,} grid cells; "
           f"graspness gap {sparse_gap:.4f}")
     later = statistics.median(worker["frames"][1:]) if len(worker["frames"]) > 1 else None
