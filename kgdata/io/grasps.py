@@ -378,14 +378,24 @@ def label_grid(path: Path) -> tuple[int, int, int, int]:
     return tuple(int(v) for v in shape)
 
 
+def _label_zip(path: Path) -> zipfile.ZipFile:
+    """A label file opened as the ZIP archive it is, or an error naming it."""
+    try:
+        return zipfile.ZipFile(path)
+    except (OSError, zipfile.BadZipFile) as exc:
+        raise InputError(path, f"not a grasp label file ({exc})") from None
+
+
+def _rows(fp, shape: tuple[int, ...], dtype: np.dtype, count: int) -> np.ndarray:
+    """The next ``count`` rows of an open ``.npy`` member of ``shape`` and ``dtype``."""
+    size = count * int(np.prod(shape[1:], dtype=np.int64)) * dtype.itemsize
+    return np.frombuffer(fp.read(size), dtype).reshape(count, *shape[1:])
+
+
 def iter_label_blocks(path: Path, block_points: int) -> Iterator[GraspLabels]:
     """Read a label file block by block of points (bounded memory, also for compressed npz)."""
     path = Path(path)
-    try:
-        zf = zipfile.ZipFile(path)
-    except (OSError, zipfile.BadZipFile) as exc:
-        raise InputError(path, f"not a grasp label file ({exc})") from None
-    with zf:
+    with _label_zip(path) as zf:
         _require_format(zf, path)
         members = {}
         try:
@@ -397,10 +407,8 @@ def iter_label_blocks(path: Path, block_points: int) -> Iterator[GraspLabels]:
             total = members["points"][1][0]
             for start in range(0, total, block_points):
                 count = min(block_points, total - start)
-                block = {}
-                for name, (fp, shape, dtype) in members.items():
-                    size = count * int(np.prod(shape[1:], dtype=np.int64)) * dtype.itemsize
-                    block[name] = np.frombuffer(fp.read(size), dtype).reshape(count, *shape[1:])
+                block = {name: _rows(fp, shape, dtype, count)
+                         for name, (fp, shape, dtype) in members.items()}
                 _check_scores(path, block["scores"], levels)
                 yield GraspLabels(**block)
         finally:
@@ -413,17 +421,11 @@ def iter_member_blocks(path: Path, name: str, block_points: int) -> Iterator[np.
     block of ``block_points`` points, as :func:`iter_label_blocks` reads it (bounded memory:
     a writer can stream it on member by member)."""
     path = Path(path)
-    try:
-        zf = zipfile.ZipFile(path)
-    except (OSError, zipfile.BadZipFile) as exc:
-        raise InputError(path, f"not a grasp label file ({exc})") from None
-    with zf:
+    with _label_zip(path) as zf:
         fp, shape, dtype = _open_member(zf, name, path)
         with fp:
-            row = int(np.prod(shape[1:], dtype=np.int64)) * dtype.itemsize
             for start in range(0, shape[0], block_points):
-                count = min(block_points, shape[0] - start)
-                yield np.frombuffer(fp.read(count * row), dtype).reshape(count, *shape[1:])
+                yield _rows(fp, shape, dtype, min(block_points, shape[0] - start))
 
 
 @dataclass
