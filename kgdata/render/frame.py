@@ -75,12 +75,9 @@ class SceneObject:
 
 
 def _bounds(where: np.ndarray) -> tuple[int, int, int, int] | None:
-    """(y0, x0, y1, x1) of the True pixels of (H, W) ``where``, ``None`` when none."""
-    rows = np.flatnonzero(where.any(axis=1))
-    if len(rows) == 0:
-        return None
-    cols = np.flatnonzero(where.any(axis=0))
-    return int(rows[0]), int(cols[0]), int(rows[-1]) + 1, int(cols[-1]) + 1
+    """(y0, x0, y1, x1) of the True pixels of (H, W) ``where`` (:func:`mask_bbox`), ``None``
+    when none."""
+    return tuple(mask_bbox(where)) if where.any() else None
 
 
 def _union(boxes: list[tuple[int, int, int, int]]) -> tuple[int, int, int, int] | None:
