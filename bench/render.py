@@ -43,6 +43,7 @@ from kgdata.render.background import (  # noqa: E402
     load_background,
     support_region,
 )
+from kgdata.render.frame import shading_window  # noqa: E402
 from kgdata.render.materials import albedo_mesh  # noqa: E402
 from kgdata.render.placement import Placer  # noqa: E402
 from kgdata.render.pool import model_pool  # noqa: E402
@@ -153,8 +154,7 @@ def pass_costs(config: RenderConfig, out: Path, rounds: int) -> dict[str, float]
                             for i in shown])
         radii = np.array([chosen[i].spec.sphere_radius for i in shown])
         ids, _ = renderer.render_instances()
-        rows, cols = np.flatnonzero(ids.any(axis=1)), np.flatnonzero(ids.any(axis=0))
-        window = (int(rows[0]), int(cols[0]), int(rows[-1]) + 1, int(cols[-1]) + 1)
+        window = shading_window(ids)
         passes = {
             "instances": renderer.render_instances,
             "instances, pyrender's read": lambda m=seg_map: renderer._renderer.render(

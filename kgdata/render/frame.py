@@ -111,6 +111,16 @@ class _Sparse:
         return out
 
 
+def shading_window(ids: np.ndarray) -> tuple[int, int, int, int]:
+    """(y0, x0, y1, x1), y1 and x1 exclusive: the window the colour passes cover, the box of
+    the instance pass's objects (``ids`` (H, W) > 0, some) grown by ``WINDOW_MARGIN_PX`` and
+    clipped to the frame."""
+    y0, x0, y1, x1 = mask_bbox(ids > 0)
+    h, w = ids.shape
+    return (max(y0 - WINDOW_MARGIN_PX, 0), max(x0 - WINDOW_MARGIN_PX, 0),
+            min(y1 + WINDOW_MARGIN_PX, h), min(x1 + WINDOW_MARGIN_PX, w))
+
+
 def settle_visibility(renderer: SceneRenderer, placer: Placer, poses: list, names: list[str],
                       background: Background, min_px: int, rng: np.random.Generator,
                       timings: dict[str, float]) -> tuple[np.ndarray, np.ndarray, list[str]]:
@@ -152,10 +162,7 @@ def shade_and_composite(renderer: SceneRenderer, background: Background, support
     clock = time.perf_counter()
     # everything but the table's shadow happens on the objects' pixels and the partly covered
     # ones around them: the colour passes and the shading work on that window of the frame
-    y0, x0, y1, x1 = mask_bbox(ids > 0)
-    h, w = ids.shape
-    window = (max(y0 - WINDOW_MARGIN_PX, 0), max(x0 - WINDOW_MARGIN_PX, 0),
-              min(y1 + WINDOW_MARGIN_PX, h), min(x1 + WINDOW_MARGIN_PX, w))
+    window = shading_window(ids)
     box = (slice(window[0], window[2]), slice(window[1], window[3]))
     normals = renderer.render_normals(window)
     albedo = renderer.render_albedo(window)
