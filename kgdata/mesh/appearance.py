@@ -24,17 +24,12 @@ and the render stage draws the category's procedural materials for it (``texture
 - a vertex-colour set whose colours are all equal (within ``CONSTANT_COLOR_LEVELS``).
 
 Albedo. Known appearance keeps its colours, but every albedo the renderer draws (material colour
-times texel, material colour alone, vertex colour) is moved into ``ALBEDO_BOUNDS``
-(:func:`clamp_albedo`). Albedo is a reflectance, so the bound applies to the linear luminance
-(``LUMA`` · linear RGB, :func:`kgdata.color.to_linear` of the sRGB-encoded values the files
-hold), and a colour is moved by scaling its linear RGB, which keeps its chromaticity. On the
-encoded values a bound would treat saturated colours as darker than they are: a red of
-display (0.5, 0.05, 0.05) has luma 0.15, the luma of a grey of linear albedo 0.02, but linear
-luminance 0.048. The bounds are those of the physically based texturing guides for non-metals:
-0.022 (sRGB 41, between their 30-50 for charcoal) to 0.9 (fresh snow). The procedural
-materials (:mod:`kgdata.render.textures`) are drawn through the same bound
-(:func:`kgdata.color.bounded_albedo`); a texel moves only when it lies more than half an 8-bit level
-outside the bounds, so textures drawn within them come through unchanged.
+times texel, material colour alone, vertex colour) is moved into
+:data:`kgdata.color.ALBEDO_BOUNDS` by :func:`kgdata.color.bounded_albedo` (the bound and why it
+is on the linear luminance are documented there): :func:`clamp_albedo`. The procedural
+materials (:mod:`kgdata.render.textures`) are drawn through the same bound; a texel moves only
+when it lies more than half an 8-bit level outside the bounds, so textures drawn within them
+come through unchanged.
 """
 
 from __future__ import annotations
@@ -369,10 +364,11 @@ def mtl_library_names(path: Path) -> list[str]:
     return re.findall(r"^mtllib\s+(.+?)\s*$", head, flags=re.M)
 
 
-def obj_materials(path: Path) -> dict[str, MtlMaterial]:
-    """The materials of an OBJ's material libraries by name (unreadable libraries left out)."""
+def obj_materials(path: Path, libraries: list[str] | None = None) -> dict[str, MtlMaterial]:
+    """The materials of an OBJ's material libraries by name (unreadable libraries left out);
+    ``libraries``: its :func:`mtl_library_names`, when the caller has read them already."""
     found: dict[str, MtlMaterial] = {}
-    for mtl_name in mtl_library_names(path):
+    for mtl_name in mtl_library_names(path) if libraries is None else libraries:
         mtl_path = path.parent / mtl_name
         try:
             text = mtl_path.read_text("utf-8", "replace")
@@ -397,8 +393,9 @@ def missing_textures(path: Path) -> list[str]:
     exist and the ``map_Kd`` textures of those it has that do not (sorted names)."""
     if path.suffix.lower() != ".obj":
         return []
-    missing = {name for name in mtl_library_names(path) if not (path.parent / name).is_file()}
-    missing |= {name for name, file in texture_paths(obj_materials(path)).items()
+    libraries = mtl_library_names(path)
+    missing = {name for name in libraries if not (path.parent / name).is_file()}
+    missing |= {name for name, file in texture_paths(obj_materials(path, libraries)).items()
                 if not file.is_file()}
     return sorted(missing)
 
@@ -515,13 +512,13 @@ def load_appearance(path: Path) -> SourceAppearance | None:
     path = Path(path)
     warnings: list[str] = []
     is_obj = path.suffix.lower() == ".obj"
-    mtl_records = obj_materials(path) if is_obj else {}
+    libraries = mtl_library_names(path) if is_obj else []
+    mtl_records = obj_materials(path, libraries)
     texture_files = texture_paths(mtl_records)
-    has_mtl = is_obj and bool(mtl_library_names(path))
-    usable_files, failures = {}, {}
+    has_mtl = bool(libraries)
+    failures = {}  # map_Kd name -> why its texture cannot be used
     for name, file in texture_files.items():
         usable, reason = check_texture_file(file)
-        usable_files[name] = usable
         if not usable:
             failures[name] = reason
         if reason and file.is_file():  # missing ones are reported by the loader
@@ -556,7 +553,7 @@ def load_appearance(path: Path) -> SourceAppearance | None:
             mat = visual.material
             if isinstance(mat, trimesh.visual.material.SimpleMaterial) and texture_files:
                 texture_name = _texture_name_of(mat, texture_files)
-            usable = usable_files.get(texture_name, True) if texture_name else True
+            usable = texture_name not in failures
             name = getattr(visual.material, "name", None) or f"material_{index}"
             if is_obj and not has_mtl:
                 material = default_material()  # trimesh's stand-in material, not the file's
