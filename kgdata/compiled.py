@@ -10,7 +10,7 @@ before numba is imported (``kgdata/__init__.py`` calls :func:`configure_cache`),
 writable of ``$XDG_CACHE_HOME/kgdata/numba`` (``~/.cache/kgdata/numba``) and
 ``<temp>/kgdata-<uid>/numba``. Workers of one machine share it; point ``NUMBA_CACHE_DIR`` at a
 shared file system to share it across a cluster. ``bash .ci/setup`` fills it
-(``python -m kgdata.grasp.warm``).
+(``python -m kgdata.grasp.warm`` and ``python -m kgdata.render.warm``).
 
 :func:`compile_seconds` counts the seconds spent compiling (cache misses only, nested
 compilations once); :func:`kgdata.batch.units.run_unit` reports them per unit and the stage
