@@ -65,8 +65,11 @@ def configure_cache() -> str | None:
     return folder
 
 
-def _listen() -> None:
-    """Count compilations from now on (once per process)."""
+def listen() -> None:
+    """Count compilations from now on (once per process; each module of kgdata's kernels calls
+    it on import, so a kernel imported after a unit's clock started is counted too)."""
+    if _clock["listening"]:
+        return
     from numba.core import event
 
     class CompileClock(event.Listener):
@@ -86,10 +89,13 @@ def _listen() -> None:
 
 def compile_seconds() -> float:
     """Seconds this process has spent compiling numba kernels (cache misses; a cache hit costs
-    nothing here), counted from the first call on (which imports numba if it is not yet: a
-    unit that imports its kernels lazily compiles them after that call)."""
+    nothing here), counted from the first call made after numba was imported or a module of
+    kgdata's kernels was (:func:`listen`); 0.0 before (numba is not imported for it: a stage
+    without kernels does not pay for numba)."""
     if not _clock["listening"]:
-        _listen()
+        if "numba" not in sys.modules:
+            return 0.0
+        listen()
     return _clock["seconds"]
 
 

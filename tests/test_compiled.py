@@ -39,15 +39,17 @@ def test_an_unwritable_home_falls_back_to_the_temporary_folder(monkeypatch, tmp_
     assert folder.startswith(str(tmp_path / "tmp" / "kgdata-"))
 
 
-def test_compilation_is_counted_also_where_numba_is_imported_after_the_first_call():
-    """A unit that imports its kernels lazily (numba not imported when its clock starts): the
-    kernel it compiles is counted (the clock used to start only at a call made after numba's
-    import, so this unit reported 0 s)."""
+def test_compilation_is_counted_also_where_kernels_are_imported_after_the_first_call():
+    """A unit that imports kgdata's kernels lazily (numba not imported when its clock starts):
+    what compiles after the import is counted (the clock used to start only at a call made
+    after numba's import, so this unit reported 0 s), and the first call does not import
+    numba itself (a stage without kernels does not pay for it)."""
     script = (
         "import sys\n"
         "from kgdata.compiled import compile_seconds\n"
-        "assert 'numba' not in sys.modules\n"
         "before = compile_seconds()\n"
+        "assert 'numba' not in sys.modules\n"
+        "import kgdata.io.deflate\n"  # a module of kernels: its import starts the count
         "import numba\n"
         "kernel = numba.njit(lambda x: x * 2 + 1)\n"  # not cached: compiled here
         "assert kernel(3) == 7\n"

@@ -26,10 +26,13 @@ import numba
 import numpy as np
 import trimesh
 
+from kgdata.compiled import listen
 from kgdata.geometry import bvh_model
 from kgdata.grasp.gripper import Box, GripperGeometry, bounding_sphere
 from kgdata.grasp.scene_collision import HIT, UNKNOWN, scene_status
 from kgdata.mesh.triangle_grid import triangle_grid
+
+listen()  # count this process's compilations of the kernels below
 
 #: Opening step of the cached gripper BVHs in the scene stage (m).
 WIDTH_STEP = 0.001

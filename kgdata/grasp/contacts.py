@@ -14,6 +14,10 @@ import numba
 import numpy as np
 import trimesh
 
+from kgdata.compiled import listen
+
+listen()  # count this process's compilations of the kernels below
+
 
 @dataclass
 class Contacts:

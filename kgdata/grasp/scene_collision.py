@@ -51,6 +51,10 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from kgdata.compiled import listen
+
+listen()  # count this process's compilations of the kernels below
+
 FREE, HIT, UNKNOWN = 0, 1, -1
 #: Hits remembered per obstacle (their witness balls decide later poses at no field lookup).
 WITNESSES = 8

@@ -14,6 +14,10 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from kgdata.compiled import listen
+
+listen()  # count this process's compilations of the kernels below
+
 #: RFC 1951 3.2.5: base length and extra bits of length symbols 257..285.
 _LENGTH_BASE = (3, 4, 5, 6, 7, 8, 9, 10, 11, 13, 15, 17, 19, 23, 27, 31, 35, 43, 51, 59, 67, 83,
                 99, 115, 131, 163, 195, 227, 258)

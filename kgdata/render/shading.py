@@ -42,8 +42,11 @@ import numba
 import numpy as np
 
 from kgdata.color import LUMA, to_linear
+from kgdata.compiled import listen
 from kgdata.config import LightConfig
 from kgdata.render.background import Plane, white_level
+
+listen()  # count this process's compilations of the kernels below
 
 
 @dataclass
