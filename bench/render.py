@@ -54,8 +54,12 @@ from kgdata.render.stage import run_render  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 
 
-def baseline(config: RenderConfig, out: Path, frames: int) -> float:
-    """Render ``frames`` frames the straightforward way; returns seconds."""
+def baseline(config: RenderConfig, out: Path, frames: int) -> tuple[float, float]:
+    """Render ``frames`` frames the straightforward way; returns the wall and CPU seconds of
+    its render loop (what it builds once is outside both clocks, while kgdata's figures are
+    its whole stage, start-up and placement included: the ratio is a lower bound for
+    kgdata). Depth and files go through kgdata's writer (``depth_to_mm``, ``write_frame``) on
+    both sides: the same outputs, the same encoding cost."""
     from kgdata.io.models import list_models
 
     objects, _ = model_pool(list_models(config.models[0]), config)
@@ -83,16 +87,17 @@ def baseline(config: RenderConfig, out: Path, frames: int) -> float:
         poses, _ = placer.place_all(rng, [models[i].entry.model_id for i in picks])
         layouts.append([(int(i), p) for i, p in zip(picks, poses, strict=True) if p is not None])
     renderer = pyrender.OffscreenRenderer(config.width, config.height)
-    start = time.perf_counter()
+    camera = pyrender.IntrinsicsCamera(k.fx, k.fy, k.cx + 0.5, k.cy + 0.5, 0.05, 20.0)
+    camera_pose = opengl_camera_pose(np.eye(4))
+    start, cpu_start = time.perf_counter(), time.process_time()
     for frame, layout in enumerate(layouts):
         chosen = [models[i] for i, _ in layout]
         poses = [pose for _, pose in layout]
         scene = pyrender.Scene(bg_color=[0, 0, 0, 0], ambient_light=[0.3] * 3)
         nocs_scene = pyrender.Scene(bg_color=[0, 0, 0, 0])
-        camera = pyrender.IntrinsicsCamera(k.fx, k.fy, k.cx + 0.5, k.cy + 0.5, 0.05, 20.0)
-        scene.add(camera, pose=opengl_camera_pose(np.eye(4)))
-        nocs_scene.add(camera, pose=opengl_camera_pose(np.eye(4)))
-        scene.add(pyrender.DirectionalLight(intensity=3.0), pose=opengl_camera_pose(np.eye(4)))
+        scene.add(camera, pose=camera_pose)
+        nocs_scene.add(camera, pose=camera_pose)
+        scene.add(pyrender.DirectionalLight(intensity=3.0), pose=camera_pose)
         seg_map = {}
         for index, (i, pose) in enumerate(layout):
             node = scene.add(textured[i], pose=pose)
@@ -115,9 +120,9 @@ def baseline(config: RenderConfig, out: Path, frames: int) -> float:
         data = NocsFrame(rgb, depth_to_mm(np.where(wins, depth, 0)), depth_to_mm(composed), mask,
                          coord.astype(np.float32) / 255.0 - 0.5, instances)
         write_frame(out / "00000", frame, data)
-    seconds = time.perf_counter() - start
+    seconds, cpu_seconds = time.perf_counter() - start, time.process_time() - cpu_start
     renderer.delete()
-    return seconds
+    return seconds, cpu_seconds
 
 
 def pass_costs(config: RenderConfig, out: Path, rounds: int) -> dict[str, float]:
@@ -208,9 +213,8 @@ def main() -> None:
                                   f"({1000 * value / report['frames_written']:.1f} ms)"
                                   for step, value in timings.items())
                 print(f"  split per frame (1 worker): {split}")
-        cpu_start = time.process_time()
-        seconds = baseline(config, tmp / "baseline", args.baseline_frames)
-        cpu["baseline"] = (time.process_time() - cpu_start) / args.baseline_frames
+        seconds, cpu_seconds = baseline(config, tmp / "baseline", args.baseline_frames)
+        cpu["baseline"] = cpu_seconds / args.baseline_frames  # over its wall clock's span
         rate = args.baseline_frames / seconds
         print(f"baseline workers=1: {args.baseline_frames} frames in {seconds:6.2f} s = "
               f"{rate:5.1f} frames/s (one renderer, textured lit PBR + seg + NOCS)")
