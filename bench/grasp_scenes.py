@@ -144,6 +144,7 @@ def fcl_baseline(scenes: Path, labels: Path, out: Path, frames: int, sample: int
 
     grippers: dict = {}
     seconds = tested = same = 0
+    cache = ModelCache(out / "cache")
     for frame in range(frames):
         label_file = scenes / "00000" / f"{frame:04d}_label.json"
         instances = load_instances(label_file, labels)
@@ -152,7 +153,7 @@ def fcl_baseline(scenes: Path, labels: Path, out: Path, frames: int, sample: int
         labelled = [item for item in instances if item.labels is not None]
         with np.load(out / "00000" / f"{frame:04d}_collision.npz") as data:
             grids = [data[f"arr_{k}"].reshape(-1) for k in range(len(labelled))]
-        cache = ModelCache(out / "cache")
+        models = {id(o): bvh(o.mesh) for o in instances}  # each obstacle's BVH, once a frame
         for k, item in enumerate(labelled):
             table = cache.get(item.key, lambda item=item: item.nocs_mesh, item.labels,
                               item.record["input_hash"], item.model_hash)[0]
@@ -168,7 +169,7 @@ def fcl_baseline(scenes: Path, labels: Path, out: Path, frames: int, sample: int
             # built before the clock, as a practitioner builds them once: the obstacles (the
             # manager does not own its objects: they are kept alive here), the table, and the
             # gripper at each opening and depth the sampled candidates need
-            obstacles = [fcl.CollisionObject(bvh(o.mesh),
+            obstacles = [fcl.CollisionObject(models[id(o)],
                                              fcl.Transform(o.pose[:3, :3], o.pose[:3, 3]))
                          for o in instances if o is not item]
             manager = fcl.DynamicAABBTreeCollisionManager()
