@@ -98,12 +98,6 @@ class _Sparse:
     cols: np.ndarray
     values: np.ndarray
 
-    @classmethod
-    def of(cls, image: np.ndarray, bounds: tuple[int, int, int, int]) -> _Sparse:
-        y0, x0, y1, x1 = bounds
-        rows, cols = np.nonzero(image[y0:y1, x0:x1] != 1.0)
-        return cls(bounds, rows + y0, cols + x0, image[rows + y0, cols + x0])
-
     def crop(self, box: tuple[int, int, int, int]) -> np.ndarray:
         """The image over ``box`` (y0, x0, y1, x1), which holds ``bounds``."""
         out = np.ones((box[2] - box[0], box[3] - box[1]), np.float32)
@@ -207,9 +201,8 @@ def shade_and_composite(renderer: SceneRenderer, background: Background, support
             object_points, fill_ids[on_object] - 1, feet,
             support.plane, config.lights.contact)
         share = np.float32(config.lights.contact * lighting.ambient / max(total, 1e-6))
-        grid = look.table_grid if look.tolerance == config.plane.distance_m else None
         open_sky = table_open_sky(background.depth, pixel_rays(k), feet, support.plane,
-                                  config.plane.distance_m, grid)
+                                  config.plane.distance_m, look.table_grid)
         open_sky[box][shown_b] = 1.0  # object pixels: not the table's
         terms.append((share, open_sky))
         darker.append(_bounds(open_sky != 1.0))
@@ -217,27 +210,19 @@ def shade_and_composite(renderer: SceneRenderer, background: Background, support
         radius = np.radians(config.lights.sun_radius_deg)
         sun_seen = np.ones(ids_b.shape, np.float32)
         sun_seen[on_object] = visibility(object_points, shadow, radius)
-        if look.receivers is not None:
-            # only the receivers whose tiles the map can shadow are computed; the others
-            # (and the object pixels: not the table's) see the whole sun
-            chosen, values = receiver_shadow(look.receivers, shadow, radius)
-            pixels = look.receivers.pixels[chosen]
-            in_shade = values < 1.0
-            in_shade[visible.ravel()[pixels]] = False
-            pixels, values = pixels[in_shade], values[in_shade]
-            lit = None
-            if len(pixels):
-                rows, cols = np.divmod(pixels, ids.shape[1])
-                bounds = (int(rows.min()), int(cols.min()), int(rows.max()) + 1,
-                          int(cols.max()) + 1)
-                lit = _Sparse(bounds, rows, cols, values)
-        else:
-            lit = np.ones(ids.shape, np.float32)
-            table = (~visible) & (background.depth > 0)
-            lit[table] = visibility(pixel_rays(k)[table] * background.depth[table][:, None],
-                                    shadow, radius)
-            bounds = _bounds(lit != 1.0)
-            lit = None if bounds is None else _Sparse.of(lit, bounds)
+        # only the receivers whose tiles the map can shadow are computed; the others (and
+        # the object pixels: not the table's) see the whole sun
+        chosen, values = receiver_shadow(look.receivers, shadow, radius)
+        pixels = look.receivers.pixels[chosen]
+        in_shade = values < 1.0
+        in_shade[visible.ravel()[pixels]] = False
+        pixels, values = pixels[in_shade], values[in_shade]
+        lit = None
+        if len(pixels):
+            rows, cols = np.divmod(pixels, ids.shape[1])
+            bounds = (int(rows.min()), int(cols.min()), int(rows.max()) + 1,
+                      int(cols.max()) + 1)
+            lit = _Sparse(bounds, rows, cols, values)
         if sun > 0 and lit is not None:
             terms.append((np.float32(sun / max(total, 1e-6)), lit))
             darker.append(lit.bounds)
@@ -307,7 +292,8 @@ def render_frame(renderer: SceneRenderer, background: Background, support: Suppo
     poses, left_out = placer.place_all(rng, names, config.min_objects)
     for index, pose in enumerate(poses):
         renderer.set_pose(index, pose)
-    look = look if look is not None else background_look(background, support)
+    look = look if look is not None else background_look(background, support,
+                                                          config.plane.distance_m)
     lighting = random_lighting(rng, support.plane, config.lights, look.table)
     tints = 1.0 + rng.uniform(-config.lights.tint, config.lights.tint, (len(objects), 3))
     timings["place"] += time.perf_counter() - clock
@@ -332,11 +318,9 @@ def render_frame(renderer: SceneRenderer, background: Background, support: Suppo
     if config.depth_noise == "kinect":
         composed = kinect_noise(composed, frame.ids > 0, background.intrinsics.fx, rng)
         composed_mm = depth_to_mm(composed)
-    elif look.depth_mm is not None:
+    else:
         composed_mm = look.depth_mm.copy()
         composed_mm[crop] = depth_to_mm(composed[crop])
-    else:
-        composed_mm = depth_to_mm(composed)
     ids_b = frame.ids[crop]
     object_mm = np.zeros(frame.ids.shape, np.uint16)
     object_mm[crop] = depth_to_mm(np.where(ids_b > 0, composed[crop], 0.0))

@@ -62,31 +62,28 @@ class BackgroundLook:
 
     table: TableStatistics
     noise: float  # sensor noise sigma (8-bit levels)
-    blur: float | None = None  # edge blur of the frame (px, sensor.blur_level)
-    receivers: Receivers | None = None  # the pixels with depth as shadow receivers
-    table_grid: TableGrid | None = None  # the table's points for the contact occlusion
-    tolerance: float | None = None  # the plane distance (m) table_grid was found with
-    depth_mm: np.ndarray | None = None  # the background's depth as the frames write it (mm)
+    blur: float  # edge blur of the frame (px, sensor.blur_level)
+    receivers: Receivers  # the pixels with depth as shadow receivers
+    table_grid: TableGrid  # the table's points for the contact occlusion
+    depth_mm: np.ndarray  # the background's depth as the frames write it (mm)
 
 
 def background_look(background: Background, support: Support,
-                    tolerance: float | None = None) -> BackgroundLook:
+                    tolerance: float) -> BackgroundLook:
     """Table statistics, noise level and back-projected points of a background
-    (:mod:`kgdata.render.shading`, :mod:`kgdata.render.sensor`, shadow receivers), and, given
-    the plane ``tolerance`` (m, ``PlaneConfig.distance_m``), the table's points of the contact
-    occlusion (:func:`kgdata.render.contact.table_grid`)."""
+    (:mod:`kgdata.render.shading`, :mod:`kgdata.render.sensor`, shadow receivers), and the
+    table's points of the contact occlusion within the plane ``tolerance`` (m,
+    ``PlaneConfig.distance_m``; :func:`kgdata.render.contact.table_grid`)."""
     pixels = np.flatnonzero(background.depth.ravel() > 0)
     rays = pixel_rays(background.intrinsics)
     points = (rays.reshape(-1, 3)[pixels]
               * background.depth.ravel()[pixels][:, None]).astype(np.float32)
-    grid = None
-    if tolerance is not None:
-        grid = table_grid(background.depth, rays, support.plane, tolerance)
+    grid = table_grid(background.depth, rays, support.plane, tolerance)
     return BackgroundLook(table_statistics(background.color, support.mask),
                           noise_level(background.color, support.mask),
                           blur_level(background.color, np.ones(support.mask.shape, bool)),
                           tile_receivers(pixels, points, background.depth.shape), grid,
-                          tolerance, depth_to_mm(background.depth.astype(np.float32)))
+                          depth_to_mm(background.depth.astype(np.float32)))
 
 
 def model_pool(folders: list[Path], config: RenderConfig,

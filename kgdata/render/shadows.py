@@ -246,22 +246,12 @@ def tile_receivers(pixels: np.ndarray, points: np.ndarray, shape: tuple[int, int
     return Receivers(pixels, np.asarray(points, np.float32), tiles, corners)
 
 
-def receiver_visibility(receivers: Receivers, shadow: ShadowMap, radius_rad: float,
-                        ) -> np.ndarray:
-    """:func:`visibility` of every receiver (N,) float32, the same values as testing every
-    point, computed only on the tiles that can be shadowed: those whose bounding box (its
-    corners bound where its points fall, the light transform being affine) covers a texel
-    with an object within the largest penumbra; the others see the whole sun."""
-    out = np.ones(len(receivers.points), np.float32)
-    chosen, values = receiver_shadow(receivers, shadow, radius_rad)
-    out[chosen] = values
-    return out
-
-
 def receiver_shadow(receivers: Receivers, shadow: ShadowMap, radius_rad: float,
                     ) -> tuple[np.ndarray, np.ndarray]:
-    """The receivers (indices) :func:`receiver_visibility` computes and their
-    :func:`visibility` (float32); the others see the whole sun."""
+    """The receivers that can be shadowed (indices) and their :func:`visibility` (float32),
+    the same values as testing every point, computed only on the tiles whose bounding box (its
+    corners bound where its points fall, the light transform being affine) covers a texel
+    with an object within the largest penumbra; the others see the whole sun."""
     window = shadow_window(shadow, radius_rad)
     if window is None or len(receivers.points) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.float32)

@@ -54,7 +54,7 @@ def test_cube_shadow_matches_the_analytic_polygon():
     sun = -normal + np.array([1.2, 0.0, 0.3])
     sun /= np.linalg.norm(sun)
     lighting = Lighting(0.3, (sun, 0.7, np.ones(3)), [])
-    look = background_look(background, support)  # the lights are given: only its points count
+    look = background_look(background, support, 0.01)  # the lights are given: only its points count
 
     def run(shadows: bool):
         config = RenderConfig(models=[Path(".")], backgrounds=[Path(".")], shadows=shadows,
