@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from kgdata.io.nocs import mask_bbox
 from kgdata.render.camera import Intrinsics, pixel_rays
 
 
@@ -94,11 +95,10 @@ def nocs_map(ids: np.ndarray, depth: np.ndarray, poses: list[np.ndarray | None],
     unlit render with vertex colours = NOCS coordinates shows at the pixel centre.
     """
     coords = np.zeros(depth.shape + (3,), np.float32)
-    rows = np.flatnonzero((ids > 0).any(axis=1))
-    if len(rows) == 0:
+    if not (ids > 0).any():
         return coords
-    cols = np.flatnonzero((ids[rows[0]:rows[-1] + 1] > 0).any(axis=0))
-    box = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))  # the objects' box
+    y0, x0, y1, x1 = mask_bbox(ids > 0)
+    box = (slice(y0, y1), slice(x0, x1))  # the objects' box
     ids, depth = ids[box], depth[box]
     where = ids > 0
     inverses = np.stack([np.eye(4) if p is None else np.linalg.inv(p) for p in poses])
