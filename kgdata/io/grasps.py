@@ -83,6 +83,7 @@ from __future__ import annotations
 import io
 import json
 import zipfile
+import zlib
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -386,10 +387,19 @@ def _label_zip(path: Path) -> zipfile.ZipFile:
         raise InputError(path, f"not a grasp label file ({exc})") from None
 
 
-def _rows(fp, shape: tuple[int, ...], dtype: np.dtype, count: int) -> np.ndarray:
-    """The next ``count`` rows of an open ``.npy`` member of ``shape`` and ``dtype``."""
+def _rows(fp, shape: tuple[int, ...], dtype: np.dtype, count: int, path: Path,
+          name: str) -> np.ndarray:
+    """The next ``count`` rows of the open ``.npy`` member ``name`` of ``shape`` and ``dtype``
+    of the label file ``path``; a damaged or short member is an error naming both."""
     size = count * int(np.prod(shape[1:], dtype=np.int64)) * dtype.itemsize
-    return np.frombuffer(fp.read(size), dtype).reshape(count, *shape[1:])
+    try:
+        data = fp.read(size)
+    except (zipfile.BadZipFile, zlib.error, OSError, EOFError) as exc:
+        raise InputError(path, f"{name}: damaged ({exc})") from None
+    if len(data) != size:
+        raise InputError(path, f"{name}: ends {size - len(data)} bytes short of its header's "
+                         f"shape {tuple(shape)}")
+    return np.frombuffer(data, dtype).reshape(count, *shape[1:])
 
 
 def iter_label_blocks(path: Path, block_points: int) -> Iterator[GraspLabels]:
@@ -407,7 +417,7 @@ def iter_label_blocks(path: Path, block_points: int) -> Iterator[GraspLabels]:
             total = members["points"][1][0]
             for start in range(0, total, block_points):
                 count = min(block_points, total - start)
-                block = {name: _rows(fp, shape, dtype, count)
+                block = {name: _rows(fp, shape, dtype, count, path, name)
                          for name, (fp, shape, dtype) in members.items()}
                 _check_scores(path, block["scores"], levels)
                 yield GraspLabels(**block)
@@ -425,7 +435,7 @@ def iter_member_blocks(path: Path, name: str, block_points: int) -> Iterator[np.
         fp, shape, dtype = _open_member(zf, name, path)
         with fp:
             for start in range(0, shape[0], block_points):
-                yield _rows(fp, shape, dtype, min(block_points, shape[0] - start))
+                yield _rows(fp, shape, dtype, min(block_points, shape[0] - start), path, name)
 
 
 @dataclass
