@@ -4,10 +4,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
+from kgdata.compiled import listen
 from kgdata.io.nocs import mask_bbox
 from kgdata.render.camera import Intrinsics, pixel_rays
+
+listen()  # count this process's compilations of the kernels below
 
 
 @dataclass
@@ -72,12 +76,31 @@ def composite(background_color: np.ndarray, background_depth: np.ndarray,
         drawn = wins | ((ids == 0) & (visible_ids(edge_ids, edge_depth, background_depth) > 0)
                         & (alpha > 0))
     color = background_color.copy()
-    a = alpha[drawn].astype(np.float32)[:, None] / 255.0
-    blended = a * shaded[drawn] * 255.0 + (1.0 - a) * background_color[drawn]
-    color[drawn] = np.clip(np.round(blended), 0, 255).astype(np.uint8)
+    # contiguous whatever the caller passes (the normal pass's alpha is a strided view): one
+    # compiled signature
+    _blend(np.ascontiguousarray(shaded, np.float32), np.ascontiguousarray(alpha, np.uint8),
+           drawn, color)
     object_depth = np.where(wins, depth, 0.0).astype(np.float32)
     composed = np.where(wins, depth, background_depth).astype(np.float32)
     return Composite(color, composed, object_depth, shown)
+
+
+@numba.njit(cache=True)
+def _blend(shaded, alpha, drawn, color):
+    """:func:`composite`'s colour at the ``drawn`` pixels, in place over the background
+    ``color``: ``round(a·shaded·255 + (1 − a)·color)``, ``a = alpha / 255``, in float32 and in
+    this order, rounded half to even and clipped to [0, 255]."""
+    height, width = drawn.shape
+    for y in range(height):
+        for x in range(width):
+            if not drawn[y, x]:
+                continue
+            a = np.float32(alpha[y, x]) / np.float32(255.0)
+            for c in range(3):
+                value = (a * shaded[y, x, c] * np.float32(255.0)
+                         + (np.float32(1.0) - a) * np.float32(color[y, x, c]))
+                color[y, x, c] = np.uint8(min(max(np.rint(value), np.float32(0.0)),
+                                              np.float32(255.0)))
 
 
 def nocs_map(ids: np.ndarray, depth: np.ndarray, poses: list[np.ndarray | None],
@@ -97,13 +120,24 @@ def nocs_map(ids: np.ndarray, depth: np.ndarray, poses: list[np.ndarray | None],
     coords = np.zeros(depth.shape + (3,), np.float32)
     if not (ids > 0).any():
         return coords
-    y0, x0, y1, x1 = mask_bbox(ids > 0)
-    box = (slice(y0, y1), slice(x0, x1))  # the objects' box
-    ids, depth = ids[box], depth[box]
-    where = ids > 0
     inverses = np.stack([np.eye(4) if p is None else np.linalg.inv(p) for p in poses])
-    inverse = inverses[ids[where].astype(np.int64) - 1].astype(np.float32)
-    points = pixel_rays(intrinsics)[box][where] * depth[where][:, None]
-    coords[box][where] = (np.einsum("nij,nj->ni", inverse[:, :3, :3], points)
-                          + inverse[:, :3, 3])
+    _canonical_points(np.ascontiguousarray(ids, np.uint8), np.ascontiguousarray(depth, np.float32),
+                      pixel_rays(intrinsics), inverses.astype(np.float32),
+                      tuple(mask_bbox(ids > 0)), coords)
     return coords
+
+
+@numba.njit(cache=True)
+def _canonical_points(ids, depth, rays, inverses, box, out):
+    """:func:`nocs_map`'s loop over the pixels of ``box`` (y0, x0, y1, x1): ``out`` = the
+    float32 ``R·(depth·ray) + t`` of each object pixel's ``inverses[id − 1]`` (K, 4, 4), the
+    products summed in axis order (as numpy's float32 einsum sums them)."""
+    for y in range(box[0], box[2]):
+        for x in range(box[1], box[3]):
+            index = ids[y, x]
+            if index == 0:
+                continue
+            m, d = inverses[index - 1], depth[y, x]
+            px, py, pz = rays[y, x, 0] * d, rays[y, x, 1] * d, rays[y, x, 2] * d
+            for c in range(3):
+                out[y, x, c] = m[c, 0] * px + m[c, 1] * py + m[c, 2] * pz + m[c, 3]

@@ -1,10 +1,11 @@
-"""Compile the render stage's shading kernel into numba's on-disk cache (:mod:`kgdata.compiled`),
-so no later process pays for it: ``python -m kgdata.render.warm`` (``bash .ci/setup`` runs it).
+"""Compile the render stage's kernels into numba's on-disk cache (:mod:`kgdata.compiled`), so no
+later process pays for them: ``python -m kgdata.render.warm`` (``bash .ci/setup`` runs it).
 
-:func:`~kgdata.render.shading.shade` is run once on a 2 x 2 window. It hands its kernel
-contiguous float32 arrays and the ids as the instance pass gives them (uint8), whatever it is
-given, so this one call caches the signature every frame uses. A second run loads it from the
-cache and compiles nothing.
+:func:`~kgdata.render.shading.shade`, :func:`~kgdata.render.composite.composite` and
+:func:`~kgdata.render.composite.nocs_map` are run once on a 2 x 2 window. Each hands its kernel
+contiguous arrays of the dtypes a frame has (float32, and the ids as the instance pass gives
+them, uint8), whatever it is given, so these calls cache the signatures every frame uses. A
+second run loads them from the cache and compiles nothing.
 """
 
 from __future__ import annotations
@@ -13,11 +14,13 @@ import numpy as np
 
 from kgdata.compiled import compile_seconds, warm_up
 from kgdata.render.camera import Intrinsics, pixel_rays
+from kgdata.render.composite import composite, nocs_map
 from kgdata.render.shading import Lighting, shade
 
 
 def warm() -> float:
-    """Shade a 2 x 2 window once; returns the seconds spent compiling (0.0 when cached)."""
+    """Shade, composite and map a 2 x 2 window once; returns the seconds spent compiling (0.0
+    when cached)."""
     compiled = compile_seconds()
     ids = np.array([[1, 0], [0, 1]], np.uint8)
     normals = np.full((2, 2, 4), 255, np.uint8)
@@ -25,10 +28,13 @@ def warm() -> float:
     sun = (np.array([0.0, 1.0, 0.0]), 1.0, np.ones(3))
     lighting = Lighting(0.5, sun, [(np.zeros(3), 0.1, np.ones(3))], up=np.array([0.0, -1.0, 0.0]),
                         ground=0.3, knee=0.8)
-    shade(normals, normals.copy(), ids, np.full((2, 2), 0.5, np.float32), np.eye(3)[None],
-          np.ones((1, 3)), np.array([0.5]), np.array([0.0]), lighting,
-          pixel_rays(Intrinsics(2.0, 2.0, 0.5, 0.5, 2, 2)), np.ones((2, 2), np.float32),
-          np.ones((2, 2), np.float32))
+    depth = np.full((2, 2), 0.5, np.float32)
+    intrinsics = Intrinsics(2.0, 2.0, 0.5, 0.5, 2, 2)
+    shaded = shade(normals, normals.copy(), ids, depth, np.eye(3)[None], np.ones((1, 3)),
+                   np.array([0.5]), np.array([0.0]), lighting, pixel_rays(intrinsics),
+                   np.ones((2, 2), np.float32), np.ones((2, 2), np.float32))
+    composite(normals[..., :3].copy(), depth, shaded, normals[..., 3], ids, depth, ids, depth)
+    nocs_map(ids, depth, [np.eye(4)], intrinsics)
     return compile_seconds() - compiled
 
 

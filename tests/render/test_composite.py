@@ -1,0 +1,67 @@
+"""Compositing over the background and the exact NOCS map, against their definitions computed
+independently in float64."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from kgdata.render.camera import Intrinsics
+from kgdata.render.composite import composite, nocs_map
+
+
+def _pose(rng: np.random.Generator, distance: float) -> np.ndarray:
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    w, x, y, z = q
+    pose = np.eye(4)
+    pose[:3, :3] = [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                    [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                    [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
+    pose[:3, :3] *= rng.uniform(0.1, 0.3)  # sRT: a scale too
+    pose[:3, 3] = rng.normal(0, 0.05, 3) + [0, 0, distance]
+    return pose
+
+
+def test_the_nocs_map_is_the_inverse_pose_of_the_backprojected_depth():
+    rng = np.random.default_rng(4)
+    k = Intrinsics(500.0, 510.0, 31.5, 23.0, 64, 48)
+    ids = rng.integers(0, 4, (48, 64)).astype(np.uint8)
+    ids[:5], ids[:, :7] = 0, 0  # the objects' box starts inside the frame
+    depth = np.where(ids > 0, rng.uniform(0.4, 1.2, ids.shape), 0).astype(np.float32)
+    poses = [_pose(rng, 0.8), None, _pose(rng, 0.9)]
+    ids[ids == 2] = 0  # object 2 is hidden
+    coords = nocs_map(ids, depth, poses, k)
+    assert coords.dtype == np.float32 and coords.shape == (48, 64, 3)
+    rows, cols = np.mgrid[0:48, 0:64]
+    points = np.stack([(cols - k.cx) / k.fx, (rows - k.cy) / k.fy, np.ones(ids.shape)], -1)
+    points *= depth[..., None].astype(np.float64)
+    for index, pose in enumerate(poses, 1):
+        where = ids == index
+        if pose is None:
+            continue
+        expected = (np.linalg.inv(pose) @ np.column_stack([points[where],
+                                                           np.ones(where.sum())]).T).T[:, :3]
+        np.testing.assert_allclose(coords[where], expected, atol=2e-6)
+    assert not coords[ids == 0].any()
+
+
+def test_the_colour_is_the_alpha_blend_of_the_object_over_the_background():
+    rng = np.random.default_rng(5)
+    shape = (40, 50)
+    background = rng.integers(0, 256, shape + (3,)).astype(np.uint8)
+    background_depth = rng.uniform(0.5, 1.5, shape).astype(np.float32)
+    ids = rng.integers(0, 3, shape).astype(np.uint8)
+    depth = np.where(ids > 0, rng.uniform(0.3, 1.7, shape), 0).astype(np.float32)
+    shaded = rng.uniform(0, 1, shape + (3,)).astype(np.float32)
+    rgba = rng.integers(0, 256, shape + (4,)).astype(np.uint8)
+    alpha = rgba[..., 3]  # a strided view, as the normal pass's alpha is
+    out = composite(background, background_depth, shaded, alpha, ids, depth)
+    wins = (ids > 0) & (depth < background_depth)
+    a = alpha.astype(np.float64)[..., None] / 255.0
+    expected = np.where(wins[..., None], np.round(a * shaded * 255.0 + (1 - a) * background),
+                        background)
+    difference = np.abs(out.color.astype(int) - expected)
+    assert difference.max() <= 1 and (difference == 0).mean() > 0.99  # float32 at the .5s
+    assert np.array_equal(out.ids, np.where(wins, ids, 0))
+    assert np.array_equal(out.object_depth, np.where(wins, depth, 0))
+    assert np.array_equal(out.composed_depth, np.where(wins, depth, background_depth))
