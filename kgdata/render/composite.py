@@ -7,11 +7,16 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from kgdata.color import to_display, to_linear
 from kgdata.compiled import listen
 from kgdata.io.nocs import mask_bbox
 from kgdata.render.camera import Intrinsics, pixel_rays
 
 listen()  # count this process's compilations of the kernels below
+
+#: :func:`~kgdata.color.to_linear` of each 8-bit level (level / 255 in float32), looked up
+#: instead of computed per pixel: the same float32 values.
+_LINEAR_OF_LEVEL = to_linear(np.arange(256, dtype=np.uint8) / np.float32(255.0))
 
 
 @dataclass
@@ -101,6 +106,52 @@ def _blend(shaded, alpha, drawn, color):
                          + (np.float32(1.0) - a) * np.float32(color[y, x, c]))
                 color[y, x, c] = np.uint8(min(max(np.rint(value), np.float32(0.0)),
                                               np.float32(255.0)))
+
+
+def darkened(color: np.ndarray, box: tuple[int, int, int, int], kept: np.ndarray,
+             below: float) -> np.ndarray:
+    """``color`` (H, W, 3) uint8 with the pixels of ``box`` (y0, x0, y1, x1) that keep less
+    than ``below`` of their irradiance (``kept``, (y1 − y0, x1 − x0) float32 shares) scaled by
+    their share in linear light: a copy, or ``color`` itself when no pixel is below."""
+    dark = kept < below
+    count = int(np.count_nonzero(dark))
+    if count == 0:
+        return color
+    color = np.ascontiguousarray(color, np.uint8)  # one compiled signature
+    linear = np.empty((count, 3), np.float32)
+    _gather_kept(color, box[0], box[1], dark, kept, _LINEAR_OF_LEVEL, linear)
+    out = color.copy()
+    _store_display(to_display(linear), box[0], box[1], dark, out)
+    return out
+
+
+@numba.njit(cache=True)
+def _gather_kept(color, y0, x0, dark, kept, linear_of_level, linear):
+    """:func:`darkened`'s ``linear`` (N, 3): each ``dark`` pixel's linear colour times its
+    share (floored at 0), in row-major order."""
+    n = 0
+    for y in range(dark.shape[0]):
+        for x in range(dark.shape[1]):
+            if dark[y, x]:
+                share = max(kept[y, x], np.float32(0.0))
+                for c in range(3):
+                    linear[n, c] = linear_of_level[color[y0 + y, x0 + x, c]] * share
+                n += 1
+
+
+@numba.njit(cache=True)
+def _store_display(display, y0, x0, dark, out):
+    """Writes :func:`darkened`'s display values (N, 3) in [0, 1], rounded half to even to
+    8 bits and clipped, back to the ``dark`` pixels of ``out`` in row-major order."""
+    n = 0
+    for y in range(dark.shape[0]):
+        for x in range(dark.shape[1]):
+            if dark[y, x]:
+                for c in range(3):
+                    value = np.rint(display[n, c] * np.float32(255.0))
+                    out[y0 + y, x0 + x, c] = np.uint8(min(max(value, np.float32(0.0)),
+                                                          np.float32(255.0)))
+                n += 1
 
 
 def nocs_map(ids: np.ndarray, depth: np.ndarray, poses: list[np.ndarray | None],

@@ -17,7 +17,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from kgdata.categories import mug_handle_visible
-from kgdata.color import to_display, to_linear
 from kgdata.config import RenderConfig
 from kgdata.geometry import transform_points
 from kgdata.io.nocs import (
@@ -32,7 +31,7 @@ from kgdata.io.nocs import (
 from kgdata.mesh.appearance import Appearance
 from kgdata.render.background import Background, Support
 from kgdata.render.camera import pixel_rays
-from kgdata.render.composite import Composite, composite, nocs_map, visible_ids
+from kgdata.render.composite import Composite, composite, darkened, nocs_map, visible_ids
 from kgdata.render.contact import footprint, object_visibility, table_open_sky
 from kgdata.render.noise import kinect_noise
 from kgdata.render.placement import ObjectSpec, PlacementError, Placer
@@ -50,9 +49,6 @@ from kgdata.render.shadows import receiver_shadow, shadow_map, visibility
 #: Table pixels keeping more of their irradiance than this are left as they are (a darkening
 #: under 0.4 %, below half an 8-bit level: the far fringe of the contact occlusion).
 KEPT_VISIBLE = 0.996
-#: :func:`~kgdata.color.to_linear` of each 8-bit level (level / 255 in float32), looked up
-#: instead of computed per pixel: the same float32 values.
-_LINEAR_OF_LEVEL = to_linear(np.arange(256, dtype=np.uint8) / np.float32(255.0))
 #: Times the objects under ``min_visible_px`` are moved before they are dropped.
 VISIBILITY_ROUNDS = 3
 #: Margin (px) of the shading window around the instance pass's objects: anti-aliasing draws
@@ -234,14 +230,7 @@ def shade_and_composite(renderer: SceneRenderer, background: Background, support
         for weight, term in terms:
             kept -= weight * (1.0 - (term.crop(region) if isinstance(term, _Sparse)
                                      else term[y0:y1, x0:x1]))
-        dark = kept < KEPT_VISIBLE
-        if dark.any():
-            backdrop = background.color.copy()
-            original = background.color[y0:y1, x0:x1][dark]
-            darkened = to_display(_LINEAR_OF_LEVEL[original]
-                                  * np.maximum(kept[dark], 0.0)[:, None])
-            backdrop[y0:y1, x0:x1][dark] = np.clip(np.round(darkened * 255.0), 0,
-                                                   255).astype(np.uint8)
+        backdrop = darkened(background.color, region, kept, KEPT_VISIBLE)
     rotations = np.stack([np.eye(3) if p is None else p[:3, :3] for p in poses])
     shaded = shade(normals, albedo, fill_ids, fill_depth, rotations, tints,
                    np.array([o.roughness for o in objects]),

@@ -1,7 +1,8 @@
 """Compile the render stage's kernels into numba's on-disk cache (:mod:`kgdata.compiled`), so no
 later process pays for them: ``python -m kgdata.render.warm`` (``bash .ci/setup`` runs it).
 
-:func:`~kgdata.render.shading.shade`, :func:`~kgdata.render.composite.composite` and
+:func:`~kgdata.render.shading.shade` and :mod:`kgdata.render.composite`'s
+:func:`~kgdata.render.composite.composite`, :func:`~kgdata.render.composite.darkened` and
 :func:`~kgdata.render.composite.nocs_map` are run once on a 2 x 2 window. Each hands its kernel
 contiguous arrays of the dtypes a frame has (float32, and the ids as the instance pass gives
 them, uint8), whatever it is given, so these calls cache the signatures every frame uses. A
@@ -14,13 +15,13 @@ import numpy as np
 
 from kgdata.compiled import compile_seconds, warm_up
 from kgdata.render.camera import Intrinsics, pixel_rays
-from kgdata.render.composite import composite, nocs_map
+from kgdata.render.composite import composite, darkened, nocs_map
 from kgdata.render.shading import Lighting, shade
 
 
 def warm() -> float:
-    """Shade, composite and map a 2 x 2 window once; returns the seconds spent compiling (0.0
-    when cached)."""
+    """Shade, composite, darken and map a 2 x 2 window once; returns the seconds spent compiling
+    (0.0 when cached)."""
     compiled = compile_seconds()
     ids = np.array([[1, 0], [0, 1]], np.uint8)
     normals = np.full((2, 2, 4), 255, np.uint8)
@@ -35,6 +36,7 @@ def warm() -> float:
                    np.ones((2, 2), np.float32), np.ones((2, 2), np.float32))
     composite(normals[..., :3].copy(), depth, shaded, normals[..., 3], ids, depth, ids, depth)
     nocs_map(ids, depth, [np.eye(4)], intrinsics)
+    darkened(normals[..., :3].copy(), (0, 0, 2, 2), depth, 0.9)
     return compile_seconds() - compiled
 
 

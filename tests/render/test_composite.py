@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from kgdata.render.camera import Intrinsics
-from kgdata.render.composite import composite, nocs_map
+from kgdata.render.composite import composite, darkened, nocs_map
 
 
 def _pose(rng: np.random.Generator, distance: float) -> np.ndarray:
@@ -65,3 +65,31 @@ def test_the_colour_is_the_alpha_blend_of_the_object_over_the_background():
     assert np.array_equal(out.ids, np.where(wins, ids, 0))
     assert np.array_equal(out.object_depth, np.where(wins, depth, 0))
     assert np.array_equal(out.composed_depth, np.where(wins, depth, background_depth))
+
+
+def _srgb_decode(v: np.ndarray) -> np.ndarray:
+    return np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4)
+
+
+def _srgb_encode(v: np.ndarray) -> np.ndarray:
+    return np.where(v <= 0.0031308, v * 12.92, 1.055 * np.maximum(v, 0.0031308) ** (1 / 2.4)
+                    - 0.055)
+
+
+def test_darkening_scales_the_pixels_below_the_share_in_linear_light():
+    rng = np.random.default_rng(6)
+    color = rng.integers(0, 256, (30, 40, 3)).astype(np.uint8)
+    box = (5, 7, 25, 32)
+    kept = rng.uniform(-0.1, 1.0, (20, 25)).astype(np.float32)
+    out = darkened(color, box, kept, 0.9)
+    inside = out[5:25, 7:32].astype(int)
+    share = np.maximum(kept, 0.0)[..., None]
+    expected = np.round(255 * _srgb_encode(_srgb_decode(color[5:25, 7:32] / 255.0) * share))
+    dark = kept < 0.9
+    difference = np.abs(inside - expected)[dark]
+    assert difference.max() <= 1 and (difference == 0).mean() > 0.99
+    assert np.array_equal(inside[~dark], color[5:25, 7:32][~dark])
+    outside = np.ones(color.shape[:2], bool)
+    outside[5:25, 7:32] = False
+    assert np.array_equal(out[outside], color[outside])
+    assert darkened(color, box, np.ones((20, 25), np.float32), 0.9) is color
