@@ -28,6 +28,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 
 from kgdata.color import LUMA, to_linear
 from kgdata.config import PlaneConfig
@@ -152,6 +153,12 @@ class Support:
     mask: np.ndarray
     pixels: np.ndarray
     occupied: np.ndarray
+
+    @functools.cached_property
+    def occupied_tree(self) -> cKDTree:
+        """A KD-tree of ``occupied`` (built on first use): the nearest occupied point of each
+        placement try."""
+        return cKDTree(self.occupied)
 
 
 def find_backgrounds(folder: Path) -> list[BackgroundSource]:

@@ -128,8 +128,8 @@ def clear_of_clutter(spec: ObjectSpec, pose: np.ndarray, support: Support) -> bo
     if not len(support.occupied):
         return True
     centre = support.plane.to_plane_coords(pose[None, :3, 3])[0]
-    gap = np.linalg.norm(support.occupied - centre, axis=1)
-    return bool(gap.min() > spec.radius + CLUTTER_MARGIN)
+    gap, _ = support.occupied_tree.query(centre)
+    return bool(gap > spec.radius + CLUTTER_MARGIN)
 
 
 class Placer:
