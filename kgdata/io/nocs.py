@@ -218,11 +218,14 @@ def encode_coord(coord: np.ndarray, mask: np.ndarray) -> np.ndarray:
 
     coord: (H, W, 3) canonical coordinates; mask: (H, W) uint8 (255 = background -> 0).
     """
-    foreground = mask != BACKGROUND_ID
-    xyz = coord[foreground]
     bgr = np.zeros(coord.shape, np.uint8)
+    foreground = mask != BACKGROUND_ID
+    if not foreground.any():
+        return bgr
+    y0, x0, y1, x1 = mask_bbox(foreground)  # the masked gathers cost by the pixels they scan
+    foreground, xyz = foreground[y0:y1, x0:x1], coord[y0:y1, x0:x1][foreground[y0:y1, x0:x1]]
     values = np.column_stack([0.5 - xyz[:, 2], xyz[:, 1] + 0.5, xyz[:, 0] + 0.5])  # B, G, R
-    bgr[foreground] = np.clip(np.round(values * 255.0), 0, 255).astype(np.uint8)
+    bgr[y0:y1, x0:x1][foreground] = np.clip(np.round(values * 255.0), 0, 255).astype(np.uint8)
     return bgr
 
 
