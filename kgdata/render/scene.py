@@ -182,7 +182,7 @@ def written_panel(scene_dir: Path, frame: int, background: Background) -> np.nda
     return frame_panel(annotate(read_color(frame_path(scene_dir, frame, "color")),
                                 read_label(frame_path(scene_dir, frame, "label")),
                                 background.intrinsics),
-                       read_mask(frame_path(scene_dir, frame, "mask")), coord[..., ::-1])
+                       read_mask(frame_path(scene_dir, frame, "mask")), coord)
 
 
 # --- one scene ------------------------------------------------------------------------------
@@ -253,7 +253,7 @@ def render_scene(unit: SceneUnit) -> UnitResult:
         if config.contact_sheet:
             panels[frame] = frame_panel(annotate(data.color, data.instances,
                                                  background.intrinsics), data.mask,
-                                        coord[..., ::-1])
+                                        coord)
 
     written = [f for f in unit.frames if "skipped" not in outcomes[f]]
     skipped = {f"{key}/{f:04d}": outcomes[f]["skipped"] for f in unit.frames

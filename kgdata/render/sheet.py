@@ -53,13 +53,13 @@ def frame_panel(annotated: np.ndarray, mask: np.ndarray, coord: np.ndarray,
     (one colour per instance, black background) and its NOCS map as ``_coord.png`` shows it;
     ``h`` keeps the aspect ratio.
 
-    mask: (H, W) uint8, 255 = background; coord: (H, W, 3) uint8 R, G, B of ``_coord.png``
-    (:func:`kgdata.io.nocs.encode_coord` reversed to RGB), black outside the objects. The
-    panel depends only on what a frame's files hold, so it can be rebuilt from them.
+    mask: (H, W) uint8, 255 = background; coord: (H, W, 3) uint8 B, G, R of ``_coord.png``
+    as cv2 reads and :func:`kgdata.io.nocs.encode_coord` makes it, black outside the objects.
+    The panel depends only on what a frame's files hold, so it can be rebuilt from them.
     """
     size = (width, round(mask.shape[0] * width / mask.shape[1]))
     small_mask = cv2.resize(mask, size, interpolation=cv2.INTER_NEAREST)
-    small_coord = cv2.resize(np.ascontiguousarray(coord), size, interpolation=cv2.INTER_NEAREST)
+    small_coord = cv2.resize(coord, size, interpolation=cv2.INTER_NEAREST)[..., ::-1]
     palette = np.array(_CLASS_COLORS * 40, np.uint8)[:256]
     outside = (small_mask == 255)[..., None]
     mask_rgb = np.where(outside, 0, palette[small_mask]).astype(np.uint8)
