@@ -25,10 +25,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import cv2
+import numba
 import numpy as np
-from scipy.ndimage import distance_transform_edt
 
+from kgdata.compiled import listen
 from kgdata.render.background import Plane
+
+listen()  # count this process's compilations of the kernel below
 
 #: Finest cell (m) of the plane grid the footprint is rasterised on.
 CELL_M = 0.002
@@ -99,23 +102,62 @@ def _near_occlusion(points: np.ndarray, foot: Footprint) -> tuple[np.ndarray, np
     extent = float((foot.outline.max(axis=0) + reach - lo).max())
     cell = max(CELL_M, extent / GRID_CELLS)
     size = int(np.ceil(extent / cell)) + 1
-    # the points a cell's width around the grid: the exact test below decides among them
-    lower, upper = lo - cell, lo + (size + 1) * cell
-    candidates = np.flatnonzero((points[:, 0] >= lower[0]) & (points[:, 0] < upper[0])
-                                & (points[:, 1] >= lower[1]) & (points[:, 1] < upper[1]))
-    index = np.floor((points[candidates] - lo) / cell).astype(np.int64)
-    on_grid = ((index >= 0) & (index < size)).all(axis=1)
-    near, index = candidates[on_grid], index[on_grid]
-    if len(near) == 0:
-        return near, np.zeros(0, np.float32)
     inside = np.ones((size, size), np.uint8)
     corners = np.round((foot.outline - lo) / cell).astype(np.int32)
     cv2.fillConvexPoly(inside, corners, 0)
-    # scipy's exact transform: cv2's (5.1, DIST_MASK_PRECISE) differs in the last bits from
-    # one call to the next on the same image, so frames were not reproducible
-    distance = distance_transform_edt(inside).astype(np.float32) * np.float32(cell)
-    d = distance[index[:, 1], index[:, 0]]
+    # the fill stays within its corners' rows
+    near, d = _outline_distance(np.ascontiguousarray(points, np.float64), lo, cell, inside,
+                                int(corners[:, 1].min()), int(corners[:, 1].max()))
     return near, np.where(d < reach, occlusion(d, foot.radius, foot.height), np.float32(0.0))
+
+
+@numba.njit(cache=True)
+def _outline_distance(points, lo, cell, inside, first, last):
+    """The points (indices into ``points`` (N, 2), plane coordinates) on the grid of cells
+    ``cell`` m from ``lo`` (2,) that ``inside`` (S, S) uint8 covers (row: second coordinate),
+    and their distance (float32, m) to the nearest cell of the footprint (``inside`` 0, all
+    in rows ``first`` to ``last``), cell centre to cell centre: the exact Euclidean distance
+    transform there, as scipy's ``distance_transform_edt`` gives it (float64, then float32
+    times ``cell``; cv2's, DIST_MASK_PRECISE in 5.1, differs in the last bits from one call
+    to the next on the same image, so frames were not reproducible), computed only at those
+    points (scipy's on the whole grid took most of the contact time of a frame)."""
+    size = inside.shape[1]
+    far = 4 * size  # farther (cells) than any cell of the grid
+    rows = last - first + 1
+    # per footprint row, the squared distance (cells) along it to its nearest footprint cell
+    along = np.empty((rows, size), np.int64)
+    for r in range(rows):
+        seen = -far
+        for c in range(size):
+            if inside[first + r, c] == 0:
+                seen = c
+            along[r, c] = c - seen
+        seen = 2 * far
+        for c in range(size - 1, -1, -1):
+            if inside[first + r, c] == 0:
+                seen = c
+            along[r, c] = min(along[r, c], seen - c)
+    along *= along
+    across = along.T.copy()  # column by column: a point reads one column
+    near = np.empty(len(points), np.int64)
+    distance = np.empty(len(points), np.float32)
+    count = 0
+    for i in range(len(points)):
+        fx = np.floor((points[i, 0] - lo[0]) / cell)
+        fy = np.floor((points[i, 1] - lo[1]) / cell)
+        if not (0 <= fx < size and 0 <= fy < size):
+            continue
+        x, y = int(fx), int(fy)
+        # every footprint row: a loop without exits vectorises (faster than stopping at the
+        # rows that cannot be nearer)
+        best = far * far
+        column = across[x]
+        for r in range(rows):
+            best = min(best, (first + r - y) ** 2 + column[r])
+        near[count] = i
+        distance[count] = np.float32(np.sqrt(np.float64(best))) * np.float32(cell)
+        count += 1
+    return near[:count], distance[:count]
 
 
 def object_visibility(points: np.ndarray, owners: np.ndarray, feet: list[Footprint | None],

@@ -17,10 +17,15 @@ depth and NOCS maps never see shadows.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
+import numba
 import numpy as np
+
+from kgdata.compiled import listen
+
+listen()  # count this process's compilations of the kernels below
 
 #: Rays per receiver for the soft shadow (a golden-angle disk pattern).
 SAMPLES = 12
@@ -66,11 +71,14 @@ class ShadowMap:
         (4, 4) camera -> light frame.
     half
         (2,) half extents (m) of the view along light x and y.
+
+    The map is not changed once made: :func:`blockers` keeps what it finds in it.
     """
 
     depth: np.ndarray
     transform: np.ndarray
     half: np.ndarray
+    _blockers: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @property
     def texel(self) -> float:
@@ -124,9 +132,55 @@ def shadow_window(shadow: ShadowMap, radius_rad: float) -> tuple[int, int, int, 
             max(cols[0] - reach_px, 0), min(cols[-1] + reach_px + 1, w), reach_px)
 
 
+@dataclass
+class Blockers:
+    """The blockers around the texels of a shadow map's :func:`shadow_window`, for a sun radius.
+
+    Attributes
+    ----------
+    window
+        :func:`shadow_window`: ``(r_lo, r_hi, c_lo, c_hi, reach_px)``.
+    occupied
+        (h, w) float32 the map over the window, ``inf`` = no object.
+    nearest, farthest
+        (reach_px, h, w) float32: ``[k - 1]`` the nearest and the farthest blocker within
+        ``k`` texels (``occupied`` eroded, dilated with ``inf`` outside the window).
+    """
+
+    window: tuple[int, int, int, int, int]
+    occupied: np.ndarray
+    nearest: np.ndarray
+    farthest: np.ndarray
+
+
+def blockers(shadow: ShadowMap, radius_rad: float) -> Blockers | None:
+    """The :class:`Blockers` of ``shadow`` for the sun's angular radius ``radius_rad``, found
+    once per map and radius (a frame's object pixels and table receivers read the same);
+    ``None`` when the map is empty."""
+    key = float(radius_rad)
+    if key not in shadow._blockers:
+        window = shadow_window(shadow, radius_rad)
+        found = None
+        if window is not None:
+            r_lo, r_hi, c_lo, c_hi, reach_px = window
+            crop = shadow.depth[r_lo:r_hi, c_lo:c_hi]
+            occupied = np.where(crop > 0, crop, np.inf).astype(np.float32)
+            nearest = np.empty((reach_px,) + occupied.shape, np.float32)
+            farthest = np.empty_like(nearest)
+            for k in range(1, reach_px + 1):
+                square = np.ones((2 * k + 1,) * 2, np.uint8)
+                nearest[k - 1] = cv2.erode(occupied, square)
+                farthest[k - 1] = cv2.dilate(occupied, square, borderType=cv2.BORDER_CONSTANT,
+                                             borderValue=float("inf"))
+            found = Blockers(window, occupied, nearest, farthest)
+        shadow._blockers[key] = found
+    return shadow._blockers[key]
+
+
 def visibility(points: np.ndarray, shadow: ShadowMap, radius_rad: float,
-               bias: float | None = None) -> np.ndarray:
-    """Fraction (N,) float32 in [0, 1] of the sun's disk that camera-frame ``points`` (N, 3) see.
+               bias: float | None = None, index: np.ndarray | None = None) -> np.ndarray:
+    """Fraction (N,) float32 in [0, 1] of the sun's disk that camera-frame ``points`` (N, 3) see,
+    or (M,) that ``points[index]`` see (``index`` (M,) int64).
 
     ``radius_rad``: the sun's angular radius (0 = hard shadows). Each point's value depends
     on that point and the map only.
@@ -137,68 +191,66 @@ def visibility(points: np.ndarray, shadow: ShadowMap, radius_rad: float,
     only such blockers there (the farthest, a dilation, empty outside the map) means every ray
     is blocked: the values the rays give, without sampling them.
     """
-    out = np.ones(len(points), np.float32)
-    window = shadow_window(shadow, radius_rad)
-    if len(points) == 0 or window is None:
+    index = np.arange(len(points)) if index is None else index
+    out = np.ones(len(index), np.float32)
+    # work on the part of the map the objects cover, grown by the largest penumbra
+    found = blockers(shadow, radius_rad)
+    if len(index) == 0 or found is None:
         return out
-    r_lo, r_hi, c_lo, c_hi, reach_px = window
-    row, col = light_texels(points, shadow)
     texel = shadow.texel
     bias = 2.0 * texel + 0.003 if bias is None else bias
-    # work on the part of the map the objects cover, grown by the largest penumbra
-    inside = (row >= r_lo - 0.5) & (row < r_hi - 0.5) & (col >= c_lo - 0.5) & (col < c_hi - 0.5)
-    index = np.flatnonzero(inside)
-    if len(index) == 0:
-        return out
-    row, col = row[index], col[index]
-    crop = shadow.depth[r_lo:r_hi, c_lo:c_hi]
-    h, w = crop.shape
-    texels = ((np.round(row).clip(r_lo, r_hi - 1).astype(np.int32) - r_lo) * w
-              + np.round(col).clip(c_lo, c_hi - 1).astype(np.int32) - c_lo)
-    occupied = np.where(crop > 0, crop, np.inf).astype(np.float32)
-    kernel = np.ones((2 * reach_px + 1,) * 2, np.uint8)
-    # nearest blocker within the largest penumbra (in texels) around each receiver
-    blocker = cv2.erode(occupied, kernel).ravel()[texels]
-    p = np.asarray(points, np.float32)[index]
-    m = shadow.transform.astype(np.float32)
-    t = p[:, 0] * m[2, 0] + p[:, 1] * m[2, 1] + p[:, 2] * m[2, 2] + m[2, 3]
-    candidate = np.flatnonzero(np.isfinite(blocker) & (blocker < t - bias))
-    if len(candidate) == 0:
-        return out
-    index, t, blocker, texels = index[candidate], t[candidate], blocker[candidate], texels[
-        candidate]
-    row, col = row[candidate] - r_lo, col[candidate] - c_lo
-    radius = np.maximum((t - blocker) * np.tan(radius_rad), 0.5 * texel) / texel  # texels
-    # every ray lands within reach = floor(radius) + 1 texels of the receiver's texel: where
-    # the window of that reach holds no blocker nearer than the receiver, or only such
-    # blockers, every ray gives the same answer
-    reach = np.floor(radius).astype(np.int64) + 1
-    decided = np.zeros(len(index), bool)
-    for k in range(1, reach_px + 1):
-        chosen = np.flatnonzero(reach == k)
-        if len(chosen) == 0:
-            continue
-        window = np.ones((2 * k + 1,) * 2, np.uint8)
-        near = cv2.erode(occupied, window).ravel()[texels[chosen]]
-        far = cv2.dilate(occupied, window, borderType=cv2.BORDER_CONSTANT,
-                         borderValue=float("inf")).ravel()[texels[chosen]]
-        limit = t[chosen] - bias
-        lit, umbra = near >= limit, far < limit
-        out[index[chosen[umbra]]] = 0.0
-        decided[chosen[lit | umbra]] = True
-    sampled = np.flatnonzero(~decided)
-    if len(sampled) == 0:
-        return out
-    index, t, row, col, radius = (index[sampled], t[sampled], row[sampled], col[sampled],
-                                  radius[sampled])
-    offsets = disk_pattern()
-    rr = np.round(row[:, None] + radius[:, None] * offsets[None, :, 1]).astype(np.int32)
-    cc = np.round(col[:, None] + radius[:, None] * offsets[None, :, 0]).astype(np.int32)
-    valid = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
-    first = occupied.ravel()[np.where(valid, rr * w + cc, 0)]
-    blocked = valid & (first < t[:, None] - bias)
-    out[index] = 1.0 - blocked.mean(axis=1)
+    h, w = shadow.depth.shape
+    scale = np.array([w / (2 * shadow.half[0]), h / (2 * shadow.half[1])], np.float32)
+    _sample_disk(np.ascontiguousarray(points, np.float32), index,
+                 shadow.transform.astype(np.float32), shadow.half.astype(np.float32), scale,
+                 np.array(found.window[:4], np.int64), found.occupied, found.nearest,
+                 found.farthest, np.float32(bias), float(np.tan(radius_rad)), texel,
+                 disk_pattern(), out)
     return out
+
+
+@numba.njit(cache=True)
+def _sample_disk(points, index, transform, half, scale, window, occupied, nearest, farthest,
+                 bias, tan_radius, texel, offsets, out):
+    """:func:`visibility`'s loop over ``points[index]``: sets ``out`` of those that have a
+    blocker within the largest penumbra (float32 as :func:`light_texels`, the penumbra radius
+    in float64)."""
+    r_lo, r_hi, c_lo, c_hi = window[0], window[1], window[2], window[3]
+    reach_px, h, w = nearest.shape
+    m, flat = transform, occupied.ravel()
+    for i in range(len(index)):
+        p0, p1, p2 = points[index[i], 0], points[index[i], 1], points[index[i], 2]
+        x = p0 * m[0, 0] + p1 * m[0, 1] + p2 * m[0, 2] + m[0, 3]
+        y = p0 * m[1, 0] + p1 * m[1, 1] + p2 * m[1, 2] + m[1, 3]
+        col = (x + half[0]) * scale[0] - np.float32(0.5)
+        row = (y + half[1]) * scale[1] - np.float32(0.5)
+        if not (row >= r_lo - 0.5 and row < r_hi - 0.5 and col >= c_lo - 0.5
+                and col < c_hi - 0.5):
+            continue
+        r = min(max(int(np.rint(row)), r_lo), r_hi - 1) - r_lo
+        c = min(max(int(np.rint(col)), c_lo), c_hi - 1) - c_lo
+        blocker = nearest[reach_px - 1, r, c]
+        t = p0 * m[2, 0] + p1 * m[2, 1] + p2 * m[2, 2] + m[2, 3]
+        limit = t - bias
+        if not (np.isfinite(blocker) and blocker < limit):
+            continue
+        radius = max(np.float64(t - blocker) * tan_radius, 0.5 * texel) / texel  # texels
+        reach = int(np.floor(radius)) + 1
+        if reach <= reach_px:
+            if nearest[reach - 1, r, c] >= limit:
+                continue
+            if farthest[reach - 1, r, c] < limit:
+                out[i] = 0.0
+                continue
+        rel_row, rel_col = np.float64(row) - r_lo, np.float64(col) - c_lo
+        hits = 0
+        for k in range(len(offsets)):
+            rr = int(np.rint(rel_row + radius * offsets[k, 1]))
+            cc = int(np.rint(rel_col + radius * offsets[k, 0]))
+            # no branch on where a ray lands (which varies from ray to ray): faster
+            valid = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
+            hits += valid & (flat[rr * w + cc if valid else 0] < limit)
+        out[i] = 1.0 - hits / len(offsets)
 
 
 @dataclass
@@ -212,15 +264,15 @@ class Receivers:
         (N,) flat image indices of the receivers, tile by tile.
     points
         (N, 3) float32 their camera-frame points (m).
-    tiles
-        (N,) int32 the tile of each receiver.
+    starts
+        (T + 1,) int64: tile ``t``'s receivers are ``starts[t]:starts[t + 1]``.
     corners
         (T, 8, 3) float32 corners of each tile's camera-frame bounding box.
     """
 
     pixels: np.ndarray
     points: np.ndarray
-    tiles: np.ndarray
+    starts: np.ndarray
     corners: np.ndarray
 
 
@@ -240,10 +292,13 @@ def tile_receivers(pixels: np.ndarray, points: np.ndarray, shape: tuple[int, int
     number = np.full(th * tw, -1, np.int32)
     number[np.flatnonzero(seen.ravel())] = np.arange(int(seen.sum()), dtype=np.int32)
     tiles = number[(rows // tile) * tw + cols // tile]
+    order = np.argsort(tiles, kind="stable")
+    starts = np.searchsorted(tiles[order], np.arange(len(lo) + 1))
     corners = np.stack([np.stack([(hi if i & 4 else lo)[:, 0], (hi if i & 2 else lo)[:, 1],
                                   (hi if i & 1 else lo)[:, 2]], axis=1) for i in range(8)],
                        axis=1)
-    return Receivers(pixels, np.asarray(points, np.float32), tiles, corners)
+    return Receivers(np.asarray(pixels)[order], np.asarray(points, np.float32)[order], starts,
+                     corners)
 
 
 def receiver_shadow(receivers: Receivers, shadow: ShadowMap, radius_rad: float,
@@ -252,21 +307,34 @@ def receiver_shadow(receivers: Receivers, shadow: ShadowMap, radius_rad: float,
     the same values as testing every point, computed only on the tiles whose bounding box (its
     corners bound where its points fall, the light transform being affine) covers a texel
     with an object within the largest penumbra; the others see the whole sun."""
-    window = shadow_window(shadow, radius_rad)
-    if window is None or len(receivers.points) == 0:
+    found = blockers(shadow, radius_rad)
+    if found is None or len(receivers.points) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.float32)
-    reach_px = window[4]
+    reach_px = found.window[4]
     near = cv2.dilate((shadow.depth > 0).astype(np.uint8),
                       np.ones((2 * reach_px + 1,) * 2, np.uint8))
     counts = cv2.integral(near)  # (H + 1, W + 1) sums of the texels above and left
-    h, w = near.shape
     row, col = light_texels(receivers.corners.reshape(-1, 3), shadow)
-    row, col = row.reshape(-1, 8), col.reshape(-1, 8)
-    # texels a receiver of the tile can round to, a texel of margin for float rounding
-    r0 = np.clip(np.floor(row.min(axis=1)) - 1, 0, h).astype(np.int64)
-    r1 = np.clip(np.ceil(row.max(axis=1)) + 2, 0, h).astype(np.int64)
-    c0 = np.clip(np.floor(col.min(axis=1)) - 1, 0, w).astype(np.int64)
-    c1 = np.clip(np.ceil(col.max(axis=1)) + 2, 0, w).astype(np.int64)
-    blocked = counts[r1, c1] - counts[r0, c1] - counts[r1, c0] + counts[r0, c0]
-    chosen = np.flatnonzero((blocked > 0)[receivers.tiles])
-    return chosen, visibility(receivers.points[chosen], shadow, radius_rad)
+    chosen = _tile_runs(row.reshape(-1, 8), col.reshape(-1, 8), counts, receivers.starts)
+    return chosen, visibility(receivers.points, shadow, radius_rad, index=chosen)
+
+
+@numba.njit(cache=True)
+def _tile_runs(row, col, counts, starts):
+    """The receivers (indices, tile by tile) of the tiles that the texels with an object near
+    reach: a tile's texels are those its box's corners fall in (at ``row``, ``col`` (T, 8)
+    float32), a texel of margin for float rounding; ``counts`` (H + 1, W + 1) the integral
+    image of the texels with an object near, ``starts`` (T + 1,) the tiles' runs."""
+    h, w = counts.shape[0] - 1, counts.shape[1] - 1
+    chosen = np.empty(starts[-1], np.int64)
+    count = 0
+    for t in range(len(row)):
+        r0 = int(min(max(np.floor(row[t].min()) - 1, 0), h))
+        r1 = int(min(max(np.ceil(row[t].max()) + 2, 0), h))
+        c0 = int(min(max(np.floor(col[t].min()) - 1, 0), w))
+        c1 = int(min(max(np.ceil(col[t].max()) + 2, 0), w))
+        if counts[r1, c1] - counts[r0, c1] - counts[r1, c0] + counts[r0, c0] > 0:
+            for i in range(starts[t], starts[t + 1]):
+                chosen[count] = i
+                count += 1
+    return chosen[:count]

@@ -3,7 +3,10 @@ later process pays for them: ``python -m kgdata.render.warm`` (``bash .ci/setup`
 
 :func:`~kgdata.render.shading.shade` and :mod:`kgdata.render.composite`'s
 :func:`~kgdata.render.composite.composite`, :func:`~kgdata.render.composite.darkened` and
-:func:`~kgdata.render.composite.nocs_map` are run once on a 2 x 2 window. Each hands its kernel
+:func:`~kgdata.render.composite.nocs_map` are run once on a 2 x 2 window,
+:func:`~kgdata.render.shadows.receiver_shadow` on a 2 x 2 image's receivers under a 2 x 2
+shadow map (through :func:`~kgdata.render.shadows.visibility`) and
+:func:`~kgdata.render.contact.table_occlusion` on a triangle's foot. Each hands its kernel
 contiguous arrays of the dtypes a frame has (float32, and the ids as the instance pass gives
 them, uint8), whatever it is given, so these calls cache the signatures every frame uses. A
 second run loads them from the cache and compiles nothing.
@@ -16,12 +19,14 @@ import numpy as np
 from kgdata.compiled import compile_seconds, warm_up
 from kgdata.render.camera import Intrinsics, pixel_rays
 from kgdata.render.composite import composite, darkened, nocs_map
+from kgdata.render.contact import Footprint, table_occlusion
 from kgdata.render.shading import Lighting, shade
+from kgdata.render.shadows import ShadowMap, receiver_shadow, tile_receivers
 
 
 def warm() -> float:
-    """Shade, composite, darken and map a 2 x 2 window once; returns the seconds spent compiling
-    (0.0 when cached)."""
+    """Shade, composite, darken and map a 2 x 2 window, shadow and occlude a point once; returns
+    the seconds spent compiling (0.0 when cached)."""
     compiled = compile_seconds()
     ids = np.array([[1, 0], [0, 1]], np.uint8)
     normals = np.full((2, 2, 4), 255, np.uint8)
@@ -37,6 +42,11 @@ def warm() -> float:
     composite(normals[..., :3].copy(), depth, shaded, normals[..., 3], ids, depth, ids, depth)
     nocs_map(ids, depth, [np.eye(4)], intrinsics)
     darkened(normals[..., :3].copy(), (0, 0, 2, 2), depth, 0.9)
+    receivers = tile_receivers(np.arange(4), np.tile([0.0, 0.0, 1.0], (4, 1)), (2, 2))
+    receiver_shadow(receivers, ShadowMap(np.full((2, 2), 0.5, np.float32), np.eye(4),
+                                         np.ones(2)), 0.01)
+    table_occlusion(np.zeros((1, 2)), Footprint(np.array([[0.0, 0.0], [0.01, 0.0], [0.0, 0.01]]),
+                                                0.005, 0.02))
     return compile_seconds() - compiled
 
 

@@ -115,3 +115,32 @@ def test_the_ring_on_the_backgrounds_grid_is_the_ring_computed_per_frame():
             first = table_occlusion(grid.coords, foot)
             np.testing.assert_array_equal(first, _reference_table_occlusion(grid.coords, foot))
             np.testing.assert_array_equal(first, table_occlusion(grid.coords, foot))
+
+
+def test_the_distance_at_the_points_is_scipys_distance_transform():
+    """The distance the ring is read from, computed at the points only, equals scipy's exact
+    distance transform of the whole grid, bit for bit, for random footprints (tiny, thin, large,
+    at the grid's edges), at the centre of every cell."""
+    import cv2
+    from scipy.ndimage import distance_transform_edt
+
+    from kgdata.render.contact import _outline_distance
+
+    rng = np.random.default_rng(11)
+    lo, cell = np.array([0.1, -0.2]), 0.002
+    for _ in range(200):
+        size = int(rng.integers(3, 258))
+        corners = rng.uniform(0, size - 1, (int(rng.integers(1, 12)), 2))
+        if rng.random() < 0.3:
+            corners = corners * rng.uniform(0.01, 0.3) + rng.uniform(0, 0.6 * size, 2)
+        hull = cv2.convexHull(corners.astype(np.float32)).reshape(-1, 2)
+        inside = np.ones((size, size), np.uint8)
+        cv2.fillConvexPoly(inside, np.round(hull).astype(np.int32).clip(0, size - 1), 0)
+        expected = distance_transform_edt(inside).astype(np.float32) * np.float32(cell)
+        rows = np.round(hull[:, 1]).clip(0, size - 1)  # the fill stays within its corners'
+        ys, xs = np.mgrid[0:size, 0:size]
+        points = lo + (np.column_stack([xs.ravel(), ys.ravel()]) + 0.5) * cell
+        near, distance = _outline_distance(points, lo, cell, inside, int(rows.min()),
+                                            int(rows.max()))
+        np.testing.assert_array_equal(near, np.arange(size * size))
+        np.testing.assert_array_equal(distance, expected.ravel())

@@ -1,5 +1,5 @@
 """``kgdata.render.shadows``: a cube's shadow matches the analytic polygon; visibility equals
-sampling every ray."""
+sampling every ray (of all the points or of some)."""
 
 from __future__ import annotations
 
@@ -126,4 +126,34 @@ def test_shadow_visibility_equals_sampling_every_ray():
                 hits += 0 <= rr < 60 and 0 <= cc < 80 and occupied[rr, cc] < t - bias
             expected[i] = 1.0 - hits / len(disk_pattern())
         assert np.allclose(got, expected, atol=1e-6), radius_rad
+        some = rng.choice(len(points), 500, replace=False)
+        np.testing.assert_array_equal(visibility(points, shadow, radius_rad, index=some),
+                                      got[some])
         assert 0 < (got == 0).sum() and 0 < ((got > 0) & (got < 1)).sum()
+
+
+def test_receiver_shadow_is_visibility_of_every_receiver():
+    """:func:`receiver_shadow` on tiled receivers (an image's pixels, some without depth)
+    gives each receiver it returns its :func:`visibility`, every receiver once; the ones it
+    leaves out see the whole sun."""
+    from kgdata.render.shadows import ShadowMap, receiver_shadow, tile_receivers, visibility
+
+    rng = np.random.default_rng(5)
+    depth = np.zeros((60, 80), np.float32)
+    depth[10:28, 12:32], depth[30:44, 40:65] = 0.30, 0.45
+    shadow = ShadowMap(depth, np.eye(4), np.array([0.4, 0.3]))
+    h, w = 90, 120  # the image: a table under the map, its rows and columns along y and x
+    rows, cols = np.mgrid[0:h, 0:w]
+    points = np.column_stack([cols.ravel() / w * 0.8 - 0.4, rows.ravel() / h * 0.6 - 0.3,
+                              0.6 + 0.1 * rng.random(h * w)]).astype(np.float32)
+    pixels = np.flatnonzero(rng.random(h * w) < 0.9)
+    receivers = tile_receivers(pixels, points[pixels], (h, w))
+    np.testing.assert_array_equal(np.sort(receivers.pixels), pixels)
+    for radius_rad in (0.0, np.radians(1.5)):
+        chosen, values = receiver_shadow(receivers, shadow, radius_rad)
+        assert len(np.unique(chosen)) == len(chosen) < len(pixels)
+        every = visibility(receivers.points, shadow, radius_rad)
+        np.testing.assert_array_equal(values, every[chosen])
+        left_out = np.ones(len(pixels), bool)
+        left_out[chosen] = False
+        assert (every[left_out] == 1.0).all() and (values < 1.0).any()
