@@ -24,9 +24,13 @@ from __future__ import annotations
 import functools
 
 import cv2
+import numba
 import numpy as np
 
+from kgdata.compiled import listen
 from kgdata.config import SensorConfig
+
+listen()  # count this process's compilations of the kernels below
 
 #: Side (px) of the blocks :func:`noise_level` compares.
 NOISE_BLOCK_PX = 8
@@ -93,7 +97,7 @@ def blur_level(color: np.ndarray, mask: np.ndarray) -> float | None:
     grey = cv2.cvtColor(color, cv2.COLOR_RGB2GRAY)
     inner = cv2.erode(mask.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
     edges = (cv2.Canny(grey, 30, 90) > 0) & inner
-    if edges.sum() < MIN_EDGE_PX:
+    if np.count_nonzero(edges) < MIN_EDGE_PX:
         return None
     level = grey.astype(np.float32)
     rows, cols = np.nonzero(edges)
@@ -170,14 +174,28 @@ def sensor_noise(rng: np.random.Generator, region: np.ndarray) -> np.ndarray:
     farther out.
     """
     reach = cv2.dilate(region.astype(np.uint8), np.ones((2 * _NOISE_REACH + 1,) * 2, np.uint8))
-    drawn = np.flatnonzero(reach)
-    luma = rng.standard_normal((len(drawn), 1), dtype=np.float32)
-    chroma = rng.standard_normal((len(drawn), 3), dtype=np.float32)
-    field = np.zeros((region.size, 3), np.float32)
-    field[drawn] = (1.0 - CHROMA_SHARE) * luma + CHROMA_SHARE * chroma
+    drawn = np.count_nonzero(reach)
+    luma = rng.standard_normal((drawn, 1), dtype=np.float32)
+    chroma = rng.standard_normal((drawn, 3), dtype=np.float32)
+    field = np.zeros(region.shape + (3,), np.float32)
+    _scatter_noise(reach, luma, chroma, np.float32(1.0 - CHROMA_SHARE), np.float32(CHROMA_SHARE),
+                   field)
     size = 2 * _NOISE_REACH + 1
-    return cv2.GaussianBlur(field.reshape(region.shape + (3,)), (size, size),
-                            NOISE_CORRELATION_PX)
+    return cv2.GaussianBlur(field, (size, size), NOISE_CORRELATION_PX)
+
+
+@numba.njit(cache=True)
+def _scatter_noise(reach, luma, chroma, luma_share, chroma_share, field):
+    """``field[reach] = luma_share · luma + chroma_share · chroma`` (float32), the draws in the
+    order of ``reach``'s (H, W) nonzero pixels; writes (H, W, 3) ``field``."""
+    height, width = reach.shape
+    n = 0
+    for y in range(height):
+        for x in range(width):
+            if reach[y, x]:
+                for c in range(3):
+                    field[y, x, c] = luma_share * luma[n, 0] + chroma_share * chroma[n, c]
+                n += 1
 
 
 @functools.lru_cache(maxsize=1)
@@ -207,14 +225,11 @@ def apply_sensor(color: np.ndarray, region: np.ndarray, config: SensorConfig, no
     r0, c0 = max(rows[0] - 16, 0) // 8 * 8, max(cols[0] - 16, 0) // 8 * 8
     r1, c1 = min(rows[-1] + 17, h), min(cols[-1] + 17, w)
     box = (slice(r0, r1), slice(c0, c1))
-    part, inside = color[box], region[box]
+    # the kernels below take contiguous arrays only (one compiled signature each)
+    part, inside = color[box], np.ascontiguousarray(region[box])
     grown = cv2.dilate(inside.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
-    # masked in place (``where=``) rather than gathered and scattered: the same float32
-    # operations on the same pixels, a third of the time
-    inside3, grown3 = inside[..., None], grown[..., None]
-    out = part.astype(np.float32)
     gain = rng.uniform(*config.gain, 3).astype(np.float32)
-    np.multiply(out, gain, out=out, where=inside3)
+    out = _gained(np.ascontiguousarray(color), r0, c0, inside, gain)
     amount = 0.0
     if config.blur == "measure":
         rendered = blur_level(part, grown)
@@ -222,14 +237,13 @@ def apply_sensor(color: np.ndarray, region: np.ndarray, config: SensorConfig, no
     else:
         sigma = float(rng.uniform(*config.blur_px))
     if sigma > 0.05:
-        np.copyto(out, cv2.GaussianBlur(out, (0, 0), sigma), where=grown3)
+        _take(out, cv2.GaussianBlur(out, (0, 0), sigma), grown)
     if amount > 0.01:
-        np.copyto(out, unsharp(out, amount), where=grown3)
+        _take(out, unsharp(out, amount), grown)
+    field, scale = np.zeros((0, 0, 3), np.float32), np.float32(0.0)
     if config.noise == "measure" and noise > 0:
-        field = sensor_noise(rng, inside)
-        np.multiply(field, noise / _unit_noise_level(), out=field)
-        np.add(out, field, out=out, where=inside3)
-    result = np.clip(np.round(out), 0, 255).astype(np.uint8)
+        field, scale = sensor_noise(rng, inside), np.float32(noise / _unit_noise_level())
+    result = _quantized(out, field, scale, inside)
     if config.jpeg_quality is not None:
         quality = int(rng.integers(config.jpeg_quality[0], config.jpeg_quality[1] + 1))
         ok, data = cv2.imencode(".jpg", cv2.cvtColor(result, cv2.COLOR_RGB2BGR),
@@ -238,5 +252,67 @@ def apply_sensor(color: np.ndarray, region: np.ndarray, config: SensorConfig, no
             decoded = cv2.cvtColor(cv2.imdecode(data, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
             result[grown] = decoded[grown]
     final = color.copy()
-    np.copyto(final[box], result, where=grown3)
+    _paste(final, r0, c0, result, grown)
     return final
+
+
+# The per-pixel steps of :func:`apply_sensor` as loops over its box: numpy's masked forms
+# (``where=`` with a mask broadcast over the channels) cost ten times as much; the same
+# float32 operations in the same order.
+
+
+@numba.njit(cache=True)
+def _gained(color, top, left, inside, gain):
+    """(h, w, 3) float32 of the (H, W, 3) uint8 ``color``'s box at (``top``, ``left``) the
+    shape of ``inside`` (h, w) bool, times the (3,) float32 ``gain`` on ``inside``."""
+    height, width = inside.shape
+    out = np.empty((height, width, 3), np.float32)
+    for y in range(height):
+        for x in range(width):
+            for c in range(3):
+                value = np.float32(color[top + y, left + x, c])
+                out[y, x, c] = value * gain[c] if inside[y, x] else value
+    return out
+
+
+@numba.njit(cache=True)
+def _take(out, source, mask):
+    """``out[mask] = source[mask]``: (h, w, 3) float32 ``out`` and ``source``, (h, w) bool
+    ``mask``."""
+    height, width = mask.shape
+    for y in range(height):
+        for x in range(width):
+            if mask[y, x]:
+                for c in range(3):
+                    out[y, x, c] = source[y, x, c]
+
+
+@numba.njit(cache=True)
+def _quantized(out, field, scale, inside):
+    """(h, w, 3) uint8 ``clip(round(out + scale · field on inside), 0, 255)``: ``out``,
+    ``field`` (h, w, 3) float32 (an empty ``field``: no noise), ``scale`` float32, ``inside``
+    (h, w) bool."""
+    height, width = inside.shape
+    noisy = field.size > 0
+    result = np.empty((height, width, 3), np.uint8)
+    for y in range(height):
+        for x in range(width):
+            for c in range(3):
+                value = out[y, x, c]
+                if noisy and inside[y, x]:
+                    value = value + field[y, x, c] * scale
+                value = np.rint(value)
+                result[y, x, c] = min(max(value, np.float32(0.0)), np.float32(255.0))
+    return result
+
+
+@numba.njit(cache=True)
+def _paste(final, top, left, result, mask):
+    """``final[box][mask] = result[mask]``, the box at (``top``, ``left``) of (H, W, 3) uint8
+    ``final`` the shape of (h, w) bool ``mask``; ``result`` (h, w, 3) uint8."""
+    height, width = mask.shape
+    for y in range(height):
+        for x in range(width):
+            if mask[y, x]:
+                for c in range(3):
+                    final[top + y, left + x, c] = result[y, x, c]

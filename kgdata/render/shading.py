@@ -37,7 +37,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
-import cv2
 import numba
 import numpy as np
 
@@ -192,15 +191,54 @@ def coverage_fill(ids: np.ndarray, depth: np.ndarray, alpha: np.ndarray,
     pass (3x3 neighbourhood), for shading anti-aliased edges.
 
     ids, depth: (H, W) instance pass; alpha: (H, W) uint8 coverage. Returns (H, W) uint8 ids
-    and (H, W) float32 depth, equal to the inputs wherever ``ids > 0``.
+    and (H, W) float32 depth, equal to the inputs wherever ``ids > 0``; on a pixel without an
+    object but with coverage, the largest index and the nearest object depth of its
+    neighbourhood (with no object near, its depth stays, or on the border of the image
+    becomes the largest float32).
     """
-    kernel = np.ones((3, 3), np.uint8)
-    edge = (ids == 0) & (alpha > 0)
-    grown_ids = cv2.dilate(ids, kernel)
-    out_ids = np.where(edge, grown_ids, ids).astype(np.uint8)
-    nearest = -cv2.dilate(np.where(ids > 0, -depth, -np.inf).astype(np.float32), kernel)
-    out_depth = np.where(edge & np.isfinite(nearest), nearest, depth).astype(np.float32)
+    ids, depth = _read_only(ids, np.uint8), _read_only(depth, np.float32)
+    out_ids, out_depth = ids.copy(), depth.copy()
+    _fill_edges(ids, depth, _read_only(alpha, np.uint8), out_ids, out_depth)
     return out_ids, out_depth
+
+
+def _read_only(array: np.ndarray, dtype=None) -> np.ndarray:
+    """A C-contiguous read-only view of ``array`` (a copy where it is not contiguous or not of
+    ``dtype``), as the kernels here are handed their inputs: numba compiles a signature for
+    read-only arrays apart from writable ones, and frames pass either (the camera's rays are
+    read-only, a window of them a writable copy), so one signature serves all and
+    :mod:`kgdata.render.warm` caches it."""
+    view = np.ascontiguousarray(array, dtype).view()
+    view.flags.writeable = False
+    return view
+
+
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+@numba.njit(cache=True)
+def _fill_edges(ids, depth, alpha, out_ids, out_depth):
+    """:func:`coverage_fill`'s loop: writes the edge pixels of ``out_ids``, ``out_depth``
+    (copies of ``ids``, ``depth``)."""
+    height, width = ids.shape
+    for y in range(height):
+        for x in range(width):
+            if ids[y, x] != 0 or alpha[y, x] == 0:
+                continue
+            grown, nearest = ids[y, x], np.float32(np.inf)
+            for row in range(max(y - 1, 0), min(y + 2, height)):
+                for col in range(max(x - 1, 0), min(x + 2, width)):
+                    index = ids[row, col]
+                    if index > 0:
+                        grown = max(grown, index)
+                        nearest = min(nearest, depth[row, col])
+            if nearest == np.inf and (y in (0, height - 1) or x in (0, width - 1)):
+                # as the cv2.dilate of the negated depths this loop replaced: it padded the
+                # border with the lowest finite float32, not -inf
+                nearest = np.float32(_FLOAT32_MAX)
+            out_ids[y, x] = grown
+            if nearest < np.inf:
+                out_depth[y, x] = nearest
 
 
 def shade(normals_rgba: np.ndarray, albedo_rgba: np.ndarray, ids: np.ndarray,
@@ -236,16 +274,16 @@ def shade(normals_rgba: np.ndarray, albedo_rgba: np.ndarray, ids: np.ndarray,
     """
     f32 = np.float32
     sun_direction, sun_irradiance, sun_tone = lighting.sun
-    visible = (np.ones(ids.shape, f32) if sun_visibility is None
-               else np.ascontiguousarray(sun_visibility, f32))
-    ambient_seen = (np.ones(ids.shape, f32) if ambient_visibility is None
-                    else np.ascontiguousarray(ambient_visibility, f32))
+    visible = _read_only(np.ones(ids.shape, f32) if sun_visibility is None
+                         else sun_visibility, f32)
+    ambient_seen = _read_only(np.ones(ids.shape, f32) if ambient_visibility is None
+                              else ambient_visibility, f32)
     points = lighting.points
     out = np.zeros(ids.shape + (3,), f32)
-    _shade_pixels(np.ascontiguousarray(normals_rgba), np.ascontiguousarray(albedo_rgba),
-                  np.ascontiguousarray(ids), np.ascontiguousarray(depth, f32),
-                  np.ascontiguousarray(rays, f32), rotations.astype(f32), tints.astype(f32),
-                  roughness.astype(f32), metallic.astype(f32), f32(lighting.ambient),
+    _shade_pixels(_read_only(normals_rgba), _read_only(albedo_rgba), _read_only(ids),
+                  _read_only(depth, f32), _read_only(rays, f32), rotations.astype(f32),
+                  tints.astype(f32), roughness.astype(f32), metallic.astype(f32),
+                  f32(lighting.ambient),
                   np.asarray(lighting.up, f32), f32(lighting.ground),
                   (-np.asarray(sun_direction)).astype(f32), f32(sun_irradiance),
                   np.asarray(sun_tone, f32), visible, ambient_seen, f32(lighting.knee),
@@ -285,9 +323,23 @@ def tone_curve(value, knee):
 @numba.njit(cache=True, inline="always")
 def _hemisphere(ambient, up, ground, direction):
     """The ambient light arriving along the unit ``direction`` (:class:`Lighting`)."""
-    facing = direction[0] * up[0] + direction[1] * up[1] + direction[2] * up[2]
+    return _hemisphere_along(ambient, up, ground, direction[0], direction[1], direction[2])
+
+
+@numba.njit(cache=True, inline="always")
+def _hemisphere_along(ambient, up, ground, x, y, z):
+    """:func:`_hemisphere` of the direction (``x``, ``y``, ``z``)."""
+    facing = x * up[0] + y * up[1] + z * up[2]
     return ambient * np.float32(0.5) * ((np.float32(1.0) + facing)
                                         + ground * (np.float32(1.0) - facing))
+
+
+@numba.njit(cache=True, inline="always")
+def _albedo(level, alpha, tint):
+    """Linear albedo of one channel: the premultiplied display ``level`` (uint8) over the
+    coverage ``alpha`` (float32, at least 1), times ``tint`` (float32)."""
+    value = min(level / alpha, np.float32(1.0))
+    return _srgb_decode(min(max(value * tint, np.float32(0.0)), np.float32(1.0)))
 
 
 @numba.njit(cache=True)
@@ -295,57 +347,74 @@ def _shade_pixels(normals_rgba, albedo_rgba, ids, depth, rays, rotations, tints,
                   metallic, ambient, up, ground, sun_toward, sun_irradiance, sun_tone,
                   sun_visibility, ambient_visibility, knee, point_positions, point_irradiance,
                   point_tones, out):
-    """:func:`shade`'s loop over the pixels (float32 throughout); writes ``out``."""
+    """:func:`shade`'s loop over the pixels (float32 throughout); writes ``out``.
+
+    Vectors are held as scalars (3-element arrays cost a memory round trip per operation)."""
     height, width = ids.shape
-    lights = 1 + len(point_irradiance)
-    normal, view, base, tone = (np.empty(3, np.float32), np.empty(3, np.float32),
-                                np.empty(3, np.float32), np.empty(3, np.float32))
-    toward, half, color = np.empty(3, np.float32), np.empty(3, np.float32), np.empty(3, np.float32)
-    diffuse, specular, mirror = (np.empty(3, np.float32), np.empty(3, np.float32),
-                                 np.empty(3, np.float32))
+    f1, f0 = np.float32(1.0), np.float32(0.0)
+    # the albedo of every level of a fully covered pixel (most are), per object and channel:
+    # 256 decodes an object instead of three a pixel
+    opaque = np.empty((len(tints), 3, 256), np.float32)
+    for k in range(len(tints)):
+        for i in range(3):
+            for level in range(256):
+                opaque[k, i, level] = _albedo(np.uint8(level), np.float32(255.0), tints[k, i])
     for y in range(height):
         for x in range(width):
             k = np.int64(ids[y, x]) - 1
             if k < 0:
                 continue
             scale = np.float32(2.0) / np.float32(max(normals_rgba[y, x, 3], 1))
-            local0 = normals_rgba[y, x, 0] * scale - np.float32(1.0)
-            local1 = normals_rgba[y, x, 1] * scale - np.float32(1.0)
-            local2 = normals_rgba[y, x, 2] * scale - np.float32(1.0)
-            for i in range(3):
-                normal[i] = (rotations[k, i, 0] * local0 + rotations[k, i, 1] * local1
-                             + rotations[k, i, 2] * local2)
-            length = max(np.sqrt(normal[0]**2 + normal[1]**2 + normal[2]**2), np.float32(1e-6))
-            normal /= length
+            local0 = normals_rgba[y, x, 0] * scale - f1
+            local1 = normals_rgba[y, x, 1] * scale - f1
+            local2 = normals_rgba[y, x, 2] * scale - f1
+            n0 = rotations[k, 0, 0] * local0 + rotations[k, 0, 1] * local1 + rotations[
+                k, 0, 2] * local2
+            n1 = rotations[k, 1, 0] * local0 + rotations[k, 1, 1] * local1 + rotations[
+                k, 1, 2] * local2
+            n2 = rotations[k, 2, 0] * local0 + rotations[k, 2, 1] * local1 + rotations[
+                k, 2, 2] * local2
+            length = max(np.sqrt(n0**2 + n1**2 + n2**2), np.float32(1e-6))
+            n0, n1, n2 = n0 / length, n1 / length, n2 / length
             px, py, pz = rays[y, x, 0] * depth[y, x], rays[y, x, 1] * depth[y, x], rays[
                 y, x, 2] * depth[y, x]
             length = max(np.sqrt(px * px + py * py + pz * pz), np.float32(1e-6))
-            view[0], view[1], view[2] = -px / length, -py / length, -pz / length
-            if normal[0] * view[0] + normal[1] * view[1] + normal[2] * view[2] < 0:
-                normal *= np.float32(-1.0)
-            alpha = np.float32(max(albedo_rgba[y, x, 3], 1))
-            for i in range(3):
-                value = min(albedo_rgba[y, x, i] / alpha, np.float32(1.0))
-                base[i] = _srgb_decode(min(max(value * tints[k, i], np.float32(0.0)),
-                                           np.float32(1.0)))
+            v0, v1, v2 = -px / length, -py / length, -pz / length
+            if n0 * v0 + n1 * v1 + n2 * v2 < 0:
+                n0, n1, n2 = n0 * np.float32(-1.0), n1 * np.float32(-1.0), n2 * np.float32(-1.0)
+            coverage = albedo_rgba[y, x, 3]
+            if coverage == 255:
+                b0, b1, b2 = (opaque[k, 0, albedo_rgba[y, x, 0]],
+                              opaque[k, 1, albedo_rgba[y, x, 1]],
+                              opaque[k, 2, albedo_rgba[y, x, 2]])
+            else:
+                alpha = np.float32(max(coverage, 1))
+                b0 = _albedo(albedo_rgba[y, x, 0], alpha, tints[k, 0])
+                b1 = _albedo(albedo_rgba[y, x, 1], alpha, tints[k, 1])
+                b2 = _albedo(albedo_rgba[y, x, 2], alpha, tints[k, 2])
             rough, metal = roughness[k], metallic[k]
             occlusion = ambient_visibility[y, x]
-            sky = _hemisphere(ambient, up, ground, normal) * occlusion
-            seen = normal[0] * view[0] + normal[1] * view[1] + normal[2] * view[2]
-            for i in range(3):
-                mirror[i] = np.float32(2.0) * seen * normal[i] - view[i]
-            mirrored_sky = _hemisphere(ambient, up, ground, mirror) * occlusion
-            exponent = np.float32(8.0) + np.float32(120.0) * (np.float32(1.0) - rough)
-            for i in range(3):  # the material's response, the same for every light
-                diffuse[i] = base[i] * (np.float32(1.0) - np.float32(0.8) * metal)
-                specular[i] = (np.float32(0.5) * (np.float32(1.0) - rough)) * (
-                    (np.float32(1.0) - metal) + metal * base[i])
-                color[i] = diffuse[i] * sky + np.float32(0.8) * metal * base[i] * mirrored_sky
-            for light in range(lights):
+            sky = _hemisphere_along(ambient, up, ground, n0, n1, n2) * occlusion
+            seen = n0 * v0 + n1 * v1 + n2 * v2
+            mirrored_sky = _hemisphere_along(
+                ambient, up, ground, np.float32(2.0) * seen * n0 - v0,
+                np.float32(2.0) * seen * n1 - v1, np.float32(2.0) * seen * n2 - v2) * occlusion
+            exponent = np.float32(8.0) + np.float32(120.0) * (f1 - rough)
+            # the material's response, the same for every light
+            scatter = f1 - np.float32(0.8) * metal
+            d0, d1, d2 = b0 * scatter, b1 * scatter, b2 * scatter
+            gloss = np.float32(0.5) * (f1 - rough)
+            s0 = gloss * ((f1 - metal) + metal * b0)
+            s1 = gloss * ((f1 - metal) + metal * b1)
+            s2 = gloss * ((f1 - metal) + metal * b2)
+            c0 = d0 * sky + np.float32(0.8) * metal * b0 * mirrored_sky
+            c1 = d1 * sky + np.float32(0.8) * metal * b1 * mirrored_sky
+            c2 = d2 * sky + np.float32(0.8) * metal * b2 * mirrored_sky
+            for light in range(1 + len(point_irradiance)):
                 if light == 0:
-                    toward[:] = sun_toward
+                    t0, t1, t2 = sun_toward[0], sun_toward[1], sun_toward[2]
                     irradiance = sun_irradiance * sun_visibility[y, x]
-                    tone[:] = sun_tone
+                    tone0, tone1, tone2 = sun_tone[0], sun_tone[1], sun_tone[2]
                 else:
                     j = light - 1
                     ox = point_positions[j, 0] - px
@@ -353,25 +422,22 @@ def _shade_pixels(normals_rgba, albedo_rgba, ids, depth, rays, rotations, tints,
                     oz = point_positions[j, 2] - pz
                     distance2 = ox * ox + oy * oy + oz * oz
                     distance = np.sqrt(distance2)
-                    toward[0], toward[1], toward[2] = ox / distance, oy / distance, oz / distance
+                    t0, t1, t2 = ox / distance, oy / distance, oz / distance
                     irradiance = point_irradiance[j] / distance2
-                    tone[:] = point_tones[j]
-                cosine = max(normal[0] * toward[0] + normal[1] * toward[1]
-                             + normal[2] * toward[2], np.float32(0.0))
-                for i in range(3):
-                    half[i] = toward[i] + view[i]
-                length = max(np.sqrt(half[0]**2 + half[1]**2 + half[2]**2), np.float32(1e-6))
-                highlight = np.float32(0.0)
+                    tone0, tone1, tone2 = point_tones[j, 0], point_tones[j, 1], point_tones[j, 2]
+                cosine = max(n0 * t0 + n1 * t1 + n2 * t2, f0)
+                h0, h1, h2 = t0 + v0, t1 + v1, t2 + v2
+                length = max(np.sqrt(h0**2 + h1**2 + h2**2), np.float32(1e-6))
+                highlight = f0
                 if cosine > 0:
-                    highlight = max((normal[0] * half[0] + normal[1] * half[1]
-                                     + normal[2] * half[2]) / length, np.float32(0.0)) ** exponent
-                for i in range(3):
-                    color[i] += tone[i] * irradiance * (diffuse[i] * cosine
-                                                        + specular[i] * highlight)
-            peak = max(color[0], color[1], color[2])
-            scale = np.float32(1.0)
-            if knee < np.float32(1.0) and peak > knee:  # else a clip, per channel
+                    highlight = max((n0 * h0 + n1 * h1 + n2 * h2) / length, f0) ** exponent
+                c0 += tone0 * irradiance * (d0 * cosine + s0 * highlight)
+                c1 += tone1 * irradiance * (d1 * cosine + s1 * highlight)
+                c2 += tone2 * irradiance * (d2 * cosine + s2 * highlight)
+            peak = max(c0, c1, c2)
+            scale = f1
+            if knee < f1 and peak > knee:  # else a clip, per channel
                 scale = tone_curve(peak, knee) / peak
-            for i in range(3):
-                out[y, x, i] = _srgb_encode(min(max(color[i] * scale, np.float32(0.0)),
-                                                np.float32(1.0)))
+            out[y, x, 0] = _srgb_encode(min(max(c0 * scale, f0), f1))
+            out[y, x, 1] = _srgb_encode(min(max(c1 * scale, f0), f1))
+            out[y, x, 2] = _srgb_encode(min(max(c2 * scale, f0), f1))

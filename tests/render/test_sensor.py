@@ -29,6 +29,52 @@ def test_sensor_look_stays_on_the_objects_and_matches_the_measured_noise():
     assert out[region].std() > 1.0
 
 
+def test_sensor_look_is_the_masked_steps_it_defines():
+    """apply_sensor's loops give numpy's masked steps bit for bit, and draw what they draw: the
+    gain on the region, the blur on it grown by 2 px, the noise (drawn on the region grown by
+    the kernel's reach, in pixel order) on the region, rounded and clipped, then the JPEG round
+    trip, kept on the grown region. The region reaches within 16 px of every border, so the
+    box apply_sensor works on is the whole image."""
+    from kgdata.render.sensor import (
+        _NOISE_REACH,
+        CHROMA_SHARE,
+        NOISE_CORRELATION_PX,
+        _unit_noise_level,
+        apply_sensor,
+    )
+
+    image = np.random.default_rng(3).integers(0, 256, (64, 72, 3), dtype=np.uint8)
+    region = np.zeros((64, 72), bool)
+    region[12:52, 10:62] = cv2.circle(np.zeros((40, 52), np.uint8), (26, 20), 19, 1, -1) > 0
+    config = SensorConfig(blur="draw", blur_px=(0.6, 1.4), jpeg_quality=(70, 90))
+    rng = np.random.default_rng(1)
+    got = apply_sensor(image, region, config, 3.0, rng)
+
+    draws = np.random.default_rng(1)
+    out = image.astype(np.float32)
+    out[region] *= draws.uniform(*config.gain, 3).astype(np.float32)
+    grown = cv2.dilate(region.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    out[grown] = cv2.GaussianBlur(out, (0, 0), float(draws.uniform(*config.blur_px)))[grown]
+    size = 2 * _NOISE_REACH + 1
+    reach = np.flatnonzero(cv2.dilate(region.astype(np.uint8), np.ones((size, size), np.uint8)))
+    luma = draws.standard_normal((len(reach), 1), dtype=np.float32)
+    chroma = draws.standard_normal((len(reach), 3), dtype=np.float32)
+    field = np.zeros((region.size, 3), np.float32)
+    field[reach] = (1.0 - CHROMA_SHARE) * luma + CHROMA_SHARE * chroma
+    field = cv2.GaussianBlur(field.reshape(region.shape + (3,)), (size, size),
+                             NOISE_CORRELATION_PX)
+    out[region] += field[region] * np.float32(3.0 / _unit_noise_level())
+    result = np.clip(np.round(out), 0, 255).astype(np.uint8)
+    quality = int(draws.integers(config.jpeg_quality[0], config.jpeg_quality[1] + 1))
+    _, data = cv2.imencode(".jpg", cv2.cvtColor(result, cv2.COLOR_RGB2BGR),
+                           [cv2.IMWRITE_JPEG_QUALITY, quality])
+    decoded = cv2.cvtColor(cv2.imdecode(data, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    expected = image.copy()
+    expected[grown] = decoded[grown]
+    assert np.array_equal(got, expected)
+    assert rng.bit_generator.state == draws.bit_generator.state
+
+
 def test_noise_level_reads_the_sensor_not_the_table_texture():
     """Wood-like grain (stripes and knots, up to ±18 levels) plus sensor noise of sigma 1:
     the block estimate reads the noise (the old whole-table spread read 1.24), grain alone

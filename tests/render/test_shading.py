@@ -160,3 +160,52 @@ def test_matched_light_puts_a_white_surface_at_the_frames_white_level():
     assert lighting.knee == pytest.approx(config.knee * 0.45)
     assert random_lighting(np.random.default_rng(1), plane,
                            LightConfig(tone="clip")).knee == 1.0
+
+
+def test_coverage_fill_is_the_3x3_dilation_of_the_instance_pass():
+    """On the covered pixels without an object, the largest index and the nearest object depth
+    of the 3x3 neighbourhood (the image's border clips it); elsewhere the inputs unchanged. Fed
+    views, as a frame does (a box of the passes, the coverage channel of the RGBA pass)."""
+    import cv2
+
+    from kgdata.render.shading import coverage_fill
+
+    rng = np.random.default_rng(2)
+    frame_ids = np.where(rng.random((40, 50)) < 0.2, rng.integers(1, 4, (40, 50)), 0)
+    frame_ids = frame_ids.astype(np.uint8)
+    frame_depth = rng.uniform(0.3, 1.5, (40, 50)).astype(np.float32)
+    rgba = rng.integers(0, 256, (30, 40, 4), dtype=np.uint8)
+    rgba[rng.random((30, 40)) < 0.3, 3] = 0
+    ids, depth, alpha = frame_ids[5:35, 4:44], frame_depth[5:35, 4:44], rgba[..., 3]
+    got_ids, got_depth = coverage_fill(ids, depth, alpha)
+
+    edge = (ids == 0) & (alpha > 0)
+    kernel = np.ones((3, 3), np.uint8)
+    expected_ids = np.where(edge, cv2.dilate(ids, kernel), ids)
+    nearest = -cv2.dilate(np.where(ids > 0, -depth, -np.inf).astype(np.float32), kernel)
+    expected_depth = np.where(edge & np.isfinite(nearest), nearest, depth)
+    assert got_ids.dtype == np.uint8 and got_depth.dtype == np.float32
+    assert np.array_equal(got_ids, expected_ids) and np.array_equal(got_depth, expected_depth)
+    assert edge.sum() > 100 and (got_ids[edge] > 0).mean() > 0.3  # the test has edges to fill
+
+
+def test_the_kernels_get_one_signature_whatever_arrays_a_frame_passes():
+    """Read-only passes (the camera's rays) and writable windows of them reach the kernels
+    alike, so the signature render.warm caches is the one every frame uses."""
+    from kgdata.render import shading
+    from kgdata.render.camera import Intrinsics, pixel_rays
+
+    rays = pixel_rays(Intrinsics(4.0, 4.0, 2.0, 2.0, 4, 4))
+    window = (slice(1, 3), slice(1, 3))
+    ids = np.ones((4, 4), np.uint8)
+    normals = np.full((4, 4, 4), 255, np.uint8)
+    depth = np.full((4, 4), 0.5, np.float32)
+    sun = (np.array([0.0, 1.0, 0.0]), 1.0, np.ones(3))
+    for box in ((slice(None), slice(None)), window):
+        fill_ids, fill_depth = shading.coverage_fill(ids[box], depth[box], normals[box][..., 3])
+        shading.shade(normals[box], normals[box], fill_ids, fill_depth, np.eye(3)[None],
+                      np.ones((1, 3)), np.array([0.5]), np.array([0.0]),
+                      shading.Lighting(0.5, sun, []), rays[box])
+    assert not rays.flags.writeable  # the premise: a window of them is a writable copy
+    assert len(shading._shade_pixels.signatures) == 1
+    assert len(shading._fill_edges.signatures) == 1
