@@ -7,9 +7,9 @@ segmentation pass and a vertex-colour NOCS pass, composited in numpy and written
 writer (no shadows on the table, no sensor look); its meshes are built once per model and its
 layouts (kgdata's placement, so both draw the same kind of frames) before its clock starts, so
 only rendering, compositing and writing are timed. It runs in one process, as such a script does,
-where llvmpipe rasterises on every core by itself; kgdata's 2 workers use one llvmpipe thread
-each, so both sides have the same 2 cores. Last, the CPU time of each of kgdata's passes, the
-instance pass beside pyrender's own read-back of it, alternated on the same frames.
+where llvmpipe rasterises on every core by itself; each of kgdata's 2 workers rasterises in
+its own thread, so both sides have the same 2 cores. Last, the CPU time of each of kgdata's
+passes, the instance pass beside pyrender's own read-back of it, alternated on the same frames.
 
     .venv/bin/python bench/render.py [--frames 300] [--baseline-frames 10] [--pass-frames 10]
 
@@ -129,7 +129,7 @@ def pass_costs(config: RenderConfig, out: Path, rounds: int) -> dict[str, float]
     """CPU seconds per pass (all threads) of kgdata's renderer on frames of ``config``'s work,
     the instance pass also through pyrender's own segmentation read-back, alternated with it
     on the same posed objects so that load on the machine weighs on both alike (run it in a
-    worker process: llvmpipe on one thread, as in the stage's workers)."""
+    worker process: llvmpipe in the drawing thread, as in the stage's workers)."""
     from kgdata.io.models import list_models
     from kgdata.render.pool import worker_renderer
     from kgdata.render.shadows import shadow_map
@@ -224,7 +224,7 @@ def main() -> None:
         for name, value in cpu.items():
             print(f"CPU time per frame {name:8s}: {1000 * value:6.1f} ms -> {2 / value:5.1f} "
                   "frames/s on 2 free cores at full parallel efficiency")
-        # in a worker process, as the stage's passes run (one llvmpipe thread)
+        # in a worker process, as the stage's passes run (llvmpipe in the drawing thread)
         with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
             costs = pool.submit(pass_costs, config, tmp / "passes", args.pass_frames).result()
         print(f"CPU time per pass ({args.pass_frames} frames x 5, one process): "

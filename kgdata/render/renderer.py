@@ -144,19 +144,21 @@ def read_labels(multisampled: int, resolved: int, width: int, height: int, near:
     return red[::-1].copy(), depth[::-1].copy()
 
 
-def one_rasteriser_thread_per_worker() -> None:
-    """In a worker process, make Mesa's llvmpipe rasterise on one thread (``LP_NUM_THREADS``,
-    read when the first context is made), unless it is set already.
+def rasterise_in_the_worker_thread() -> None:
+    """In a worker process, make Mesa's llvmpipe rasterise in the thread that draws
+    (``LP_NUM_THREADS=0``, read when the first context is made), unless it is set already.
 
     kgdata runs a worker per core, so llvmpipe's own threads (one per core by default) only
     contend with the other workers: 2 render workers on 2 cores ran 9.9 frames/s with them,
-    10.7 with one each (``bench/render.py``, 300 frames). A single process (``--workers 1``)
-    keeps llvmpipe's threads. GPU drivers ignore the variable.
+    10.7 with one each (``bench/render.py``, 300 frames); with none, the passes cost 6 % less
+    CPU again than with one (59.3 against 62.9 ms a frame, alternated 3 times), the hand-over
+    to the rasteriser thread and back saved, and draw the same pixels. A single process
+    (``--workers 1``) keeps llvmpipe's threads. GPU drivers ignore the variable.
     """
     import multiprocessing
 
     if multiprocessing.parent_process() is not None:
-        os.environ.setdefault("LP_NUM_THREADS", "1")
+        os.environ.setdefault("LP_NUM_THREADS", "0")
 
 
 def render_mesh(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
@@ -187,7 +189,7 @@ class SceneRenderer:
 
     def __init__(self, width: int, height: int):
         self.width, self.height = width, height
-        one_rasteriser_thread_per_worker()
+        rasterise_in_the_worker_thread()
         self._renderer = pyrender.OffscreenRenderer(width, height)
         read_only_what_is_needed(self._renderer)
         self._scene = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 0.0], ambient_light=[0.0] * 3)
