@@ -258,9 +258,17 @@ PHOTO_PNG = (cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY,
 
 
 def encode_png(image: np.ndarray, path: str | Path = "image", photo: bool = False) -> bytes:
-    """PNG bytes of an array as cv2 would write it (cv2's default, fast compression; with
-    ``photo``, :data:`PHOTO_PNG`)."""
-    ok, data = cv2.imencode(".png", image, list(PHOTO_PNG) if photo else [])
+    """PNG bytes of an array as cv2 would write it (cv2's default, fast compression); with
+    ``photo``, a B, G, R (H, W, 3) uint8 image in :data:`PHOTO_PNG`'s kind of file, written
+    by :func:`kgdata.io.png.encode_photo` (twice as fast as cv2)."""
+    if photo:
+        if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+            raise InputError(path, f"photo PNGs are (H, W, 3) uint8, not {image.shape} "
+                                   f"{image.dtype}")
+        from kgdata.io.png import encode_photo  # here: it imports numba, ~0.4 s per command
+
+        return encode_photo(image)
+    ok, data = cv2.imencode(".png", image)
     if not ok:
         raise InputError(path, "PNG encoding failed")
     return data.tobytes()

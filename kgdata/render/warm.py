@@ -8,11 +8,13 @@ Run once each: :func:`~kgdata.render.shading.coverage_fill`,
 :func:`~kgdata.render.shadows.receiver_shadow` on a 2 x 2 image's receivers under a 2 x 2
 shadow map (through :func:`~kgdata.render.shadows.visibility`);
 :func:`~kgdata.render.contact.table_occlusion` on a triangle's foot;
-:func:`~kgdata.render.sensor.apply_sensor` (blurred and noisy) on an 8 x 8 image; and
-:func:`~kgdata.render.shading.table_irradiance`. Each hands its kernels contiguous arrays of
-the dtypes a frame has (float32, and the ids as the instance pass gives them, uint8; the
-shading kernels' inputs read-only), whatever it is given, so these calls cache the signatures
-every frame uses. A second run loads them from the cache and compiles nothing.
+:func:`~kgdata.render.sensor.apply_sensor` (blurred and noisy) on an 8 x 8 image;
+:func:`~kgdata.render.shading.table_irradiance`; and :mod:`kgdata.io.png`'s kernels, through
+:func:`~kgdata.io.nocs.encode_png` (``photo``) of a 2 x 2 (H, W, 3) uint8 image. Each hands
+its kernels contiguous arrays of the dtypes a frame has (float32, and the ids as the instance
+pass gives them, uint8; the shading kernels' inputs read-only), whatever it is given, so these
+calls cache the signatures every frame uses. A second run loads them from the cache and
+compiles nothing.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import numpy as np
 
 from kgdata.compiled import compile_seconds, warm_up
 from kgdata.config import SensorConfig
+from kgdata.io.nocs import encode_png
 from kgdata.render.background import Plane
 from kgdata.render.camera import Intrinsics, pixel_rays
 from kgdata.render.composite import composite, darkened, nocs_map
@@ -32,8 +35,8 @@ from kgdata.render.shadows import ShadowMap, receiver_shadow, tile_receivers
 
 def warm() -> float:
     """Fill, shade, composite, darken and map a 2 x 2 window, shadow and occlude a point, apply
-    the sensor look to an 8 x 8 image and light a table once; returns the seconds spent
-    compiling (0.0 when cached)."""
+    the sensor look to an 8 x 8 image, light a table and write a photo PNG once; returns the
+    seconds spent compiling (0.0 when cached)."""
     compiled = compile_seconds()
     ids = np.array([[1, 0], [0, 1]], np.uint8)
     normals = np.full((2, 2, 4), 255, np.uint8)
@@ -60,6 +63,7 @@ def warm() -> float:
     region[3:5, 3:5] = True
     apply_sensor(np.full((8, 8, 3), 128, np.uint8), region,
                  SensorConfig(blur="draw", blur_px=(1.0, 1.0)), 1.0, np.random.default_rng(0))
+    encode_png(normals[..., :3].copy(), photo=True)  # C-contiguous, as a frame's colour is
     return compile_seconds() - compiled
 
 
