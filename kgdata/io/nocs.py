@@ -247,20 +247,11 @@ def format_meta(instances: list[NocsInstance]) -> str:
     return "".join(f"{i.inst_id} {i.class_id} {i.synset} {i.model_id}\n" for i in instances)
 
 
-#: cv2 PNG options for photographs (``_color.png``, the contact sheet): the sub filter and
-#: Huffman coding only. A rendered photograph's noise leaves deflate's string matching next
-#: to nothing to find (cv2's default, the sub filter and run-length matching, makes files
-#: within 0.5 % of these) and its search was a third of the encoding's time (640x480: 7 ms
-#: instead of 11). The pixels are the same; only the compressed bytes differ.
-PHOTO_PNG = (cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY,
-             cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY, cv2.IMWRITE_PNG_FILTER,
-             cv2.IMWRITE_PNG_FILTER_SUB)
-
-
 def encode_png(image: np.ndarray, path: str | Path = "image", photo: bool = False) -> bytes:
     """PNG bytes of an array as cv2 would write it (cv2's default, fast compression); with
-    ``photo``, a B, G, R (H, W, 3) uint8 image in :data:`PHOTO_PNG`'s kind of file, written
-    by :func:`kgdata.io.png.encode_photo` (twice as fast as cv2)."""
+    ``photo``, of a B, G, R (H, W, 3) uint8 image as :func:`kgdata.io.png.encode_photo` writes
+    it (the Sub filter and Huffman-only deflate: a photograph's noise leaves string matching
+    next to nothing to find)."""
     if photo:
         if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
             raise InputError(path, f"photo PNGs are (H, W, 3) uint8, not {image.shape} "

@@ -1,6 +1,7 @@
 """PNG files of 8-bit colour photographs (``_color.png``, the contact sheet) in two compiled
-passes: the same kind of file cv2 writes with :data:`kgdata.io.nocs.PHOTO_PNG`, ~2.5 times
-as fast (640 x 480: ~3.7 ms instead of ~9.9 on a loaded machine, files 0.25 % smaller).
+passes: the same kind of file cv2 writes with the Sub filter and Huffman-only deflate
+(``IMWRITE_PNG_FILTER_SUB``, ``IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY``), ~2.5 times as fast
+(640 x 480: ~3.7 ms instead of ~9.9 on a loaded machine, files 0.25 % smaller).
 
 cv2's time goes to zlib's Huffman-only deflate: with its string matching off, what remains is
 counting the bytes, building the codes and writing them, which numba loops do faster. The

@@ -15,7 +15,7 @@ from PIL import Image
 
 from kgdata.errors import InputError
 from kgdata.io import png
-from kgdata.io.nocs import PHOTO_PNG, encode_png
+from kgdata.io.nocs import encode_png
 
 SAMPLE = Path(__file__).resolve().parents[2] / "samples" / "backgrounds" / "table_000"
 
@@ -83,9 +83,15 @@ def test_a_view_decodes_as_its_copy():
     assert np.array_equal(unfiltered(encode_png(view, photo=True)), view)
 
 
-def test_the_old_path_and_the_new_decode_the_same():
+#: cv2's settings for the same kind of file (the Sub filter, Huffman-only deflate).
+CV2_PHOTO = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY,
+             cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY, cv2.IMWRITE_PNG_FILTER,
+             cv2.IMWRITE_PNG_FILTER_SUB]
+
+
+def test_cv2s_file_and_this_one_decode_the_same():
     image = cv2.imread(str(SAMPLE / "color.png"))
-    old = cv2.imencode(".png", image, list(PHOTO_PNG))[1].tobytes()
+    old = cv2.imencode(".png", image, CV2_PHOTO)[1].tobytes()
     new = encode_png(image, photo=True)
     decode = cv2.imdecode(np.frombuffer(old, np.uint8), cv2.IMREAD_UNCHANGED)
     assert np.array_equal(decode, cv2.imdecode(np.frombuffer(new, np.uint8),
