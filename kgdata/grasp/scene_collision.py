@@ -754,6 +754,17 @@ def _obstacle_status(status, pair, m, rotations, rotation_index, origins, origin
 
 
 @numba.njit(cache=True)
+def _nearest_first(clear):
+    """(M,) int64: the obstacles by how many sweeps are not ``clear`` ((S, M) bool) of them,
+    most first (ties in index order)."""
+    near = np.zeros(clear.shape[1], np.int64)
+    for s in range(clear.shape[0]):
+        for m in range(clear.shape[1]):
+            near[m] -= not clear[s, m]
+    return np.argsort(near, kind="mergesort")
+
+
+@numba.njit(cache=True)
 def scene_status(rotations, rotation_index, origins, origin_index, widths, depths, boxes, hull,
                  plane, obstacle_poses, obstacle_spheres, field_values, field_span, field_shape,
                  field_origin, field_spacing, field_slack, field_bounds, field_scale,
@@ -799,7 +810,8 @@ def scene_status(rotations, rotation_index, origins, origin_index, widths, depth
     Returns
     -------
     (C,) int8 status per pose and (C, M) int8 status per pose and obstacle (``UNKNOWN``
-    where the exact test must decide; the pose is not a collision yet).
+    where the exact test must decide; the pose is not a collision yet; 0 where untested: the
+    obstacles are taken in :func:`_nearest_first` order and a pose's stop at its first hit).
 
     Sweeps (:func:`_sweeps`): consecutive poses at one grasp point and one approach axis (a
     candidate's angles and depths at a view) lie in one cylinder about that axis
@@ -827,8 +839,9 @@ def scene_status(rotations, rotation_index, origins, origin_index, widths, depth
                   w_lo, w_hi, d_lo, d_hi, hull, plane, axis_run, sweep_start,
                   clear[:, n_obstacles])
     # obstacle by obstacle (its arrays taken out of the concatenations once), each pose tested
-    # until its first hit: the obstacles in order, as pose by pose
-    for m in range(n_obstacles):
+    # until its first hit; the obstacles nearest most sweeps first, so fewer poses are proved
+    # free of one obstacle only to hit the next (the flags do not depend on the order)
+    for m in _nearest_first(clear[:, :n_obstacles]):
         _obstacle_status(
             status, pair, m, rotations, rotation_index, origins, origin_index, widths, depths,
             boxes, sweep_start, clear[:, m], obstacle_poses[m],
