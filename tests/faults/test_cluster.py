@@ -62,18 +62,40 @@ class Cluster:
 
     def __init__(self, folder: Path):
         folder.mkdir(parents=True, exist_ok=True)
-        port = free_port()
-        self.address = f"tcp://127.0.0.1:{port}"
         common = dict(cwd=folder, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                       start_new_session=True)
-        self.scheduler = subprocess.Popen(
-            [str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port),
-             "--no-dashboard"], **common)
+        self.scheduler, self.address = self.start_scheduler(folder, common)
         self.workers = [subprocess.Popen(
             [str(BIN / "dask"), "worker", self.address, "--nthreads", "1", "--no-nanny",
              "--no-dashboard", "--name", f"w{k}", "--local-directory", str(folder / f"w{k}")],
             **common) for k in range(2)]
         self.wait_for_workers(2)
+
+    @staticmethod
+    def start_scheduler(folder: Path, common: dict, tries: int = 3,
+                        timeout: float = 60) -> tuple[subprocess.Popen, str]:
+        """A scheduler listening on a free port, and its address. The port can be taken
+        between :func:`free_port` and the scheduler's bind, and a client of a scheduler that
+        died waits on: a scheduler that exits before it listens is started again on another
+        port, and one that never listens fails the fixture with its log."""
+        log = folder / "scheduler.log"
+        for _ in range(tries):
+            port = free_port()
+            with log.open("w") as out:
+                scheduler = subprocess.Popen(
+                    [str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port),
+                     "--no-dashboard"], **{**common, "stdout": out, "stderr": out})
+            deadline = time.monotonic() + timeout
+            while scheduler.poll() is None and time.monotonic() < deadline:
+                with socket.socket() as sock:
+                    if sock.connect_ex(("127.0.0.1", port)) == 0:
+                        return scheduler, f"tcp://127.0.0.1:{port}"
+                time.sleep(0.1)
+            if scheduler.poll() is None:
+                os.killpg(scheduler.pid, signal.SIGKILL)
+            scheduler.wait()
+        raise RuntimeError(f"no dask scheduler listened in {tries} tries: "
+                           f"{log.read_text()[-2000:]}")
 
     def wait_for_workers(self, count: int, timeout: float = 120) -> None:
         from distributed import Client
