@@ -21,12 +21,14 @@ cache file (uncompressed ``.npz``, written atomically)::
     depth      (C,) int8         depth index
     width      (C,) float32      opening (m)
     score      (C,) float32      mu label
+    views (V, 3), angles (A,), depths (D,) float64   the label grid
     field_values (X, Y, Z) float32, field_origin (3,), field_spacing (), field_slack (2,),
     field_bounds (2, 3)          the NOCS-frame distance field
 """
 
 from __future__ import annotations
 
+import functools
 import io
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -37,6 +39,7 @@ import trimesh
 
 import kgdata
 from kgdata.errors import InputError
+from kgdata.grasp.candidates import grasp_rotations
 from kgdata.io.atomic import atomic_path
 from kgdata.io.grasps import iter_label_blocks, read_label_grid
 from kgdata.io.hashing import input_hash
@@ -52,7 +55,9 @@ GRID_SPACING = 0.025
 
 @dataclass(frozen=True)
 class CandidateTable:
-    """The testable candidates of one label file, in the order of their flat grid index."""
+    """The testable candidates of one label file, in the order of their flat grid index, and
+    the file's grid (``views``, ``angles``, ``depths``: what ``rotation`` and ``depth``
+    index)."""
 
     points: np.ndarray
     shape: tuple[int, int, int, int]
@@ -61,6 +66,14 @@ class CandidateTable:
     depth: np.ndarray
     width: np.ndarray
     score: np.ndarray
+    views: np.ndarray
+    angles: np.ndarray
+    depths: np.ndarray
+
+    @functools.cached_property
+    def rotations(self) -> np.ndarray:
+        """(V * A, 3, 3) float64 object-frame grasp rotations, indexed by ``rotation``."""
+        return grasp_rotations(self.views, self.angles).reshape(-1, 3, 3)
 
     @property
     def flat_index(self) -> np.ndarray:
@@ -72,7 +85,8 @@ class CandidateTable:
     def subset(self, rows: np.ndarray) -> CandidateTable:
         """The candidates at ``rows`` (a boolean mask or sorted indices), same points."""
         return CandidateTable(self.points, self.shape, self.point[rows], self.rotation[rows],
-                              self.depth[rows], self.width[rows], self.score[rows])
+                              self.depth[rows], self.width[rows], self.score[rows], self.views,
+                              self.angles, self.depths)
 
     @property
     def nbytes(self) -> int:
@@ -101,7 +115,8 @@ def candidate_table(path: Path, block_points: int = 256) -> CandidateTable:
     if shape is None:
         raise InputError(path, "points: the label file has no grasp points")
     arrays = {k: np.concatenate(v) for k, v in parts.items()}
-    return CandidateTable(shape=(start, *shape[1:]), **arrays)
+    return CandidateTable(shape=(start, *shape[1:]), views=grid.views, angles=grid.angles,
+                          depths=grid.depths, **arrays)
 
 
 def model_field(mesh: trimesh.Trimesh) -> DistanceField:
@@ -120,7 +135,8 @@ def _save(path: Path, key: str, table: CandidateTable | None, field: DistanceFie
     if table is not None:
         arrays.update(points=table.points, shape=np.asarray(table.shape, np.int64),
                       point=table.point, rotation=table.rotation, depth=table.depth,
-                      width=table.width, score=table.score)
+                      width=table.width, score=table.score, views=table.views,
+                      angles=table.angles, depths=table.depths)
     arrays.update(field_values=field.values, field_origin=field.origin,
                   field_spacing=np.asarray(field.spacing),
                   field_slack=np.asarray([field.slack_low, field.slack_high]),
@@ -140,8 +156,9 @@ def _load(path: Path, key: str,
             table = None
             if with_table:
                 table = CandidateTable(data["points"], tuple(int(s) for s in data["shape"]),
-                                       data["point"], data["rotation"], data["depth"],
-                                       data["width"], data["score"])
+                                       *(data[name] for name in (
+                                           "point", "rotation", "depth", "width", "score",
+                                           "views", "angles", "depths")))
             slack = data["field_slack"]
             field = DistanceField(data["field_origin"], float(data["field_spacing"]),
                                   data["field_values"], float(slack[0]), float(slack[1]),

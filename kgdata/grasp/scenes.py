@@ -38,7 +38,6 @@ from kgdata.batch.runner import UnitResult
 from kgdata.config import GraspScenesConfig
 from kgdata.errors import InputError
 from kgdata.geometry import backproject_pixels
-from kgdata.grasp.candidates import grasp_rotations
 from kgdata.grasp.collision import SceneCollider, obstacle_arrays
 from kgdata.grasp.graspness import carry_to_observed, table_graspness
 from kgdata.grasp.gripper import GripperConfig, gripper_from_dict, gripper_geometry
@@ -48,7 +47,6 @@ from kgdata.io import nocs
 from kgdata.io.grasps import (
     label_identity_problem,
     read_graspness,
-    read_label_grid,
     read_label_record,
     write_graspness,
 )
@@ -170,14 +168,13 @@ def instance_collisions(item: SceneInstance, table: CandidateTable, camera_point
     Candidates are put in the camera frame with the instance's pose (``camera_points``, from
     :func:`camera_label_points`) and tested ``chunk`` at a time (bounded memory).
     """
-    grid = read_label_grid(item.labels)
     # the grid's rotations in the camera frame, once: the candidates index them
-    rotations = item.pose[:3, :3] @ grasp_rotations(grid.views, grid.angles).reshape(-1, 3, 3)
+    rotations = item.pose[:3, :3] @ table.rotations
     hit = np.zeros(len(table.point), bool)
     for start in range(0, len(hit), chunk):
         part = slice(start, start + chunk)
         hit[part] = collider.collide(rotations, camera_points, table.width[part],
-                                     grid.depths[table.depth[part]],
+                                     table.depths[table.depth[part]],
                                      rotation_index=table.rotation[part],
                                      origin_index=table.point[part])
     return hit

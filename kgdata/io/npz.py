@@ -11,8 +11,8 @@ Two kinds of member:
 - :class:`Streamed`: an array arriving in blocks along its first axis, deflated by zlib block
   by block (level 6 by default, numpy's ``savez_compressed``);
 - :class:`SparseBool`: a boolean array that is ``fill`` but at a few positions (a collision
-  grid), deflated and check-summed from its runs (:func:`~kgdata.io.deflate.deflate_runs`,
-  :func:`~kgdata.io.deflate.crc32_runs`) without its bytes ever being made.
+  grid), deflated and check-summed from its runs (:func:`~kgdata.io.deflate.deflate_runs`)
+  without its bytes ever being made.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from kgdata.io.atomic import atomic_path
-from kgdata.io.deflate import bool_runs, crc32_runs, deflate_runs
+from kgdata.io.deflate import bool_runs, deflate_runs
 
 #: DOS date of 1980-01-01 (time 00:00 is 0).
 _DOS_DATE = (1 << 5) | 1
@@ -99,13 +99,13 @@ def _sparse_bool(fp, member: SparseBool) -> tuple[int, int]:
     """Deflate ``member`` into ``fp`` from its runs: (CRC-32, size) of its uncompressed bytes."""
     header = npy_header(np.bool_, member.shape)
     size = int(np.prod(member.shape))
-    positions = np.asarray(member.positions, np.int64)
-    if len(positions) and (positions[0] < 0 or positions[-1] >= size
-                           or not (np.diff(positions) > 0).all()):
-        raise ValueError(f"{member.name}: positions must be sorted, unique and in [0, {size})")
-    values, lengths = bool_runs(size, positions, member.fill)
-    fp.write(deflate_runs(header, values, lengths))
-    return crc32_runs(header, values, lengths), len(header) + size
+    try:
+        values, lengths = bool_runs(size, member.positions, member.fill)
+    except ValueError as exc:
+        raise ValueError(f"{member.name}: {exc}") from None
+    stream, crc = deflate_runs(header, values, lengths)
+    fp.write(stream)
+    return crc, len(header) + size
 
 
 def _name_flags(name: bytes) -> int:

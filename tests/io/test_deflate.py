@@ -6,9 +6,10 @@ import zlib
 
 import numpy as np
 
-from kgdata.io.deflate import bool_runs, crc32_runs, deflate_runs
+from kgdata.io.deflate import bool_runs, deflate_runs
 
-EDGE_LENGTHS = (0, 1, 2, 3, 4, 10, 11, 114, 115, 226, 227, 257, 258, 259, 260, 261, 516, 517, 518)
+EDGE_LENGTHS = (0, 1, 2, 3, 4, 10, 11, 114, 115, 226, 227, 255, 256, 257, 258, 259, 260, 261, 512,
+                516, 517, 518, 774, 775, 776)
 
 
 def test_deflate_runs_inflates_to_the_runs():
@@ -18,13 +19,13 @@ def test_deflate_runs_inflates_to_the_runs():
         lengths = rng.choice([*EDGE_LENGTHS, int(rng.integers(0, 50_000))], count)
         values = rng.integers(0, 256, count).astype(np.uint8)
         prefix = rng.integers(0, 256, int(rng.integers(0, 300))).astype(np.uint8).tobytes()
-        stream = deflate_runs(prefix, values, lengths)
+        stream, _ = deflate_runs(prefix, values, lengths)
         assert zlib.decompress(stream, wbits=-15) == prefix + np.repeat(values, lengths).tobytes()
 
 
 def test_deflate_runs_is_compact_on_long_runs():
     # 13 bits of copy per 258 equal bytes: ~0.6 % of the input
-    stream = deflate_runs(b"", np.asarray([1], np.uint8), np.asarray([10_000_000]))
+    stream, _ = deflate_runs(b"", np.asarray([1], np.uint8), np.asarray([10_000_000]))
     assert len(stream) < 10_000_000 * 13 / 8 / 258 * 1.01 + 16
 
 
@@ -41,7 +42,7 @@ def test_bool_runs_describe_the_array():
                 assert (np.repeat(values.astype(bool), lengths) == dense).all()
 
 
-def test_crc32_runs_equals_zlib():
+def test_deflate_runs_crc_equals_zlib():
     rng = np.random.default_rng(3)
     for _ in range(200):
         count = int(rng.integers(0, 30))
@@ -50,4 +51,4 @@ def test_crc32_runs_equals_zlib():
         prefix = rng.integers(0, 256, int(rng.integers(0, 100))).astype(np.uint8).tobytes()
         start = int(rng.integers(0, 1 << 32))
         data = prefix + np.repeat(values, lengths).tobytes()
-        assert crc32_runs(prefix, values, lengths, start) == zlib.crc32(data, start)
+        assert deflate_runs(prefix, values, lengths, start)[1] == zlib.crc32(data, start)
