@@ -283,10 +283,31 @@ class ObstacleArrays:
 _SHARED = ("field_values", "vertices", "faces", "triangle_bounds", "cells", "items")
 
 
+#: The last :func:`obstacle_arrays` call's field values, and their concatenation.
+_LAST_FIELDS: tuple[tuple[np.ndarray, ...], np.ndarray, np.ndarray] = ((), np.zeros(0),
+                                                                       np.zeros((0, 2)))
+
+
+def _field_values(values: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """``_spans`` of the fields' values, the last call's again when they are the same arrays.
+
+    A scene's frames hold the same objects, whose fields (cached per model, not scaled: a
+    field's scale is apart) are ~15 M values a frame of five: copying them cost ~8 % of a
+    sparse frame. The arrays are kept with their concatenation, so their identities stay
+    theirs; the kernels only read it.
+    """
+    global _LAST_FIELDS
+    last, concatenated, spans = _LAST_FIELDS
+    if len(last) != len(values) or any(a is not b for a, b in zip(last, values, strict=True)):
+        concatenated, spans = _spans(values, np.float32)
+        _LAST_FIELDS = (tuple(values), concatenated, spans)
+    return concatenated, spans
+
+
 def obstacle_arrays(distance_fields: list, grids: list) -> ObstacleArrays:
     """The :class:`ObstacleArrays` of one :class:`~kgdata.mesh.distance_field.DistanceField`
     and one :class:`~kgdata.mesh.triangle_grid.TriangleGrid` per obstacle."""
-    values, field_span = _spans([f.values for f in distance_fields], np.float32)
+    values, field_span = _field_values([f.values for f in distance_fields])
     vertices, vertex_span = _spans([g.vertices for g in grids], np.float64, 3)
     faces, face_span = _spans([g.faces for g in grids], np.int32, 3)
     bounds, _ = _spans([g.bounds for g in grids], np.float64, 6)

@@ -6,8 +6,13 @@ point i. With friction labels, a higher quality is a lower mu, so q > q_bar is 0
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from scipy.spatial import cKDTree
+
+from kgdata.compiled import listen
+
+listen()  # count this process's compilations of the kernel below
 
 #: Slack for mu levels stored as float32 (0.8 is 0.800000011920929).
 _MU_SLACK = 1e-6
@@ -20,10 +25,20 @@ def table_graspness(table, hit: np.ndarray, mu_max: float) -> np.ndarray:
 
     hit: (C,) bool scene collision per candidate. Returns (Np,) float32 in [0, 1].
     """
-    good = (table.score <= mu_max + _MU_SLACK) & ~hit
-    per_point = int(np.prod(table.shape[1:]))
-    counts = np.bincount(table.point[good], minlength=table.shape[0])
-    return (counts / per_point).astype(np.float32)
+    counts = _good_counts(table.point, table.score, np.ascontiguousarray(hit, np.bool_),
+                          np.float32(mu_max + _MU_SLACK), table.shape[0])
+    return (counts / int(np.prod(table.shape[1:]))).astype(np.float32)
+
+
+@numba.njit(cache=True)
+def _good_counts(point, score, hit, limit, n_points):
+    """(Np,) int64: per point, its candidates with score <= ``limit`` and no hit, in one
+    branch-free pass (numpy's masks and gathers took ~1.4 ms an instance, and so did a branch
+    on each candidate, mispredicted)."""
+    counts = np.zeros(n_points, np.int64)
+    for c in range(len(point)):
+        counts[point[c]] += (score[c] <= limit) & (not hit[c])
+    return counts
 
 
 def carry_to_observed(label_points: np.ndarray, label_values: np.ndarray,

@@ -34,10 +34,12 @@ from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 
+import numba
 import numpy as np
 import trimesh
 
 import kgdata
+from kgdata.compiled import listen
 from kgdata.errors import InputError
 from kgdata.grasp.candidates import grasp_rotations
 from kgdata.io.atomic import atomic_path
@@ -45,6 +47,8 @@ from kgdata.io.grasps import iter_label_blocks, read_label_grid
 from kgdata.io.hashing import input_hash
 from kgdata.mesh.distance_field import DistanceField, distance_field
 from kgdata.mesh.triangle_grid import TriangleGrid, triangle_grid
+
+listen()  # count this process's compilations of the kernel below
 
 #: NOCS-frame spacing and margin of the models' distance fields (a 0.2 m object: 0.8 mm).
 FIELD_SPACING = 0.004
@@ -78,9 +82,14 @@ class CandidateTable:
     @property
     def flat_index(self) -> np.ndarray:
         """(C,) int64 index into the flattened (Np, V, A, D) grid."""
-        per_point = self.shape[1] * self.shape[2]
-        return ((self.point.astype(np.int64) * per_point + self.rotation) * self.shape[3]
-                + self.depth)
+        return self.free_index(np.zeros(len(self.point), bool))
+
+    def free_index(self, hit: np.ndarray) -> np.ndarray:
+        """(K,) int64 flat indices (as :attr:`flat_index`, sorted) of the candidates whose
+        (C,) bool ``hit`` is False."""
+        return _flat_index(self.point, self.rotation, self.depth,
+                           np.ascontiguousarray(hit, np.bool_), self.shape[1] * self.shape[2],
+                           self.shape[3])
 
     def subset(self, rows: np.ndarray) -> CandidateTable:
         """The candidates at ``rows`` (a boolean mask or sorted indices), same points."""
@@ -92,6 +101,19 @@ class CandidateTable:
     def nbytes(self) -> int:
         return sum(a.nbytes for a in (self.points, self.point, self.rotation, self.depth,
                                       self.width, self.score))
+
+
+@numba.njit(cache=True)
+def _flat_index(point, rotation, depth, hit, per_point, n_depths):
+    """The flat indices of the candidates without a hit, in one branch-free pass (each is
+    stored, and kept by the next when it has a hit; numpy's int64 temporaries and mask took
+    ~1.4 ms an instance)."""
+    out = np.empty(len(point) + 1, np.int64)
+    k = 0
+    for c in range(len(point)):
+        out[k] = (np.int64(point[c]) * per_point + rotation[c]) * n_depths + depth[c]
+        k += not hit[c]
+    return out[:k]
 
 
 def candidate_table(path: Path, block_points: int = 256) -> CandidateTable:

@@ -183,7 +183,7 @@ def instance_collisions(item: SceneInstance, table: CandidateTable, camera_point
 def collision_grid(name: str, table: CandidateTable, hit: np.ndarray) -> SparseBool:
     """GraspNet's per-object collision grid (Np, V, A, D): True everywhere but at the
     candidates with force closure that are free of the object and the scene."""
-    return SparseBool(name, table.shape, table.flat_index[~hit], fill=True)
+    return SparseBool(name, table.shape, table.free_index(hit), fill=True)
 
 
 _CACHES: dict[tuple[str, int], ModelCache] = {}

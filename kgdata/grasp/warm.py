@@ -3,9 +3,9 @@ later process pays for it: ``python -m kgdata.grasp.warm`` (``bash .ci/setup`` r
 
 Each kernel is run once on a small box through the code path a stage calls it by, so the
 cached signatures are the stages' own: the grasp-objects labels (contacts, box point counts),
-a scene collision on the fast path (:func:`~kgdata.grasp.scene_collision.scene_status`) and a
-collision grid written as ``grasp scenes`` writes it (:mod:`kgdata.io.deflate`). A second run
-loads everything from the cache and compiles nothing.
+a scene collision on the fast path (:func:`~kgdata.grasp.scene_collision.scene_status`), a
+candidate table's graspness and its collision grid written as ``grasp scenes`` writes it
+(:mod:`kgdata.io.deflate`). A second run loads everything from the cache and compiles nothing.
 """
 
 from __future__ import annotations
@@ -20,10 +20,12 @@ from kgdata.compiled import compile_seconds, warm_up
 from kgdata.config import GraspObjectsConfig
 from kgdata.grasp.candidates import grasp_rotations
 from kgdata.grasp.collision import SceneCollider
+from kgdata.grasp.graspness import table_graspness
 from kgdata.grasp.gripper import gripper_geometry, load_gripper
 from kgdata.grasp.labels import label_points, prepare_object
-from kgdata.grasp.model_cache import GRID_SPACING, model_field
-from kgdata.io.npz import SparseBool, write_npz
+from kgdata.grasp.model_cache import GRID_SPACING, CandidateTable, model_field
+from kgdata.grasp.scenes import collision_grid
+from kgdata.io.npz import write_npz
 from kgdata.mesh.triangle_grid import triangle_grid
 
 
@@ -48,9 +50,16 @@ def warm() -> float:
     collider.collide(rotations, np.zeros((len(rotations), 3)), np.full(len(index), 0.05),
                      np.full(len(index), 0.02), rotation_index=index,
                      origin_index=np.zeros(len(index), np.int32))
+    # a frame's outputs from a candidate table of the cache's dtypes
+    table = CandidateTable(np.zeros((2, 3), np.float32), (2, 1, 2, 1),
+                           np.array([0, 1], np.int32), np.array([0, 1], np.int32),
+                           np.zeros(2, np.int8), np.full(2, 0.05, np.float32),
+                           np.array([0.2, 0.9], np.float32), np.eye(3)[:1], np.zeros(2),
+                           np.zeros(1))
+    hit = np.array([False, True])
+    table_graspness(table, hit, 0.4)
     with tempfile.TemporaryDirectory() as folder:
-        write_npz(Path(folder) / "warm.npz",
-                  [SparseBool("arr_0", (4, 3), np.array([1, 5], np.int64), fill=True)])
+        write_npz(Path(folder) / "warm.npz", [collision_grid("arr_0", table, hit)])
     return compile_seconds() - compiled
 
 

@@ -125,23 +125,32 @@ def test_a_scene_cut_after_its_third_frame_resumes_there_to_the_same_bytes(table
         assert path.read_bytes() == (cut / "00000" / path.name).read_bytes(), path.name
 
 
-def test_a_second_process_loads_the_kernels_compiled_by_the_first(table_scene, tmp_path):
-    """The fixture's process compiled (or loaded) the kernels into numba's cache; a new process
-    labelling the same frames into a new folder compiles nothing, first frame included, as its
-    stage report's compile time says."""
+def test_after_the_warm_up_a_new_process_labels_frames_compiling_nothing(table_scene, tmp_path,
+                                                                        monkeypatch):
+    """Every kernel a frame calls is warmed with the signature frames use: in an empty numba
+    cache, the warm-up (``python -m kgdata.grasp.warm``) and then a new process labelling the
+    fixture's frames, on the fast path and with the observed scope, report 0 s compiling,
+    first frame included (the stage report's compile time)."""
     import subprocess
     import sys
     from pathlib import Path
 
+    from tests.conftest import warm_up_in_a_new_process
+
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "cache"))  # nothing cached yet
+    warm_up_in_a_new_process("kgdata.grasp.warm")
     out, _ = table_scene
     repo = Path(__file__).resolve().parents[2]
     code = ("import sys; sys.path.insert(0, sys.argv[1]); "
             "from kgdata.config import GraspScenesConfig; "
             "from kgdata.grasp.stage import run_grasp_scenes; "
-            "run_grasp_scenes(GraspScenesConfig(mu_max=0.8, figure=False), *sys.argv[2:])")
+            "[run_grasp_scenes(GraspScenesConfig(mu_max=0.8, figure=False, collision_scope=s), "
+            "*sys.argv[2:4], f'{sys.argv[4]}/{s}') for s in ('all', 'observed')]")
     subprocess.run([sys.executable, "-c", code, str(repo), str(out.parent / "scenes"),
-                    str(out.parent / "labels"), str(tmp_path / "out")], check=True)
-    report = json.loads((tmp_path / "out" / "report.json").read_text())
-    assert report["counts"]["done"] == 2
-    assert report["compile_seconds"] == 0.0
-    assert [f["compile_seconds"] for f in report["frames"].values()] == [0.0, 0.0]
+                    str(out.parent / "labels"), str(tmp_path / "out")], check=True,
+                   timeout=600)
+    for scope in ("all", "observed"):
+        report = json.loads((tmp_path / "out" / scope / "report.json").read_text())
+        assert report["counts"]["done"] == 2, scope
+        assert report["compile_seconds"] == 0.0, scope
+        assert [f["compile_seconds"] for f in report["frames"].values()] == [0.0, 0.0], scope
