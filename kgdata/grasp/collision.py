@@ -341,6 +341,31 @@ def _kernel_inputs(geometry: GripperGeometry, plane, poses: np.ndarray, centres:
             *arrays.kernel_args())
 
 
+@numba.njit(cache=True)
+def _rounded_steps(widths, depths):
+    """(C,) int64 opening steps ``ceil(w / WIDTH_STEP − 1e−6)`` and depth steps
+    ``rint(d · 10^4)`` of (C,) float64 openings and depths (m), in one pass (numpy's
+    temporaries cost ~2 ms an instance a frame)."""
+    width_steps = np.empty(len(widths), np.int64)
+    depth_steps = np.empty(len(depths), np.int64)
+    for c in range(len(widths)):
+        width_steps[c] = np.int64(np.ceil(widths[c] / WIDTH_STEP - 1e-6))
+        depth_steps[c] = np.int64(np.rint(depths[c] * 1e4))
+    return width_steps, depth_steps
+
+
+@numba.njit(cache=True)
+def _sizes_of_steps(width_steps, depth_steps, widest):
+    """(C,) float64 openings ``min(steps · WIDTH_STEP, widest)`` and depths ``steps · 10^−4``
+    (m) of (C,) int64 steps."""
+    widths = np.empty(len(width_steps), np.float64)
+    depths = np.empty(len(depth_steps), np.float64)
+    for c in range(len(width_steps)):
+        widths[c] = min(width_steps[c] * WIDTH_STEP, widest)
+        depths[c] = depth_steps[c] * 1e-4
+    return widths, depths
+
+
 class SceneCollider:
     """Collision of gripper poses with obstacle meshes (python-fcl) and a support plane.
 
@@ -419,20 +444,22 @@ class SceneCollider:
         """Openings rounded up to ``WIDTH_STEP`` (conservative; at most ``max_width`` + 1 mm)
         and depths to 0.1 mm, as integer steps (C,), (C,): the tested gripper is exactly the
         one at these steps."""
-        return (np.ceil(np.asarray(widths, np.float64) / WIDTH_STEP - 1e-6).astype(np.int64),
-                np.rint(np.asarray(depths, np.float64) * 1e4).astype(np.int64))
+        return _rounded_steps(np.ascontiguousarray(widths, np.float64),
+                              np.ascontiguousarray(depths, np.float64))
 
     def _step_sizes(self, width_steps: np.ndarray,
                     depth_steps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return (np.minimum(width_steps * WIDTH_STEP, self.geometry.max_width + 1e-3),
-                depth_steps * 1e-4)
+        """The opening and depth (m) of (C,) int64 steps: (C,), (C,) float64."""
+        return _sizes_of_steps(np.ascontiguousarray(width_steps, np.int64),
+                               np.ascontiguousarray(depth_steps, np.int64),
+                               self.geometry.max_width + 1e-3)
 
     def _gripper(self, width_step: int, depth_step: int):
         """The gripper's FCL object at an opening and depth in steps, built once per process."""
         key = (int(width_step), int(depth_step))
         if key not in self._grippers:
-            width, depth = self._step_sizes(np.asarray(key[0]), np.asarray(key[1]))
-            mesh = self.geometry.surface(float(width), float(depth))
+            width, depth = self._step_sizes(np.asarray(key[:1]), np.asarray(key[1:]))
+            mesh = self.geometry.surface(float(width[0]), float(depth[0]))
             self._grippers[key] = self._fcl.CollisionObject(bvh_model(mesh.vertices, mesh.faces),
                                                              self._fcl.Transform())
         return self._grippers[key]
