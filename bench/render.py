@@ -8,7 +8,9 @@ writer (no shadows on the table, no sensor look); its meshes are built once per 
 layouts (kgdata's placement, so both draw the same kind of frames) before its clock starts, so
 only rendering, compositing and writing are timed. It runs in one process, as such a script does,
 where llvmpipe rasterises on every core by itself; each of kgdata's 2 workers rasterises in
-its own thread, so both sides have the same 2 cores. Last, the CPU time of each of kgdata's
+its own thread, so both sides have the same 2 cores. The 2-worker rate is given with its
+start-up (~2 s: the forkserver importing the stage, then per worker a GL context and the
+models) and without it, from a second, shorter run. Last, the CPU time of each of kgdata's
 passes, the instance pass beside pyrender's own read-back of it, alternated on the same frames.
 
     .venv/bin/python bench/render.py [--frames 300] [--baseline-frames 10] [--pass-frames 10]
@@ -206,6 +208,8 @@ def main() -> None:
             print(f"kgdata   workers={workers}: {report['frames_written']} frames in "
                   f"{seconds:6.2f} s = {results[workers]:5.1f} frames/s (incl. start-up; "
                   f"{len(report['frames_skipped'])} frames skipped)")
+            if workers == 2:
+                long_run = (report["frames_written"], seconds)
             if workers == 1:
                 timings = report["step_seconds"]
                 total = sum(timings.values())
@@ -213,6 +217,17 @@ def main() -> None:
                                   f"({1000 * value / report['frames_written']:.1f} ms)"
                                   for step, value in timings.items())
                 print(f"  split per frame (1 worker): {split}")
+        # the rate once the workers are up: a shorter run's frames and time taken off. It has
+        # the same start-up per worker (a GL context, the models) but finds the forkserver
+        # (the stage's imports) running already, which the long run started: a lower bound
+        short = config.model_copy(update={"frames": max(args.frames // 5, 20)})
+        start = time.perf_counter()
+        report = run_render(short, tmp / "short2", LocalExecutor(2))
+        short_run = (report["frames_written"], time.perf_counter() - start)
+        marginal = (long_run[0] - short_run[0]) / (long_run[1] - short_run[1])
+        print(f"kgdata   workers=2, start-up excluded: >= {marginal:5.1f} frames/s (the "
+              f"{long_run[0]}-frame run's time less a {short_run[0]}-frame run's, "
+              f"{short_run[1]:.2f} s)")
         seconds, cpu_seconds = baseline(config, tmp / "baseline", args.baseline_frames)
         cpu["baseline"] = cpu_seconds / args.baseline_frames  # over its wall clock's span
         rate = args.baseline_frames / seconds
