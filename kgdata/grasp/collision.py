@@ -283,9 +283,10 @@ class ObstacleArrays:
 _SHARED = ("field_values", "vertices", "faces", "triangle_bounds", "cells", "items")
 
 
+_NO_FIELDS: tuple[tuple[np.ndarray, ...], np.ndarray, np.ndarray] = (
+    (), np.zeros(0, np.float32), np.zeros((0, 2), np.int64))
 #: The last :func:`obstacle_arrays` call's field values, and their concatenation.
-_LAST_FIELDS: tuple[tuple[np.ndarray, ...], np.ndarray, np.ndarray] = ((), np.zeros(0),
-                                                                       np.zeros((0, 2)))
+_LAST_FIELDS = _NO_FIELDS
 
 
 def _field_values(values: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -299,6 +300,8 @@ def _field_values(values: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     global _LAST_FIELDS
     last, concatenated, spans = _LAST_FIELDS
     if len(last) != len(values) or any(a is not b for a, b in zip(last, values, strict=True)):
+        del last, concatenated  # the old concatenation goes before the new one is made
+        _LAST_FIELDS = _NO_FIELDS
         concatenated, spans = _spans(values, np.float32)
         _LAST_FIELDS = (tuple(values), concatenated, spans)
     return concatenated, spans

@@ -252,6 +252,8 @@ def encode_png(image: np.ndarray, path: str | Path = "image", photo: bool = Fals
     ``photo``, of a B, G, R (H, W, 3) uint8 image as :func:`kgdata.io.png.encode_photo` writes
     it (the Sub filter and Huffman-only deflate: a photograph's noise leaves string matching
     next to nothing to find)."""
+    if image.size == 0:
+        raise InputError(path, f"an empty image {image.shape} cannot be written as a PNG")
     if photo:
         if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
             raise InputError(path, f"photo PNGs are (H, W, 3) uint8, not {image.shape} "

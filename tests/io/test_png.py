@@ -115,6 +115,9 @@ def test_other_images_are_refused():
         encode_png(np.zeros((4, 4, 3), np.uint16), photo=True)
     with pytest.raises(ValueError):
         png.encode_photo(np.zeros((0, 4, 3), np.uint8))
+    for photo in (True, False):  # empty: an error naming the file, photo or label
+        with pytest.raises(InputError, match="frame_color.png.*empty"):
+            encode_png(np.zeros((0, 4, 3), np.uint8), "frame_color.png", photo=photo)
 
 
 def test_random_small_images_decode():
