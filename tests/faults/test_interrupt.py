@@ -12,8 +12,12 @@ import time
 
 from tests.conftest import REPO
 
+#: Ctrl-C as a terminal's Python takes it: a KeyboardInterrupt. A test run started in the
+#: background by a shell without job control (``pytest &`` in a script) has SIGINT ignored, its
+#: children inherit that, and Python keeps ignoring a signal it starts with ignored.
+AS_IN_A_TERMINAL = "import signal; signal.signal(signal.SIGINT, signal.default_int_handler)\n"
 #: A batch of slow units on two worker processes; "running" once the first unit is done.
-SCRIPT = """
+SCRIPT = AS_IN_A_TERMINAL + """
 import sys, time
 from kgdata.batch.executors import LocalExecutor
 from kgdata.batch.runner import run_batch
@@ -44,8 +48,9 @@ def test_ctrl_c_stops_a_batch_without_a_traceback_from_the_workers():
 
 
 def test_the_cli_turns_ctrl_c_into_exit_code_130(tmp_path):
+    cli = AS_IN_A_TERMINAL + "import runpy; runpy.run_module('kgdata', run_name='__main__')"
     process = subprocess.Popen(
-        [sys.executable, "-m", "kgdata", "normalize", str(REPO / "samples" / "meshes"), "--out",
+        [sys.executable, "-c", cli, "normalize", str(REPO / "samples" / "meshes"), "--out",
          str(tmp_path / "models"), "--workers", "2"], cwd=REPO, text=True,
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
     deadline = time.monotonic() + 120
