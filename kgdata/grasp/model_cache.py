@@ -45,6 +45,7 @@ from kgdata.grasp.candidates import grasp_rotations
 from kgdata.io.atomic import atomic_path
 from kgdata.io.grasps import iter_label_blocks, read_label_grid
 from kgdata.io.hashing import input_hash
+from kgdata.io.npz import SparseBool
 from kgdata.mesh.distance_field import DistanceField, distance_field
 from kgdata.mesh.triangle_grid import TriangleGrid, triangle_grid
 
@@ -90,6 +91,12 @@ class CandidateTable:
         return _flat_index(self.point, self.rotation, self.depth,
                            np.ascontiguousarray(hit, np.bool_), self.shape[1] * self.shape[2],
                            self.shape[3])
+
+    def collision_grid(self, name: str, hit: np.ndarray) -> SparseBool:
+        """GraspNet's per-object collision grid (Np, V, A, D), as the ``.npz`` member
+        ``name``: True everywhere but at the candidates with force closure that are free of
+        the object and of the scene ((C,) bool ``hit`` False)."""
+        return SparseBool(name, self.shape, self.free_index(hit), fill=True)
 
     def subset(self, rows: np.ndarray) -> CandidateTable:
         """The candidates at ``rows`` (a boolean mask or sorted indices), same points."""

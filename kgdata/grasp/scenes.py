@@ -52,7 +52,7 @@ from kgdata.io.grasps import (
 )
 from kgdata.io.hashing import input_hash
 from kgdata.io.models import read_model
-from kgdata.io.npz import SparseBool, Streamed, write_npz
+from kgdata.io.npz import Streamed, write_npz
 from kgdata.stages import GRASP_SCENES
 
 STAGE = GRASP_SCENES.name
@@ -180,12 +180,6 @@ def instance_collisions(item: SceneInstance, table: CandidateTable, camera_point
     return hit
 
 
-def collision_grid(name: str, table: CandidateTable, hit: np.ndarray) -> SparseBool:
-    """GraspNet's per-object collision grid (Np, V, A, D): True everywhere but at the
-    candidates with force closure that are free of the object and the scene."""
-    return SparseBool(name, table.shape, table.free_index(hit), fill=True)
-
-
 _CACHES: dict[tuple[str, int], ModelCache] = {}
 
 
@@ -294,7 +288,7 @@ def label_frame(unit: FrameUnit) -> UnitResult:
         if tested is not None:  # points no observed point takes its value from: not tested
             values[~tested] = np.nan
         graspness[item.inst_id] = values
-        arrays.append(collision_grid(f"arr_{k}", table, hit))
+        arrays.append(table.collision_grid(f"arr_{k}", hit))
     write_npz(collision_path, arrays)
     seconds_collision = time.perf_counter() - clock
 

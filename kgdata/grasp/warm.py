@@ -24,7 +24,7 @@ from kgdata.grasp.graspness import table_graspness
 from kgdata.grasp.gripper import gripper_geometry, load_gripper
 from kgdata.grasp.labels import label_points, prepare_object
 from kgdata.grasp.model_cache import GRID_SPACING, CandidateTable, model_field
-from kgdata.io.npz import SparseBool, write_npz
+from kgdata.io.npz import write_npz
 from kgdata.mesh.triangle_grid import triangle_grid
 
 
@@ -58,8 +58,7 @@ def warm() -> float:
     hit = np.array([False, True])
     table_graspness(table, hit, 0.4)
     with tempfile.TemporaryDirectory() as folder:
-        write_npz(Path(folder) / "warm.npz",  # as grasp.scenes.collision_grid makes it
-                  [SparseBool("arr_0", table.shape, table.free_index(hit), fill=True)])
+        write_npz(Path(folder) / "warm.npz", [table.collision_grid("arr_0", hit)])
     return compile_seconds() - compiled
 
 
